@@ -1,0 +1,175 @@
+"""Vicon Tracker "UDP object stream" codec (default port 51001), used by the onboard
+reader and by the SITL's emulator (sim_vehicle/vicon.py).
+
+Datagram layout, little-endian (public receivers: ``ViconTracker/UDPInterface.hpp`` of the
+ROS ``vicon_udp`` package, and Python readers that slice the same offsets)::
+
+    u32 FrameNumber
+    u8  ItemsInBlock
+    per item:
+        u8  ItemID          (0 = object)
+        u16 ItemDataSize    (72 for an object: the bytes that follow)
+        char ItemName[24]   (NUL padded)
+        f64 TransX, TransY, TransZ      mm, Vicon world frame
+        f64 RotX, RotY, RotZ            rad, Euler angles, see below
+
+Tracker pads each datagram to a fixed buffer size (readers expect 256, 512 or 1024 bytes);
+`encode_frame` pads with zeros to `pad_to` and `decode_frame` ignores bytes after the last
+item.
+
+Rotation convention: ``vicon_udp`` builds the object's orientation as
+``AngleAxis(RotX, X) * AngleAxis(RotY, Y) * AngleAxis(RotZ, Z)``, i.e. R = Rx·Ry·Rz
+(intrinsic X-Y'-Z''), and other readers decode it as scipy's ``from_euler("XYZ", ...)``.
+That R maps object-frame vectors to the Vicon world frame. Tandem takes the Vicon world
+frame as its world frame (z up) and defines the vehicle's Vicon object with x forward,
+y left, z up, so R is Tandem's body→world R_q and this module converts straight to the
+scalar-first quaternion of onboard.model.quaternion. Note that R = Rx·Ry·Rz is *not* the
+aviation Z-Y-X order of quaternion.from_euler.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import struct
+
+import numpy as np
+
+from onboard.model import quaternion as quat
+
+DEFAULT_PORT = 51001
+NAME_LENGTH = 24
+OBJECT_ITEM_ID = 0
+OBJECT_DATA_SIZE = NAME_LENGTH + 6 * 8   # 72
+DEFAULT_PAD_TO = 256
+
+_HEAD = struct.Struct("<IB")
+_ITEM_HEAD = struct.Struct("<BH")
+_POSE = struct.Struct("<6d")
+
+
+class ViconError(ValueError):
+    """A malformed Vicon datagram (or an object that cannot be encoded)."""
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class ViconObject:
+    name: str
+    translation_mm: tuple[float, float, float]
+    rotation_rad: tuple[float, float, float]     # RotX, RotY, RotZ: R = Rx Ry Rz
+
+    @property
+    def position_m(self) -> np.ndarray:
+        return np.array(self.translation_mm) * 1e-3
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return quaternion_from_vicon_rotation(*self.rotation_rad)
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class ViconFrame:
+    frame_number: int
+    objects: tuple[ViconObject, ...]
+
+    def find(self, name: str) -> ViconObject | None:
+        for obj in self.objects:
+            if obj.name == name:
+                return obj
+        return None
+
+
+def _axis_quaternion(axis: int, angle: float) -> np.ndarray:
+    q = np.zeros(4)
+    q[0] = math.cos(angle / 2.0)
+    q[1 + axis] = math.sin(angle / 2.0)
+    return q
+
+
+def quaternion_from_vicon_rotation(rot_x: float, rot_y: float, rot_z: float) -> np.ndarray:
+    """Scalar-first body→world quaternion of R = Rx(rot_x) Ry(rot_y) Rz(rot_z)."""
+    q = quat.multiply(quat.multiply(_axis_quaternion(0, rot_x), _axis_quaternion(1, rot_y)),
+                      _axis_quaternion(2, rot_z))
+    if q[0] < 0.0:
+        q = -q
+    return q
+
+
+def vicon_rotation_from_quaternion(q) -> tuple[float, float, float]:
+    """(RotX, RotY, RotZ) with R_q = Rx Ry Rz: RotY = asin(R02), RotX = atan2(−R12, R22),
+    RotZ = atan2(−R01, R00). At RotY = ±90° the split between X and Z is arbitrary."""
+    r = quat.rotation_matrix(np.asarray(q, dtype=float) / np.linalg.norm(q))
+    ry = math.asin(max(-1.0, min(1.0, r[0, 2])))
+    rx = math.atan2(-r[1, 2], r[2, 2])
+    rz = math.atan2(-r[0, 1], r[0, 0])
+    return rx, ry, rz
+
+
+def object_from_pose(name: str, position_m, quaternion) -> ViconObject:
+    p = np.asarray(position_m, dtype=float)
+    return ViconObject(name, (float(p[0] * 1e3), float(p[1] * 1e3), float(p[2] * 1e3)),
+                       vicon_rotation_from_quaternion(quaternion))
+
+
+def pose_from_object(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
+    """(position_m (3,), quaternion (4,) scalar first, body→world)."""
+    return obj.position_m, obj.quaternion
+
+
+def _encode_name(name: str) -> bytes:
+    raw = name.encode("ascii", errors="strict") if name.isascii() else None
+    if raw is None or len(raw) >= NAME_LENGTH or b"\0" in raw:
+        raise ViconError(f"object name must be ASCII, < {NAME_LENGTH} characters, no NUL: {name!r}")
+    return raw.ljust(NAME_LENGTH, b"\0")
+
+
+def encode_frame(frame: ViconFrame, pad_to: int | None = DEFAULT_PAD_TO) -> bytes:
+    """One datagram; zero-padded to `pad_to` bytes when shorter (None: no padding)."""
+    if not 0 <= frame.frame_number <= 0xFFFFFFFF:
+        raise ViconError(f"frame number must fit u32 (got {frame.frame_number})")
+    if len(frame.objects) > 255:
+        raise ViconError(f"at most 255 items per block (got {len(frame.objects)})")
+    parts = [_HEAD.pack(frame.frame_number, len(frame.objects))]
+    for obj in frame.objects:
+        values = (*obj.translation_mm, *obj.rotation_rad)
+        if len(values) != 6 or not all(math.isfinite(v) for v in values):
+            raise ViconError(f"object {obj.name!r} needs 3 finite translations and 3 rotations")
+        parts.append(_ITEM_HEAD.pack(OBJECT_ITEM_ID, OBJECT_DATA_SIZE))
+        parts.append(_encode_name(obj.name))
+        parts.append(_POSE.pack(*values))
+    data = b"".join(parts)
+    if pad_to is not None and len(data) < pad_to:
+        data += bytes(pad_to - len(data))
+    return data
+
+
+def decode_frame(data: bytes) -> ViconFrame:
+    """Parse one datagram; raises ViconError naming what is wrong. Items with another
+    ItemID are skipped by their ItemDataSize (forward compatible)."""
+    if len(data) < _HEAD.size:
+        raise ViconError(f"datagram too short for a header ({len(data)} bytes)")
+    frame_number, count = _HEAD.unpack_from(data, 0)
+    off = _HEAD.size
+    objects = []
+    for i in range(count):
+        if off + _ITEM_HEAD.size > len(data):
+            raise ViconError(f"item {i} of {count}: header truncated at byte {off}")
+        item_id, size = _ITEM_HEAD.unpack_from(data, off)
+        off += _ITEM_HEAD.size
+        if off + size > len(data):
+            raise ViconError(f"item {i} of {count}: data size {size} runs past the datagram "
+                             f"({len(data)} bytes)")
+        if item_id == OBJECT_ITEM_ID:
+            if size < OBJECT_DATA_SIZE:
+                raise ViconError(f"item {i}: object data size {size} < {OBJECT_DATA_SIZE}")
+            raw_name = bytes(data[off:off + NAME_LENGTH]).split(b"\0", 1)[0]
+            try:
+                name = raw_name.decode("ascii")
+            except UnicodeDecodeError:
+                raise ViconError(f"item {i}: object name is not ASCII: {raw_name!r}") from None
+            values = _POSE.unpack_from(data, off + NAME_LENGTH)
+            if not all(math.isfinite(v) for v in values):
+                raise ViconError(f"item {i} ({name!r}): non-finite pose {values}")
+            objects.append(ViconObject(name, values[:3], values[3:]))
+        off += size
+    return ViconFrame(frame_number, tuple(objects))

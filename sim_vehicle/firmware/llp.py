@@ -1,0 +1,343 @@
+"""The emulated AscTec LLP (low-level processor), 1 kHz.
+
+What it does (asctec_protocol.md §3, §4, §6; DESIGN.md §4):
+
+* attitude "data fusion": truth plus modelled bias and noise (`fusion`), seeded;
+* motor control: direct motor bytes 1..200 ↔ rpm (``byte = (8 rpm − 8600)/301``, SDK3),
+  0 = off; direct commands act only while the motors are on;
+* motor start/stop by the stick rule (thrust minimum + full yaw for 0.5 s, then neutral);
+* its own attitude controller for attitude commands (CONTROL_LL scaling, protocol.py);
+* emergency when the HLP stops commanding a flying vehicle: level attitude, descend at
+  1 m/s with a climb-rate controller on its own height estimate, motors off after
+  touchdown.
+
+The HLP hands it an `LlCommand` (the SPI exchange of §4, reduced to what matters). No I/O,
+no clock: `update(tick, ...)` is the 1 ms mainloop and is called only when something may
+change (`needs_tick` says when it must run every tick).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import numpy as np
+
+from onboard.links.asctec import protocol as proto
+from onboard.model import quaternion as quat
+from onboard.model.airframe import RPM_TO_RAD_S, Airframe
+from onboard.model.mixer import mixer_for
+from sim_vehicle.firmware.settings import LlpSettings, SensorSettings, seconds_to_ticks
+
+
+class LlpMode(enum.IntEnum):
+    OFF = 0          # motors off
+    IDLE = 1         # motors on at idle speed, nobody commanding
+    DIRECT = 2       # direct motor commands from the HLP
+    ATTITUDE = 3     # attitude commands through the LLP controller
+    EMERGENCY = 4    # command loss: level descent, then motors off
+
+
+class CommandKind(enum.IntEnum):
+    ATTITUDE = 0
+    DIRECT = 1
+
+
+class LlCommand:
+    """What the HLP writes to the LLP every 1 ms (SDK3 LL_CONTROL_INPUT, reduced).
+
+    enabled: the HLP wants control this cycle ("HL control enabled").
+    ATTITUDE: roll/pitch (rad), yaw rate (rad/s), thrust (N) and the raw yaw/thrust stick
+    counts (for the stick rule). DIRECT: four motor bytes, or exact speeds when the HLP
+    does not quantise.
+    """
+    __slots__ = ("enabled", "kind", "roll_rad", "pitch_rad", "yaw_rate_rad_s", "thrust_n",
+                 "yaw_counts", "thrust_counts", "motor_bytes", "rotor_speed_rad_s")
+
+    def __init__(self):
+        self.enabled = False
+        self.kind = CommandKind.ATTITUDE
+        self.roll_rad = 0.0
+        self.pitch_rad = 0.0
+        self.yaw_rate_rad_s = 0.0
+        self.thrust_n = 0.0
+        self.yaw_counts = 0
+        self.thrust_counts = 0
+        self.motor_bytes = (0, 0, 0, 0)
+        self.rotor_speed_rad_s: np.ndarray | None = None
+
+    def disable(self) -> None:
+        self.enabled = False
+
+    def set_attitude(self, pitch: int, roll: int, yaw: int, thrust: int) -> None:
+        """From CONTROL_LL / CTRL_INPUT counts."""
+        self.enabled = True
+        self.kind = CommandKind.ATTITUDE
+        self.roll_rad = roll * proto.STICK_ANGLE_RAD_PER_COUNT
+        self.pitch_rad = pitch * proto.STICK_ANGLE_RAD_PER_COUNT
+        self.yaw_rate_rad_s = yaw * proto.STICK_YAW_RATE_RAD_S_PER_COUNT
+        self.thrust_n = thrust * proto.THRUST_N_PER_COUNT
+        self.yaw_counts = yaw
+        self.thrust_counts = thrust
+
+    def set_direct(self, motor_bytes, rotor_speed_rad_s=None) -> None:
+        self.enabled = True
+        self.kind = CommandKind.DIRECT
+        self.motor_bytes = tuple(motor_bytes)
+        self.rotor_speed_rad_s = rotor_speed_rad_s
+
+
+class FusionSample:
+    """One data-fusion output: Euler angles (rad), body rates (rad/s), specific force
+    (m/s², body), height above the boot height (m), climb rate (m/s)."""
+    __slots__ = ("roll", "pitch", "yaw", "rates", "accel", "height_m", "climb_rate_m_s")
+
+    def __init__(self, roll, pitch, yaw, rates, accel, height_m, climb_rate_m_s):
+        self.roll, self.pitch, self.yaw = roll, pitch, yaw
+        self.rates, self.accel = rates, accel
+        self.height_m, self.climb_rate_m_s = height_m, climb_rate_m_s
+
+
+class Llp:
+    def __init__(self, airframe: Airframe, settings: LlpSettings | None = None,
+                 sensors: SensorSettings | None = None, *, rng: np.random.Generator | None = None,
+                 motors_on: bool = False, boot_height_m: float = 0.0):
+        self.airframe = airframe
+        self.settings = s = settings or LlpSettings()
+        self.sensors = sensors or SensorSettings()
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self._mixer = mixer_for(airframe)
+        self._boot_height_m = boot_height_m
+        self.motors_on = motors_on
+        self.mode = LlpMode.IDLE if motors_on else LlpMode.OFF
+        self.rotor_command_rad_s = np.zeros(4)
+        self._idle = np.full(4, airframe.rotor_speed_idle_rad_s)
+        if motors_on:
+            self.rotor_command_rad_s[:] = self._idle
+        self._hold_ticks = seconds_to_ticks(s.stick_hold_s)
+        self._touchdown_ticks = seconds_to_ticks(s.touchdown_time_s)
+        self._stick_since: int | None = None
+        self._stick_latched = False      # waiting for the yaw stick to return to neutral
+        self._touchdown_since: int | None = None
+        self._climb_integral = 0.0
+        self._climb_ref = 0.0
+        self._hover_thrust_n = airframe.mass_kg * airframe.gravity_m_s2
+        self._start_emergency = False
+        self._last_flying_command = motors_on
+        self._motors_on_ticks = 0
+        self._last_tick: int | None = None
+        self.motor_starts = 0
+        self.motor_stops = 0
+        self.emergencies = 0
+        self.touchdowns = 0
+        wn, zeta = s.attitude_natural_frequency_rad_s, s.attitude_damping
+        self._kp = wn * wn
+        self._kd = 2.0 * zeta * wn
+        j = airframe.inertia_kg_m2
+        self._jx, self._jy, self._jz = float(j[0]), float(j[1]), float(j[2])
+        self._torque = np.zeros(3)
+
+    # ------------------------------------------------------------------ sensing
+
+    def fusion(self, x: np.ndarray, specific_force_body_m_s2) -> FusionSample:
+        """Truth + bias + noise. One sample; draws 11 normal variates."""
+        sn = self.sensors
+        e = quat.to_euler(x[6:10])
+        n = self._rng.standard_normal(11)
+        ab, gb, cb = sn.angle_bias_rad, sn.gyro_bias_rad_s, sn.accel_bias_m_s2
+        ka, kg, kc = sn.angle_noise_rad, sn.gyro_noise_rad_s, sn.accel_noise_m_s2
+        roll = e[0] + ab[0] + ka * n[0]
+        pitch = e[1] + ab[1] + ka * n[1]
+        yaw = e[2] + ab[2] + ka * n[2]
+        yaw = math.atan2(math.sin(yaw), math.cos(yaw))
+        rates = (x[10] + gb[0] + kg * n[3], x[11] + gb[1] + kg * n[4], x[12] + gb[2] + kg * n[5])
+        sf = specific_force_body_m_s2
+        accel = (sf[0] + cb[0] + kc * n[6], sf[1] + cb[1] + kc * n[7], sf[2] + cb[2] + kc * n[8])
+        h = x[2] - self._boot_height_m + sn.height_bias_m + sn.height_noise_m * n[9]
+        climb = x[5] + sn.climb_rate_noise_m_s * n[10]
+        return FusionSample(roll, pitch, yaw, rates, accel, h, climb)
+
+    # ------------------------------------------------------------------ status
+
+    @property
+    def needs_tick(self) -> bool:
+        """True while a controller or a stick timer runs and must see every 1 ms tick."""
+        return self.mode in (LlpMode.ATTITUDE, LlpMode.EMERGENCY) or self._stick_since is not None
+
+    @property
+    def flight_time_s(self) -> int:
+        return self._motors_on_ticks // 1000
+
+    @property
+    def flight_mode(self) -> int:
+        fm = proto.FlightMode.ATTITUDE
+        if self.settings.serial_switch_on:
+            fm |= proto.FlightMode.SERIAL_ENABLED
+        if self.mode in (LlpMode.DIRECT, LlpMode.ATTITUDE):
+            fm |= proto.FlightMode.SERIAL_ACTIVE
+        if self.mode == LlpMode.EMERGENCY:
+            fm |= proto.FlightMode.EMERGENCY
+        return fm
+
+    # ------------------------------------------------------------------ mainloop
+
+    def update(self, tick: int, cmd: LlCommand, x: np.ndarray, specific_force) -> None:
+        """The 1 ms mainloop at `tick` with the HLP's current command and the truth state.
+
+        `specific_force` is the body specific force or a callable returning it (only
+        evaluated when a controller needs a fusion sample).
+        """
+        if self._last_tick is not None and self.motors_on:
+            self._motors_on_ticks += tick - self._last_tick
+        self._last_tick = tick
+        s = self.settings
+
+        # stick rule (attitude commands only: ETH/CCNY send the gesture as CTRL_INPUT)
+        if cmd.enabled and cmd.kind == CommandKind.ATTITUDE:
+            self._stick_rule(tick, cmd.yaw_counts, cmd.thrust_counts)
+        else:
+            self._stick_since = None
+            self._stick_latched = False
+
+        if not self.motors_on:
+            self.mode = LlpMode.OFF
+            self.rotor_command_rad_s[:] = 0.0
+            return
+
+        flying_cmd = cmd.enabled and (cmd.kind == CommandKind.DIRECT
+                                      or cmd.thrust_counts > s.stick_thrust_min_counts)
+        if cmd.enabled and cmd.kind == CommandKind.DIRECT:
+            self._enter(LlpMode.DIRECT)
+            if cmd.rotor_speed_rad_s is not None:
+                self.rotor_command_rad_s[:] = cmd.rotor_speed_rad_s
+            else:
+                b = cmd.motor_bytes
+                for i in range(4):
+                    self.rotor_command_rad_s[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S
+            self._last_flying_command = True
+            return
+        if cmd.enabled and flying_cmd:
+            self._enter(LlpMode.ATTITUDE)
+            fs = self.fusion(x, specific_force() if callable(specific_force) else specific_force)
+            self._attitude_control(fs, cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rad_s, cmd.thrust_n)
+            self._last_flying_command = True
+            return
+        if cmd.enabled:
+            # an attitude command at minimum thrust (stick gesture, neutral): idle
+            self._enter(LlpMode.IDLE)
+            self._last_flying_command = False
+            self.rotor_command_rad_s[:] = self._idle
+            return
+
+        # nobody commands
+        if self.mode != LlpMode.EMERGENCY:
+            if self._last_flying_command:
+                self._enter(LlpMode.EMERGENCY)
+            else:
+                fs = None
+                if self.mode == LlpMode.IDLE:
+                    fs = self.fusion(x, specific_force() if callable(specific_force) else specific_force)
+                if fs is not None and fs.climb_rate_m_s < -s.idle_fall_speed_m_s:
+                    self._enter(LlpMode.EMERGENCY)
+                else:
+                    self._enter(LlpMode.IDLE)
+                    self.rotor_command_rad_s[:] = self._idle
+                    return
+        self._emergency(tick, x, specific_force)
+
+    def _enter(self, mode: LlpMode) -> None:
+        if mode == self.mode:
+            return
+        if mode == LlpMode.EMERGENCY:
+            self.emergencies += 1
+            self._touchdown_since = None
+            self._start_emergency = True
+        self.mode = mode
+
+    def _set_motors(self, on: bool) -> None:
+        if on == self.motors_on:
+            return
+        self.motors_on = on
+        if on:
+            self.motor_starts += 1
+            self.mode = LlpMode.IDLE
+            self.rotor_command_rad_s[:] = self._idle
+        else:
+            self.motor_stops += 1
+            self.mode = LlpMode.OFF
+            self.rotor_command_rad_s[:] = 0.0
+        self._last_flying_command = False
+
+    def _stick_rule(self, tick: int, yaw: int, thrust: int) -> None:
+        s = self.settings
+        if self._stick_latched:
+            if abs(yaw) <= s.stick_neutral_yaw_counts:
+                self._stick_latched = False
+            self._stick_since = None
+            return
+        wanted = s.stop_sign if self.motors_on else s.start_sign
+        if thrust <= s.stick_thrust_min_counts and abs(yaw) >= s.stick_full_yaw_counts \
+                and (1 if yaw > 0 else -1) == wanted:
+            if self._stick_since is None:
+                self._stick_since = tick
+            if tick - self._stick_since >= self._hold_ticks:
+                self._set_motors(not self.motors_on)
+                self._stick_since = None
+                self._stick_latched = True
+        else:
+            self._stick_since = None
+
+    # ------------------------------------------------------------------ controllers
+
+    def _attitude_control(self, fs: FusionSample, roll_d: float, pitch_d: float,
+                          yaw_rate_d: float, thrust_n: float) -> None:
+        kp, kd = self._kp, self._kd
+        p, q, r = fs.rates
+        tau = self._torque
+        tau[0] = self._jx * (kp * (roll_d - fs.roll) - kd * p)
+        tau[1] = self._jy * (kp * (pitch_d - fs.pitch) - kd * q)
+        tau[2] = self._jz * self.settings.yaw_rate_gain_1_s * (yaw_rate_d - r)
+        self._mixer.mix(thrust_n, tau, self.rotor_command_rad_s)
+
+    def _emergency(self, tick: int, x: np.ndarray, specific_force) -> None:
+        s = self.settings
+        fs = self.fusion(x, specific_force() if callable(specific_force) else specific_force)
+        af = self.airframe
+        ki = s.climb_rate_integral_gain_1_s2
+        if self._start_emergency:
+            # Bumpless start: the climb-rate reference starts at the current climb rate and
+            # the integral at the thrust the rotors were just making (the LLP's own best
+            # estimate of hover thrust, right also when the true mass is off the nominal).
+            self._start_emergency = False
+            self._climb_ref = fs.climb_rate_m_s
+            w = self.rotor_command_rad_s
+            tilt0 = max(math.cos(fs.roll) * math.cos(fs.pitch), 0.5)
+            hover = af.thrust_coeff_n_per_rad_s2 * float(w @ w) * tilt0
+            weight = af.mass_kg * af.gravity_m_s2
+            if hover < 0.5 * weight:          # e.g. falling from idle: the nominal weight
+                hover = weight
+            self._hover_thrust_n = hover
+            self._climb_integral = ((hover / af.mass_kg - af.gravity_m_s2) / ki) if ki > 0 else 0.0
+        step = s.emergency_accel_m_s2 * 0.001
+        target = -s.emergency_descent_m_s
+        self._climb_ref += max(-step, min(step, target - self._climb_ref))
+        err = self._climb_ref - fs.climb_rate_m_s
+        self._climb_integral += err * 0.001
+        # keep the integral's authority to ±0.5 g (anti wind-up)
+        lim = 0.5 * af.gravity_m_s2 / max(s.climb_rate_integral_gain_1_s2, 1e-9)
+        self._climb_integral = max(-lim, min(lim, self._climb_integral))
+        acc = af.gravity_m_s2 + s.climb_rate_gain_1_s * err + s.climb_rate_integral_gain_1_s2 * self._climb_integral
+        tilt = max(math.cos(fs.roll) * math.cos(fs.pitch), 0.5)
+        thrust = max(af.mass_kg * acc / tilt, 0.0)
+        self._attitude_control(fs, 0.0, 0.0, 0.0, thrust)
+        # touchdown: not moving vertically while asking for clearly less than the thrust
+        # that held the vehicle (on the ground the climb-rate error pulls the thrust down)
+        if abs(fs.climb_rate_m_s) < s.touchdown_speed_m_s and \
+                thrust < s.touchdown_thrust_fraction * self._hover_thrust_n:
+            if self._touchdown_since is None:
+                self._touchdown_since = tick
+            elif tick - self._touchdown_since >= self._touchdown_ticks:
+                self.touchdowns += 1
+                self._set_motors(False)
+        else:
+            self._touchdown_since = None

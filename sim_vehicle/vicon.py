@@ -1,0 +1,115 @@
+"""Emulated Vicon Tracker: the UDP object stream of the vehicle's truth pose.
+
+Frames are captured at k / rate_hz (k = 0, 1, 2, ...) from the truth state the runner
+passes, with Gaussian position noise (per axis, m) and rotation noise (a random rotation
+vector, per axis, rad, applied in the body frame), then delivered `latency_s` later. A
+frame is dropped with probability `dropout` (i.i.d.; the frame number still advances, so
+a receiver sees the gap). Encoding is onboard/links/vicon.py — the codec the onboard
+reader uses.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import socket
+
+import numpy as np
+
+from onboard.links import vicon as vc
+from onboard.model import quaternion as quat
+
+MAX_RATE_HZ = 100.0   # Vicon Tracker 3.10 streams objects at up to 100 Hz
+
+
+class ViconEmulator:
+    def __init__(self, rate_hz: float = 50.0, *, position_noise_m: float = 0.0,
+                 rotation_noise_rad: float = 0.0, latency_s: float = 0.0, dropout: float = 0.0,
+                 seed: int = 0, object_name: str = "hummingbird", pad_to: int | None = vc.DEFAULT_PAD_TO,
+                 first_frame_number: int = 1):
+        if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= MAX_RATE_HZ):
+            raise ValueError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}] (got {rate_hz})")
+        for name, v in (("position_noise_m", position_noise_m), ("rotation_noise_rad", rotation_noise_rad),
+                        ("latency_s", latency_s)):
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0 (got {v})")
+        if not 0.0 <= dropout <= 1.0:
+            raise ValueError(f"dropout must be a probability in [0, 1] (got {dropout})")
+        vc._encode_name(object_name)          # refuse a bad name now, not at the first frame
+        self.rate_hz = float(rate_hz)
+        self.position_noise_m = position_noise_m
+        self.rotation_noise_rad = rotation_noise_rad
+        self.latency_s = latency_s
+        self.dropout = dropout
+        self.object_name = object_name
+        self.pad_to = pad_to
+        self._rng = np.random.default_rng(seed)
+        self._next_k = 0
+        self._first_frame = first_frame_number
+        self._queue: collections.deque[tuple[float, bytes]] = collections.deque()
+        self.frames_captured = 0
+        self.frames_dropped = 0
+
+    def capture_time_s(self, k: int) -> float:
+        return k / self.rate_hz
+
+    def next_event_s(self) -> float:
+        """The next capture or delivery time."""
+        t = self.capture_time_s(self._next_k)
+        if self._queue:
+            t = min(t, self._queue[0][0])
+        return t
+
+    def measure(self, truth_x) -> tuple[np.ndarray, np.ndarray]:
+        """(position_m, quaternion) as the cameras see them: truth plus noise."""
+        x = np.asarray(truth_x, dtype=float)
+        p = x[0:3] + self.position_noise_m * self._rng.standard_normal(3)
+        q = x[6:10]
+        if self.rotation_noise_rad > 0.0:
+            rv = self.rotation_noise_rad * self._rng.standard_normal(3)
+            a = float(np.linalg.norm(rv))
+            if a > 0.0:
+                dq = np.concatenate(([math.cos(a / 2)], math.sin(a / 2) * rv / a))
+                q = quat.multiply(q, dq)
+        return p, q / np.linalg.norm(q)
+
+    def sample(self, t_s: float, truth_x) -> list[tuple[float, bytes]]:
+        """Capture every frame due by t_s (with `truth_x` as the pose) and return the
+        datagrams whose delivery time is ≤ t_s, as (deliver_t_s, bytes)."""
+        while self.capture_time_s(self._next_k) <= t_s + 1e-9:
+            k = self._next_k
+            self._next_k += 1
+            self.frames_captured += 1
+            if self.dropout > 0.0 and self._rng.random() < self.dropout:
+                self.frames_dropped += 1
+                continue
+            p, q = self.measure(truth_x)
+            frame = vc.ViconFrame((self._first_frame + k) & 0xFFFFFFFF,
+                                  (vc.object_from_pose(self.object_name, p, q),))
+            self._queue.append((self.capture_time_s(k) + self.latency_s, vc.encode_frame(frame, self.pad_to)))
+        out = []
+        while self._queue and self._queue[0][0] <= t_s + 1e-9:
+            out.append(self._queue.popleft())
+        return out
+
+
+class ViconUdpSender:
+    """Sends datagrams to the onboard Vicon reader (default 127.0.0.1:51001)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = vc.DEFAULT_PORT):
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        self.address = (host, port)
+        self.sent = 0
+        self.failed = 0
+
+    def send(self, datagram: bytes) -> None:
+        try:
+            self._sock.sendto(datagram, self.address)
+            self.sent += 1
+        except (BlockingIOError, ConnectionRefusedError):
+            self.failed += 1          # nobody listening / buffer full: the datagram is lost
+
+    def close(self) -> None:
+        self._sock.close()

@@ -1,0 +1,165 @@
+"""Vicon Tracker UDP object stream codec and emulator."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from onboard.links import vicon as V
+from onboard.model import quaternion as quat
+from sim_vehicle.vicon import ViconEmulator, ViconUdpSender
+
+
+def _rx(a):
+    return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+
+
+def _ry(a):
+    return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+
+def _rz(a):
+    return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+
+
+def test_layout_matches_the_published_offsets():
+    frame = V.ViconFrame(12345, (V.ViconObject("hb1", (1.0, 2.0, 3.0), (0.1, 0.2, 0.3)),))
+    data = V.encode_frame(frame, pad_to=None)
+    assert len(data) == 5 + 3 + 72
+    assert struct.unpack_from("<I", data, 0)[0] == 12345
+    assert data[4] == 1                      # ItemsInBlock
+    assert data[5] == 0                      # ItemID: object
+    assert struct.unpack_from("<H", data, 6)[0] == 72
+    assert data[8:32] == b"hb1".ljust(24, b"\0")
+    assert struct.unpack_from("<6d", data, 32) == (1.0, 2.0, 3.0, 0.1, 0.2, 0.3)
+
+
+def test_padding_and_round_trip_of_several_objects():
+    objs = tuple(V.ViconObject(f"obj{i}", (i * 10.0, -5.0, 1e3), (0.0, -0.1 * i, 3.0)) for i in range(3))
+    data = V.encode_frame(V.ViconFrame(7, objs))
+    assert len(data) == 256 and data[5 + 3 * 75:] == bytes(256 - 5 - 3 * 75)
+    got = V.decode_frame(data)
+    assert got == V.ViconFrame(7, objs)
+    assert got.find("obj2") == objs[2] and got.find("nope") is None
+
+
+def test_rotation_convention_is_rx_ry_rz():
+    rx, ry, rz = 0.3, -0.4, 2.0
+    q = V.quaternion_from_vicon_rotation(rx, ry, rz)
+    np.testing.assert_allclose(quat.rotation_matrix(q), _rx(rx) @ _ry(ry) @ _rz(rz), atol=1e-12)
+    assert V.vicon_rotation_from_quaternion(q) == pytest.approx((rx, ry, rz), abs=1e-12)
+    # and it is not the aviation Z-Y-X order of quaternion.from_euler
+    assert not np.allclose(quat.rotation_matrix(quat.from_euler(rx, ry, rz)), _rx(rx) @ _ry(ry) @ _rz(rz))
+
+
+def test_pose_helpers_round_trip():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        p = rng.uniform(-5, 5, 3)
+        obj = V.object_from_pose("hb", p, q)
+        p2, q2 = V.pose_from_object(V.decode_frame(V.encode_frame(V.ViconFrame(1, (obj,)))).objects[0])
+        np.testing.assert_allclose(p2, p, atol=1e-12)
+        assert abs(abs(float(np.dot(q2, q))) - 1.0) < 1e-12       # q ≡ −q
+
+
+def test_malformed_datagrams_raise_vicon_error():
+    good = V.encode_frame(V.ViconFrame(1, (V.ViconObject("a", (0, 0, 0), (0, 0, 0)),)), pad_to=None)
+    with pytest.raises(V.ViconError, match="too short"):
+        V.decode_frame(b"\x01\x00")
+    with pytest.raises(V.ViconError, match="header truncated"):
+        V.decode_frame(good[:6])
+    with pytest.raises(V.ViconError, match="runs past"):
+        V.decode_frame(good[:-1])
+    small = bytearray(good)
+    small[6:8] = struct.pack("<H", 10)
+    with pytest.raises(V.ViconError, match="data size"):
+        V.decode_frame(bytes(small))
+    nan = bytearray(good)
+    nan[32:40] = struct.pack("<d", float("nan"))
+    with pytest.raises(V.ViconError, match="non-finite"):
+        V.decode_frame(bytes(nan))
+    name = bytearray(good)
+    name[8] = 0xFF
+    with pytest.raises(V.ViconError, match="ASCII"):
+        V.decode_frame(bytes(name))
+    with pytest.raises(V.ViconError):
+        V.encode_frame(V.ViconFrame(1, (V.ViconObject("x" * 24, (0, 0, 0), (0, 0, 0)),)))
+
+
+def test_unknown_item_ids_are_skipped():
+    obj = V.ViconObject("a", (1, 2, 3), (0, 0, 0))
+    body = V.encode_frame(V.ViconFrame(1, (obj,)), pad_to=None)[5:]
+    other = bytes([9]) + struct.pack("<H", 4) + b"abcd"
+    data = struct.pack("<IB", 3, 2) + other + body
+    assert V.decode_frame(data).objects == (obj,)
+
+
+def test_random_datagrams_raise_only_vicon_error():
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        data = rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
+        try:
+            V.decode_frame(data)
+        except V.ViconError:
+            pass
+
+
+def _state(p, q):
+    x = np.zeros(17)
+    x[0:3] = p
+    x[6:10] = q
+    return x
+
+
+def test_emulator_rate_latency_and_frame_numbers():
+    emu = ViconEmulator(rate_hz=50, latency_s=0.005, seed=1, object_name="hb")
+    x = _state([1.0, 2.0, 0.5], quat.from_euler(0.1, 0.0, 1.0))
+    got = []
+    t = 0.0
+    while t < 1.0 - 1e-9:
+        got += emu.sample(t, x)
+        t += 0.001
+    assert len(got) == 50                                       # 0.000 .. 0.980, delivered +5 ms
+    times = [d for d, _ in got]
+    assert times[0] == pytest.approx(0.005) and times[1] == pytest.approx(0.025)
+    frames = [V.decode_frame(b) for _, b in got]
+    assert [f.frame_number for f in frames] == list(range(1, 51))
+    p, q = frames[0].objects[0].position_m, frames[0].objects[0].quaternion
+    np.testing.assert_allclose(p, [1.0, 2.0, 0.5], atol=1e-12)
+    assert abs(abs(np.dot(q, x[6:10])) - 1.0) < 1e-12
+    with pytest.raises(ValueError):
+        ViconEmulator(rate_hz=200)
+
+
+def test_emulator_noise_and_dropout_statistics():
+    emu = ViconEmulator(rate_hz=100, position_noise_m=0.001, rotation_noise_rad=0.002, dropout=0.2, seed=2)
+    x = _state([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+    out = emu.sample(20.0, x)
+    n = len(out)
+    assert emu.frames_captured == 2001
+    assert 0.17 < 1 - n / 2001 < 0.23
+    pos = np.array([V.decode_frame(b).objects[0].position_m for _, b in out])
+    assert np.std(pos[:, 0]) == pytest.approx(0.001, rel=0.1)
+    angles = np.array([2 * math.acos(min(1.0, abs(V.decode_frame(b).objects[0].quaternion[0]))) for _, b in out])
+    # |rotation vector| of a 3-D Gaussian with σ = 2 mrad: mean = σ·sqrt(8/π) ≈ 3.19 mrad
+    assert np.mean(angles) == pytest.approx(0.002 * math.sqrt(8 / math.pi), rel=0.1)
+    frame_numbers = [V.decode_frame(b).frame_number for _, b in out]
+    assert frame_numbers == sorted(frame_numbers) and frame_numbers[-1] - frame_numbers[0] + 1 > n
+
+
+def test_udp_sender_reaches_a_socket():
+    import socket
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    tx = ViconUdpSender("127.0.0.1", rx.getsockname()[1])
+    data = V.encode_frame(V.ViconFrame(9, (V.ViconObject("hb", (1, 2, 3), (0, 0, 0)),)))
+    tx.send(data)
+    assert V.decode_frame(rx.recv(2048)).frame_number == 9
+    tx.close()
+    rx.close()
