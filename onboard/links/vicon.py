@@ -30,6 +30,7 @@ aviation Z-Y-X order of quaternion.from_euler.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import struct
 
@@ -116,6 +117,7 @@ def pose_from_object(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
     return obj.position_m, obj.quaternion
 
 
+@functools.lru_cache(maxsize=64)      # object names repeat every frame
 def _encode_name(name: str) -> bytes:
     raw = name.encode("ascii", errors="strict") if name.isascii() else None
     if raw is None or len(raw) >= NAME_LENGTH or b"\0" in raw:

@@ -121,21 +121,23 @@ class Hlp:
         return b"".join(out)
 
     def next_event_tick(self, tick: int) -> int:
-        """The first tick after `tick` at which this HLP may change anything."""
-        if self.motor_state in (proto.MotorState.STARTING, proto.MotorState.STOPPING):
+        """The first tick after `tick` at which this HLP may change anything.
+
+        Called on every event of a simulation (the hot path): no temporaries."""
+        if self.motor_state == proto.MotorState.STARTING or self.motor_state == proto.MotorState.STOPPING:
             return tick + 1
-        cands = []
+        nxt = tick + 1000
         if self.imu_period_ms:
-            cands.append(_next_multiple(tick, self.imu_period_ms))
+            nxt = min(nxt, ((tick // self.imu_period_ms) + 1) * self.imu_period_ms)
         if self.status_period_ms:
-            cands.append(_next_multiple(tick, self.status_period_ms, 20))
+            nxt = min(nxt, _next_multiple(tick, self.status_period_ms, 20))
         if self.timesync_period_ms:
-            cands.append(_next_multiple(tick, self.timesync_period_ms))
+            nxt = min(nxt, ((tick // self.timesync_period_ms) + 1) * self.timesync_period_ms)
         if self.in_control:
-            cands.append(max(self._last_control_tick + self._timeout_ticks + 1, tick + 1))
+            nxt = min(nxt, max(self._last_control_tick + self._timeout_ticks + 1, tick + 1))
         for k, _ in self._pending:
-            cands.append(max(k, tick + 1))
-        return min(cands) if cands else tick + 1000
+            nxt = min(nxt, max(k, tick + 1))
+        return nxt
 
     # ------------------------------------------------------------------ packets
 

@@ -32,6 +32,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
+
+import numpy as np
+from numba import njit
 from typing import ClassVar
 
 # --------------------------------------------------------------------------- CRC (§2)
@@ -50,18 +53,23 @@ def _crc_table() -> list[int]:
     return table
 
 
-_CRC_TABLE = _crc_table()
+_CRC_TABLE = np.array(_crc_table(), dtype=np.uint16)
+
+
+@njit(cache=True)
+def _crc16_table(data, crc, table):
+    for b in data:
+        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
+    return crc
 
 
 def crc16(data, crc: int = CRC_INIT) -> int:
     """AscTec CRC-16 (asctec_protocol.md §2): '123456789' -> 0x9DB8, 16 zero bytes -> 0xBA19.
 
     `crc` continues a running CRC, as the ETH firmware does over type, flag and payload.
+    Compiled (numba): every frame of both directions goes through it.
     """
-    table = _CRC_TABLE
-    for b in data:
-        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
-    return crc
+    return int(_crc16_table(np.frombuffer(data, dtype=np.uint8), np.uint16(crc), _CRC_TABLE))
 
 
 def crc16_bitwise(data, crc: int = CRC_INIT) -> int:

@@ -1,0 +1,80 @@
+"""`onboard`: the control-loop process of one vehicle.
+
+    onboard --vehicle serial:/dev/pts/N:57600 --mocap udp:0.0.0.0:51001 \\
+            --path path1 --controller hinf-quat --gains path1
+
+The vehicle link is any transport of onboard.links.transport (`serial:PATH:BAUD` — a
+pseudo-terminal of the SITL or the XBee on /dev/ttyUSB0 — or `udp:HOST:PORT`); the mocap
+stream is the Vicon Tracker UDP object stream.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from onboard.config import ConfigError
+from onboard.flight import FlightSettings
+from onboard.model.airframe import DEFAULT_AIRFRAME, load_airframe
+
+
+def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: str, gains: str,
+               rate_hz: float = 50.0, imu_period_ms: int = 10, log_path: str | None = None,
+               mocap_object: str | None = None):
+    """Everything one vehicle flies with; shared by the process and the in-process runner."""
+    from onboard.control import make_controller
+    from onboard.guidance.paths import make_path
+    from onboard.node import OnboardNode
+
+    airframe = load_airframe(airframe_path)
+    path = make_path(path_name)
+    controller = make_controller(controller_name, airframe, gains)
+    # The mocap-loss descent holds the attitude with the H∞ attitude law (3.15) and the
+    # same attitude gains as the flying law.
+    descent = make_controller("hinf-quat-attitude", airframe, gains)
+    lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
+    settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands)
+    return OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
+                       descent_controller=descent, log_path=log_path, mocap_object=mocap_object)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="onboard", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--vehicle", required=True, help="vehicle link: serial:PATH:BAUD or udp:HOST:PORT")
+    ap.add_argument("--mocap", default="udp:0.0.0.0:51001", help="Vicon stream to listen on (udp:HOST:PORT)")
+    ap.add_argument("--mocap-object", default=None, help="Vicon object name (default hummingbirdN)")
+    ap.add_argument("--id", type=int, default=1, help="vehicle id (1..254)")
+    ap.add_argument("--airframe", default=str(DEFAULT_AIRFRAME), help="airframe TOML file")
+    ap.add_argument("--path", required=True, help="path or experiment to fly (onboard.guidance.paths)")
+    ap.add_argument("--controller", default="hinf-quat", help="controller name")
+    ap.add_argument("--gains", required=True, help="gain table, e.g. path1")
+    ap.add_argument("--rate-hz", type=float, default=50.0, help="control-loop rate")
+    ap.add_argument("--imu-period-ms", type=int, default=10, help="IMU stream period to subscribe")
+    ap.add_argument("--duration-s", type=float, default=None,
+                    help="exit this long after the path started (default: run until Ctrl-C)")
+    ap.add_argument("--log", default=None, help="flight log CSV (estimate, reference, command)")
+    ap.add_argument("--capture", default=None, help="record every link byte to this capture file")
+    args = ap.parse_args(argv)
+
+    if not 1 <= args.id <= 254:
+        ap.error("--id must be 1..254")
+    try:
+        node = build_node(args.id, args.airframe, args.path, args.controller, args.gains,
+                          rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
+                          mocap_object=args.mocap_object)
+    except (ConfigError, KeyError, ValueError) as exc:
+        print(f"onboard: {exc}", file=sys.stderr)
+        return 2
+    from onboard.links.transport import TransportError
+    from onboard.process import run
+    try:
+        return run(node, args.vehicle, args.mocap, duration_s=args.duration_s, capture=args.capture,
+                   log=lambda s: print(s, file=sys.stderr, flush=True))
+    except (TransportError, OSError, ValueError) as exc:
+        print(f"onboard: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

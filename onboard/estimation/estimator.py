@@ -1,0 +1,157 @@
+"""State estimation from motion capture and the IMU (thesis Section 3.6.1, Fig. 3.20).
+
+What the thesis' set-up measures: position and attitude from Vicon at 50 Hz, angular rates
+and accelerations from the Hummingbird's IMU (streamed by the HLP at up to 100 Hz). The
+velocity is not measured; it is estimated here.
+
+* Angular velocity: the latest gyro sample (the LLP already filters it).
+* Attitude: the latest Vicon quaternion, propagated with the gyro between frames
+  (q ← q ⊗ exp(½ ω Δt)) so that the controller does not see a 20 ms staircase.
+* Position and velocity: one Kalman filter per world axis with state [p, v], driven by the
+  measured acceleration a = R_q f_b − g e (f_b: accelerometer specific force) and corrected
+  by each Vicon position. Process noise is the accelerometer's white noise; measurement
+  noise is the Vicon position noise. Between IMU samples the filter is predicted to the
+  control instant with the last acceleration.
+
+The class has no I/O and no clock: every input carries its time stamp in seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from onboard.control.types import VehicleState
+from onboard.model import quaternion as quat
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorSettings:
+    gravity_m_s2: float = 9.81
+    accel_noise_m_s2: float = 0.5          # spectral density of the acceleration input (incl. model error)
+    mocap_position_noise_m: float = 0.002  # Vicon position σ (mm-level plus latency effects)
+    max_prediction_s: float = 0.1          # never predict further than this on stale inputs
+
+
+class StateEstimator:
+    def __init__(self, settings: EstimatorSettings = EstimatorSettings()):
+        self.settings = settings
+        self.reset()
+
+    def reset(self) -> None:
+        self._pos = np.zeros(3)
+        self._vel = np.zeros(3)
+        # The three axes see the same time steps and the same measurement noise, so their
+        # covariances are equal: one symmetric 2×2 [[p00, p01], [p01, p11]] serves all.
+        self._p00, self._p01, self._p11 = 1.0, 0.0, 1.0
+        self._t_filter: float | None = None
+        self._accel_world = np.zeros(3)
+        self._q = np.array([1.0, 0.0, 0.0, 0.0])
+        self._t_q: float | None = None
+        self._omega = np.zeros(3)
+        self._rotor = None
+        self.t_last_mocap: float | None = None
+        self.t_last_imu: float | None = None
+        self.mocap_frames = 0
+        self.imu_samples = 0
+
+    @property
+    def initialised(self) -> bool:
+        return self.t_last_mocap is not None and self.t_last_imu is not None
+
+    # -- inputs ---------------------------------------------------------------------
+    def on_imu(self, t_s: float, angular_velocity_rad_s, specific_force_body_m_s2,
+               rotor_speed_rad_s=None) -> None:
+        self._propagate_attitude(t_s)
+        self._predict(t_s)
+        self._omega = np.asarray(angular_velocity_rad_s, dtype=float)
+        # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
+        f_world = quat.rotation_matrix(self._q) @ np.asarray(specific_force_body_m_s2, dtype=float)
+        self._accel_world = f_world - np.array([0.0, 0.0, self.settings.gravity_m_s2])
+        if rotor_speed_rad_s is not None:
+            self._rotor = np.asarray(rotor_speed_rad_s, dtype=float)
+        self.t_last_imu = t_s
+        self.imu_samples += 1
+
+    def on_mocap(self, t_s: float, position_m, quaternion) -> None:
+        q = np.asarray(quaternion, dtype=float)
+        # Keep the hemisphere continuous: q and −q are one attitude (DESIGN.md §3).
+        if np.dot(q, self._q) < 0.0:
+            q = -q
+        self._q = q
+        self._t_q = t_s
+        z = np.asarray(position_m, dtype=float)
+        if self._t_filter is None:
+            self._pos[:] = z
+            self._vel[:] = 0.0
+            self._t_filter = t_s
+        else:
+            self._predict(t_s)
+            # Kalman update with H = [1, 0]: gain k = P Hᵀ / (H P Hᵀ + r).
+            p00, p01, p11 = self._p00, self._p01, self._p11
+            s = p00 + self.settings.mocap_position_noise_m ** 2
+            k0, k1 = p00 / s, p01 / s
+            innovation = z - self._pos
+            self._pos += k0 * innovation
+            self._vel += k1 * innovation
+            self._p00, self._p01, self._p11 = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
+        self.t_last_mocap = t_s
+        self.mocap_frames += 1
+
+    # -- outputs --------------------------------------------------------------------
+    def estimate(self, t_s: float) -> VehicleState | None:
+        if not self.initialised:
+            return None
+        self._propagate_attitude(t_s)
+        self._predict(t_s)
+        return VehicleState(
+            t_s=t_s,
+            position_m=self._pos.copy(),
+            velocity_m_s=self._vel.copy(),
+            quaternion=self._q.copy(),
+            angular_velocity_rad_s=self._omega.copy(),
+            rotor_speed_rad_s=None if self._rotor is None else self._rotor.copy(),
+        )
+
+    def mocap_age_s(self, t_s: float) -> float:
+        return float("inf") if self.t_last_mocap is None else t_s - self.t_last_mocap
+
+    def imu_age_s(self, t_s: float) -> float:
+        return float("inf") if self.t_last_imu is None else t_s - self.t_last_imu
+
+    # -- internals ------------------------------------------------------------------
+    def _predict(self, t_s: float) -> None:
+        if self._t_filter is None:
+            return
+        dt = t_s - self._t_filter
+        if dt <= 0.0:
+            return
+        dt = min(dt, self.settings.max_prediction_s)
+        a = self._accel_world
+        self._pos += self._vel * dt + (0.5 * dt * dt) * a
+        self._vel += a * dt
+        # P ← F P Fᵀ + Q with F = [[1, dt], [0, 1]] and white-acceleration Q.
+        qa = self.settings.accel_noise_m_s2 ** 2
+        p00, p01, p11 = self._p00, self._p01, self._p11
+        self._p00 = p00 + 2.0 * dt * p01 + dt * dt * p11 + qa * dt ** 3 / 3.0
+        self._p01 = p01 + dt * p11 + qa * dt * dt / 2.0
+        self._p11 = p11 + qa * dt
+        self._t_filter = t_s
+
+    def _propagate_attitude(self, t_s: float) -> None:
+        if self._t_q is None:
+            return
+        dt = t_s - self._t_q
+        if dt <= 0.0:
+            return
+        dt = min(dt, self.settings.max_prediction_s)
+        wx, wy, wz = self._omega
+        rate = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if rate * dt > 1e-12:
+            half = 0.5 * rate * dt
+            k = math.sin(half) / rate
+            dq = np.array([math.cos(half), wx * k, wy * k, wz * k])
+            self._q = quat.normalize(quat.multiply(self._q, dq))
+        self._t_q = t_s

@@ -1,0 +1,66 @@
+"""Append-only flight logs: CSV rows with a header, flushed and fsynced at least every second.
+
+Used by the onboard process (what it estimated, aimed for and commanded) and by the SITL
+vehicle (the truth). Text so that a person can read it, and a crash loses at most one
+second.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+class CsvLog:
+    def __init__(self, path: str | Path, columns: list[str], sync_period_s: float = 1.0):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.columns = columns
+        self._fh = open(self.path, "w", newline="")
+        self._writer = csv.writer(self._fh)
+        self._writer.writerow(columns)
+        self._sync_period_s = sync_period_s
+        self._t_sync = time.monotonic()
+
+    def write(self, values) -> None:
+        self._writer.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in values])
+        now = time.monotonic()
+        if now - self._t_sync >= self._sync_period_s:
+            self.sync()
+            self._t_sync = now
+
+    def sync(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self.sync()
+            self._fh.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def read_csv_log(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a CsvLog as float arrays (non-numeric columns as strings)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise ValueError(f"{path}: empty log")
+    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    out = {}
+    for i, name in enumerate(header):
+        col = [r[i] for r in body]
+        try:
+            out[name] = np.array(col, dtype=float)
+        except ValueError:
+            out[name] = np.array(col)
+    return out

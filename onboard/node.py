@@ -1,0 +1,149 @@
+"""`OnboardNode`: the onboard software of one vehicle between its byte streams.
+
+Bytes from the vehicle link and datagrams from the mocap stream go in, with their arrival
+time; uplink bytes come out of `tick()`. Inside: the AscTec link codec, the estimator and
+the `FlightCore`. No sockets and no clock — the `onboard` process (onboard/process.py)
+and the in-process simulator (sim_vehicle/runner.py) supply both, so the two run exactly
+this code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from onboard.flight import Action, FlightCore, FlightSettings, Mode
+from onboard.flightlog import CsvLog
+from onboard.estimation.estimator import EstimatorSettings, StateEstimator
+from onboard.links.asctec import protocol as hl
+from onboard.links.vicon import ViconError, decode_frame, pose_from_object
+
+LOG_COLUMNS = ["t_s", "wall_s", "path_t_s", "mode",
+               "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "q0", "q1", "q2", "q3",
+               "wx_rad_s", "wy_rad_s", "wz_rad_s", "ref_x_m", "ref_y_m", "ref_z_m",
+               "thrust_n", "tau_x_nm", "tau_y_nm", "tau_z_nm"]
+
+
+def mocap_object_name(vehicle_id: int) -> str:
+    """The Vicon object name of a vehicle: `hummingbird1`, `hummingbird2`, ..."""
+    return f"hummingbird{vehicle_id}"
+
+
+class OnboardNode:
+    def __init__(self, vehicle_id: int, airframe, controller, path, *,
+                 flight_settings: FlightSettings = FlightSettings(),
+                 estimator_settings: EstimatorSettings | None = None,
+                 descent_controller=None, mocap_object: str | None = None,
+                 log_path: str | None = None):
+        self.vehicle_id = vehicle_id
+        self.airframe = airframe
+        self.mocap_object = mocap_object or mocap_object_name(vehicle_id)
+        self.estimator = StateEstimator(estimator_settings or EstimatorSettings(gravity_m_s2=airframe.gravity_m_s2))
+        self.core = FlightCore(airframe, controller, path, self.estimator, flight_settings,
+                               descent_controller=descent_controller)
+        self.parser = hl.FrameParser("downlink")
+        self.control_rate_hz = flight_settings.control_rate_hz
+        self.frames_sent = 0
+        self.mocap_frames_bad = 0
+        self.mocap_frames_without_object = 0
+        self.last_status: hl.Status | None = None
+        self.deadline_misses = 0
+        self._sequence = 0
+        self._pending: list[bytes] = []
+        self._log = CsvLog(log_path, LOG_COLUMNS) if log_path else None
+
+    # -- inputs --------------------------------------------------------------------------
+    def receive_vehicle(self, data: bytes, t_s: float) -> None:
+        for pkt in self.parser.feed(data):
+            self.core.on_telemetry(t_s)
+            if isinstance(pkt, hl.Imu):
+                self.estimator.on_imu(t_s, pkt.angular_velocity_body_rad_s, pkt.specific_force_body_m_s2,
+                                      pkt.rotor_speed_rad_s)
+                tel = self.core.telemetry
+                tel.height_m = pkt.height_m
+                tel.climb_rate_m_s = pkt.climb_rate_m_s
+            elif isinstance(pkt, hl.Status):
+                self.last_status = pkt
+                self.core.telemetry.motors_running = pkt.motors == hl.MotorState.RUNNING
+            elif isinstance(pkt, hl.TimeSync) and pkt.ts1_us == 0:
+                # The HLP's clock-sync request (every 2 s): answer with our time (ETH sdk.c).
+                self._pending.append(hl.encode_uplink(hl.TimeSync(pkt.tc1_us, int(t_s * 1e6))))
+
+    def receive_mocap(self, datagram: bytes, t_s: float) -> None:
+        try:
+            frame = decode_frame(datagram)
+        except ViconError:
+            self.mocap_frames_bad += 1
+            return
+        obj = frame.find(self.mocap_object)
+        if obj is None:
+            self.mocap_frames_without_object += 1
+            return
+        position_m, q = pose_from_object(obj)
+        self.estimator.on_mocap(t_s, position_m, q)
+
+    # -- the control instant ---------------------------------------------------------------
+    def tick(self, t_s: float, wall_time_s: float | None = None) -> bytes:
+        out = self._pending
+        self._pending = []
+        for action in self.core.step(t_s):
+            out.append(self._encode(action))
+        self.frames_sent += len(out)
+        if self._log is not None:
+            self._write_log(t_s, wall_time_s)
+        return b"".join(out)
+
+    def _encode(self, action: Action) -> bytes:
+        s = self.core.settings
+        if action.kind == "control":
+            cmd = action.command
+            self._sequence = (self._sequence + 1) & 0xFFFF
+            return hl.encode_uplink(hl.ControlThrustTorque(
+                self._sequence, float(cmd.thrust_n), tuple(float(v) for v in cmd.torque_body_nm)))
+        if action.kind == "motors":
+            return hl.encode_uplink(hl.Motors(start=bool(action.start)), ack=True)
+        if action.kind == "subscribe":
+            return hl.encode_uplink(hl.Subscription(imu_period_ms=s.imu_period_ms, rc_period_ms=0,
+                                                    debug_period_ms=0, gps_period_ms=0,
+                                                    status_period_ms=s.status_period_ms), ack=True)
+        raise ValueError(f"unknown action {action.kind!r}")
+
+    def _write_log(self, t_s: float, wall_time_s: float | None) -> None:
+        core = self.core
+        st, ref, cmd = core.last_state, core.last_reference, core.last_command
+        nan3, nan4 = [np.nan] * 3, [np.nan] * 4
+        row = [t_s, wall_time_s if wall_time_s is not None else np.nan,
+               core.path_time_s(t_s) if core.path_t0_s is not None else np.nan, core.mode.value]
+        row += list(st.position_m) + list(st.velocity_m_s) + list(st.quaternion) + list(st.angular_velocity_rad_s) \
+            if st is not None else nan3 + nan3 + nan4 + nan3
+        row += list(ref.position_m) if ref is not None else nan3
+        row += [cmd.thrust_n] + list(cmd.torque_body_nm) if cmd is not None else [np.nan] + nan3
+        self._log.write([float(v) if not isinstance(v, str) else v for v in row])
+
+    # -- reporting ---------------------------------------------------------------------------
+    def finished(self, t_s: float, duration_s: float) -> bool:
+        """The flight is over: the path ran for `duration_s`, or the vehicle is down."""
+        core = self.core
+        if core.mode in (Mode.LANDED, Mode.LINK_LOST) and core.path_t0_s is not None:
+            return True
+        return core.path_t0_s is not None and t_s - core.path_t0_s >= duration_s
+
+    def link_stats(self) -> dict:
+        st = self.last_status
+        return {
+            "frames_sent": self.frames_sent,
+            "frames_bad_downlink": self.parser.bad_crc + self.parser.bad_length + self.parser.unknown_type
+            + self.parser.bad_value,
+            "frames_bad_uplink": 0 if st is None else st.rx_bad_crc + st.rx_bad_length + st.rx_unknown_type
+            + st.rx_bad_value,
+            "command_timeouts": 0 if st is None else st.command_timeouts,
+        }
+
+    def summary_line(self) -> str:
+        s = self.link_stats()
+        return (f"mode {self.core.mode.value}, frames sent {s['frames_sent']}, bad frames "
+                f"down/up {s['frames_bad_downlink']}/{s['frames_bad_uplink']}, "
+                f"command timeouts {s['command_timeouts']}, mocap frames {self.estimator.mocap_frames}")
+
+    def close(self) -> None:
+        if self._log is not None:
+            self._log.close()

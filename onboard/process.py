@@ -1,0 +1,112 @@
+"""The `onboard` process: real sockets and a real serial port around an `OnboardNode`.
+
+This is the thin wrapper of the PX4 pattern: it owns the file descriptors and the wall
+clock, waits on them with `selectors`, and hands every byte and every control instant to
+the node, which holds all the logic. A real Hummingbird (XBee on /dev/ttyUSB0) and a real
+Vicon system replace the SITL by changing the two endpoint arguments only.
+"""
+
+from __future__ import annotations
+
+import selectors
+import signal
+import socket
+import sys
+import time
+
+from onboard.links.capture import CaptureTransport, CaptureWriter
+from onboard.links.transport import open_transport
+from onboard.node import OnboardNode
+
+
+class MocapSocket:
+    """The Vicon Tracker UDP object stream: bind and receive datagrams."""
+
+    def __init__(self, url: str):
+        scheme, _, rest = url.partition(":")
+        host, _, port = rest.rpartition(":")
+        if scheme != "udp" or not port.isdigit():
+            raise ValueError(f"--mocap must look like udp:HOST:PORT (got {url!r})")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((host or "0.0.0.0", int(port)))
+        self.sock.setblocking(False)
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read_all(self) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                out.append(self.sock.recv(65535))
+            except BlockingIOError:
+                return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
+        capture: str | None = None, log=print) -> int:
+    link = open_transport(vehicle_url)
+    if capture:
+        link = CaptureTransport(link, CaptureWriter(capture, metadata={"end": "onboard", "link": vehicle_url}))
+    mocap = MocapSocket(mocap_url)
+    sel = selectors.DefaultSelector()
+    sel.register(link.fileno(), selectors.EVENT_READ, "vehicle")
+    sel.register(mocap.fileno(), selectors.EVENT_READ, "mocap")
+
+    stopping = {"flag": False}
+
+    def _stop(signum, frame):
+        stopping["flag"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+    t0 = time.monotonic()
+    period = 1.0 / node.control_rate_hz
+    next_tick = t0
+    n_events = 0
+    late_ticks = 0
+    try:
+        while not stopping["flag"]:
+            now = time.monotonic()
+            timeout = max(0.0, next_tick - now)
+            for key, _ in sel.select(timeout):
+                t = time.monotonic() - t0
+                if key.data == "vehicle":
+                    data = link.read()
+                    if data:
+                        node.receive_vehicle(data, t)
+                else:
+                    for datagram in mocap.read_all():
+                        node.receive_mocap(datagram, t)
+            now = time.monotonic()
+            if now >= next_tick:
+                if now - next_tick > period:
+                    late_ticks += 1           # a missed control deadline: counted, reported
+                    next_tick = now
+                out = node.tick(now - t0, wall_time_s=time.time())
+                if out:
+                    link.write(out)
+                next_tick += period
+                for ev in node.core.events[n_events:]:
+                    log(f"onboard[{node.vehicle_id}] t={ev.t_s:7.3f} {ev.severity.upper()}: {ev.text}")
+                n_events = len(node.core.events)
+                if duration_s is not None and node.finished(now - t0, duration_s):
+                    break
+    finally:
+        node.deadline_misses = late_ticks
+        node.close()
+        sel.close()
+        link.close()
+        mocap.close()
+    log(f"onboard[{node.vehicle_id}] stopped: {node.summary_line()}; missed control deadlines: {late_ticks}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from onboard.cli import main
+    sys.exit(main())

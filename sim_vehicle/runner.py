@@ -1,0 +1,177 @@
+"""In-process flights: the real plant, firmware, codecs and onboard node on a simulated clock.
+
+Everything a `--processes` flight runs is here too — the same `SimulatedHummingbird`, the
+same byte-level link emulation (57600 baud, latency, loss), the same Vicon encoder, the
+same `OnboardNode` — joined by in-memory pipes instead of a pseudo-terminal and UDP, and
+driven by an event loop that jumps from one instant something happens to the next
+(firmware events, link deliveries, Vicon frames, control ticks). Deterministic for a seed,
+as fast as the machine allows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import time
+
+import numpy as np
+
+from onboard.cli import build_node
+from onboard.flight import Mode
+from onboard.model import quaternion as quat
+from sim_vehicle import metrics
+from sim_vehicle.link import LinkPair
+from sim_vehicle.metrics import FlightRecord, FlightRecordBuilder
+from sim_vehicle.scenario import Scenario
+from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
+
+START_TIMEOUT_S = 10.0     # the onboard node must be flying its path by then
+
+
+class FlightError(RuntimeError):
+    """A flight could not be run to the end; carries the reason."""
+
+
+@dataclasses.dataclass
+class VehicleResult:
+    vehicle_id: int
+    record: FlightRecord
+    link: dict
+    events: list
+    path_t0_s: float
+    deadline_misses: int = 0
+
+
+@dataclasses.dataclass
+class FlightResult:
+    scenario: Scenario
+    condition: str
+    vehicles: list[VehicleResult]
+    wall_s: float
+    mode: str                # "in-process" or "processes"
+
+    def to_json(self) -> dict:
+        sc = self.scenario
+        v0 = self.vehicles[0]
+        out = {
+            "scenario": sc.name,
+            "condition": self.condition,
+            "controller": sc.controller,
+            "duration_s": sc.duration_s,
+            "capture_s": sc.capture_s,
+            "caught_s": metrics.caught_time_s(v0.record, sc.kind),
+            "wall_s": self.wall_s,
+            "realtime_factor": sc.duration_s / self.wall_s if self.wall_s > 0 else float("inf"),
+            "vehicles": {},
+            "run": self.mode,
+        }
+        cond = sc.condition(self.condition)
+        for v in self.vehicles:
+            entry = {"role": "single" if len(self.vehicles) == 1 else "vehicle"}
+            entry.update(metrics.summary(v.record, sc.capture_s))
+            entry["link"] = {k: v.link[k] for k in ("frames_sent", "frames_bad", "command_timeouts")}
+            entry["caught_s"] = metrics.caught_time_s(v.record, sc.kind)
+            if cond.force_pulses and sc.kind == "path":
+                # Pulses are timed on the plant's clock; the record on the path's.
+                pulses = [dataclasses.replace(p, start_s=p.start_s - v.path_t0_s) for p in cond.force_pulses]
+                entry["disturbance_recovery"] = metrics.disturbance_recovery(v.record, pulses)
+            entry["deadline_misses"] = v.deadline_misses
+            entry["events"] = [f"{e.t_s:.3f} {e.severity}: {e.text}" for e in v.events]
+            out["vehicles"][str(v.vehicle_id)] = entry
+        return out
+
+
+def reference_quaternion(scenario: Scenario, ref) -> np.ndarray:
+    """What the attitude errors are measured against (sim_vehicle/metrics.py)."""
+    if scenario.kind == "attitude":
+        return np.asarray(ref.quaternion, dtype=float)
+    return quat.from_euler(0.0, 0.0, ref.yaw_rad)
+
+
+def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
+                   progress=None) -> FlightResult:
+    """Fly one vehicle of `scenario` under `condition`; `progress(t_s)` is called ~1/s."""
+    if len(scenario.vehicles) != 1:
+        raise FlightError(f"{scenario.name}: in-process flights take one vehicle (got {len(scenario.vehicles)})")
+    spec = scenario.vehicles[0]
+    cond = scenario.condition(condition)
+    setup = vehicle_setup(scenario, cond, spec)
+    sd = seeds(scenario, spec.id, seed)
+    vehicle = make_vehicle(setup, sd["firmware"])
+    vicon = make_vicon(scenario, spec, sd["vicon"])
+    link = LinkPair(link_params(scenario), seed=sd["link"])
+    node = build_node(spec.id, spec.airframe_path, scenario.path, scenario.controller, scenario.gains,
+                      rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms)
+    core = node.core
+    period = 1.0 / scenario.control_rate_hz
+    builder = FlightRecordBuilder()
+    t = 0.0
+    k_ctrl = 0
+    t_end = math.inf
+    next_progress = 1.0
+    wall0 = time.perf_counter()
+    x_view = vehicle.plant.x_view
+
+    # Each source is serviced only at its own instants: the event loop is the hot path.
+    up_due = down_due = math.inf          # completion times of chunks in the two pipes
+    up_q: list[float] = []
+    down_q: list[float] = []
+    while t < t_end:
+        t_ctrl = k_ctrl * period
+        t_vehicle = vehicle.next_event_s()
+        t_vicon = vicon.next_event_s()
+        t = max(t, min(t_ctrl, t_vehicle, t_vicon, up_due, down_due))
+        if t >= t_vehicle or t >= t_vicon or t >= up_due or t >= t_ctrl - 1e-12:
+            for t_emit, data in vehicle.advance_to(t):
+                link.downlink.write(data, t_emit)
+                heapq.heappush(down_q, link.downlink.last_delivery_s())
+                down_due = down_q[0]
+        if t >= down_due:
+            while down_q and down_q[0] <= t + 1e-12:
+                heapq.heappop(down_q)
+            down_due = down_q[0] if down_q else math.inf
+            node.receive_vehicle(link.downlink.read(t), t)
+        if t >= up_due:
+            while up_q and up_q[0] <= t + 1e-12:
+                heapq.heappop(up_q)
+            up_due = up_q[0] if up_q else math.inf
+            vehicle.receive(link.uplink.read(t), t)
+        if t >= t_vicon:
+            for t_deliver, datagram in vicon.sample(t, x_view):
+                node.receive_mocap(datagram, t_deliver)
+
+        if t >= t_ctrl - 1e-12:
+            out = node.tick(t)
+            if out:
+                link.uplink.write(out, t)
+                heapq.heappush(up_q, link.uplink.last_delivery_s())
+                up_due = up_q[0]
+            k_ctrl += 1
+            if core.path_t0_s is not None:
+                if t_end is math.inf:
+                    t_end = core.path_t0_s + scenario.duration_s
+                ref = core.last_reference
+                if ref is not None and core.mode in (Mode.FLYING, Mode.HOLDING):
+                    cmd = core.last_command
+                    builder.append(t - core.path_t0_s, x_view, ref.position_m, reference_quaternion(scenario, ref),
+                                   cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m)
+                elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
+                    t_end = min(t_end, t + 1.0)       # down and done: a second more for the record
+            elif t > START_TIMEOUT_S:
+                raise FlightError(f"{scenario.name}: the onboard node was not flying after {START_TIMEOUT_S:g} s "
+                                  f"(mode {core.mode.value}; events: {[e.text for e in core.events]})")
+            if progress is not None and t >= next_progress:
+                progress(t)
+                next_progress += 1.0
+
+    wall = time.perf_counter() - wall0
+    if len(builder) == 0:
+        raise FlightError(f"{scenario.name}: no samples recorded (events: {[e.text for e in core.events]})")
+    counters = vehicle.counters
+    link_stats = node.link_stats()
+    link_stats["frames_bad"] = link_stats["frames_bad_downlink"] + counters["rx_bad_crc"] + \
+        counters["rx_bad_length"] + counters["rx_unknown_type"] + counters["rx_bad_value"]
+    link_stats["command_timeouts"] = counters["command_timeouts"]
+    result = VehicleResult(spec.id, builder.build(), link_stats, list(core.events), core.path_t0_s)
+    return FlightResult(scenario, condition, [result], wall, "in-process")

@@ -1,0 +1,286 @@
+"""Scenario files: what one flight is, read from TOML and validated before anything runs.
+
+The schema is documented in configs/scenarios/README.md. A scenario names the path, the
+controller and its gain table, the vehicles and their initial conditions, the sensor and
+link settings, and a set of *conditions* (nominal, d1, d2, disturbed, plus30, minus30, ...):
+each condition adds disturbances or scales the plant's mass and inertia while the
+controller keeps the nominal model.
+
+Every error is a ConfigError naming the file, the key and the reason, and nothing runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from onboard.config import ConfigError, ConfigReader, load_toml
+from onboard.model.airframe import CONFIG_DIR
+
+SCENARIO_DIR = CONFIG_DIR / "scenarios"
+VEHICLE_DIR = CONFIG_DIR / "vehicles"
+AXES = ("x", "y", "z")
+TORQUE_DISTURBANCES = ("d1", "d2")
+START_MODES = ("airborne", "ground")
+SETTLE_AFTER_PATH_S = 3.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ForcePulseSpec:
+    axis: str
+    magnitude_n: float
+    start_s: float
+    duration_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Condition:
+    """A variation of the plant: disturbances and parameter uncertainty (truth only)."""
+    name: str
+    description: str = ""
+    force_pulses: tuple[ForcePulseSpec, ...] = ()
+    torque: str | None = None               # "d1" (3.27) or "d2" (3.28)
+    mass_factor: float = 1.0
+    inertia_factor: float = 1.0
+
+
+# The thesis' conditions that mean the same in every scenario (Sections 3.3, 3.5, 5.3).
+# `disturbed` depends on the path (pulse times differ), so each scenario defines it.
+STANDARD_CONDITIONS = {
+    "nominal": Condition("nominal", "no disturbance, nominal plant"),
+    "d1": Condition("d1", "torque disturbance d1 (3.27) on the attitude", torque="d1"),
+    "d2": Condition("d2", "torque disturbance d2 (3.28) on the attitude", torque="d2"),
+    "plus30": Condition("plus30", "+30% mass and inertia in the plant", mass_factor=1.3, inertia_factor=1.3),
+    "minus30": Condition("minus30", "-30% mass and inertia in the plant", mass_factor=0.7, inertia_factor=0.7),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class VehicleSpec:
+    id: int
+    airframe_path: Path
+    position_m: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
+    start: str                               # "airborne" (rotors at hover) or "ground"
+
+
+@dataclasses.dataclass(frozen=True)
+class ImuSettings:
+    gyro_noise_rad_s: float = 0.002
+    accel_noise_m_s2: float = 0.05
+    gyro_bias_rad_s: float = 0.0
+    period_ms: int = 10                      # subscribed IMU period (100 Hz, as the thesis' set-up)
+
+
+@dataclasses.dataclass(frozen=True)
+class MocapSettings:
+    rate_hz: float = 50.0
+    latency_s: float = 0.005
+    position_noise_m: float = 0.0005
+    rotation_noise_rad: float = 0.001
+    dropout: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class LinkSettings:
+    baud: int = 57600
+    latency_s: float = 0.002
+    loss: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    name: str
+    file: Path
+    description: str
+    thesis_ref: str
+    path: str
+    controller: str
+    gains: str
+    control_rate_hz: float
+    duration_s: float
+    capture_s: float
+    kind: str                                 # "path" or "attitude"
+    seed: int
+    vehicles: tuple[VehicleSpec, ...]
+    conditions: dict[str, Condition]
+    imu: ImuSettings
+    mocap: MocapSettings
+    link: LinkSettings
+
+    def condition(self, name: str) -> Condition:
+        try:
+            return self.conditions[name]
+        except KeyError:
+            raise ConfigError(self.file, "conditions",
+                              f"scenario {self.name!r} has no condition {name!r} "
+                              f"(available: {', '.join(sorted(self.conditions))})") from None
+
+
+def available_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def resolve_scenario_path(name_or_path: str) -> Path:
+    """A scenario name from configs/scenarios/ or a path to a TOML file."""
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.exists():
+        return candidate
+    path = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not path.exists():
+        raise ConfigError(path, "", f"no scenario named {name_or_path!r} "
+                                    f"(available: {', '.join(available_scenarios())})")
+    return path
+
+
+def _read_condition(name: str, cfg: ConfigReader) -> Condition:
+    pulses = []
+    for p in cfg.tables("force_pulses"):
+        pulses.append(ForcePulseSpec(
+            axis=p.string("axis", choices=list(AXES)),
+            magnitude_n=p.number("magnitude_n"),
+            start_s=p.number("start_s", min=0.0),
+            duration_s=p.number("duration_s", min=0.0, strict_min=True),
+        ))
+        p.reject_unknown()
+    torque = cfg.raw("torque", None)
+    if torque is not None:
+        torque = cfg.string("torque", choices=list(TORQUE_DISTURBANCES))
+    cond = Condition(
+        name=name,
+        description=cfg.string("description", ""),
+        force_pulses=tuple(pulses),
+        torque=torque,
+        mass_factor=cfg.number("mass_factor", 1.0, min=0.0, strict_min=True),
+        inertia_factor=cfg.number("inertia_factor", 1.0, min=0.0, strict_min=True),
+    )
+    cfg.reject_unknown()
+    return cond
+
+
+def _read_vehicle(cfg: ConfigReader, index: int) -> VehicleSpec:
+    airframe = cfg.string("airframe", "hummingbird")
+    airframe_path = VEHICLE_DIR / f"{airframe}.toml"
+    if not airframe_path.exists():
+        raise cfg.error("airframe", f"no airframe file {airframe_path.name} in configs/vehicles")
+    q = cfg.vector("quaternion", 4, [1.0, 0.0, 0.0, 0.0])
+    norm = sum(v * v for v in q) ** 0.5
+    if abs(norm - 1.0) > 1e-6:
+        raise cfg.error("quaternion", f"must be a unit quaternion (norm {norm:.6f})")
+    spec = VehicleSpec(
+        id=cfg.integer("id", index + 1, min=1, max=254),
+        airframe_path=airframe_path,
+        position_m=tuple(cfg.vector("position_m", 3, [0.0, 0.0, 0.0])),
+        quaternion=tuple(q),
+        start=cfg.string("start", "airborne", choices=list(START_MODES)),
+    )
+    cfg.reject_unknown()
+    return spec
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """Read and validate a scenario; raises ConfigError(file, key, reason)."""
+    path = resolve_scenario_path(name_or_path)
+    cfg = ConfigReader(load_toml(path), path)
+
+    controller = cfg.table("controller")
+    ctrl_name = controller.string("name")
+    gains = controller.string("gains")
+    rate = controller.number("rate_hz", 50.0, min=1.0, max=1000.0)
+    controller.reject_unknown()
+    _check_controller(controller, ctrl_name, gains)
+
+    path_cfg = cfg.table("path")
+    path_name = path_cfg.string("name")
+    path_cfg.reject_unknown()
+    _check_path(path_cfg, path_name)
+
+    vehicles = tuple(_read_vehicle(v, i) for i, v in enumerate(cfg.tables("vehicles")))
+    if not vehicles:
+        raise cfg.error("vehicles", "at least one [[vehicles]] entry is required")
+    ids = [v.id for v in vehicles]
+    if len(set(ids)) != len(ids):
+        raise cfg.error("vehicles", f"vehicle ids must be unique (got {ids})")
+
+    conditions = dict(STANDARD_CONDITIONS)
+    cond_cfg = cfg.table("conditions", required=False)
+    for name in list(cond_cfg.data):
+        conditions[name] = _read_condition(name, cond_cfg.table(name))
+
+    sensors = cfg.table("sensors", required=False)
+    imu_cfg = sensors.table("imu", required=False)
+    imu = ImuSettings(
+        gyro_noise_rad_s=imu_cfg.number("gyro_noise_rad_s", ImuSettings.gyro_noise_rad_s, min=0.0),
+        accel_noise_m_s2=imu_cfg.number("accel_noise_m_s2", ImuSettings.accel_noise_m_s2, min=0.0),
+        gyro_bias_rad_s=imu_cfg.number("gyro_bias_rad_s", ImuSettings.gyro_bias_rad_s),
+        period_ms=imu_cfg.integer("period_ms", ImuSettings.period_ms, min=1, max=1000),
+    )
+    imu_cfg.reject_unknown()
+    mocap_cfg = sensors.table("mocap", required=False)
+    mocap = MocapSettings(
+        rate_hz=mocap_cfg.number("rate_hz", MocapSettings.rate_hz, min=1.0, max=100.0),
+        latency_s=mocap_cfg.number("latency_s", MocapSettings.latency_s, min=0.0, max=1.0),
+        position_noise_m=mocap_cfg.number("position_noise_m", MocapSettings.position_noise_m, min=0.0),
+        rotation_noise_rad=mocap_cfg.number("rotation_noise_rad", MocapSettings.rotation_noise_rad, min=0.0),
+        dropout=mocap_cfg.number("dropout", MocapSettings.dropout, min=0.0, max=1.0),
+    )
+    mocap_cfg.reject_unknown()
+    sensors.reject_unknown()
+    link_cfg = cfg.table("link", required=False)
+    link = LinkSettings(
+        baud=link_cfg.integer("baud", LinkSettings.baud, min=1200, max=1_000_000),
+        latency_s=link_cfg.number("latency_s", LinkSettings.latency_s, min=0.0, max=2.0),
+        loss=link_cfg.number("loss", LinkSettings.loss, min=0.0, max=1.0),
+    )
+    link_cfg.reject_unknown()
+
+    # Without duration_s a flight lasts as long as its path plus time to settle after it.
+    duration = cfg.number("duration_s", None, min=0.0, strict_min=True) if cfg.has("duration_s") else None
+    if duration is None:
+        cfg.raw("duration_s", None)
+        from onboard.guidance.paths import make_path
+        duration = make_path(path_name).duration_s + SETTLE_AFTER_PATH_S
+    capture = cfg.number("capture_s", 3.0, min=0.0)
+    if capture >= duration:
+        raise cfg.error("capture_s", f"must be shorter than duration_s ({duration:g} s)")
+    scenario = Scenario(
+        name=cfg.string("name", path.stem),
+        file=path,
+        description=cfg.string("description", ""),
+        thesis_ref=cfg.string("thesis", ""),
+        path=path_name,
+        controller=ctrl_name,
+        gains=gains,
+        control_rate_hz=rate,
+        duration_s=duration,
+        capture_s=capture,
+        kind=cfg.string("kind", "path", choices=["path", "attitude"]),
+        seed=cfg.integer("seed", 1, min=0),
+        vehicles=vehicles,
+        conditions=conditions,
+        imu=imu,
+        mocap=mocap,
+        link=link,
+    )
+    cfg.reject_unknown()
+    return scenario
+
+
+def _check_controller(cfg: ConfigReader, name: str, gains: str) -> None:
+    """The controller exists and its gain table loads (a bad table is refused here)."""
+    from onboard.control import CONTROLLERS, make_controller
+    from onboard.model.airframe import load_airframe
+    if name not in CONTROLLERS:
+        raise cfg.error("name", f"unknown controller {name!r} (available: {', '.join(sorted(CONTROLLERS))})")
+    try:
+        make_controller(name, load_airframe(), gains)
+    except ConfigError:
+        raise
+    except (KeyError, ValueError) as exc:
+        raise cfg.error("gains", str(exc)) from None
+
+
+def _check_path(cfg: ConfigReader, name: str) -> None:
+    from onboard.guidance.paths import PATHS
+    if name not in PATHS:
+        raise cfg.error("name", f"unknown path {name!r} (available: {', '.join(sorted(PATHS))})")
