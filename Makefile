@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/sim_vehicle fly hinf-quat-path1 --processes --plot out/demo --json out/demo/results.json --compare-thesis
+	$(BIN)/sim_vehicle fly hinf-quat-path1 --processes --plot out/demo --json out/demo/results.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -55,6 +55,7 @@ def main(argv=None) -> int:
                     help="exit this long after the path started (default: run until Ctrl-C)")
     ap.add_argument("--log", default=None, help="flight log CSV (estimate, reference, command)")
     ap.add_argument("--capture", default=None, help="record every link byte to this capture file")
+    ap.add_argument("--summary", default=None, help="write a JSON summary (link counters, events) at exit")
     args = ap.parse_args(argv)
 
     if not 1 <= args.id <= 254:
@@ -69,7 +70,7 @@ def main(argv=None) -> int:
     from onboard.links.transport import TransportError
     from onboard.process import run
     try:
-        return run(node, args.vehicle, args.mocap, duration_s=args.duration_s, capture=args.capture,
+        return run(node, args.vehicle, args.mocap, duration_s=args.duration_s, capture=args.capture, summary=args.summary,
                    log=lambda s: print(s, file=sys.stderr, flush=True))
     except (TransportError, OSError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)

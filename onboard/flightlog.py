@@ -27,7 +27,9 @@ class CsvLog:
         self._t_sync = time.monotonic()
 
     def write(self, values) -> None:
-        self._writer.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in values])
+        # repr: the shortest text that reads back as the same float (wall-clock stamps need
+        # all 16 digits to be joined across processes).
+        self._writer.writerow([repr(v) if isinstance(v, float) else v for v in values])
         now = time.monotonic()
         if now - self._t_sync >= self._sync_period_s:
             self.sync()

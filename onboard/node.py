@@ -119,6 +119,19 @@ class OnboardNode:
         row += [cmd.thrust_n] + list(cmd.torque_body_nm) if cmd is not None else [np.nan] + nan3
         self._log.write([float(v) if not isinstance(v, str) else v for v in row])
 
+    def warm_up(self) -> None:
+        """Run every compiled kernel once before the links open: a first call that compiles
+        or loads numba code must not land in flight and miss the HLP's 300 ms timeout."""
+        from onboard.control.types import Reference, VehicleState
+        state = VehicleState(0.0, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+        ref = self.core.path.reference(0.0)
+        self.core.controller.compute(state, ref)
+        if self.core.descent_controller is not None:
+            self.core.descent_controller.compute(state, Reference(t_s=0.0))
+        self.core.controller.reset()
+        hl.FrameParser("downlink").feed(hl.encode_downlink(hl.Imu()))
+        hl.encode_uplink(hl.ControlThrustTorque(0, 1.0, (0.0, 0.0, 0.0)))
+
     # -- reporting ---------------------------------------------------------------------------
     def finished(self, t_s: float, duration_s: float) -> bool:
         """The flight is over: the path ran for `duration_s`, or the vehicle is down."""

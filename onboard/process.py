@@ -8,6 +8,8 @@ Vicon system replace the SITL by changing the two endpoint arguments only.
 
 from __future__ import annotations
 
+import json
+import os
 import selectors
 import signal
 import socket
@@ -48,7 +50,8 @@ class MocapSocket:
 
 
 def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
-        capture: str | None = None, log=print) -> int:
+        capture: str | None = None, summary: str | None = None, log=print) -> int:
+    node.warm_up()
     link = open_transport(vehicle_url)
     if capture:
         link = CaptureTransport(link, CaptureWriter(capture, metadata={"end": "onboard", "link": vehicle_url}))
@@ -70,6 +73,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     next_tick = t0
     n_events = 0
     late_ticks = 0
+    first_uplink = None
     try:
         while not stopping["flag"]:
             now = time.monotonic()
@@ -90,6 +94,8 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                     next_tick = now
                 out = node.tick(now - t0, wall_time_s=time.time())
                 if out:
+                    if first_uplink is None:
+                        first_uplink = now - t0
                     link.write(out)
                 next_tick += period
                 for ev in node.core.events[n_events:]:
@@ -99,12 +105,28 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                     break
     finally:
         node.deadline_misses = late_ticks
+        if summary:
+            write_summary(node, summary, first_uplink_s=first_uplink)
         node.close()
         sel.close()
         link.close()
         mocap.close()
     log(f"onboard[{node.vehicle_id}] stopped: {node.summary_line()}; missed control deadlines: {late_ticks}")
     return 0
+
+
+def write_summary(node: OnboardNode, path: str, **extra) -> None:
+    """What the flight came to, as JSON: link counters, events, deadline misses."""
+    core = node.core
+    data = {"vehicle_id": node.vehicle_id, "mode": core.mode.value, "path_t0_s": core.path_t0_s,
+            "link": node.link_stats(), "deadline_misses": node.deadline_misses,
+            "mocap_frames": node.estimator.mocap_frames, "mocap_frames_bad": node.mocap_frames_bad,
+            "events": [{"t_s": e.t_s, "severity": e.severity, "text": e.text} for e in core.events]}
+    data.update(extra)
+    with open(path, "w") as fh:
+        json.dump(data, fh, indent=1)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -21,6 +21,7 @@ SCENARIO_DIR = CONFIG_DIR / "scenarios"
 VEHICLE_DIR = CONFIG_DIR / "vehicles"
 AXES = ("x", "y", "z")
 TORQUE_DISTURBANCES = ("d1", "d2")
+TORQUE_UNITS = ("rad/s2", "N*m")
 START_MODES = ("airborne", "ground")
 SETTLE_AFTER_PATH_S = 3.0
 
@@ -40,6 +41,10 @@ class Condition:
     description: str = ""
     force_pulses: tuple[ForcePulseSpec, ...] = ()
     torque: str | None = None               # "d1" (3.27) or "d2" (3.28)
+    # How d1/d2 enter the body (docs/errata.md E10): "rad/s2" adds J·d (d as an angular
+    # acceleration, which reproduces the thesis' insensitivity to d in Table 3.2); "N*m"
+    # adds d itself, the literal reading of k(x) in (3.10).
+    torque_units: str = "rad/s2"
     mass_factor: float = 1.0
     inertia_factor: float = 1.0
 
@@ -50,6 +55,10 @@ STANDARD_CONDITIONS = {
     "nominal": Condition("nominal", "no disturbance, nominal plant"),
     "d1": Condition("d1", "torque disturbance d1 (3.27) on the attitude", torque="d1"),
     "d2": Condition("d2", "torque disturbance d2 (3.28) on the attitude", torque="d2"),
+    "d1-torque": Condition("d1-torque", "d1 (3.27) read literally as N·m on every body axis (docs/errata.md E10)",
+                           torque="d1", torque_units="N*m"),
+    "d2-torque": Condition("d2-torque", "d2 (3.28) read literally as N·m on every body axis (docs/errata.md E10)",
+                           torque="d2", torque_units="N*m"),
     "plus30": Condition("plus30", "+30% mass and inertia in the plant", mass_factor=1.3, inertia_factor=1.3),
     "minus30": Condition("minus30", "-30% mass and inertia in the plant", mass_factor=0.7, inertia_factor=0.7),
 }
@@ -151,6 +160,7 @@ def _read_condition(name: str, cfg: ConfigReader) -> Condition:
         description=cfg.string("description", ""),
         force_pulses=tuple(pulses),
         torque=torque,
+        torque_units=cfg.string("torque_units", "rad/s2", choices=list(TORQUE_UNITS)),
         mass_factor=cfg.number("mass_factor", 1.0, min=0.0, strict_min=True),
         inertia_factor=cfg.number("inertia_factor", 1.0, min=0.0, strict_min=True),
     )

@@ -31,11 +31,15 @@ class VehicleSetup:
     firmware: FirmwareSettings
 
 
-def disturbances_for(condition: Condition) -> Disturbances:
+def disturbances_for(condition: Condition, airframe_truth: Airframe) -> Disturbances:
+    # d as an angular acceleration acts on the body as the torque J·d (docs/errata.md E10).
+    axes = (tuple(float(j) for j in airframe_truth.inertia_kg_m2) if condition.torque_units == "rad/s2"
+            else (1.0, 1.0, 1.0))
     return Disturbances(
         force_pulses=tuple(ForcePulse(p.axis, p.magnitude_n, p.start_s, p.duration_s)
                            for p in condition.force_pulses),
         torque=condition.torque,
+        torque_axes=axes,
     )
 
 
@@ -54,7 +58,7 @@ def vehicle_setup(scenario: Scenario, condition: Condition, spec: VehicleSpec) -
                                     accel_noise_m_s2=imu.accel_noise_m_s2,
                                     gyro_bias_rad_s=(imu.gyro_bias_rad_s,) * 3),
     )
-    return VehicleSetup(spec, nominal, truth, disturbances_for(condition), x0, firmware)
+    return VehicleSetup(spec, nominal, truth, disturbances_for(condition, truth), x0, firmware)
 
 
 def make_vehicle(setup: VehicleSetup, seed: int) -> SimulatedHummingbird:

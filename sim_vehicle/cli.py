@@ -1,0 +1,180 @@
+"""`sim_vehicle`: fly scenarios against the simulated Hummingbird.
+
+    sim_vehicle fly SCENARIO_OR_TOML [--condition C] [--json FILE|-] [--plot DIR] [--processes]
+    sim_vehicle serve SCENARIO_OR_TOML [--condition C] [--link pty|udp:HOST:PORT] [--mocap-port P]
+    sim_vehicle list
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from onboard.config import ConfigError
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    return f"{v:.4f}" if abs(v) >= 1e-3 or v == 0 else f"{v:.1e}"
+
+
+def results_table(result_json: dict) -> str:
+    """A readable table of one flight, with the thesis' values where it prints them."""
+    from sim_vehicle.metrics import ERROR_KEYS
+    from sim_vehicle.thesis_tables import thesis_values
+
+    thesis = thesis_values(result_json["scenario"], result_json["condition"])
+    lines = [f"{result_json['scenario']} / {result_json['condition']} / {result_json['controller']} "
+             f"({result_json['run']}): {result_json['duration_s']:.1f} s flown in {result_json['wall_s']:.1f} s "
+             f"(x{result_json['realtime_factor']:.1f} real time); caught at "
+             f"{_fmt(result_json['caught_s'])} s"]
+    for vid, v in result_json["vehicles"].items():
+        header = f"{'':>6} {'RMSE':>9} {'thesis':>9} {'ratio':>7} {'RMSE>cap':>9} {'max>cap':>9} {'thesis max':>10}"
+        lines.append(f"vehicle {vid} — errors (m for x, y, z); 'cap' = after {result_json['capture_s']:g} s capture")
+        lines.append(header)
+        for k in ERROR_KEYS:
+            t_rmse = thesis["rmse"].get(k)
+            ratio = v["rmse"][k] / t_rmse if t_rmse else None
+            lines.append(f"{k:>6} {_fmt(v['rmse'][k]):>9} {_fmt(t_rmse):>9} "
+                         f"{(f'{ratio:.2f}' if ratio is not None else '—'):>7} "
+                         f"{_fmt(v['rmse_after_capture'][k]):>9} {_fmt(v['max_abs_error_after_capture'][k]):>9} "
+                         f"{_fmt(thesis['max'].get(k)):>10}")
+        link = v["link"]
+        lines.append(f"link: {link['frames_sent']} frames sent, {link['frames_bad']} bad, "
+                     f"{link['command_timeouts']} command timeouts; missed control deadlines: "
+                     f"{v.get('deadline_misses', 0)}")
+        for rec in v.get("disturbance_recovery", []):
+            lines.append(f"push {rec['magnitude_n']:+.1f} N along {rec['axis']} at {rec['start_s']:.2f} s: "
+                         f"peak error {rec['peak_error_m']:.3f} m, back within 0.05 m after "
+                         f"{_fmt(rec['recovery_s'])} s")
+    if thesis["rmse"]:
+        lines.append("thesis: the published figure for the same scenario and condition; ratio = Tandem / thesis. "
+                     "See docs/results.md for how the two differ.")
+    return "\n".join(lines)
+
+
+def _progress_bar(total_s: float, label: str, enabled: bool):
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+    bar = tqdm(total=round(total_s), desc=label, unit="s", file=sys.stderr, leave=False)
+
+    def update(t_s: float) -> None:
+        bar.n = min(round(total_s), int(t_s))
+        bar.refresh()
+    return update, bar.close
+
+
+def cmd_fly(args) -> int:
+    from sim_vehicle.runner import FlightError, fly_in_process
+    from sim_vehicle.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    scenario.condition(args.condition)
+    show = not args.quiet and sys.stderr.isatty()
+    if args.processes:
+        from sim_vehicle.processes import fly_processes
+        update, close = _progress_bar(scenario.duration_s + 5, f"{scenario.name} (processes, wall s)", show)
+        try:
+            result = fly_processes(scenario, args.condition, seed=args.seed, progress=update,
+                                   work_dir=args.work_dir, capture=args.capture)
+        finally:
+            close()
+    else:
+        update, close = _progress_bar(scenario.duration_s, f"{scenario.name} (sim s)", show)
+        try:
+            result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update)
+        finally:
+            close()
+    data = result.to_json()
+    if args.plot:
+        from sim_vehicle.plots import write_flight_plots
+        for v in result.vehicles:
+            write_flight_plots(v.record, args.plot, f"{scenario.name} / {args.condition}")
+    if args.json == "-":
+        json.dump(data, sys.stdout, indent=1)
+        print()
+    else:
+        if args.json:
+            from pathlib import Path
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            with open(args.json, "w") as fh:
+                json.dump(data, fh, indent=1)
+        print(results_table(data))
+        if args.plot:
+            print(f"plots: {args.plot}/")
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from sim_vehicle.scenario import load_scenario
+    from sim_vehicle.serve import serve
+
+    scenario = load_scenario(args.scenario)
+    scenario.condition(args.condition)
+    return serve(scenario, args.condition, link=args.link, mocap_host=args.mocap_host, mocap_port=args.mocap_port,
+                 truth_log=args.truth_log, capture=args.capture, summary=args.summary, seed=args.seed,
+                 duration_s=args.duration_s, out=lambda s: print(s, flush=True))
+
+
+def cmd_list(args) -> int:
+    from sim_vehicle.scenario import available_scenarios, load_scenario
+    for name in available_scenarios():
+        sc = load_scenario(name)
+        print(f"{name:22s} {sc.description}")
+        print(f"{'':22s} conditions: {', '.join(sorted(sc.conditions))}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="sim_vehicle", description="Tandem's simulated AscTec Hummingbird.")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    fly = sub.add_parser("fly", help="fly one scenario and report the thesis' figures")
+    fly.add_argument("scenario", help="a scenario name (sim_vehicle list) or a TOML file")
+    fly.add_argument("--condition", default="nominal", help="nominal, d1, d2, disturbed, plus30, minus30, ...")
+    fly.add_argument("--json", default=None, metavar="FILE|-", help="write the results JSON (- for stdout)")
+    fly.add_argument("--plot", default=None, metavar="DIR", help="write PNG plots to DIR")
+    fly.add_argument("--processes", action="store_true",
+                     help="real sim_vehicle and onboard processes over a pseudo-terminal, in real time")
+    fly.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")
+    fly.add_argument("--capture", action="store_true", help="--processes: record the serial link at both ends")
+    fly.add_argument("--quiet", action="store_true", help="no progress bar")
+    fly.set_defaults(func=cmd_fly)
+
+    srv = sub.add_parser("serve", help="run one simulated vehicle in real time behind a pty and a Vicon stream")
+    srv.add_argument("scenario", help="a scenario name or a TOML file (initial conditions, sensors, link)")
+    srv.add_argument("--condition", default="nominal")
+    srv.add_argument("--link", default="pty", help="pty (default) or udp:HOST:PORT")
+    srv.add_argument("--mocap-host", default="127.0.0.1", help="where to send the Vicon stream")
+    srv.add_argument("--mocap-port", type=int, default=51001)
+    srv.add_argument("--truth-log", default=None, help="CSV log of the truth state at 100 Hz")
+    srv.add_argument("--capture", default=None, help="record every link byte to this capture file")
+    srv.add_argument("--summary", default=None, help="JSON counters at exit")
+    srv.add_argument("--seed", type=int, default=None)
+    srv.add_argument("--duration-s", type=float, default=None, help="stop after this much simulated time")
+    srv.set_defaults(func=cmd_serve)
+
+    lst = sub.add_parser("list", help="list the scenarios and their conditions")
+    lst.set_defaults(func=cmd_list)
+
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"sim_vehicle: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - FlightError and friends: the reason, not a traceback
+        from sim_vehicle.runner import FlightError
+        if isinstance(exc, FlightError):
+            print(f"sim_vehicle: flight failed: {exc}", file=sys.stderr)
+            return 1
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

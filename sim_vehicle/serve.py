@@ -1,0 +1,138 @@
+"""`sim_vehicle serve`: one simulated Hummingbird in real time, behind a real serial link.
+
+The process owns a pseudo-terminal (or a UDP port) that the onboard process opens exactly
+as it would open the XBee on /dev/ttyUSB0, and streams the Vicon Tracker UDP object
+stream of the vehicle's pose. Plant and firmware run on a 1 ms tick against the wall
+clock; the link emulation (57600 baud, latency, loss) paces the bytes.
+
+The vehicle is held still until the first byte arrives from the ground (like a vehicle
+sitting on its launch point while the ground station boots), so that an airborne start
+does not run into the HLP's 300 ms command timeout before the onboard process is up.
+Stdout carries one line per endpoint for whoever started it::
+
+    SERIAL serial:/dev/pts/7:57600
+    MOCAP udp:127.0.0.1:51001
+    READY
+"""
+
+from __future__ import annotations
+
+import json
+import selectors
+import signal
+import time
+
+from onboard.flightlog import CsvLog
+from sim_vehicle.link import PtyEndpoint, UdpEndpoint
+from sim_vehicle.scenario import Scenario
+from sim_vehicle.vicon import ViconUdpSender
+from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
+
+TRUTH_COLUMNS = ["wall_s", "t_s"] + [f"x{i}" for i in range(17)]
+TRUTH_PERIOD_S = 0.01
+
+
+def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: str = "pty",
+          mocap_host: str = "127.0.0.1", mocap_port: int = 51001, truth_log: str | None = None,
+          capture: str | None = None, summary: str | None = None, seed: int | None = None,
+          duration_s: float | None = None, out=print) -> int:
+    spec = scenario.vehicles[vehicle_index]
+    cond = scenario.condition(condition)
+    setup = vehicle_setup(scenario, cond, spec)
+    sd = seeds(scenario, spec.id, seed)
+    # Load every compiled kernel on a throw-away copy first, so the real clock never waits
+    # for numba once it runs.
+    spare = make_vehicle(setup, sd["firmware"])
+    spare.advance_to(0.05)
+    make_vicon(scenario, spec, sd["vicon"]).sample(0.05, spare.plant.x_view)
+    vehicle = make_vehicle(setup, sd["firmware"])
+    vicon = make_vicon(scenario, spec, sd["vicon"])
+    params = link_params(scenario)
+    clock = {"t0": None}
+
+    def sim_clock() -> float:
+        return 0.0 if clock["t0"] is None else time.monotonic() - clock["t0"]
+
+    if link == "pty":
+        endpoint = PtyEndpoint(params, seed=sd["link"], clock=sim_clock)
+    elif link.startswith("udp:"):
+        host, _, port = link[4:].rpartition(":")
+        endpoint = UdpEndpoint(host or "127.0.0.1", int(port), params, seed=sd["link"], clock=sim_clock)
+    else:
+        raise ValueError(f"--link must be pty or udp:HOST:PORT (got {link!r})")
+    writer = None
+    if capture:
+        from onboard.links.capture import TIME_BASE_SIM, CaptureWriter
+        writer = CaptureWriter(capture, metadata={"end": "vehicle", "scenario": scenario.name,
+                                                  "condition": condition}, clock=sim_clock,
+                               time_base=TIME_BASE_SIM)
+    sender = ViconUdpSender(mocap_host, mocap_port)
+    log = CsvLog(truth_log, TRUTH_COLUMNS) if truth_log else None
+
+    stopping = {"flag": False}
+
+    def _stop(signum, frame):
+        stopping["flag"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+    out(f"SERIAL {endpoint.spec}")
+    out(f"MOCAP udp:{mocap_host}:{mocap_port}")
+    out("READY")
+    sel = selectors.DefaultSelector()
+    sel.register(endpoint.fileno(), selectors.EVENT_READ)
+    next_truth = 0.0
+    late_ms = 0
+    try:
+        while not stopping["flag"]:
+            if clock["t0"] is None:
+                # Held until the ground speaks: the first uplink byte starts the clock.
+                if sel.select(0.05):
+                    clock["t0"] = time.monotonic()
+                continue
+            now = sim_clock()
+            up = endpoint.poll(now)
+            if up:
+                if writer:
+                    writer.write(0, up)
+                vehicle.receive(up, now)
+            for t_emit, data in vehicle.advance_to(now):
+                if writer:
+                    writer.write(1, data)
+                endpoint.send(data, t_emit)
+            endpoint.flush(now)
+            x = vehicle.plant.x_view
+            for _, datagram in vicon.sample(now, x):
+                sender.send(datagram)
+            if log is not None and now >= next_truth:
+                log.write([time.time(), vehicle.t_s] + [float(v) for v in x])
+                next_truth += TRUTH_PERIOD_S
+            if duration_s is not None and now >= duration_s:
+                break
+            # Sleep to the next millisecond tick or the next link delivery, whichever is first;
+            # wake early when the ground writes.
+            due = [now + 0.001 - (now % 0.001)]
+            nd = endpoint.next_due_s()
+            if nd is not None:
+                due.append(nd)
+            wait = min(due) - sim_clock()
+            if wait < -0.005:
+                late_ms += 1
+            sel.select(max(0.0, wait))
+    finally:
+        counters = dict(vehicle.counters)
+        counters["late_ticks"] = late_ms
+        counters["t_s"] = vehicle.t_s
+        counters["touchdowns"] = [list(td) for td in vehicle.plant.touchdowns]
+        if summary:
+            with open(summary, "w") as fh:
+                json.dump(counters, fh, indent=1)
+        if log is not None:
+            log.close()
+        if writer is not None:
+            writer.close()
+        sender.close()
+        endpoint.close()
+        sel.close()
+    return 0
