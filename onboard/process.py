@@ -123,10 +123,12 @@ def write_summary(node: OnboardNode, path: str, **extra) -> None:
             "mocap_frames": node.estimator.mocap_frames, "mocap_frames_bad": node.mocap_frames_bad,
             "events": [{"t_s": e.t_s, "severity": e.severity, "text": e.text} for e in core.events]}
     data.update(extra)
-    with open(path, "w") as fh:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as fh:
         json.dump(data, fh, indent=1)
         fh.flush()
         os.fsync(fh.fileno())
+    os.replace(tmp, path)         # readers never see half a file
 
 
 if __name__ == "__main__":  # pragma: no cover

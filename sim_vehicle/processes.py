@@ -113,12 +113,16 @@ def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int |
         deadline = time.monotonic() + STARTUP_TIMEOUT_S + scenario.duration_s
         next_progress = time.monotonic() + 1.0
         while onboard_p.poll() is None:
+            if onboard_summary.exists():
+                # The flight is over: stop the vehicle now, before the HLP's 300 ms command
+                # timeout can count the onboard process's shutdown as a lost link.
+                _stop(serve_p)
             if time.monotonic() > deadline:
                 raise FlightError(f"onboard did not finish within {deadline:g} s")
-            if serve_p.poll() is not None:
+            if serve_p.poll() is not None and not onboard_summary.exists():
                 raise FlightError(f"sim_vehicle serve died with {serve_p.returncode} "
                                   f"({(work / 'serve.err').read_text()[-2000:]})")
-            time.sleep(0.1)
+            time.sleep(0.02)
             if progress is not None and time.monotonic() >= next_progress:
                 progress(time.perf_counter() - wall0)
                 next_progress += 1.0

@@ -1,0 +1,96 @@
+"""End-to-end flights with real processes: `sim_vehicle serve` behind a pseudo-terminal and
+a Vicon UDP stream, `onboard` opening that pty with pyserial. Real time, so kept short."""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sim_vehicle.processes import _read_endpoints, free_udp_port, fly_processes
+from sim_vehicle.runner import fly_in_process
+from sim_vehicle.scenario import SCENARIO_DIR, load_scenario
+
+pytestmark = pytest.mark.processes
+
+
+def _short_path1(tmp_path: Path, duration_s: float) -> Path:
+    text = (SCENARIO_DIR / "hinf-quat-path1.toml").read_text()
+    text = re.sub(r"^duration_s = .*$", f"duration_s = {duration_s}", text, flags=re.M)
+    path = tmp_path / "path1-short.toml"
+    path.write_text(text)
+    return path
+
+
+def test_processes_flight_tracks_path1_like_in_process(tmp_path):
+    scenario = load_scenario(str(_short_path1(tmp_path, 12.0)))
+    work = tmp_path / "work"
+    result = fly_processes(scenario, "nominal", work_dir=work, capture=True).to_json()
+    v = result["vehicles"]["1"]
+    assert result["run"] == "processes"
+    # The link really was the pty, and both ends recorded it.
+    assert (work / "vehicle.cap").stat().st_size > 10_000
+    assert (work / "onboard.cap").stat().st_size > 10_000
+    assert v["link"]["frames_bad"] == 0
+    assert v["link"]["command_timeouts"] == 0
+    assert result["caught_s"] is not None and result["caught_s"] <= 3.0
+    for k in ("x_m", "y_m", "z_m"):
+        assert v["rmse_after_capture"][k] <= 0.03, (k, v["rmse_after_capture"][k])
+    # Same scenario in-process: the figures agree to within 25 % (or 5 mm, for tiny ones).
+    ref = fly_in_process(scenario, "nominal").to_json()["vehicles"]["1"]
+    for k in ("x_m", "y_m", "z_m"):
+        a, b = v["rmse_after_capture"][k], ref["rmse_after_capture"][k]
+        assert abs(a - b) <= max(0.25 * b, 0.005), (k, a, b)
+
+
+def _start(tmp_path: Path, scenario_file: Path):
+    port = free_udp_port()
+    serve = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "serve", str(scenario_file),
+                              "--mocap-port", str(port)], stdout=subprocess.PIPE,
+                             stderr=open(tmp_path / "serve.err", "wb"))
+    endpoints = _read_endpoints(serve, 60.0)
+    onboard = subprocess.Popen([sys.executable, "-m", "onboard.cli", "--vehicle", endpoints["SERIAL"],
+                                "--mocap", f"udp:127.0.0.1:{port}", "--path", "path1", "--gains", "path1"],
+                               stderr=subprocess.PIPE)
+    return serve, onboard
+
+
+def _wait_line(proc, pattern: str, timeout_s: float) -> tuple[float, str]:
+    fd = proc.stderr.fileno()
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    while time.monotonic() < deadline:
+        r, _, _ = select.select([fd], [], [], 0.05)
+        if r:
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                break
+            buf += chunk
+            for line in buf.decode(errors="replace").splitlines():
+                if pattern in line:
+                    return time.monotonic(), line
+    raise AssertionError(f"no line with {pattern!r} within {timeout_s} s; got: {buf.decode(errors='replace')}")
+
+
+def test_onboard_reports_a_lost_vehicle_link_within_half_a_second(tmp_path):
+    serve, onboard = _start(tmp_path, SCENARIO_DIR / "hinf-quat-path1.toml")
+    try:
+        _wait_line(onboard, "flying path", 60.0)
+        time.sleep(1.0)
+        t_cut = time.monotonic()
+        serve.send_signal(signal.SIGSTOP)         # the vehicle goes silent mid-flight
+        t_report, line = _wait_line(onboard, "vehicle link lost", 5.0)
+        assert "CRITICAL" in line
+        assert t_report - t_cut <= 0.5, t_report - t_cut
+    finally:
+        serve.send_signal(signal.SIGCONT)
+        for p in (onboard, serve):
+            p.terminate()
+            p.wait(10)
