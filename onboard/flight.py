@@ -104,7 +104,8 @@ class FlightCore:
         self.events: list[Event] = []
         self.path_t0_s: float | None = None
         self.t_last_telemetry: float | None = None
-        self._t_last_resend = -np.inf
+        self._t_last_resend = -np.inf          # subscription retries
+        self._t_last_motor_cmd = -np.inf       # motor start/stop retries (their own timer)
         self.last_command: Command | None = None
         self.last_reference: Reference | None = None
         self.last_state: VehicleState | None = None
@@ -136,8 +137,8 @@ class FlightCore:
             if self.telemetry.motors_running:
                 self.path_t0_s = t_s
                 self._set_mode(t_s, Mode.FLYING, "info", f"motors running: flying path {self.path.name!r}")
-            elif t_s - self._t_last_resend >= s.resend_s:
-                self._t_last_resend = t_s
+            elif t_s - self._t_last_motor_cmd >= s.resend_s:
+                self._t_last_motor_cmd = t_s
                 actions.append(Action("motors", start=True))
                 return actions
             else:
@@ -152,6 +153,11 @@ class FlightCore:
                 actions.extend(self._fly(t_s))
         if self.mode is Mode.MOCAP_LOST_DESCENT:
             actions.extend(self._descend(t_s))
+        if self.mode is Mode.LANDED and self.telemetry.motors_running and \
+                t_s - self._t_last_motor_cmd >= s.resend_s:
+            # A stop frame can be lost on the radio: repeat it until STATUS says stopped.
+            self._t_last_motor_cmd = t_s
+            actions.append(Action("motors", start=False))
         return actions
 
     def path_time_s(self, t_s: float) -> float | None:
@@ -171,6 +177,7 @@ class FlightCore:
             tp = self.path.duration_s
             if s.land_at_end and self._landed(state):
                 self._set_mode(t_s, Mode.LANDED, "info", "landed: motors stopped")
+                self._t_last_motor_cmd = t_s
                 return [Action("motors", start=False)]
         ref = self.path.reference(tp)
         cmd = self.controller.compute(state, ref)
@@ -185,6 +192,7 @@ class FlightCore:
         if tel.height_m is not None and tel.height_m < s.landed_height_m and \
                 abs(tel.climb_rate_m_s or 0.0) < s.landed_speed_m_s:
             self._set_mode(t_s, Mode.LANDED, "info", "landed after mocap loss: motors stopped")
+            self._t_last_motor_cmd = t_s
             return [Action("motors", start=False)]
         # Level attitude, keep the heading: q_d from the yaw of the propagated attitude.
         yaw = quat.to_euler(state.quaternion)[2]

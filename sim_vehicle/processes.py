@@ -27,7 +27,8 @@ from onboard.flight import Event
 from onboard.flightlog import read_csv_log
 from onboard.guidance.paths import make_path
 from sim_vehicle.metrics import FlightRecordBuilder
-from sim_vehicle.runner import FlightError, FlightResult, VehicleResult, reference_quaternion
+from sim_vehicle.runner import (FlightError, FlightResult, VehicleResult, reference_position,
+                                 reference_quaternion)
 from sim_vehicle.scenario import Scenario
 
 STARTUP_TIMEOUT_S = 60.0
@@ -165,7 +166,7 @@ def _assemble(scenario: Scenario, condition: str, truth_log: Path, flight_log: P
         if i < 0 or modes[i] not in FLYING_MODES:
             continue
         ref = path.reference(min(tp, path.duration_s))
-        builder.append(tp, x, ref.position_m, reference_quaternion(scenario, ref), flight["thrust_n"][i],
+        builder.append(tp, x, reference_position(scenario, ref), reference_quaternion(scenario, ref), flight["thrust_n"][i],
                        [flight["tau_x_nm"][i], flight["tau_y_nm"][i], flight["tau_z_nm"][i]])
     if len(builder) == 0:
         raise FlightError("no overlapping samples between the vehicle and onboard logs")

@@ -82,6 +82,14 @@ class FlightResult:
         return out
 
 
+def reference_position(scenario: Scenario, ref) -> np.ndarray:
+    """Attitude runs do not control position: their x, y, z errors are the drift from the
+    start point (docs/results.md)."""
+    if scenario.kind == "attitude":
+        return np.asarray(scenario.vehicles[0].position_m, dtype=float)
+    return ref.position_m
+
+
 def reference_quaternion(scenario: Scenario, ref) -> np.ndarray:
     """What the attitude errors are measured against (sim_vehicle/metrics.py)."""
     if scenario.kind == "attitude":
@@ -154,7 +162,8 @@ def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int 
                 ref = core.last_reference
                 if ref is not None and core.mode in (Mode.FLYING, Mode.HOLDING):
                     cmd = core.last_command
-                    builder.append(t - core.path_t0_s, x_view, ref.position_m, reference_quaternion(scenario, ref),
+                    builder.append(t - core.path_t0_s, x_view, reference_position(scenario, ref),
+                                   reference_quaternion(scenario, ref),
                                    cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m)
                 elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
                     t_end = min(t_end, t + 1.0)       # down and done: a second more for the record

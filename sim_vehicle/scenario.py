@@ -284,7 +284,12 @@ def _check_controller(cfg: ConfigReader, name: str, gains: str) -> None:
         raise cfg.error("name", f"unknown controller {name!r} (available: {', '.join(sorted(CONTROLLERS))})")
     try:
         make_controller(name, load_airframe(), gains)
-    except ConfigError:
+    except ConfigError as exc:
+        if exc.key == gains:
+            # The gain file has no table of that name: the scenario's value is wrong, so
+            # name the scenario file and its key (an error inside the table keeps naming
+            # the gain file and the table's key, e.g. "path1.k_q").
+            raise cfg.error("gains", exc.reason) from None
         raise
     except (KeyError, ValueError) as exc:
         raise cfg.error("gains", str(exc)) from None

@@ -48,6 +48,7 @@ class StateEstimator:
         self._p00, self._p01, self._p11 = 1.0, 0.0, 1.0
         self._t_filter: float | None = None
         self._accel_world = np.zeros(3)
+        self._force_body: np.ndarray | None = None
         self._q = np.array([1.0, 0.0, 0.0, 0.0])
         self._t_q: float | None = None
         self._omega = np.zeros(3)
@@ -67,9 +68,8 @@ class StateEstimator:
         self._propagate_attitude(t_s)
         self._predict(t_s)
         self._omega = np.asarray(angular_velocity_rad_s, dtype=float)
-        # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
-        f_world = quat.rotation_matrix(self._q) @ np.asarray(specific_force_body_m_s2, dtype=float)
-        self._accel_world = f_world - np.array([0.0, 0.0, self.settings.gravity_m_s2])
+        self._force_body = np.asarray(specific_force_body_m_s2, dtype=float)
+        self._update_accel_world()
         if rotor_speed_rad_s is not None:
             self._rotor = np.asarray(rotor_speed_rad_s, dtype=float)
         self.t_last_imu = t_s
@@ -80,8 +80,13 @@ class StateEstimator:
         # Keep the hemisphere continuous: q and −q are one attitude (DESIGN.md §3).
         if np.dot(q, self._q) < 0.0:
             q = -q
+        first_attitude = self._t_q is None
         self._q = q
         self._t_q = t_s
+        if first_attitude and self._force_body is not None:
+            # An IMU sample that came before the first frame was rotated by the identity
+            # (the attitude was unknown): take it again with the measured attitude.
+            self._update_accel_world()
         z = np.asarray(position_m, dtype=float)
         if self._t_filter is None:
             self._pos[:] = z
@@ -122,6 +127,11 @@ class StateEstimator:
         return float("inf") if self.t_last_imu is None else t_s - self.t_last_imu
 
     # -- internals ------------------------------------------------------------------
+    def _update_accel_world(self) -> None:
+        # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
+        f_world = quat.rotation_matrix(self._q) @ self._force_body
+        self._accel_world = f_world - np.array([0.0, 0.0, self.settings.gravity_m_s2])
+
     def _predict(self, t_s: float) -> None:
         if self._t_filter is None:
             return
