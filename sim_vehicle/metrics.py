@@ -39,6 +39,7 @@ class FlightRecord:
     thrust_n: np.ndarray            # (N,)
     torque_body_nm: np.ndarray      # (N, 3)
     estimate_position_m: np.ndarray | None = None   # (N, 3)
+    commanded_quaternion: np.ndarray | None = None  # (N, 4) the controller's q_d (plots only)
 
     @classmethod
     def empty(cls) -> "FlightRecordBuilder":
@@ -61,7 +62,7 @@ class FlightRecordBuilder:
         self.rows: dict[str, list] = {f.name: [] for f in dataclasses.fields(FlightRecord)}
 
     def append(self, t_s, truth, ref_position_m, ref_quaternion, thrust_n, torque_body_nm,
-               estimate_position_m=None) -> None:
+               estimate_position_m=None, commanded_quaternion=None) -> None:
         r = self.rows
         r["t_s"].append(t_s)
         r["truth"].append(np.array(truth, dtype=float))
@@ -71,6 +72,8 @@ class FlightRecordBuilder:
         r["torque_body_nm"].append(np.array(torque_body_nm, dtype=float))
         r["estimate_position_m"].append(np.full(3, np.nan) if estimate_position_m is None
                                         else np.array(estimate_position_m, dtype=float))
+        r["commanded_quaternion"].append(np.full(4, np.nan) if commanded_quaternion is None
+                                         else np.array(commanded_quaternion, dtype=float))
 
     def __len__(self) -> int:
         return len(self.rows["t_s"])
@@ -87,6 +90,7 @@ class FlightRecordBuilder:
             thrust_n=np.asarray(r["thrust_n"], dtype=float),
             torque_body_nm=np.vstack(r["torque_body_nm"]),
             estimate_position_m=np.vstack(r["estimate_position_m"]),
+            commanded_quaternion=np.vstack(r["commanded_quaternion"]),
         )
 
 

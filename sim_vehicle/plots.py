@@ -59,8 +59,16 @@ def write_flight_plots(record: FlightRecord, out_dir: str | Path, title: str) ->
     fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
     q = x[:, 6:10].copy()
     q[np.sum(q * record.ref_quaternion, axis=1) < 0] *= -1.0   # q ≡ −q: plot in q_d's hemisphere
+    qc = record.commanded_quaternion
+    has_cmd = qc is not None and np.isfinite(qc).all() and not np.allclose(qc, record.ref_quaternion)
+    if has_cmd:
+        qc = qc.copy()
+        qc[np.sum(qc * record.ref_quaternion, axis=1) < 0] *= -1.0
     for i in range(4):
-        axes[i].plot(t, record.ref_quaternion[:, i], "k-", lw=1.2, label="desired")
+        axes[i].plot(t, record.ref_quaternion[:, i], "k-", lw=1.2,
+                     label="desired (path heading)" if has_cmd else "desired")
+        if has_cmd:
+            axes[i].plot(t, qc[:, i], "g--", lw=1.0, label="commanded q_d (x/y coupling)")
         axes[i].plot(t, q[:, i], "r:", lw=1.5, label="flown")
         axes[i].set_ylabel(f"q{i}")
         axes[i].grid(alpha=0.3)

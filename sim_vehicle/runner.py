@@ -164,7 +164,8 @@ def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int 
                     cmd = core.last_command
                     builder.append(t - core.path_t0_s, x_view, reference_position(scenario, ref),
                                    reference_quaternion(scenario, ref),
-                                   cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m)
+                                   cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m,
+                                   cmd.desired_quaternion)
                 elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
                     t_end = min(t_end, t + 1.0)       # down and done: a second more for the record
             elif t > START_TIMEOUT_S:

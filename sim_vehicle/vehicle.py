@@ -60,18 +60,24 @@ class SimulatedHummingbird:
     def advance_to(self, t_s: float) -> list[tuple[float, bytes]]:
         """Run plant and firmware up to t_s; returns (emission time, bytes) of the downlink."""
         target = _tick_floor(t_s)
+        k = self._tick
         out = []
+        if k >= target:
+            return out
         plant, board = self.plant, self.board
         x = plant.x_view
         sf = plant.specific_force_body_m_s2
-        while self._tick < target:
-            k = self._tick
+        # Called at every event of a run (the hot path): locals only, one update, one
+        # next_event_tick and one plant call per firmware event.
+        while k < target:
             data = board.update(k, x, sf)
             if data:
                 out.append((k * TICK_S, data))
-            n = min(board.next_event_tick(k), target) - k
-            plant.advance(n, board.rotor_command_rad_s)
-            self._tick = k + n
+            nxt = board.next_event_tick(k)
+            if nxt > target:
+                nxt = target
+            plant.advance(nxt - k, board.rotor_command_rad_s)
+            k = self._tick = nxt
         return out
 
     def next_event_s(self) -> float:

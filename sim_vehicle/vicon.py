@@ -17,7 +17,6 @@ import socket
 import numpy as np
 
 from onboard.links import vicon as vc
-from onboard.model import quaternion as quat
 
 MAX_RATE_HZ = 100.0   # Vicon Tracker 3.10 streams objects at up to 100 Hz
 
@@ -62,16 +61,29 @@ class ViconEmulator:
 
     def measure(self, truth_x) -> tuple[np.ndarray, np.ndarray]:
         """(position_m, quaternion) as the cameras see them: truth plus noise."""
+        p, q = self._measure(truth_x)
+        return np.array(p), q
+
+    def _measure(self, truth_x) -> tuple[tuple[float, float, float], np.ndarray]:
+        # Once per frame: scalar math on Python floats where numpy would only add call
+        # overhead, with the operations of the array form (p = x + σ n, q ⊗ dq, q/|q|), so
+        # the numbers are the same floats. Norms stay numpy's sqrt(v·v) (its dot is BLAS's,
+        # whose rounding Python floats would not reproduce).
         x = np.asarray(truth_x, dtype=float)
-        p = x[0:3] + self.position_noise_m * self._rng.standard_normal(3)
+        x0, x1, x2 = x[0:3].tolist()
+        n0, n1, n2 = self._rng.standard_normal(3).tolist()
+        s = self.position_noise_m
+        p = (x0 + s * n0, x1 + s * n1, x2 + s * n2)
         q = x[6:10]
         if self.rotation_noise_rad > 0.0:
             rv = self.rotation_noise_rad * self._rng.standard_normal(3)
-            a = float(np.linalg.norm(rv))
+            a = math.sqrt(rv.dot(rv))                 # float(np.linalg.norm(rv))
             if a > 0.0:
-                dq = np.concatenate(([math.cos(a / 2)], math.sin(a / 2) * rv / a))
-                q = quat.multiply(q, dq)
-        return p, q / np.linalg.norm(q)
+                sa = math.sin(a / 2)
+                r0, r1, r2 = rv.tolist()
+                q0, q1, q2, q3 = q.tolist()
+                q = np.array(vc._qmul(q0, q1, q2, q3, math.cos(a / 2), sa * r0 / a, sa * r1 / a, sa * r2 / a))
+        return p, q / math.sqrt(q.dot(q))
 
     def sample(self, t_s: float, truth_x) -> list[tuple[float, bytes]]:
         """Capture every frame due by t_s (with `truth_x` as the pose) and return the
@@ -83,9 +95,11 @@ class ViconEmulator:
             if self.dropout > 0.0 and self._rng.random() < self.dropout:
                 self.frames_dropped += 1
                 continue
-            p, q = self.measure(truth_x)
-            frame = vc.ViconFrame((self._first_frame + k) & 0xFFFFFFFF,
-                                  (vc.object_from_pose(self.object_name, p, q),))
+            (p0, p1, p2), q = self._measure(truth_x)
+            # vc.object_from_pose without its array round trip
+            obj = vc.ViconObject(self.object_name, (p0 * 1e3, p1 * 1e3, p2 * 1e3),
+                                 vc.vicon_rotation_from_quaternion(q))
+            frame = vc.ViconFrame((self._first_frame + k) & 0xFFFFFFFF, (obj,))
             self._queue.append((self.capture_time_s(k) + self.latency_s, vc.encode_frame(frame, self.pad_to)))
         out = []
         while self._queue and self._queue[0][0] <= t_s + 1e-9:

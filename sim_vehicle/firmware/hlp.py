@@ -27,11 +27,9 @@ from sim_vehicle.firmware.llp import LlCommand, Llp
 from sim_vehicle.firmware.settings import HlpSettings, seconds_to_ticks
 
 _RAD_S_TO_RPM = proto.RPM_PER_RAD_S
-
-
-def _next_multiple(k: int, period: int, phase: int = 0) -> int:
-    """Smallest tick > k with (tick + phase) % period == 0."""
-    return ((k + phase) // period + 1) * period - phase
+_STARTING, _STOPPING = proto.MotorState.STARTING, proto.MotorState.STOPPING
+_RUNNING, _OFF = proto.MotorState.RUNNING, proto.MotorState.OFF
+_SRC_THRUST_TORQUE, _SRC_CONTROL_LL = proto.ControlSource.THRUST_TORQUE, proto.ControlSource.CONTROL_LL
 
 
 class Hlp:
@@ -94,7 +92,6 @@ class Hlp:
     def update(self, tick: int, x: np.ndarray, specific_force) -> bytes:
         """HLP mainloop at `tick`; writes the LLP command, returns the downlink bytes."""
         out: list[bytes] = []
-        s = self.settings
         # 1. parse what has arrived
         if self._pending:
             rest = []
@@ -112,31 +109,54 @@ class Hlp:
         # 3. motor sequence / normal operation -> LLP command
         self._write_llp_command(tick)
         # 4. telemetry
-        if self.imu_period_ms and tick % self.imu_period_ms == 0:
+        p = self.imu_period_ms
+        if p and tick % p == 0:
             out.append(proto.encode_downlink(self._imu(tick, x, specific_force)))
-        if self.status_period_ms and (tick + 20) % self.status_period_ms == 0:
+        p = self.status_period_ms
+        if p and (tick + 20) % p == 0:
             out.append(proto.encode_downlink(self.status(tick)))
-        if self.timesync_period_ms and tick % self.timesync_period_ms == 0 and tick > 0:
+        p = self.timesync_period_ms
+        if p and tick % p == 0 and tick > 0:
             out.append(proto.encode_downlink(proto.TimeSync(self.clock_us(tick), 0)))
-        return b"".join(out)
+        if not out:
+            return b""
+        return out[0] if len(out) == 1 else b"".join(out)
 
     def next_event_tick(self, tick: int) -> int:
         """The first tick after `tick` at which this HLP may change anything.
 
-        Called on every event of a simulation (the hot path): no temporaries."""
-        if self.motor_state == proto.MotorState.STARTING or self.motor_state == proto.MotorState.STOPPING:
+        Called on every event of a simulation (the hot path): no temporaries, no calls —
+        plain comparisons instead of min()/max()."""
+        ms = self.motor_state
+        if ms == _STARTING or ms == _STOPPING:
             return tick + 1
         nxt = tick + 1000
-        if self.imu_period_ms:
-            nxt = min(nxt, ((tick // self.imu_period_ms) + 1) * self.imu_period_ms)
-        if self.status_period_ms:
-            nxt = min(nxt, _next_multiple(tick, self.status_period_ms, 20))
-        if self.timesync_period_ms:
-            nxt = min(nxt, ((tick // self.timesync_period_ms) + 1) * self.timesync_period_ms)
+        p = self.imu_period_ms
+        if p:
+            k = (tick // p + 1) * p
+            if k < nxt:
+                nxt = k
+        p = self.status_period_ms
+        if p:
+            k = ((tick + 20) // p + 1) * p - 20    # smallest k > tick with (k + 20) % p == 0
+            if k < nxt:
+                nxt = k
+        p = self.timesync_period_ms
+        if p:
+            k = (tick // p + 1) * p
+            if k < nxt:
+                nxt = k
         if self.in_control:
-            nxt = min(nxt, max(self._last_control_tick + self._timeout_ticks + 1, tick + 1))
+            k = self._last_control_tick + self._timeout_ticks + 1
+            if k <= tick:
+                k = tick + 1
+            if k < nxt:
+                nxt = k
         for k, _ in self._pending:
-            nxt = min(nxt, max(k, tick + 1))
+            if k <= tick:
+                k = tick + 1
+            if k < nxt:
+                nxt = k
         return nxt
 
     # ------------------------------------------------------------------ packets
@@ -180,7 +200,10 @@ class Hlp:
         self.control_source = proto.ControlSource.THRUST_TORQUE
         self.last_control_sequence = seq
         w = self._mixer.mix(thrust_n, torque, self._rotor)
-        self._direct_bytes = tuple(proto.motor_byte_from_rpm(w[i] * _RAD_S_TO_RPM) for i in range(4))
+        to_byte = proto.motor_byte_from_rpm
+        w0, w1, w2, w3 = w.tolist()
+        self._direct_bytes = (to_byte(w0 * _RAD_S_TO_RPM), to_byte(w1 * _RAD_S_TO_RPM),
+                              to_byte(w2 * _RAD_S_TO_RPM), to_byte(w3 * _RAD_S_TO_RPM))
         # quantised: the LLP turns the bytes back into rpm; otherwise it gets the exact speeds
         self._direct_speeds = None if self.settings.quantize_motor_commands else w.copy()
 
@@ -202,8 +225,8 @@ class Hlp:
         cmd = self.command
         llp = self.llp
         ms = self.motor_state
-        if ms in (proto.MotorState.STARTING, proto.MotorState.STOPPING):
-            starting = ms == proto.MotorState.STARTING
+        if ms == _STARTING or ms == _STOPPING:
+            starting = ms == _STARTING
             done = llp.motors_on if starting else not llp.motors_on
             if tick - self._sequence_start >= self._sequence_ticks or done:
                 cmd.set_attitude(0, 0, 0, 0)     # neutral
@@ -212,12 +235,12 @@ class Hlp:
                 sign = llp.settings.start_sign if starting else llp.settings.stop_sign
                 cmd.set_attitude(0, 0, sign * proto.STICK_MAX, 0)
             return
-        self.motor_state = proto.MotorState.RUNNING if llp.motors_on else proto.MotorState.OFF
+        self.motor_state = _RUNNING if llp.motors_on else _OFF
         if not self.in_control:
             cmd.disable()
-        elif self.control_source == proto.ControlSource.THRUST_TORQUE:
+        elif self.control_source == _SRC_THRUST_TORQUE:
             cmd.set_direct(self._direct_bytes, self._direct_speeds)
-        elif self.control_source == proto.ControlSource.CONTROL_LL:
+        elif self.control_source == _SRC_CONTROL_LL:
             cmd.set_attitude(*self._control_ll_counts)
         else:
             cmd.disable()

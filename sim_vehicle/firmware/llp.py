@@ -24,7 +24,6 @@ import math
 import numpy as np
 
 from onboard.links.asctec import protocol as proto
-from onboard.model import quaternion as quat
 from onboard.model.airframe import RPM_TO_RAD_S, Airframe
 from onboard.model.mixer import mixer_for
 from sim_vehicle.firmware.settings import LlpSettings, SensorSettings, seconds_to_ticks
@@ -98,6 +97,16 @@ class FusionSample:
         self.height_m, self.climb_rate_m_s = height_m, climb_rate_m_s
 
 
+def _floats(v) -> list:
+    """Python floats of a small vector: the scalar arithmetic below is cheaper on floats
+    than on numpy scalars (and gives the same IEEE results)."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
+
+
+_ATTITUDE, _EMERGENCY, _DIRECT = LlpMode.ATTITUDE, LlpMode.EMERGENCY, LlpMode.DIRECT
+_KIND_DIRECT = CommandKind.DIRECT
+
+
 class Llp:
     def __init__(self, airframe: Airframe, settings: LlpSettings | None = None,
                  sensors: SensorSettings | None = None, *, rng: np.random.Generator | None = None,
@@ -136,25 +145,37 @@ class Llp:
         j = airframe.inertia_kg_m2
         self._jx, self._jy, self._jz = float(j[0]), float(j[1]), float(j[2])
         self._torque = np.zeros(3)
+        # Direct motor bytes -> rotor speeds, converted once per command tuple (the HLP hands
+        # the same tuple every tick until the next control packet).
+        self._direct_bytes: tuple | None = None
+        self._direct_speeds = np.zeros(4)
 
     # ------------------------------------------------------------------ sensing
 
     def fusion(self, x: np.ndarray, specific_force_body_m_s2) -> FusionSample:
-        """Truth + bias + noise. One sample; draws 11 normal variates."""
+        """Truth + bias + noise. One sample; draws 11 normal variates.
+
+        Scalar math on Python floats (called for every IMU packet and every tick of the
+        LLP's own controllers); the Euler angles are quaternion.to_euler's formulas."""
         sn = self.sensors
-        e = quat.to_euler(x[6:10])
-        n = self._rng.standard_normal(11)
+        xs = _floats(x)
+        n = self._rng.standard_normal(11).tolist()
+        q0, q1, q2, q3 = xs[6], xs[7], xs[8], xs[9]
+        e0 = math.atan2(2.0 * (q0 * q1 + q2 * q3), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3)
+        sp = 2.0 * (q0 * q2 - q1 * q3)
+        e1 = math.asin(min(1.0, max(-1.0, sp)))
+        e2 = math.atan2(2.0 * (q0 * q3 + q1 * q2), q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3)
         ab, gb, cb = sn.angle_bias_rad, sn.gyro_bias_rad_s, sn.accel_bias_m_s2
         ka, kg, kc = sn.angle_noise_rad, sn.gyro_noise_rad_s, sn.accel_noise_m_s2
-        roll = e[0] + ab[0] + ka * n[0]
-        pitch = e[1] + ab[1] + ka * n[1]
-        yaw = e[2] + ab[2] + ka * n[2]
+        roll = e0 + ab[0] + ka * n[0]
+        pitch = e1 + ab[1] + ka * n[1]
+        yaw = e2 + ab[2] + ka * n[2]
         yaw = math.atan2(math.sin(yaw), math.cos(yaw))
-        rates = (x[10] + gb[0] + kg * n[3], x[11] + gb[1] + kg * n[4], x[12] + gb[2] + kg * n[5])
-        sf = specific_force_body_m_s2
+        rates = (xs[10] + gb[0] + kg * n[3], xs[11] + gb[1] + kg * n[4], xs[12] + gb[2] + kg * n[5])
+        sf = _floats(specific_force_body_m_s2)
         accel = (sf[0] + cb[0] + kc * n[6], sf[1] + cb[1] + kc * n[7], sf[2] + cb[2] + kc * n[8])
-        h = x[2] - self._boot_height_m + sn.height_bias_m + sn.height_noise_m * n[9]
-        climb = x[5] + sn.climb_rate_noise_m_s * n[10]
+        h = xs[2] - self._boot_height_m + sn.height_bias_m + sn.height_noise_m * n[9]
+        climb = xs[5] + sn.climb_rate_noise_m_s * n[10]
         return FusionSample(roll, pitch, yaw, rates, accel, h, climb)
 
     # ------------------------------------------------------------------ status
@@ -162,7 +183,8 @@ class Llp:
     @property
     def needs_tick(self) -> bool:
         """True while a controller or a stick timer runs and must see every 1 ms tick."""
-        return self.mode in (LlpMode.ATTITUDE, LlpMode.EMERGENCY) or self._stick_since is not None
+        m = self.mode
+        return m == _ATTITUDE or m == _EMERGENCY or self._stick_since is not None
 
     @property
     def flight_time_s(self) -> int:
@@ -206,14 +228,19 @@ class Llp:
 
         flying_cmd = cmd.enabled and (cmd.kind == CommandKind.DIRECT
                                       or cmd.thrust_counts > s.stick_thrust_min_counts)
-        if cmd.enabled and cmd.kind == CommandKind.DIRECT:
-            self._enter(LlpMode.DIRECT)
+        if cmd.enabled and cmd.kind == _KIND_DIRECT:
+            if self.mode != _DIRECT:
+                self._enter(LlpMode.DIRECT)
             if cmd.rotor_speed_rad_s is not None:
                 self.rotor_command_rad_s[:] = cmd.rotor_speed_rad_s
             else:
                 b = cmd.motor_bytes
-                for i in range(4):
-                    self.rotor_command_rad_s[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S
+                if b is not self._direct_bytes or type(b) is not tuple:   # same tuple: same bytes
+                    speeds = self._direct_speeds
+                    for i in range(4):
+                        speeds[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S
+                    self._direct_bytes = b
+                self.rotor_command_rad_s[:] = self._direct_speeds
             self._last_flying_command = True
             return
         if cmd.enabled and flying_cmd:
