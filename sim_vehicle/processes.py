@@ -42,7 +42,7 @@ def free_udp_port() -> int:
 
 
 def _read_endpoints(proc: subprocess.Popen, timeout_s: float) -> dict[str, str]:
-    """The SERIAL/MOCAP lines `sim_vehicle serve` prints before READY."""
+    """The LINK/MOCAP lines `sim_vehicle serve` prints before READY."""
     found: dict[str, str] = {}
     deadline = time.monotonic() + timeout_s
     buf = b""
@@ -101,7 +101,7 @@ def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int |
     onboard_p = None
     try:
         endpoints = _read_endpoints(serve_p, STARTUP_TIMEOUT_S)
-        onboard_cmd = [python, "-m", "onboard.cli", "--vehicle", endpoints["SERIAL"],
+        onboard_cmd = [python, "-m", "onboard.cli", "--vehicle", endpoints["LINK"],
                        "--mocap", f"udp:127.0.0.1:{port}", "--id", str(spec.id),
                        "--airframe", str(spec.airframe_path), "--path", scenario.path,
                        "--controller", scenario.controller, "--gains", scenario.gains,

@@ -10,7 +10,7 @@ sitting on its launch point while the ground station boots), so that an airborne
 does not run into the HLP's 300 ms command timeout before the onboard process is up.
 Stdout carries one line per endpoint for whoever started it::
 
-    SERIAL serial:/dev/pts/7:57600
+    LINK serial:/dev/pts/7:57600
     MOCAP udp:127.0.0.1:51001
     READY
 """
@@ -77,7 +77,7 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
 
-    out(f"SERIAL {endpoint.spec}")
+    out(f"LINK {endpoint.spec}")
     out(f"MOCAP udp:{mocap_host}:{mocap_port}")
     out("READY")
     sel = selectors.DefaultSelector()

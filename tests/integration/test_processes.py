@@ -56,7 +56,7 @@ def _start(tmp_path: Path, scenario_file: Path):
                               "--mocap-port", str(port)], stdout=subprocess.PIPE,
                              stderr=open(tmp_path / "serve.err", "wb"))
     endpoints = _read_endpoints(serve, 60.0)
-    onboard = subprocess.Popen([sys.executable, "-m", "onboard.cli", "--vehicle", endpoints["SERIAL"],
+    onboard = subprocess.Popen([sys.executable, "-m", "onboard.cli", "--vehicle", endpoints["LINK"],
                                 "--mocap", f"udp:127.0.0.1:{port}", "--path", "path1", "--gains", "path1"],
                                stderr=subprocess.PIPE)
     return serve, onboard
