@@ -53,12 +53,13 @@ class OnboardNode:
 
     # -- inputs --------------------------------------------------------------------------
     def receive_vehicle(self, data: bytes, t_s: float) -> None:
-        for pkt in self.parser.feed(data):
-            self.core.on_telemetry(t_s)
-            if isinstance(pkt, hl.Imu):
+        core = self.core
+        for pkt, _ in self.parser.feed_frames(data):
+            core.on_telemetry(t_s)
+            if type(pkt) is hl.Imu:      # the parser builds exactly its classes: cheaper than isinstance
                 self.estimator.on_imu(t_s, pkt.angular_velocity_body_rad_s, pkt.specific_force_body_m_s2,
                                       pkt.rotor_speed_rad_s)
-                tel = self.core.telemetry
+                tel = core.telemetry
                 tel.height_m = pkt.height_m
                 tel.climb_rate_m_s = pkt.climb_rate_m_s
             elif isinstance(pkt, hl.Status):
@@ -97,8 +98,9 @@ class OnboardNode:
         if action.kind == "control":
             cmd = action.command
             self._sequence = (self._sequence + 1) & 0xFFFF
-            return hl.encode_uplink(hl.ControlThrustTorque(
-                self._sequence, float(cmd.thrust_n), tuple(float(v) for v in cmd.torque_body_nm)))
+            tau = cmd.torque_body_nm
+            tau = tuple(tau.tolist()) if type(tau) is np.ndarray else tuple(float(v) for v in tau)
+            return hl.encode_uplink(hl.ControlThrustTorque(self._sequence, float(cmd.thrust_n), tau))
         if action.kind == "motors":
             return hl.encode_uplink(hl.Motors(start=bool(action.start)), ack=True)
         if action.kind == "subscribe":

@@ -8,8 +8,8 @@
 Time is the firmware's 1 ms tick (the plant runs with dt = 1 ms). The firmware mainloop
 of tick k runs at the start of the step [k, k+1): bytes received at t_s are parsed at the
 first tick ≥ t_s that has not run yet. `advance_to` skips from event to event
-(board.next_event_tick) so that the plant integrates many steps per call while the rotor
-command is constant.
+(board.step / next_event_tick) so that the plant integrates many steps per call while the
+rotor command is constant.
 """
 
 from __future__ import annotations
@@ -67,13 +67,12 @@ class SimulatedHummingbird:
         plant, board = self.plant, self.board
         x = plant.x_view
         sf = plant.specific_force_body_m_s2
-        # Called at every event of a run (the hot path): locals only, one update, one
-        # next_event_tick and one plant call per firmware event.
+        # Called at every event of a run (the hot path): one board.step (mainloop + next
+        # event) and one plant call per firmware event.
         while k < target:
-            data = board.update(k, x, sf)
+            data, nxt = board.step(k, x, sf)
             if data:
                 out.append((k * TICK_S, data))
-            nxt = board.next_event_tick(k)
             if nxt > target:
                 nxt = target
             plant.advance(nxt - k, board.rotor_command_rad_s)

@@ -17,6 +17,7 @@ import socket
 import numpy as np
 
 from onboard.links import vicon as vc
+from onboard.model import quaternion as quat
 
 MAX_RATE_HZ = 100.0   # Vicon Tracker 3.10 streams objects at up to 100 Hz
 
@@ -66,23 +67,25 @@ class ViconEmulator:
 
     def _measure(self, truth_x) -> tuple[tuple[float, float, float], np.ndarray]:
         # Once per frame: scalar math on Python floats where numpy would only add call
-        # overhead, with the operations of the array form (p = x + σ n, q ⊗ dq, q/|q|), so
-        # the numbers are the same floats. Norms stay numpy's sqrt(v·v) (its dot is BLAS's,
-        # whose rounding Python floats would not reproduce).
+        # overhead, with the operations of the array form (p = x + σ n, dq, q/|q|), so the
+        # numbers are the same floats. Norms stay numpy's sqrt(v·v) (np.linalg.norm of a
+        # vector; its dot is BLAS's, whose rounding Python floats would not reproduce).
         x = np.asarray(truth_x, dtype=float)
         x0, x1, x2 = x[0:3].tolist()
-        n0, n1, n2 = self._rng.standard_normal(3).tolist()
+        rot = self.rotation_noise_rad
+        # position noise, then rotation noise: one call, the same stream as two of 3
+        n = self._rng.standard_normal(6 if rot > 0.0 else 3)
+        n0, n1, n2 = n[0:3].tolist()
         s = self.position_noise_m
         p = (x0 + s * n0, x1 + s * n1, x2 + s * n2)
         q = x[6:10]
-        if self.rotation_noise_rad > 0.0:
-            rv = self.rotation_noise_rad * self._rng.standard_normal(3)
+        if rot > 0.0:
+            rv = rot * n[3:6]
             a = math.sqrt(rv.dot(rv))                 # float(np.linalg.norm(rv))
             if a > 0.0:
                 sa = math.sin(a / 2)
                 r0, r1, r2 = rv.tolist()
-                q0, q1, q2, q3 = q.tolist()
-                q = np.array(vc._qmul(q0, q1, q2, q3, math.cos(a / 2), sa * r0 / a, sa * r1 / a, sa * r2 / a))
+                q = quat.multiply(q, np.array((math.cos(a / 2), sa * r0 / a, sa * r1 / a, sa * r2 / a)))
         return p, q / math.sqrt(q.dot(q))
 
     def sample(self, t_s: float, truth_x) -> list[tuple[float, bytes]]:

@@ -36,7 +36,6 @@ import struct
 
 import numpy as np
 
-from onboard.model import quaternion as quat
 
 DEFAULT_PORT = 51001
 NAME_LENGTH = 24
@@ -46,7 +45,7 @@ DEFAULT_PAD_TO = 256
 
 _HEAD = struct.Struct("<IB")
 _ITEM_HEAD = struct.Struct("<BH")
-_POSE = struct.Struct("<6d")
+_OBJECT = struct.Struct(f"<{NAME_LENGTH}s6d")     # name + pose: an object item after its header
 
 
 class ViconError(ValueError):
@@ -61,7 +60,8 @@ class ViconObject:
 
     @property
     def position_m(self) -> np.ndarray:
-        return np.array(self.translation_mm) * 1e-3
+        x, y, z = self.translation_mm          # (the same products as array * 1e-3, one array fewer)
+        return np.array((x * 1e-3, y * 1e-3, z * 1e-3))
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -80,29 +80,45 @@ class ViconFrame:
         return None
 
 
-def _axis_quaternion(axis: int, angle: float) -> np.ndarray:
-    q = np.zeros(4)
-    q[0] = math.cos(angle / 2.0)
-    q[1 + axis] = math.sin(angle / 2.0)
-    return q
+# Both conversions run once per mocap frame on each side of the stream; they are written on
+# Python floats (numpy calls on 4-vectors cost more than the arithmetic) with exactly the
+# operations of quaternion.multiply / quaternion.rotation_matrix, so the results are the
+# same floats.
+
+def _qmul(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
+    """quaternion.multiply on scalars (same operations in the same order)."""
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
 
 
 def quaternion_from_vicon_rotation(rot_x: float, rot_y: float, rot_z: float) -> np.ndarray:
     """Scalar-first body→world quaternion of R = Rx(rot_x) Ry(rot_y) Rz(rot_z)."""
-    q = quat.multiply(quat.multiply(_axis_quaternion(0, rot_x), _axis_quaternion(1, rot_y)),
-                      _axis_quaternion(2, rot_z))
+    # The axis quaternions [cos, sin e_axis] multiplied as full quaternions (zeros included,
+    # so that even the signs of zero components are those of the general product).
+    q = _qmul(math.cos(rot_x / 2.0), math.sin(rot_x / 2.0), 0.0, 0.0,
+              math.cos(rot_y / 2.0), 0.0, math.sin(rot_y / 2.0), 0.0)
+    q = _qmul(*q, math.cos(rot_z / 2.0), 0.0, 0.0, math.sin(rot_z / 2.0))
     if q[0] < 0.0:
-        q = -q
-    return q
+        return np.array((-q[0], -q[1], -q[2], -q[3]))
+    return np.array(q)
 
 
 def vicon_rotation_from_quaternion(q) -> tuple[float, float, float]:
     """(RotX, RotY, RotZ) with R_q = Rx Ry Rz: RotY = asin(R02), RotX = atan2(−R12, R22),
     RotZ = atan2(−R01, R00). At RotY = ±90° the split between X and Z is arbitrary."""
-    r = quat.rotation_matrix(np.asarray(q, dtype=float) / np.linalg.norm(q))
-    ry = math.asin(max(-1.0, min(1.0, r[0, 2])))
-    rx = math.atan2(-r[1, 2], r[2, 2])
-    rz = math.atan2(-r[0, 1], r[0, 0])
+    q = np.asarray(q, dtype=float)
+    # np.linalg.norm of a vector is sqrt(q·q) with numpy's (BLAS) dot: the same float here.
+    q0, q1, q2, q3 = (q / math.sqrt(q.dot(q))).tolist()
+    r02 = 2.0 * (q1 * q3 + q0 * q2)
+    r12 = 2.0 * (q2 * q3 - q0 * q1)
+    r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    r01 = 2.0 * (q1 * q2 - q0 * q3)
+    r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+    ry = math.asin(max(-1.0, min(1.0, r02)))
+    rx = math.atan2(-r12, r22)
+    rz = math.atan2(-r01, r00)
     return rx, ry, rz
 
 
@@ -125,24 +141,29 @@ def _encode_name(name: str) -> bytes:
     return raw.ljust(NAME_LENGTH, b"\0")
 
 
+@functools.lru_cache(maxsize=64)
+def _frame_struct(n_objects: int, pad_to: int | None) -> struct.Struct:
+    """The whole datagram as one struct: header, n object items, zero padding."""
+    fmt = "<IB" + f"BH{NAME_LENGTH}s6d" * n_objects
+    size = struct.calcsize(fmt)
+    if pad_to is not None and size < pad_to:
+        fmt += f"{pad_to - size}x"
+    return struct.Struct(fmt)
+
+
 def encode_frame(frame: ViconFrame, pad_to: int | None = DEFAULT_PAD_TO) -> bytes:
     """One datagram; zero-padded to `pad_to` bytes when shorter (None: no padding)."""
     if not 0 <= frame.frame_number <= 0xFFFFFFFF:
         raise ViconError(f"frame number must fit u32 (got {frame.frame_number})")
     if len(frame.objects) > 255:
         raise ViconError(f"at most 255 items per block (got {len(frame.objects)})")
-    parts = [_HEAD.pack(frame.frame_number, len(frame.objects))]
+    fields = [frame.frame_number, len(frame.objects)]
     for obj in frame.objects:
         values = (*obj.translation_mm, *obj.rotation_rad)
-        if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        if len(values) != 6 or not all(map(math.isfinite, values)):
             raise ViconError(f"object {obj.name!r} needs 3 finite translations and 3 rotations")
-        parts.append(_ITEM_HEAD.pack(OBJECT_ITEM_ID, OBJECT_DATA_SIZE))
-        parts.append(_encode_name(obj.name))
-        parts.append(_POSE.pack(*values))
-    data = b"".join(parts)
-    if pad_to is not None and len(data) < pad_to:
-        data += bytes(pad_to - len(data))
-    return data
+        fields += (OBJECT_ITEM_ID, OBJECT_DATA_SIZE, _encode_name(obj.name), *values)
+    return _frame_struct(len(frame.objects), pad_to).pack(*fields)
 
 
 def decode_frame(data: bytes) -> ViconFrame:
@@ -164,13 +185,14 @@ def decode_frame(data: bytes) -> ViconFrame:
         if item_id == OBJECT_ITEM_ID:
             if size < OBJECT_DATA_SIZE:
                 raise ViconError(f"item {i}: object data size {size} < {OBJECT_DATA_SIZE}")
-            raw_name = bytes(data[off:off + NAME_LENGTH]).split(b"\0", 1)[0]
+            raw_name, *values = _OBJECT.unpack_from(data, off)
+            raw_name = raw_name.split(b"\0", 1)[0]
             try:
                 name = raw_name.decode("ascii")
             except UnicodeDecodeError:
                 raise ViconError(f"item {i}: object name is not ASCII: {raw_name!r}") from None
-            values = _POSE.unpack_from(data, off + NAME_LENGTH)
-            if not all(math.isfinite(v) for v in values):
+            values = tuple(values)
+            if not all(map(math.isfinite, values)):
                 raise ViconError(f"item {i} ({name!r}): non-finite pose {values}")
             objects.append(ViconObject(name, values[:3], values[3:]))
         off += size

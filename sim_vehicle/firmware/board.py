@@ -6,6 +6,15 @@ downlink bytes. `next_event_tick(tick)` is the first later tick at which the boa
 change its rotor command or emit something: a runner can advance the plant to it in one
 call while the rotor command is constant. While the LLP's own controller (CONTROL_LL,
 emergency) or a stick timer runs, that is the very next tick.
+
+`step(tick, ...)` is update + next_event_tick for such runners. It also knows when a
+mainloop has nothing to do: after a full mainloop with the LLP flying direct motor
+commands, every tick before next_event_tick would only re-apply the same motor bytes and
+advance the LLP's motors-on clock (the HLP changes nothing before its next_event_tick
+without new input; direct mode runs no controller, timer, sensor read or random draw). A
+runner stopped at such a tick for another reason (a Vicon frame, a control instant) gets
+just the clock advance there — the same outcome as the full mainloop, at a fraction of
+the cost. Uplink bytes (receive) or a direct update() end that until the next full one.
 """
 
 from __future__ import annotations
@@ -14,7 +23,7 @@ import numpy as np
 
 from onboard.model.airframe import Airframe
 from sim_vehicle.firmware.hlp import Hlp
-from sim_vehicle.firmware.llp import Llp
+from sim_vehicle.firmware.llp import Llp, LlpMode
 from sim_vehicle.firmware.settings import FirmwareSettings
 
 
@@ -30,6 +39,7 @@ class AutopilotBoard:
                        motors_on=airborne, boot_height_m=boot_height_m)
         self.hlp = Hlp(airframe, self.llp, self.settings.hlp, in_control=airborne,
                        hover_command=airborne)
+        self._steady_until = 0       # ticks before this one only count time (see step)
         if airborne:
             # the hover command must reach the LLP before the plant's first step
             self.hlp._write_llp_command(0)
@@ -41,11 +51,25 @@ class AutopilotBoard:
 
     def receive(self, data: bytes, tick: int) -> None:
         self.hlp.receive(data, tick)
+        self._steady_until = 0               # new input: the next mainloop runs in full
 
     def update(self, tick: int, x: np.ndarray, specific_force) -> bytes:
+        """The full mainloop of `tick` (HLP, then LLP); returns the downlink bytes."""
+        self._steady_until = 0
         out = self.hlp.update(tick, x, specific_force)
         self.llp.update(tick, self.hlp.command, x, specific_force)
         return out
+
+    def step(self, tick: int, x: np.ndarray, specific_force) -> tuple[bytes, int]:
+        """update(tick) and next_event_tick(tick) in one call (see the module docstring)."""
+        if tick < self._steady_until:
+            self.llp.count_tick(tick)        # all the mainloop would do at this tick
+            return b"", self.next_event_tick(tick)
+        out = self.update(tick, x, specific_force)
+        nxt = self.next_event_tick(tick)
+        if self.llp.mode == LlpMode.DIRECT:
+            self._steady_until = nxt
+        return out, nxt
 
     def next_event_tick(self, tick: int) -> int:
         if self.llp.needs_tick:

@@ -249,9 +249,8 @@ class Hlp:
 
     def _imu(self, tick: int, x: np.ndarray, specific_force) -> proto.Imu:
         sf = specific_force() if callable(specific_force) else specific_force
-        fs = self.llp.fusion(x, sf)
-        return proto.Imu(self.clock_us(tick), fs.accel, fs.rates, fs.roll, fs.pitch, fs.yaw,
-                         fs.height_m, fs.climb_rate_m_s,
+        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.llp.fusion_values(x, sf)
+        return proto.Imu(self.clock_us(tick), (ax, ay, az), (p, q, r), roll, pitch, yaw, h, climb,
                          (float(x[13]), float(x[14]), float(x[15]), float(x[16])))
 
     def status(self, tick: int) -> proto.Status:

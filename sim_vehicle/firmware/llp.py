@@ -22,6 +22,7 @@ import enum
 import math
 
 import numpy as np
+from numba import njit
 
 from onboard.links.asctec import protocol as proto
 from onboard.model.airframe import RPM_TO_RAD_S, Airframe
@@ -97,10 +98,42 @@ class FusionSample:
         self.height_m, self.climb_rate_m_s = height_m, climb_rate_m_s
 
 
-def _floats(v) -> list:
-    """Python floats of a small vector: the scalar arithmetic below is cheaper on floats
-    than on numpy scalars (and gives the same IEEE results)."""
-    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
+# Sensor constants of _fusion_kernel, in this order (Llp._fusion_constants builds them).
+_C_ANGLE_BIAS, _C_GYRO_BIAS, _C_ACCEL_BIAS = 0, 3, 6
+_C_ANGLE_NOISE, _C_GYRO_NOISE, _C_ACCEL_NOISE = 9, 10, 11
+_C_BOOT_HEIGHT, _C_HEIGHT_BIAS, _C_HEIGHT_NOISE, _C_CLIMB_NOISE = 12, 13, 14, 15
+_C_SIZE = 16
+
+
+@njit(cache=True)
+def _fusion_kernel(x, sf, n, c, out):
+    """One fusion sample into out: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb.
+
+    Runs for every IMU packet and every tick of the LLP's own controllers, so the scalar
+    arithmetic is compiled; the Euler angles are quaternion.to_euler's. `n`: 11 standard
+    normal variates (drawn by the caller from the LLP's Generator)."""
+    q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
+    e0 = np.arctan2(2.0 * (q0 * q1 + q2 * q3), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3)
+    s = 2.0 * (q0 * q2 - q1 * q3)
+    s = min(1.0, max(-1.0, s))
+    e1 = np.arcsin(s)
+    e2 = np.arctan2(2.0 * (q0 * q3 + q1 * q2), q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3)
+    ka, kg, kc = c[_C_ANGLE_NOISE], c[_C_GYRO_NOISE], c[_C_ACCEL_NOISE]
+    out[0] = e0 + c[_C_ANGLE_BIAS] + ka * n[0]
+    out[1] = e1 + c[_C_ANGLE_BIAS + 1] + ka * n[1]
+    yaw = e2 + c[_C_ANGLE_BIAS + 2] + ka * n[2]
+    out[2] = math.atan2(math.sin(yaw), math.cos(yaw))
+    for i in range(3):
+        out[3 + i] = x[10 + i] + c[_C_GYRO_BIAS + i] + kg * n[3 + i]
+        out[6 + i] = sf[i] + c[_C_ACCEL_BIAS + i] + kc * n[6 + i]
+    out[9] = x[2] - c[_C_BOOT_HEIGHT] + c[_C_HEIGHT_BIAS] + c[_C_HEIGHT_NOISE] * n[9]
+    out[10] = x[5] + c[_C_CLIMB_NOISE] * n[10]
+
+
+def _f64(v) -> np.ndarray:
+    if type(v) is np.ndarray and v.dtype == np.float64:
+        return v
+    return np.asarray(v, dtype=np.float64)
 
 
 _ATTITUDE, _EMERGENCY, _DIRECT = LlpMode.ATTITUDE, LlpMode.EMERGENCY, LlpMode.DIRECT
@@ -149,34 +182,41 @@ class Llp:
         # the same tuple every tick until the next control packet).
         self._direct_bytes: tuple | None = None
         self._direct_speeds = np.zeros(4)
+        # fusion work buffers; the constants follow self.sensors (rebuilt if it is replaced)
+        self._noise = np.empty(11)
+        self._fusion_out = np.empty(11)
+        self._fusion_c = np.empty(_C_SIZE)
+        self._fusion_c_for = None
 
     # ------------------------------------------------------------------ sensing
 
     def fusion(self, x: np.ndarray, specific_force_body_m_s2) -> FusionSample:
-        """Truth + bias + noise. One sample; draws 11 normal variates.
+        """Truth + bias + noise. One sample; draws 11 normal variates."""
+        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.fusion_values(x, specific_force_body_m_s2)
+        return FusionSample(roll, pitch, yaw, (p, q, r), (ax, ay, az), h, climb)
 
-        Scalar math on Python floats (called for every IMU packet and every tick of the
-        LLP's own controllers); the Euler angles are quaternion.to_euler's formulas."""
+    def fusion_values(self, x: np.ndarray, specific_force_body_m_s2) -> list[float]:
+        """`fusion` as a flat list: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb."""
+        c = self._fusion_c
+        if self._fusion_c_for != (self.sensors, self._boot_height_m):
+            self._fusion_constants()
+        n = self._noise
+        self._rng.standard_normal(out=n)
+        out = self._fusion_out
+        _fusion_kernel(_f64(x), _f64(specific_force_body_m_s2), n, c, out)
+        return out.tolist()
+
+    def _fusion_constants(self) -> None:
         sn = self.sensors
-        xs = _floats(x)
-        n = self._rng.standard_normal(11).tolist()
-        q0, q1, q2, q3 = xs[6], xs[7], xs[8], xs[9]
-        e0 = math.atan2(2.0 * (q0 * q1 + q2 * q3), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3)
-        sp = 2.0 * (q0 * q2 - q1 * q3)
-        e1 = math.asin(min(1.0, max(-1.0, sp)))
-        e2 = math.atan2(2.0 * (q0 * q3 + q1 * q2), q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3)
-        ab, gb, cb = sn.angle_bias_rad, sn.gyro_bias_rad_s, sn.accel_bias_m_s2
-        ka, kg, kc = sn.angle_noise_rad, sn.gyro_noise_rad_s, sn.accel_noise_m_s2
-        roll = e0 + ab[0] + ka * n[0]
-        pitch = e1 + ab[1] + ka * n[1]
-        yaw = e2 + ab[2] + ka * n[2]
-        yaw = math.atan2(math.sin(yaw), math.cos(yaw))
-        rates = (xs[10] + gb[0] + kg * n[3], xs[11] + gb[1] + kg * n[4], xs[12] + gb[2] + kg * n[5])
-        sf = _floats(specific_force_body_m_s2)
-        accel = (sf[0] + cb[0] + kc * n[6], sf[1] + cb[1] + kc * n[7], sf[2] + cb[2] + kc * n[8])
-        h = xs[2] - self._boot_height_m + sn.height_bias_m + sn.height_noise_m * n[9]
-        climb = xs[5] + sn.climb_rate_noise_m_s * n[10]
-        return FusionSample(roll, pitch, yaw, rates, accel, h, climb)
+        c = self._fusion_c
+        c[_C_ANGLE_BIAS:_C_ANGLE_BIAS + 3] = sn.angle_bias_rad
+        c[_C_GYRO_BIAS:_C_GYRO_BIAS + 3] = sn.gyro_bias_rad_s
+        c[_C_ACCEL_BIAS:_C_ACCEL_BIAS + 3] = sn.accel_bias_m_s2
+        c[_C_ANGLE_NOISE], c[_C_GYRO_NOISE], c[_C_ACCEL_NOISE] = \
+            sn.angle_noise_rad, sn.gyro_noise_rad_s, sn.accel_noise_m_s2
+        c[_C_BOOT_HEIGHT], c[_C_HEIGHT_BIAS] = self._boot_height_m, sn.height_bias_m
+        c[_C_HEIGHT_NOISE], c[_C_CLIMB_NOISE] = sn.height_noise_m, sn.climb_rate_noise_m_s
+        self._fusion_c_for = (sn, self._boot_height_m)
 
     # ------------------------------------------------------------------ status
 
@@ -209,9 +249,7 @@ class Llp:
         `specific_force` is the body specific force or a callable returning it (only
         evaluated when a controller needs a fusion sample).
         """
-        if self._last_tick is not None and self.motors_on:
-            self._motors_on_ticks += tick - self._last_tick
-        self._last_tick = tick
+        self.count_tick(tick)
         s = self.settings
 
         # stick rule (attitude commands only: ETH/CCNY send the gesture as CTRL_INPUT)
@@ -226,8 +264,6 @@ class Llp:
             self.rotor_command_rad_s[:] = 0.0
             return
 
-        flying_cmd = cmd.enabled and (cmd.kind == CommandKind.DIRECT
-                                      or cmd.thrust_counts > s.stick_thrust_min_counts)
         if cmd.enabled and cmd.kind == _KIND_DIRECT:
             if self.mode != _DIRECT:
                 self._enter(LlpMode.DIRECT)
@@ -243,6 +279,7 @@ class Llp:
                 self.rotor_command_rad_s[:] = self._direct_speeds
             self._last_flying_command = True
             return
+        flying_cmd = cmd.enabled and cmd.thrust_counts > s.stick_thrust_min_counts   # (not DIRECT here)
         if cmd.enabled and flying_cmd:
             self._enter(LlpMode.ATTITUDE)
             fs = self.fusion(x, specific_force() if callable(specific_force) else specific_force)
@@ -271,6 +308,13 @@ class Llp:
                     self.rotor_command_rad_s[:] = self._idle
                     return
         self._emergency(tick, x, specific_force)
+
+    def count_tick(self, tick: int) -> None:
+        """The part of the mainloop that every tick runs: the motors-on clock. On its own it
+        is the whole mainloop of a tick at which nothing else can change (AutopilotBoard.step)."""
+        if self._last_tick is not None and self.motors_on:
+            self._motors_on_ticks += tick - self._last_tick
+        self._last_tick = tick
 
     def _enter(self, mode: LlpMode) -> None:
         if mode == self.mode:

@@ -29,12 +29,10 @@ out-of-range value are counted and dropped.
 
 from __future__ import annotations
 
+import binascii
 import dataclasses
 import math
 import struct
-
-import numpy as np
-from numba import njit
 from typing import ClassVar
 
 # --------------------------------------------------------------------------- CRC (§2)
@@ -42,38 +40,34 @@ from typing import ClassVar
 CRC_INIT = 0x00FF
 
 
-def _crc_table() -> list[int]:
-    # The AscTec update (CCNY crc16.cpp, ETH uart.c) is crc' = (crc >> 8) ^ T[(crc ^ b) & 0xFF]
-    # with T[d] = (t << 8) ^ (t >> 4) ^ (t << 3), t = (d ^ (d << 4)) & 0xFF: the
-    # reflected CRC-16 with polynomial 0x8408. A table keeps the per-byte cost to one lookup.
-    table = []
-    for d in range(256):
-        t = (d ^ (d << 4)) & 0xFF
-        table.append(((t << 8) ^ (t >> 4) ^ (t << 3)) & 0xFFFF)
-    return table
-
-
-_CRC_TABLE = np.array(_crc_table(), dtype=np.uint16)
-
-
-@njit(cache=True)
-def _crc16_table(data, crc, table):
-    for b in data:
-        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
-    return crc
+# The AscTec update (CCNY crc16.cpp, ETH uart.c) is crc' = (crc >> 8) ^ T[(crc ^ b) & 0xFF]
+# with T[d] = (t << 8) ^ (t >> 4) ^ (t << 3), t = (d ^ (d << 4)) & 0xFF: the reflected
+# CRC-16 with polynomial 0x8408, i.e. the bit-reflected form of CRC-16/CCITT (0x1021),
+# which the standard library computes in C with a 256-entry table (binascii.crc_hqx).
+# Reflecting the input bytes, the initial value and the result turns one into the other
+# exactly: crc16(d, c) = rev16(crc_hqx(rev8(d), rev16(c))). Every frame of both directions
+# goes through it; this costs ~0.3 µs per frame against ~3 µs for a numba call (whose
+# dispatch dominates on 20..70-byte frames). Tests check it against crc16_bitwise.
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+_crc_hqx = binascii.crc_hqx
 
 
 def crc16(data, crc: int = CRC_INIT) -> int:
     """AscTec CRC-16 (asctec_protocol.md §2): '123456789' -> 0x9DB8, 16 zero bytes -> 0xBA19.
 
     `crc` continues a running CRC, as the ETH firmware does over type, flag and payload.
-    Compiled (numba): every frame of both directions goes through it.
+    `data`: bytes, bytearray or any buffer of bytes.
     """
-    return int(_crc16_table(np.frombuffer(data, dtype=np.uint8), np.uint16(crc), _CRC_TABLE))
+    if type(data) is not bytes and type(data) is not bytearray:
+        data = bytes(memoryview(data).cast("B"))
+    rev = _REV8
+    crc &= 0xFFFF
+    r = _crc_hqx(data.translate(rev), (rev[crc & 0xFF] << 8) | rev[crc >> 8])
+    return (rev[r & 0xFF] << 8) | rev[r >> 8]
 
 
 def crc16_bitwise(data, crc: int = CRC_INIT) -> int:
-    """The reference per-byte formula of §2, kept to test the table against."""
+    """The reference per-byte formula of §2, kept to test crc16 against."""
     for b in data:
         t = (b ^ (crc & 0xFF)) & 0xFF
         t = (t ^ (t << 4)) & 0xFF
@@ -137,7 +131,20 @@ def rpm_from_motor_byte(b: int) -> float:
 
 def _telemetry_motor_byte(rad_s: float) -> int:
     rpm = rad_s * RPM_PER_RAD_S
-    return 0 if not rpm >= MOTOR_RUNNING_RPM else motor_byte_from_rpm(rpm)
+    if not rpm >= MOTOR_RUNNING_RPM:         # also NaN
+        return 0
+    # motor_byte_from_rpm(rpm), inlined: four of these go into every IMU packet
+    b = round((8.0 * rpm - 8600.0) / 301.0)
+    return MOTOR_BYTE_MIN if b < MOTOR_BYTE_MIN else MOTOR_BYTE_MAX if b > MOTOR_BYTE_MAX else b
+
+
+# Rotor speed (rad/s) of each telemetry motor byte, as rpm_from_motor_byte(b) / RPM_PER_RAD_S
+# computes it (same operations, so the same floats): a lookup instead of a call per motor.
+_TELEMETRY_RAD_S = tuple(rpm_from_motor_byte(b) * (1.0 / RPM_PER_RAD_S) for b in range(256))
+# IMU scalings, SI -> counts
+_IMU_K_ACC = 1.0 / G_PER_MG_M_S2
+_IMU_K_RATE = 1.0 / RATE_RAD_S_PER_COUNT
+_IMU_K_ANGLE = 1.0 / ANGLE_RAD_PER_COUNT
 
 
 class BadValue(ValueError):
@@ -368,7 +375,9 @@ class ControlThrustTorque:
 
     def payload(self) -> bytes:
         tx, ty, tz = self.torque_body_nm
-        if not (_finite(self.thrust_n, tx, ty, tz) and self.thrust_n >= 0.0):
+        f = self.thrust_n
+        isfinite = math.isfinite
+        if not (isfinite(f) and isfinite(tx) and isfinite(ty) and isfinite(tz) and f >= 0.0):
             raise ValueError(f"CONTROL_THRUST_TORQUE needs finite values and thrust >= 0: {self}")
         try:
             return self._S.pack(self.sequence & 0xFFFF, self.thrust_n, tx, ty, tz)
@@ -378,7 +387,8 @@ class ControlThrustTorque:
     @classmethod
     def decode(cls, buf, off: int, n: int) -> "ControlThrustTorque":
         seq, f, tx, ty, tz = cls._S.unpack_from(buf, off)
-        if not (_finite(f, tx, ty, tz) and f >= 0.0):
+        isfinite = math.isfinite
+        if not (isfinite(f) and isfinite(tx) and isfinite(ty) and isfinite(tz) and f >= 0.0):
             raise BadValue(f"CONTROL_THRUST_TORQUE values out of range: {f}, {tx}, {ty}, {tz}")
         return cls(seq, f, (tx, ty, tz))
 
@@ -409,11 +419,28 @@ class Imu:
     _S: ClassVar[struct.Struct] = struct.Struct("<q3h3h2hHih6B")
 
     def payload(self) -> bytes:
-        a, w, m = self.specific_force_body_m_s2, self.angular_velocity_body_rad_s, self.rotor_speed_rad_s
-        if not _finite(*a, *w, self.roll_rad, self.pitch_rad, self.yaw_rad, self.height_m,
-                       self.climb_rate_m_s):
+        # The HLP encodes one every 10 ms of simulated time: the fast path packs the rounded
+        # counts directly and lets struct refuse a count out of range; only then are they
+        # clamped (the slow path below, which gives the same bytes for in-range values).
+        a0, a1, a2 = self.specific_force_body_m_s2
+        w0, w1, w2 = self.angular_velocity_body_rad_s
+        m0, m1, m2, m3 = self.rotor_speed_rad_s
+        roll, pitch, yaw, h, dh = self.roll_rad, self.pitch_rad, self.yaw_rad, self.height_m, self.climb_rate_m_s
+        isfinite = math.isfinite
+        if not (isfinite(a0) and isfinite(a1) and isfinite(a2) and isfinite(w0) and isfinite(w1)
+                and isfinite(w2) and isfinite(roll) and isfinite(pitch) and isfinite(yaw)
+                and isfinite(h) and isfinite(dh)):
             raise ValueError(f"IMU values must be finite: {self}")
-        k_acc, k_w, k_ang = 1.0 / G_PER_MG_M_S2, 1.0 / RATE_RAD_S_PER_COUNT, 1.0 / ANGLE_RAD_PER_COUNT
+        k_acc, k_w, k_ang = _IMU_K_ACC, _IMU_K_RATE, _IMU_K_ANGLE
+        mb = _telemetry_motor_byte
+        try:
+            return self._S.pack(int(self.timestamp_us), round(a0 * k_acc), round(a1 * k_acc), round(a2 * k_acc),
+                                round(w0 * k_w), round(w1 * k_w), round(w2 * k_w), round(roll * k_ang),
+                                round(pitch * k_ang), round(yaw * k_ang) % 36000, round(h * 1000.0),
+                                round(dh * 1000.0), mb(m0), mb(m1), mb(m2), mb(m3), 0, 0)
+        except struct.error:
+            pass
+        a, w, m = self.specific_force_body_m_s2, self.angular_velocity_body_rad_s, self.rotor_speed_rad_s
         return self._S.pack(
             int(self.timestamp_us),
             _clamp_int(a[0] * k_acc, -32768, 32767), _clamp_int(a[1] * k_acc, -32768, 32767),
@@ -438,11 +465,9 @@ class Imu:
         y = yaw * kang
         if y > math.pi:
             y -= 2.0 * math.pi
-        f = rpm_from_motor_byte
-        k = 1.0 / RPM_PER_RAD_S
+        f = _TELEMETRY_RAD_S
         return cls(ts, (ax * ka, ay * ka, az * ka), (p * kw, q * kw, r * kw), roll * kang,
-                   pitch * kang, y, h * 1e-3, dh * 1e-3,
-                   (f(m1) * k, f(m2) * k, f(m3) * k, f(m4) * k))
+                   pitch * kang, y, h * 1e-3, dh * 1e-3, (f[m1], f[m2], f[m3], f[m4]))
 
 
 class MotorState:
@@ -564,22 +589,39 @@ _U8 = struct.Struct("<B")
 _CRC = struct.Struct("<H")
 
 
+# Per (type, flag, length): the frame's bytes before the payload and the running CRC over
+# the bytes of the body before the payload (type, and flag on the uplink). The same few
+# keys repeat on every frame, so each encode is one CRC over the payload and one join.
+_UPLINK_PREFIX: dict[tuple[int, int, int], tuple[bytes, int]] = {}
+_DOWNLINK_PREFIX: dict[tuple[int, int], tuple[bytes, int]] = {}
+
+
 def encode_uplink(packet: UplinkPacket, ack: bool = False, flag: int = 0) -> bytes:
     """One ground→HLP frame. `ack` sets flag bit 0 (ETH sends a random id with bit 0 set)."""
-    if UPLINK_PACKETS.get(type(packet).TYPE) is not type(packet):
-        raise TypeError(f"{type(packet).__name__} is not an uplink packet")
+    cls = type(packet)
+    if UPLINK_PACKETS.get(cls.TYPE) is not cls:
+        raise TypeError(f"{cls.__name__} is not an uplink packet")
     payload = packet.payload()
-    body = bytes((packet.TYPE, (flag | (ACK_REQUEST if ack else 0)) & 0xFF)) + payload
-    return UPLINK_HEADER + _U8.pack(len(payload)) + body + _CRC.pack(crc16(body))
+    key = (cls.TYPE, (flag | (ACK_REQUEST if ack else 0)) & 0xFF, len(payload))
+    pre = _UPLINK_PREFIX.get(key)
+    if pre is None:
+        meta = bytes((key[0], key[1]))
+        pre = _UPLINK_PREFIX[key] = (UPLINK_HEADER + _U8.pack(key[2]) + meta, crc16(meta))
+    return b"".join((pre[0], payload, _CRC.pack(crc16(payload, pre[1]))))
 
 
 def encode_downlink(packet: DownlinkPacket) -> bytes:
     """One HLP→ground frame."""
-    if DOWNLINK_PACKETS.get(type(packet).TYPE) is not type(packet):
-        raise TypeError(f"{type(packet).__name__} is not a downlink packet")
+    cls = type(packet)
+    if DOWNLINK_PACKETS.get(cls.TYPE) is not cls:
+        raise TypeError(f"{cls.__name__} is not a downlink packet")
     payload = packet.payload()
-    body = _U8.pack(packet.TYPE) + payload
-    return DOWNLINK_HEADER + _U8.pack(len(payload)) + body + _CRC.pack(crc16(body))
+    key = (cls.TYPE, len(payload))
+    pre = _DOWNLINK_PREFIX.get(key)
+    if pre is None:
+        meta = _U8.pack(key[0])
+        pre = _DOWNLINK_PREFIX[key] = (DOWNLINK_HEADER + _U8.pack(key[1]) + meta, crc16(meta))
+    return b"".join((pre[0], payload, _CRC.pack(crc16(payload, pre[1]))))
 
 
 def frame_length(packet, direction: str = "downlink") -> int:
@@ -642,8 +684,14 @@ class FrameParser:
 
     def feed_frames(self, data: bytes) -> list[tuple[object, int | None]]:
         """(packet, flag) for each completed frame; flag is None on the downlink."""
-        buf = self._buf
-        buf += data
+        # Usually nothing is pending and `data` holds whole frames: parse it in place and
+        # keep only an incomplete tail (the remainder is copied into the buffer below).
+        held = self._buf
+        if held:
+            held += data
+            buf = held
+        else:
+            buf = data if type(data) is bytes or type(data) is bytearray else bytes(data)
         out = []
         n = len(buf)
         hdr = self._header
@@ -693,8 +741,11 @@ class FrameParser:
                     self.frames_good += 1
                     out.append((pkt, buf[body + 1] if meta == 2 else None))
             pos = end + 2
-        if pos:
-            del buf[:pos]
+        if buf is held:
+            if pos:
+                del held[:pos]
+        elif pos < n:
+            held += buf[pos:]
         return out
 
     def reset(self) -> None:

@@ -1,0 +1,113 @@
+"""How fast a whole in-process flight runs: wall time, realtime factor, physics steps/s.
+
+    python benchmarks/inprocess_speed.py [--runs N] [--scenario NAME ...] [--all] [--json FILE]
+
+Flies `fly_in_process(load_scenario(name), condition)` — the real plant, the emulated
+HLP/LLP firmware, the byte link, the Vicon emulator, the AscTec codec and the onboard node
+on a simulated clock — `--runs` times per scenario (default 3). One extra warm-up flight
+comes first and is not timed: it compiles the numba kernels or loads their on-disk cache.
+Reports the best and the median of the timed runs. The best is the number to compare
+(other load on the machine only ever makes a run slower), so on a shared machine use
+more runs (e.g. --runs 5).
+
+Wall time is the whole fly_in_process call (set-up included: what a user waits for); the
+realtime factor is path duration / that wall time. The runner's own `realtime_factor`
+(results JSON) times only its event loop; it is in the JSON as `realtime_loop_best`.
+Physics steps/s counts the plant's 1 ms steps over the whole simulated time.
+
+Requirement (README, DESIGN.md §8): in-process runs at least 50× faster than real time at
+1 kHz physics on a 2-core machine, with margin; the target of this benchmark is 80×.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sim_vehicle.runner import fly_in_process  # noqa: E402
+from sim_vehicle.scenario import load_scenario  # noqa: E402
+
+DEFAULT_SCENARIOS = ("hinf-quat-path1",)
+ALL_SCENARIOS = ("hinf-quat-path1", "hinf-quat-attitude", "exp-circle")
+REQUIRED_REALTIME = 50.0
+TARGET_REALTIME = 80.0
+PHYSICS_DT_S = 0.001
+
+
+def measure(name: str, condition: str, runs: int) -> dict:
+    scenario = load_scenario(name)
+    fly_in_process(scenario, condition)                  # warm-up: numba compile / cache load
+    walls, loops, sims = [], [], []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        result = fly_in_process(scenario, condition)
+        walls.append(time.perf_counter() - t0)
+        loops.append(result.wall_s)
+        # Simulated time: the whole flight from t = 0 (start-up before the path included),
+        # which is what the plant integrated at 1 kHz.
+        rec = result.vehicles[0].record
+        sims.append(float(rec.t_s[-1]) + result.vehicles[0].path_t0_s)
+    sim_s = sims[0]
+    best, median = min(walls), statistics.median(walls)
+    return {
+        "scenario": name, "condition": condition, "runs": runs,
+        "duration_s": scenario.duration_s,       # path time (what results.json calls duration)
+        "simulated_s": sim_s,
+        "wall_s": walls,
+        "wall_best_s": best, "wall_median_s": median,
+        "wall_loop_s": loops,
+        # Same definition as results.json's realtime_factor: path duration / wall.
+        "realtime_best": scenario.duration_s / best,
+        "realtime_median": scenario.duration_s / median,
+        "realtime_loop_best": scenario.duration_s / min(loops),
+        "realtime_simulated_best": sim_s / best,
+        "physics_steps_per_s_best": sim_s / PHYSICS_DT_S / best,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3, help="timed runs per scenario after the warm-up (default 3)")
+    ap.add_argument("--scenario", action="append", help=f"scenario name (repeatable; default {DEFAULT_SCENARIOS[0]})")
+    ap.add_argument("--all", action="store_true", help=f"fly {', '.join(ALL_SCENARIOS)}")
+    ap.add_argument("--condition", default="nominal", help="condition (default nominal)")
+    ap.add_argument("--json", metavar="FILE", help="also write the numbers as JSON ('-' = stdout)")
+    args = ap.parse_args(argv)
+    if args.runs < 1:
+        ap.error("--runs must be >= 1")
+    names = ALL_SCENARIOS if args.all else tuple(args.scenario or DEFAULT_SCENARIOS)
+
+    print(f"in-process flight speed — python {platform.python_version()}, {platform.machine()}, "
+          f"{args.runs} timed run(s) after one warm-up, condition {args.condition}")
+    print(f"{'scenario':<20} {'path s':>7} {'sim s':>7} {'wall best':>10} {'wall med':>9} "
+          f"{'RT best':>8} {'RT med':>7} {'steps/s':>10}")
+    rows, ok = [], True
+    for name in names:
+        r = measure(name, args.condition, args.runs)
+        rows.append(r)
+        ok &= r["realtime_best"] >= REQUIRED_REALTIME
+        print(f"{name:<20} {r['duration_s']:>7.1f} {r['simulated_s']:>7.2f} {r['wall_best_s']:>9.3f}s "
+              f"{r['wall_median_s']:>8.3f}s {r['realtime_best']:>7.1f}x {r['realtime_median']:>6.1f}x "
+              f"{r['physics_steps_per_s_best']:>10,.0f}")
+    print(f"realtime factor = path duration / wall time; requirement ≥ {REQUIRED_REALTIME:g}x, "
+          f"target ≥ {TARGET_REALTIME:g}x")
+    if args.json:
+        doc = {"python": platform.python_version(), "machine": platform.machine(),
+               "required_realtime": REQUIRED_REALTIME, "target_realtime": TARGET_REALTIME, "results": rows}
+        text = json.dumps(doc, indent=2)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
