@@ -88,6 +88,8 @@ def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int |
     work.mkdir(parents=True, exist_ok=True)
     truth_log, flight_log = work / "truth.csv", work / "onboard.csv"
     vehicle_summary, onboard_summary = work / "vehicle.json", work / "onboard.json"
+    for stale in (truth_log, flight_log, vehicle_summary, onboard_summary):
+        stale.unlink(missing_ok=True)          # a kept work dir must not end the next flight early
     port = free_udp_port()
     python = sys.executable
     serve_cmd = [python, "-m", "sim_vehicle.cli", "serve", str(scenario.file), "--condition", condition,
@@ -158,7 +160,9 @@ def _assemble(scenario: Scenario, condition: str, truth_log: Path, flight_log: P
     builder = FlightRecordBuilder()
     cmd_wall = flight["wall_s"]
     x_cols = np.column_stack([truth[f"x{i}"] for i in range(17)])
-    for wall_s, x in zip(truth["wall_s"], x_cols):
+    t0_plant_wall = vehicle.get("t0_wall_s")
+    truth_wall = truth["wall_s"] if t0_plant_wall is None else t0_plant_wall + truth["t_s"]
+    for wall_s, x in zip(truth_wall, x_cols):
         tp = wall_s - t0_wall
         if tp < 0.0 or tp > scenario.duration_s:
             continue

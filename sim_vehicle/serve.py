@@ -90,6 +90,7 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
                 # Held until the ground speaks: the first uplink byte starts the clock.
                 if sel.select(0.05):
                     clock["t0"] = time.monotonic()
+                    clock["t0_wall"] = time.time()
                 continue
             now = sim_clock()
             up = endpoint.poll(now)
@@ -124,6 +125,9 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
         counters = dict(vehicle.counters)
         counters["late_ticks"] = late_ms
         counters["t_s"] = vehicle.t_s
+        # The wall-clock instant of plant t = 0: truth samples are placed on the wall clock
+        # by their plant time, not by when the (possibly late) loop wrote them.
+        counters["t0_wall_s"] = clock.get("t0_wall")
         counters["touchdowns"] = [list(td) for td in vehicle.plant.touchdowns]
         if summary:
             with open(summary, "w") as fh:
