@@ -1,4 +1,5 @@
-"""Append-only flight logs: CSV rows with a header, flushed and fsynced at least every second.
+"""Append-only flight logs: CSV rows with a header, flushed on every row and fsynced at least
+every second (off the real-time path, onboard/filesync.py).
 
 Used by the onboard process (what it estimated, aimed for and commanded) and by the SITL
 vehicle (the truth). Text so that a person can read it, and a crash loses at most one
@@ -9,10 +10,11 @@ from __future__ import annotations
 
 import csv
 import os
-import time
 from pathlib import Path
 
 import numpy as np
+
+from onboard.filesync import PeriodicFsync
 
 
 class CsvLog:
@@ -23,17 +25,14 @@ class CsvLog:
         self._fh = open(self.path, "w", newline="")
         self._writer = csv.writer(self._fh)
         self._writer.writerow(columns)
-        self._sync_period_s = sync_period_s
-        self._t_sync = time.monotonic()
+        self._fsync = PeriodicFsync(self._fh.fileno(), sync_period_s)
 
     def write(self, values) -> None:
         # repr: the shortest text that reads back as the same float (wall-clock stamps need
         # all 16 digits to be joined across processes).
         self._writer.writerow([repr(v) if isinstance(v, float) else v for v in values])
-        now = time.monotonic()
-        if now - self._t_sync >= self._sync_period_s:
-            self.sync()
-            self._t_sync = now
+        self._fh.flush()
+        self._fsync.mark_dirty()
 
     def sync(self) -> None:
         self._fh.flush()
@@ -41,6 +40,7 @@ class CsvLog:
 
     def close(self) -> None:
         if not self._fh.closed:
+            self._fsync.stop()
             self.sync()
             self._fh.close()
 

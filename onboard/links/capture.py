@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Callable, Iterator
 
+from onboard.filesync import PeriodicFsync
 from onboard.links.transport import Transport
 
 MAGIC = b"TNDMCAP\0"
@@ -61,9 +62,9 @@ class CaptureWriter:
 
     `clock` returns seconds (default time.time with time base UNIX; pass a simulation clock
     and ``time_base=TIME_BASE_SIM`` for lock-step runs). Every record is flushed to the OS
-    at once (a crash of the process loses nothing); the file is fsync'ed when a record is
-    written a second or more after the last fsync, by `maybe_sync()` (the capture transport
-    calls it on every read, so an idle link is synced too) and at `close()`.
+    at once (a crash of the process loses nothing); a thread fsyncs the file within
+    `sync_interval_s` of any write (onboard/filesync.py: fsync must not stall a real-time
+    loop), and `close()` fsyncs it.
     """
 
     def __init__(self, path: str | Path, *, metadata: dict | None = None,
@@ -80,8 +81,8 @@ class CaptureWriter:
         self._fh = open(self.path, "wb")
         self._fh.write(_HEADER.pack(MAGIC, VERSION, time_base, 0, self._now_us(), len(meta)) + meta)
         self._fh.flush()
-        self._last_sync = time.monotonic()
-        self._pending_sync = True
+        # fsync in a thread: it can block longer than a control period (onboard/filesync.py).
+        self._fsync = PeriodicFsync(self._fh.fileno(), sync_interval_s)
         self.records = 0
         self.bytes = 0
 
@@ -96,24 +97,20 @@ class CaptureWriter:
         self._fh.write(_RECORD.pack(self._now_us() if t_us is None else int(t_us), direction,
                                     len(data)) + bytes(data))
         self._fh.flush()
-        self._pending_sync = True
+        self._fsync.mark_dirty()
         self.records += 1
         self.bytes += len(data)
-        self.maybe_sync()
 
     def maybe_sync(self) -> None:
-        """fsync if something was written and the last fsync is a second or more ago."""
-        if self._pending_sync and time.monotonic() - self._last_sync >= self._sync_interval_s:
-            self.sync()
+        """Kept for callers of the old API: the fsync thread does this every second."""
 
     def sync(self) -> None:
         self._fh.flush()
         os.fsync(self._fh.fileno())
-        self._last_sync = time.monotonic()
-        self._pending_sync = False
 
     def close(self) -> None:
         if not self._fh.closed:
+            self._fsync.stop()
             self.sync()
             self._fh.close()
 

@@ -43,11 +43,13 @@ def test_processes_flight_tracks_path1_like_in_process(tmp_path):
     assert result["caught_s"] is not None and result["caught_s"] <= 3.0
     for k in ("x_m", "y_m", "z_m"):
         assert v["rmse_after_capture"][k] <= 0.03, (k, v["rmse_after_capture"][k])
-    # Same scenario in-process: the figures agree to within 25 % (or 5 mm, for tiny ones).
+    # Same scenario in-process: the figures agree to within 25 %, or 1 cm for the small ones.
+    # The slack is the host's: on a VM a plain 50 Hz select() loop wakes up to ~50 ms late now
+    # and then, which both processes feel as latency (docs/results.md, "Real processes").
     ref = fly_in_process(scenario, "nominal").to_json()["vehicles"]["1"]
     for k in ("x_m", "y_m", "z_m"):
         a, b = v["rmse_after_capture"][k], ref["rmse_after_capture"][k]
-        assert abs(a - b) <= max(0.25 * b, 0.005), (k, a, b)
+        assert abs(a - b) <= max(0.25 * b, 0.01), (k, a, b)
 
 
 def _start(tmp_path: Path, scenario_file: Path):

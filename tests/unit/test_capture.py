@@ -98,22 +98,24 @@ def test_records_reach_the_file_before_close(tmp_path):
     w.close()
 
 
-def test_sync_happens_within_the_interval(tmp_path, monkeypatch):
+def test_sync_happens_within_the_interval_off_the_writer_thread(tmp_path, monkeypatch):
+    import threading
+    import time as _time
+    from onboard import filesync
     synced = []
-    monkeypatch.setattr(C.os, "fsync", lambda fd: synced.append(fd))
-    clock = [0.0]
-    monkeypatch.setattr(C.time, "monotonic", lambda: clock[0])
-    w = C.CaptureWriter(tmp_path / "g.cap")
+    real_fsync = filesync.os.fsync
+    monkeypatch.setattr(filesync.os, "fsync", lambda fd: (synced.append(threading.current_thread().name),
+                                                          real_fsync(fd)))
+    w = C.CaptureWriter(tmp_path / "g.cap", sync_interval_s=0.05)
+    _time.sleep(0.2)
+    assert synced == []                          # nothing written since the header: no fsync
     w.write(C.UPLINK, b"a")
-    n0 = len(synced)
-    clock[0] = 0.5
-    w.write(C.UPLINK, b"b")
-    assert len(synced) == n0                     # not yet a second
-    clock[0] = 1.01
-    w.maybe_sync()
-    assert len(synced) == n0 + 1
+    deadline = _time.monotonic() + 1.0
+    while not synced and _time.monotonic() < deadline:
+        _time.sleep(0.01)
+    assert synced == ["fsync"]                   # within the interval, by the fsync thread
     w.close()
-    assert len(synced) == n0 + 2
+    assert list(C.read_capture(tmp_path / "g.cap"))[0].data == b"a"
 
 
 def test_capture_transport_records_both_directions(tmp_path):
