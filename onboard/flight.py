@@ -54,7 +54,7 @@ class FlightSettings:
     control_rate_hz: float = 50.0
     imu_period_ms: int = 10
     status_period_ms: int = 100
-    link_timeout_s: float = 0.3           # telemetry silence that counts as a lost link
+    link_timeout_s: float = 0.2           # telemetry silence that counts as a lost link: 20 IMU frames
     mocap_timeout_s: float = 0.25         # ~12 Vicon frames at 50 Hz
     resend_s: float = 0.5                 # subscription / motor-start retry period
     descent_speed_m_s: float = 0.5

@@ -90,6 +90,7 @@ def test_onboard_reports_a_lost_vehicle_link_within_half_a_second(tmp_path):
         serve.send_signal(signal.SIGSTOP)         # the vehicle goes silent mid-flight
         t_report, line = _wait_line(onboard, "vehicle link lost", 5.0)
         assert "CRITICAL" in line
+        print("link-loss report delay", t_report - t_cut)
         assert t_report - t_cut <= 0.5, t_report - t_cut
     finally:
         serve.send_signal(signal.SIGCONT)
