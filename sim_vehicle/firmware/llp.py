@@ -112,6 +112,8 @@ def _fusion_kernel(x, sf, n, c, out):
     Runs for every IMU packet and every tick of the LLP's own controllers, so the scalar
     arithmetic is compiled; the Euler angles are quaternion.to_euler's. `n`: 11 standard
     normal variates (drawn by the caller from the LLP's Generator)."""
+    # quaternion.to_euler (B.14), written out: calling it allocates per sample and costs
+    # ~25 % of an in-process flight's speed (measured with benchmarks/inprocess_speed.py).
     q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
     e0 = np.arctan2(2.0 * (q0 * q1 + q2 * q3), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3)
     s = 2.0 * (q0 * q2 - q1 * q3)
