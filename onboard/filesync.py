@@ -43,3 +43,33 @@ class PeriodicFsync:
         """Stop the thread; the caller fsyncs and closes the file afterwards."""
         self._stop.set()
         self._thread.join()
+
+
+class SyncedWriter:
+    """Base of the append-only writers (flight logs, link captures): every write is flushed
+    to the OS at once, a `PeriodicFsync` makes it durable within the period, `close()`
+    fsyncs what is left."""
+
+    def _open_synced(self, fh, period_s: float) -> None:
+        self._fh = fh
+        self._fsync = PeriodicFsync(fh.fileno(), period_s)
+
+    def _written(self) -> None:
+        self._fh.flush()
+        self._fsync.mark_dirty()
+
+    def sync(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fsync.stop()
+            self.sync()
+            self._fh.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -9,46 +9,27 @@ second.
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 
 import numpy as np
 
-from onboard.filesync import PeriodicFsync
+from onboard.filesync import SyncedWriter
 
 
-class CsvLog:
+class CsvLog(SyncedWriter):
     def __init__(self, path: str | Path, columns: list[str], sync_period_s: float = 1.0):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = columns
-        self._fh = open(self.path, "w", newline="")
+        self._open_synced(open(self.path, "w", newline=""), sync_period_s)
         self._writer = csv.writer(self._fh)
         self._writer.writerow(columns)
-        self._fsync = PeriodicFsync(self._fh.fileno(), sync_period_s)
 
     def write(self, values) -> None:
         # repr: the shortest text that reads back as the same float (wall-clock stamps need
         # all 16 digits to be joined across processes).
         self._writer.writerow([repr(v) if isinstance(v, float) else v for v in values])
-        self._fh.flush()
-        self._fsync.mark_dirty()
-
-    def sync(self) -> None:
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fsync.stop()
-            self.sync()
-            self._fh.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
+        self._written()
 
 
 def read_csv_log(path: str | Path) -> dict[str, np.ndarray]:

@@ -69,7 +69,7 @@ def _progress_bar(total_s: float, label: str, enabled: bool):
 
 
 def cmd_fly(args) -> int:
-    from sim_vehicle.runner import FlightError, fly_in_process
+    from sim_vehicle.runner import fly_in_process
     from sim_vehicle.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)

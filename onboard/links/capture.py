@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import struct
 import time
 from pathlib import Path
 from typing import Callable, Iterator
 
-from onboard.filesync import PeriodicFsync
+from onboard.filesync import SyncedWriter
 from onboard.links.transport import Transport
 
 MAGIC = b"TNDMCAP\0"
@@ -57,7 +56,7 @@ class CaptureHeader:
     metadata: dict
 
 
-class CaptureWriter:
+class CaptureWriter(SyncedWriter):
     """Appends records to a capture file.
 
     `clock` returns seconds (default time.time with time base UNIX; pass a simulation clock
@@ -78,11 +77,10 @@ class CaptureWriter:
         meta = json.dumps(metadata or {}, sort_keys=True).encode()
         if len(meta) > 0xFFFF:
             raise ValueError("capture metadata too long")
-        self._fh = open(self.path, "wb")
+        # fsync in a thread: it can block longer than a control period (onboard/filesync.py).
+        self._open_synced(open(self.path, "wb"), sync_interval_s)
         self._fh.write(_HEADER.pack(MAGIC, VERSION, time_base, 0, self._now_us(), len(meta)) + meta)
         self._fh.flush()
-        # fsync in a thread: it can block longer than a control period (onboard/filesync.py).
-        self._fsync = PeriodicFsync(self._fh.fileno(), sync_interval_s)
         self.records = 0
         self.bytes = 0
 
@@ -96,29 +94,12 @@ class CaptureWriter:
             return
         self._fh.write(_RECORD.pack(self._now_us() if t_us is None else int(t_us), direction,
                                     len(data)) + bytes(data))
-        self._fh.flush()
-        self._fsync.mark_dirty()
+        self._written()
         self.records += 1
         self.bytes += len(data)
 
     def maybe_sync(self) -> None:
         """Kept for callers of the old API: the fsync thread does this every second."""
-
-    def sync(self) -> None:
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fsync.stop()
-            self.sync()
-            self._fh.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def read_capture_header(path: str | Path) -> CaptureHeader:
