@@ -1,0 +1,9 @@
+"""MAVLink autopilot surface of the onboard process (DESIGN.md §7, mavlink_autopilot.md).
+
+Pure helpers live here so that the autopilot and its tests share them:
+
+* ``frames``    — the only place where Tandem's z-up world / FLU body frames meet MAVLink's
+  NED / FRD (DESIGN.md §3: "convert only at the MAVLink boundary, in one module").
+* ``px4_modes`` — PX4 ``custom_mode`` / ``base_mode`` encoding, because MAVSDK, pymavlink and
+  QGroundControl decode modes PX4-style for ``MAV_AUTOPILOT_PX4``.
+"""
