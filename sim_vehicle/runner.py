@@ -157,7 +157,7 @@ def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int 
                 up_due = up_q[0]
             k_ctrl += 1
             if core.path_t0_s is not None:
-                if t_end is math.inf:
+                if math.isinf(t_end):
                     t_end = core.path_t0_s + scenario.duration_s
                 ref = core.last_reference
                 if ref is not None and core.mode in (Mode.FLYING, Mode.HOLDING):
