@@ -6,4 +6,9 @@ Pure helpers live here so that the autopilot and its tests share them:
   NED / FRD (DESIGN.md §3: "convert only at the MAVLink boundary, in one module").
 * ``px4_modes`` — PX4 ``custom_mode`` / ``base_mode`` encoding, because MAVSDK, pymavlink and
   QGroundControl decode modes PX4-style for ``MAV_AUTOPILOT_PX4``.
+* ``params``    — the parameter micro-service and Tandem's parameter table.
+* ``missions``  — the vehicle side of the mission micro-service.
+
+The services are pure (time injected, pymavlink message objects in and out); the autopilot
+that runs them on real links comes with the MAVLink autopilot issue.
 """
