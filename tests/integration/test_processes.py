@@ -14,6 +14,9 @@ from pathlib import Path
 
 import pytest
 
+from onboard.links.asctec import protocol as hl
+from onboard.links.capture import DOWNLINK, UPLINK, read_capture
+
 from sim_vehicle.processes import _read_endpoints, free_udp_port, fly_processes
 from sim_vehicle.runner import fly_in_process
 from sim_vehicle.scenario import SCENARIO_DIR, load_scenario
@@ -40,6 +43,18 @@ def test_processes_flight_tracks_path1_like_in_process(tmp_path):
     assert (work / "onboard.cap").stat().st_size > 10_000
     assert v["link"]["frames_bad"] == 0
     assert v["link"]["command_timeouts"] == 0
+    # The captures replay: fed back through the codec, the onboard's record holds every
+    # frame it sent, and the vehicle's record the same uplink byte for byte (but for the
+    # last frame or two, still on the emulated radio when the vehicle was stopped).
+    onboard_up = b"".join(r.data for r in read_capture(work / "onboard.cap") if r.direction == UPLINK)
+    vehicle_up = b"".join(r.data for r in read_capture(work / "vehicle.cap") if r.direction == UPLINK)
+    assert onboard_up.startswith(vehicle_up) and len(onboard_up) - len(vehicle_up) <= 2 * 26
+    up = hl.FrameParser("uplink")
+    assert len(up.feed(onboard_up)) == v["link"]["frames_sent"] and up.bad_crc == up.bad_length == 0
+    down = hl.FrameParser("downlink")
+    imu = [p for p in down.feed(b"".join(r.data for r in read_capture(work / "onboard.cap")
+                                         if r.direction == DOWNLINK)) if isinstance(p, hl.Imu)]
+    assert len(imu) > 0.9 * 100 * scenario.duration_s and down.bad_crc == 0
     assert result["caught_s"] is not None and result["caught_s"] <= 3.0
     for k in ("x_m", "y_m", "z_m"):
         assert v["rmse_after_capture"][k] <= 0.03, (k, v["rmse_after_capture"][k])
