@@ -88,6 +88,8 @@ class MocapSettings:
     position_noise_m: float = 0.0005
     rotation_noise_rad: float = 0.001
     dropout: float = 0.0
+    outage_start_s: float | None = None      # plant time at which the stream stops ...
+    outage_duration_s: float = float("inf")  # ... for this long
 
 
 @dataclasses.dataclass(frozen=True)
@@ -233,6 +235,10 @@ def load_scenario(name_or_path: str) -> Scenario:
         position_noise_m=mocap_cfg.number("position_noise_m", MocapSettings.position_noise_m, min=0.0),
         rotation_noise_rad=mocap_cfg.number("rotation_noise_rad", MocapSettings.rotation_noise_rad, min=0.0),
         dropout=mocap_cfg.number("dropout", MocapSettings.dropout, min=0.0, max=1.0),
+        outage_start_s=(mocap_cfg.number("outage_start_s", min=0.0) if mocap_cfg.has("outage_start_s")
+                        else mocap_cfg.raw("outage_start_s", None)),
+        outage_duration_s=(mocap_cfg.number("outage_duration_s", min=0.0, strict_min=True)
+                           if mocap_cfg.has("outage_duration_s") else float("inf")),
     )
     mocap_cfg.reject_unknown()
     sensors.reject_unknown()

@@ -25,6 +25,7 @@ MAX_RATE_HZ = 100.0   # Vicon Tracker 3.10 streams objects at up to 100 Hz
 class ViconEmulator:
     def __init__(self, rate_hz: float = 50.0, *, position_noise_m: float = 0.0,
                  rotation_noise_rad: float = 0.0, latency_s: float = 0.0, dropout: float = 0.0,
+                 outage_s: tuple[float, float] | None = None,
                  seed: int = 0, object_name: str = "hummingbird", pad_to: int | None = vc.DEFAULT_PAD_TO,
                  first_frame_number: int = 1):
         if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= MAX_RATE_HZ):
@@ -41,6 +42,9 @@ class ViconEmulator:
         self.rotation_noise_rad = rotation_noise_rad
         self.latency_s = latency_s
         self.dropout = dropout
+        # A window [start, end) of plant time in which no frame gets through (the tracking
+        # PC stops, the object leaves the volume): what the onboard mocap failsafe is for.
+        self.outage_s = outage_s
         self.object_name = object_name
         self.pad_to = pad_to
         self._rng = np.random.default_rng(seed)
@@ -96,6 +100,9 @@ class ViconEmulator:
             self._next_k += 1
             self.frames_captured += 1
             if self.dropout > 0.0 and self._rng.random() < self.dropout:
+                self.frames_dropped += 1
+                continue
+            if self.outage_s is not None and self.outage_s[0] <= k / self.rate_hz < self.outage_s[1]:
                 self.frames_dropped += 1
                 continue
             (p0, p1, p2), q = self._measure(truth_x)

@@ -70,8 +70,9 @@ def make_vehicle(setup: VehicleSetup, seed: int) -> SimulatedHummingbird:
 
 def make_vicon(scenario: Scenario, spec: VehicleSpec, seed: int) -> ViconEmulator:
     m = scenario.mocap
+    outage = None if m.outage_start_s is None else (m.outage_start_s, m.outage_start_s + m.outage_duration_s)
     return ViconEmulator(m.rate_hz, position_noise_m=m.position_noise_m, rotation_noise_rad=m.rotation_noise_rad,
-                         latency_s=m.latency_s, dropout=m.dropout, seed=seed,
+                         latency_s=m.latency_s, dropout=m.dropout, outage_s=outage, seed=seed,
                          object_name=mocap_object_name(spec.id))
 
 

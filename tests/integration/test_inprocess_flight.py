@@ -157,3 +157,31 @@ def test_experiment_takes_off_flies_and_lands_with_motors_stopped():
     assert j["rmse_after_capture"]["x_m"] <= 0.05 and j["rmse_after_capture"]["y_m"] <= 0.05
     # the flight ended at the landing, not at the end of the allotted time
     assert rec.t_s[-1] < sc.duration_s - 1.0
+
+
+def test_mocap_outage_descends_level_and_lands_with_the_reason_said(tmp_path):
+    """The Vicon stream stops at 10 s of a hover: the onboard failsafe says so within the
+    timeout, descends level on the barometric climb rate and stops the motors on the floor."""
+    import re as _re
+    from sim_vehicle.scenario import SCENARIO_DIR, load_scenario as _load
+    text = (SCENARIO_DIR / "exp-hover.toml").read_text()
+    text = _re.sub(r"^capture_s = .*$", "capture_s = 3.0\nduration_s = 30.0", text, flags=_re.M)
+    text += "\n[sensors.mocap]\noutage_start_s = 10.0\n"
+    path = tmp_path / "hover-outage.toml"
+    path.write_text(text)
+    scenario = _load(str(path))
+    assert scenario.mocap.outage_start_s == 10.0
+    result = fly_in_process(scenario, "nominal")
+    v = result.vehicles[0]
+    texts = [e.text for e in v.events]
+    lost = [e for e in v.events if "mocap lost" in e.text]
+    assert lost and lost[0].severity == "critical", texts
+    # The last frame is the one captured at 9.98 s, arriving 5 ms later: declared after the
+    # 0.25 s timeout counted from it, and by the next control tick.
+    last_arrival = 9.98 + scenario.mocap.latency_s
+    assert last_arrival + 0.25 < lost[0].t_s <= last_arrival + 0.25 + 0.02 + 1e-6, lost[0].t_s
+    assert any("landed after mocap loss" in t for t in texts), texts
+    # It came down: the record stops at the outage (no position any more), the truth plant
+    # tells the rest through the firmware counters.
+    rec = v.record
+    assert rec.t_s[-1] < 10.0
