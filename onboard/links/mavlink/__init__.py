@@ -9,6 +9,7 @@ Pure helpers live here so that the autopilot and its tests share them:
 * ``params``    — the parameter micro-service and Tandem's parameter table.
 * ``missions``  — the vehicle side of the mission micro-service.
 * ``commands``  — COMMAND_LONG / COMMAND_INT dispatch: one COMMAND_ACK per command, idempotent retries.
+* ``streams``   — per-link message-rate scheduler and the telemetry messages built from a VehicleState.
 
 The services are pure (time injected, pymavlink message objects in and out); the autopilot
 that runs them on real links comes with the MAVLink autopilot issue.

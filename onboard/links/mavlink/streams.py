@@ -1,0 +1,403 @@
+"""Telemetry streams: which message is due when, and how each one is built
+(mavlink_autopilot.md, "Telemetry streamed by default"; DESIGN.md §7).
+
+Pure: no sockets, no clock. Two pieces:
+
+* ``StreamScheduler`` — one per link (MAV_CMD_SET_MESSAGE_INTERVAL applies only to the link
+  it arrived on). ``due(t_s)`` returns the message ids to send now. Its ``set_interval`` and
+  ``request_message`` plug straight into ``CommandService(on_set_interval=...,
+  on_request_message=...)`` and return ``commands.CommandResult``.
+* ``TelemetryBuilder`` — pymavlink MAVLink 2 ``common`` message objects from a
+  ``VehicleState`` (SI, z-up world, FLU body). All frame conversion goes through
+  ``frames``; nothing here flips a sign of its own.
+
+Scheduling rules (decisions)
+----------------------------
+* A stream is scheduled at ``interval_s``; the first call of ``due`` after the stream is
+  (re)configured sends it and sets its phase. After that ``next = previous due + interval``
+  (no drift from late calls). If ``due`` is called so late that several slots were missed
+  (a stall) the message is sent once and the missed slots are dropped, keeping the phase:
+  never a burst.
+* ``set_interval``: −1 disables, 0 restores the default (off if the default is off), > 0 is
+  the interval in µs. The message id must be one this scheduler can produce (``defaults``
+  plus ``extra_supported``); otherwise MAV_RESULT_DENIED — common.xml MAV_RESULT:
+  UNSUPPORTED means "command is not supported (unknown)", while DENIED covers "value allowed
+  by spec but not supported by flight stack". The command service already answers DENIED
+  for ids outside 0..2^24−1 and intervals < −1. HEARTBEAT cannot be disabled (a client
+  drops a vehicle after 3 s without one): −1 on it is DENIED, other intervals are accepted.
+* ``request_once`` / ``request_message``: the message is returned by the next ``due`` call,
+  exactly once (and not twice if its stream is also due then). Supported ids only (DENIED).
+* Legacy REQUEST_DATA_STREAM (MAVProxy sends it, ``streamrate`` 4 Hz by default): groups as
+  ArduPilot's GCS_MAVLink defines them, restricted to what this scheduler supports; the rate
+  is capped at 50 Hz like ArduPilot; start_stop 0 or rate 0 stops the group. It has no ACK.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Iterable, Mapping
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from onboard.control.types import VehicleState
+from onboard.links.mavlink import frames, px4_modes
+from onboard.links.mavlink.commands import CommandResult
+from onboard.model import quaternion as quat
+
+__all__ = [
+    "StreamScheduler", "TelemetryBuilder", "DATA_STREAM_GROUPS", "TANDEM_DEFAULT_RATES_HZ",
+    "DEFAULT_SENSORS", "EARTH_RADIUS_M", "MAX_DATA_STREAM_RATE_HZ",
+]
+
+M = mavlink2
+ID = {name: getattr(M, f"MAVLINK_MSG_ID_{name}") for name in (
+    "HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "LOCAL_POSITION_NED",
+    "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "GPS_RAW_INT",
+    "BATTERY_STATUS", "VFR_HUD", "MISSION_CURRENT", "RAW_IMU", "SCALED_IMU",
+    "SCALED_PRESSURE", "RC_CHANNELS", "SERVO_OUTPUT_RAW", "NAV_CONTROLLER_OUTPUT",
+    "SYSTEM_TIME", "POWER_STATUS", "AUTOPILOT_VERSION")}
+
+# What Tandem streams unprompted (mavlink_autopilot.md rates). Only messages the builder
+# below can make; GPS_RAW_INT and MISSION_CURRENT are added by whoever builds them.
+TANDEM_DEFAULT_RATES_HZ: dict[int, float] = {
+    ID["HEARTBEAT"]: 1.0,
+    ID["SYS_STATUS"]: 2.0,
+    ID["EXTENDED_SYS_STATE"]: 2.0,
+    ID["HOME_POSITION"]: 0.5,
+    ID["ATTITUDE"]: 20.0,
+    ID["ATTITUDE_QUATERNION"]: 20.0,
+    ID["LOCAL_POSITION_NED"]: 10.0,
+    ID["GLOBAL_POSITION_INT"]: 10.0,
+    ID["BATTERY_STATUS"]: 1.0,
+    ID["VFR_HUD"]: 4.0,
+}
+
+# Legacy MAV_DATA_STREAM groups, after ArduPilot's GCS_MAVLink stream tables (which MAVProxy
+# and Mission Planner expect). Messages not supported by a scheduler are ignored by it.
+_GROUPS_NO_ALL: dict[int, frozenset[int]] = {
+    M.MAV_DATA_STREAM_RAW_SENSORS: frozenset({ID["RAW_IMU"], ID["SCALED_IMU"],
+                                              ID["SCALED_PRESSURE"]}),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: frozenset({
+        ID["SYS_STATUS"], ID["POWER_STATUS"], ID["MISSION_CURRENT"], ID["GPS_RAW_INT"],
+        ID["NAV_CONTROLLER_OUTPUT"], ID["EXTENDED_SYS_STATE"]}),
+    M.MAV_DATA_STREAM_RC_CHANNELS: frozenset({ID["RC_CHANNELS"], ID["SERVO_OUTPUT_RAW"]}),
+    M.MAV_DATA_STREAM_RAW_CONTROLLER: frozenset(),
+    M.MAV_DATA_STREAM_POSITION: frozenset({ID["GLOBAL_POSITION_INT"],
+                                           ID["LOCAL_POSITION_NED"]}),
+    M.MAV_DATA_STREAM_EXTRA1: frozenset({ID["ATTITUDE"], ID["ATTITUDE_QUATERNION"]}),
+    M.MAV_DATA_STREAM_EXTRA2: frozenset({ID["VFR_HUD"]}),
+    M.MAV_DATA_STREAM_EXTRA3: frozenset({ID["SYSTEM_TIME"], ID["BATTERY_STATUS"]}),
+}
+DATA_STREAM_GROUPS: dict[int, frozenset[int]] = {
+    M.MAV_DATA_STREAM_ALL: frozenset().union(*_GROUPS_NO_ALL.values()),
+    **_GROUPS_NO_ALL,
+}
+MAX_DATA_STREAM_RATE_HZ = 50.0
+_SLOT_EPS = 1e-6              # of one interval
+
+
+@dataclasses.dataclass
+class _Stream:
+    default_interval_s: float | None
+    interval_s: float | None
+    t0_s: float | None = None    # phase: slot k is at t0_s + k·interval_s; None = unphased
+    k: int = 0                   # index of the next slot
+
+    def reset(self) -> None:
+        self.t0_s, self.k = None, 0
+
+
+def _interval_from_rate(rate_hz: float) -> float | None:
+    rate_hz = float(rate_hz)
+    if not math.isfinite(rate_hz) or rate_hz < 0:
+        raise ValueError(f"rate must be finite and >= 0 Hz, got {rate_hz}")
+    return None if rate_hz == 0 else 1.0 / rate_hz
+
+
+class StreamScheduler:
+    """Per-link message schedule. ``defaults``: msg_id → rate [Hz] (0 = supported, off)."""
+
+    def __init__(self, defaults: Mapping[int, float] = TANDEM_DEFAULT_RATES_HZ, *,
+                 extra_supported: Iterable[int] = (),
+                 undisableable: Iterable[int] = (ID["HEARTBEAT"],)):
+        self._streams: dict[int, _Stream] = {}
+        for msg_id, rate_hz in defaults.items():
+            iv = _interval_from_rate(rate_hz)
+            self._streams[int(msg_id)] = _Stream(iv, iv)
+        for msg_id in extra_supported:
+            self._streams.setdefault(int(msg_id), _Stream(None, None))
+        self._undisableable = frozenset(int(i) for i in undisableable)
+        self._once: list[int] = []
+
+    # -- queries
+    def supports(self, msg_id: int) -> bool:
+        return msg_id in self._streams
+
+    @property
+    def supported(self) -> tuple[int, ...]:
+        return tuple(self._streams)
+
+    def interval_s(self, msg_id: int) -> float | None:
+        """Current interval [s], None when off (KeyError if unsupported)."""
+        return self._streams[msg_id].interval_s
+
+    def interval_us(self, msg_id: int) -> int:
+        """MESSAGE_INTERVAL.interval_us: −1 disabled, 0 not available, > 0 interval [µs]."""
+        s = self._streams.get(msg_id)
+        if s is None:
+            return 0
+        return -1 if s.interval_s is None else max(1, round(s.interval_s * 1e6))
+
+    # -- configuration
+    def _refuse_unsupported(self, what: str, msg_id: int) -> CommandResult | None:
+        if msg_id in self._streams:
+            return None
+        name = M.mavlink_map[msg_id].msgname if msg_id in M.mavlink_map else "unknown"
+        return CommandResult(M.MAV_RESULT_DENIED, f"{what}: msg {msg_id} ({name}) unsupported")
+
+    def set_interval(self, msg_id: int, interval_us: int) -> CommandResult:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics (−1 off, 0 default, > 0 µs)."""
+        msg_id, interval_us = int(msg_id), int(interval_us)
+        refusal = self._refuse_unsupported("SET_MESSAGE_INTERVAL", msg_id)
+        if refusal is not None:
+            return refusal
+        s = self._streams[msg_id]
+        if interval_us < -1:
+            return CommandResult(M.MAV_RESULT_DENIED, f"bad interval {interval_us} us")
+        if interval_us == -1:
+            if msg_id in self._undisableable:
+                return CommandResult(M.MAV_RESULT_DENIED, f"msg {msg_id} cannot be disabled")
+            s.interval_s = None
+        elif interval_us == 0:
+            s.interval_s = s.default_interval_s
+        else:
+            s.interval_s = interval_us * 1e-6
+        s.reset()
+        return CommandResult(M.MAV_RESULT_ACCEPTED)
+
+    def set_rate_hz(self, msg_id: int, rate_hz: float) -> None:
+        """Set a supported stream's rate directly (0 = off); KeyError if unsupported."""
+        s = self._streams[msg_id]
+        iv = _interval_from_rate(rate_hz)
+        if iv is None and msg_id in self._undisableable:
+            return
+        s.interval_s = iv
+        s.reset()
+
+    def request_once(self, msg_id: int) -> CommandResult:
+        """Send ``msg_id`` once at the next ``due`` call (MAV_CMD_REQUEST_MESSAGE)."""
+        msg_id = int(msg_id)
+        refusal = self._refuse_unsupported("REQUEST_MESSAGE", msg_id)
+        if refusal is not None:
+            return refusal
+        if msg_id not in self._once:
+            self._once.append(msg_id)
+        return CommandResult(M.MAV_RESULT_ACCEPTED)
+
+    def request_message(self, msg_id: int, params: tuple = ()) -> CommandResult:
+        """``CommandService(on_request_message=...)`` callback; params 2..7 are ignored."""
+        return self.request_once(msg_id)
+
+    def request_data_stream(self, stream_id: int, rate_hz: float, start_stop: int) -> list[int]:
+        """Legacy REQUEST_DATA_STREAM; returns the message ids whose rate changed."""
+        group = DATA_STREAM_GROUPS.get(int(stream_id))
+        if group is None:
+            return []
+        rate = 0.0 if int(start_stop) == 0 else min(max(float(rate_hz), 0.0),
+                                                    MAX_DATA_STREAM_RATE_HZ)
+        changed = [m for m in self._streams if m in group]
+        for msg_id in changed:
+            self.set_rate_hz(msg_id, rate)
+        return changed
+
+    def handle_request_data_stream(self, msg, sysid: int, compid: int = 1) -> list[int]:
+        """REQUEST_DATA_STREAM message addressed to (sysid, compid or 0); others ignored."""
+        if msg.get_type() != "REQUEST_DATA_STREAM" or msg.target_system != sysid \
+                or msg.target_component not in (compid, 0):
+            return []
+        return self.request_data_stream(msg.req_stream_id, msg.req_message_rate,
+                                        msg.start_stop)
+
+    # -- the clock
+    def due(self, t_s: float) -> list[int]:
+        """Message ids to send at ``t_s`` (at most one of each), in ``defaults`` order."""
+        t_s = float(t_s)
+        out: list[int] = []
+        for msg_id, s in self._streams.items():
+            if s.interval_s is None:
+                s.reset()
+                continue
+            if s.t0_s is None:
+                s.t0_s, s.k = t_s, 0
+            # Slots are computed from the phase, never accumulated, so rounding cannot
+            # drift; _SLOT_EPS absorbs the last-bit error of t0 + k·interval.
+            slots = (t_s - s.t0_s) / s.interval_s
+            if slots >= s.k - _SLOT_EPS:
+                out.append(msg_id)
+                # Next slot strictly after now: missed slots of a stall are dropped.
+                s.k = max(s.k + 1, math.floor(slots + _SLOT_EPS) + 1)
+        for msg_id in self._once:
+            if msg_id not in out:
+                out.append(msg_id)
+        self._once.clear()
+        return out
+
+
+# --------------------------------------------------------------------------------------
+# Building the messages
+
+EARTH_RADIUS_M = 6378137.0           # WGS-84 equatorial radius, flat-earth approximation
+UINT16_MAX = 2 ** 16 - 1
+INT16_MAX = 2 ** 15 - 1
+
+S = M  # sensor bits: MAV_SYS_STATUS_SENSOR_*
+DEFAULT_SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | S.MAV_SYS_STATUS_SENSOR_3D_MAG | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                   | S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+                   | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                   | S.MAV_SYS_STATUS_SENSOR_BATTERY)
+"""Hummingbird LLP IMU (gyro, accel, mag), pressure sensor, Vicon (vision position and the
+synthesised GPS fix of GLOBAL_POSITION_INT), estimator, motors, battery."""
+
+
+def _clamp_int(x: float, lo: int, hi: int) -> int:
+    return int(min(max(round(x), lo), hi))
+
+
+class TelemetryBuilder:
+    """MAVLink 2 telemetry from Tandem's state. ``time_boot_ms`` = t_s − boot_t_s, never
+    decreasing. GLOBAL_POSITION_INT / HOME_POSITION / VFR_HUD.alt come from the configured
+    geodetic origin (WGS-84 lat/lon in degrees, altitude AMSL in metres) placed at Tandem's
+    world origin, north = world +x, east = world −y (frames.py)."""
+
+    def __init__(self, sysid: int, compid: int = 1, *, origin_lat_deg: float,
+                 origin_lon_deg: float, origin_alt_m: float, boot_t_s: float = 0.0):
+        if not 1 <= int(sysid) <= 254:
+            raise ValueError(f"sysid must be 1..254, got {sysid}")
+        for name, v in (("origin_lat_deg", origin_lat_deg), ("origin_lon_deg", origin_lon_deg),
+                        ("origin_alt_m", origin_alt_m), ("boot_t_s", boot_t_s)):
+            if not math.isfinite(float(v)):
+                raise ValueError(f"{name} must be finite, got {v}")
+        if not -89.0 <= origin_lat_deg <= 89.0:
+            raise ValueError(f"origin_lat_deg must be within ±89° (flat earth), got "
+                             f"{origin_lat_deg}")
+        self.sysid, self.compid = int(sysid), int(compid)
+        self.origin_lat_deg = float(origin_lat_deg)
+        self.origin_lon_deg = float(origin_lon_deg)
+        self.origin_alt_m = float(origin_alt_m)
+        self.boot_t_s = float(boot_t_s)
+        self._last_ms = 0
+        self.home_position_m = np.zeros(3)
+        self.home_yaw_rad = 0.0
+
+    # -- helpers
+    def time_boot_ms(self, t_s: float) -> int:
+        ms = max(self._last_ms, int(math.floor((float(t_s) - self.boot_t_s) * 1000.0)))
+        self._last_ms = ms
+        return ms & 0xFFFFFFFF
+
+    def set_home(self, position_m, yaw_rad: float = 0.0) -> None:
+        """Home in Tandem world coordinates [m] and Tandem yaw [rad]."""
+        home = np.asarray(position_m, dtype=float)
+        if home.shape != (3,) or not np.all(np.isfinite(home)) or not math.isfinite(yaw_rad):
+            raise ValueError(f"home must be 3 finite metres and a finite yaw, got {position_m}")
+        self.home_position_m = home.copy()
+        self.home_yaw_rad = float(yaw_rad)
+
+    def geodetic(self, position_m) -> tuple[int, int, int]:
+        """(lat 1e7 deg, lon 1e7 deg, alt AMSL mm) of a Tandem world position (flat earth)."""
+        north, east, down = frames.position_ned_m(position_m)
+        lat = self.origin_lat_deg + math.degrees(north / EARTH_RADIUS_M)
+        lon = self.origin_lon_deg + math.degrees(
+            east / (EARTH_RADIUS_M * math.cos(math.radians(self.origin_lat_deg))))
+        lon = (lon + 180.0) % 360.0 - 180.0
+        return (round(lat * 1e7), round(lon * 1e7), round((self.origin_alt_m - down) * 1000.0))
+
+    @staticmethod
+    def _hdg_cdeg(yaw_ned_rad: float) -> int:
+        return round(math.degrees(yaw_ned_rad) * 100.0) % 36000
+
+    # -- messages
+    def heartbeat(self, mode: px4_modes.PX4Mode, armed: bool, system_status: int):
+        return M.MAVLink_heartbeat_message(
+            M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, px4_modes.base_mode(mode, armed),
+            px4_modes.encode(mode), int(system_status), 3)
+
+    def attitude(self, state: VehicleState, t_s: float):
+        roll, pitch, yaw = frames.euler_ned_frd_rad(state.quaternion)
+        p, q, r = frames.angular_velocity_frd_rad_s(state.angular_velocity_rad_s)
+        return M.MAVLink_attitude_message(self.time_boot_ms(t_s), roll, pitch, yaw, p, q, r)
+
+    def attitude_quaternion(self, state: VehicleState, t_s: float):
+        w, x, y, z = frames.quaternion_ned_frd(quat.normalize(state.quaternion))
+        p, q, r = frames.angular_velocity_frd_rad_s(state.angular_velocity_rad_s)
+        return M.MAVLink_attitude_quaternion_message(self.time_boot_ms(t_s), w, x, y, z, p, q, r)
+
+    def local_position_ned(self, state: VehicleState, t_s: float):
+        x, y, z = frames.position_ned_m(state.position_m)
+        vx, vy, vz = frames.velocity_ned_m_s(state.velocity_m_s)
+        return M.MAVLink_local_position_ned_message(self.time_boot_ms(t_s), x, y, z, vx, vy, vz)
+
+    def global_position_int(self, state: VehicleState, t_s: float):
+        lat, lon, alt_mm = self.geodetic(state.position_m)
+        down = frames.position_ned_m(state.position_m)[2]
+        home_down = frames.position_ned_m(self.home_position_m)[2]
+        v_cm_s = frames.velocity_ned_m_s(state.velocity_m_s) * 100.0
+        vx, vy, vz = (_clamp_int(v, -INT16_MAX - 1, INT16_MAX) for v in v_cm_s)
+        yaw = frames.euler_ned_frd_rad(state.quaternion)[2]
+        return M.MAVLink_global_position_int_message(
+            self.time_boot_ms(t_s), lat, lon, alt_mm, round((home_down - down) * 1000.0),
+            vx, vy, vz, self._hdg_cdeg(yaw))
+
+    def home_position(self, t_s: float):
+        lat, lon, alt_mm = self.geodetic(self.home_position_m)
+        x, y, z = frames.position_ned_m(self.home_position_m)
+        q = frames.quaternion_ned_frd(quat.from_euler(0.0, 0.0, self.home_yaw_rad))
+        return M.MAVLink_home_position_message(
+            lat, lon, alt_mm, x, y, z, [float(c) for c in q], 0.0, 0.0, 0.0,
+            max(0, int(math.floor((float(t_s) - self.boot_t_s) * 1e6))))
+
+    def extended_sys_state(self, landed_state: int):
+        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED,
+                                                    int(landed_state))
+
+    def sys_status(self, armable: bool, *, voltage_v: float | None = None,
+                   current_a: float | None = None, remaining_pct: float | None = None,
+                   sensors_present: int = DEFAULT_SENSORS, sensors_unhealthy: int = 0,
+                   load_pct: float = 0.0):
+        """PREARM_CHECK is present and enabled always, healthy exactly when ``armable``."""
+        prearm = M.MAV_SYS_STATUS_PREARM_CHECK
+        present = int(sensors_present) | prearm
+        health = present & ~int(sensors_unhealthy) & ~prearm
+        if armable:
+            health |= prearm
+        return M.MAVLink_sys_status_message(
+            present, present, health, _clamp_int(load_pct * 10.0, 0, 1000),
+            UINT16_MAX if voltage_v is None else _clamp_int(voltage_v * 1000.0, 0, UINT16_MAX - 1),
+            -1 if current_a is None else _clamp_int(current_a * 100.0, 0, INT16_MAX),
+            -1 if remaining_pct is None else _clamp_int(remaining_pct, 0, 100),
+            0, 0, 0, 0, 0, 0)
+
+    def battery_status(self, *, voltage_v: float | None, current_a: float | None = None,
+                       remaining_pct: float | None = None, consumed_mah: float | None = None):
+        """One LiPo pack; cell voltages unknown, so the total goes in cell 0 (common.xml)."""
+        voltages = [UINT16_MAX] * 10
+        if voltage_v is not None:
+            voltages[0] = _clamp_int(voltage_v * 1000.0, 0, UINT16_MAX - 1)
+        return M.MAVLink_battery_status_message(
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, INT16_MAX, voltages,
+            -1 if current_a is None else _clamp_int(current_a * 100.0, 0, INT16_MAX),
+            -1 if consumed_mah is None else _clamp_int(consumed_mah, 0, 2 ** 31 - 1),
+            -1,
+            -1 if remaining_pct is None else _clamp_int(remaining_pct, 0, 100))
+
+    def vfr_hud(self, state: VehicleState, throttle_pct: float = 0.0):
+        """No airspeed sensor indoors: airspeed = groundspeed (horizontal speed)."""
+        vn, ve, vd = frames.velocity_ned_m_s(state.velocity_m_s)
+        ground = math.hypot(vn, ve)
+        yaw = frames.euler_ned_frd_rad(state.quaternion)[2]
+        alt_m = self.origin_alt_m - frames.position_ned_m(state.position_m)[2]
+        return M.MAVLink_vfr_hud_message(ground, ground, round(math.degrees(yaw)) % 360,
+                                         _clamp_int(throttle_pct, 0, 100), alt_m, -vd)
