@@ -137,19 +137,10 @@ def torque_disturbance_nm(kind, t_s):
 @njit(cache=True)
 def _derivative_into(x, u, p, fx, fy, fz, tqx, tqy, tqz, out):
     """xdot of the 17-state model into `out`, no allocation (the plant's inner loop)."""
-    m = p[P_MASS]
     kf = p[P_KF]
     km = p[P_KM]
     kmot = p[P_KMOTOR]
     wmax = p[P_ROTOR_MAX]
-
-    q0 = x[6]
-    q1 = x[7]
-    q2 = x[8]
-    q3 = x[9]
-    wx = x[10]
-    wy = x[11]
-    wz = x[12]
 
     # Rotor forces and moments: f_i = k_f Ω_i² (3.50) along body z at r_i, drag
     # −σ_i k_M Ω_i² about z (3.51); τ = Σ r_i × f_i gives (y_i f_i, −x_i f_i) (A.27).
@@ -182,6 +173,27 @@ def _derivative_into(x, u, p, fx, fy, fz, tqx, tqy, tqz, out):
     tz *= km
     hz *= p[P_JR]
 
+    mz = tz + tqz
+    if p[P_REACTION] != 0.0:
+        mz -= p[P_JR] * hz_dot
+    _rigid_body_into(x, thrust, tx + tqx, ty + tqy, mz, hz, fx, fy, fz, p, out)
+
+
+@njit(cache=True)
+def _rigid_body_into(x, thrust, mx, my, mz, hz, fx, fy, fz, p, out):
+    """The rigid body of (3.7) into out[0:13]: thrust f along body z, body moments
+    (mx, my, mz), rotor angular momentum hz along body z, world force (fx, fy, fz).
+
+    One copy of the equations for the plant (17 states, with rotors) and the design model
+    (13 states, thrust and torques in)."""
+    m = p[P_MASS]
+    q0 = x[6]
+    q1 = x[7]
+    q2 = x[8]
+    q3 = x[9]
+    wx = x[10]
+    wy = x[11]
+    wz = x[12]
     # ṗ = v
     out[0] = x[3]
     out[1] = x[4]
@@ -204,11 +216,8 @@ def _derivative_into(x, u, p, fx, fy, fz, tqx, tqy, tqz, out):
     cx = wy * (jz * wz + hz) - wz * jy * wy
     cy = wz * jx * wx - wx * (jz * wz + hz)
     cz = wx * jy * wy - wy * jx * wx
-    mz = tz + tqz
-    if p[P_REACTION] != 0.0:
-        mz -= p[P_JR] * hz_dot
-    out[10] = (tx + tqx - cx) / jx
-    out[11] = (ty + tqy - cy) / jy
+    out[10] = (mx - cx) / jx
+    out[11] = (my - cy) / jy
     out[12] = (mz - cz) / jz
 
 
@@ -303,31 +312,7 @@ def rigid_body_derivative(t, x, u, p):
     at hover where Σ σ_i Ω_i = 0). This is the model the thesis' controllers are written for.
     """
     out = np.empty(RIGID_STATE_SIZE)
-    m = p[P_MASS]
-    q0 = x[6]
-    q1 = x[7]
-    q2 = x[8]
-    q3 = x[9]
-    wx = x[10]
-    wy = x[11]
-    wz = x[12]
-    a = u[0] / m
-    out[0] = x[3]
-    out[1] = x[4]
-    out[2] = x[5]
-    out[3] = a * 2.0 * (q1 * q3 + q0 * q2)
-    out[4] = a * 2.0 * (q2 * q3 - q0 * q1)
-    out[5] = a * (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) - p[P_G]
-    out[6] = 0.5 * (-q1 * wx - q2 * wy - q3 * wz)
-    out[7] = 0.5 * (q0 * wx - q3 * wy + q2 * wz)
-    out[8] = 0.5 * (q3 * wx + q0 * wy - q1 * wz)
-    out[9] = 0.5 * (-q2 * wx + q1 * wy + q0 * wz)
-    jx = p[P_J]
-    jy = p[P_J + 1]
-    jz = p[P_J + 2]
-    out[10] = (u[1] - (wy * jz * wz - wz * jy * wy)) / jx
-    out[11] = (u[2] - (wz * jx * wx - wx * jz * wz)) / jy
-    out[12] = (u[3] - (wx * jy * wy - wy * jx * wx)) / jz
+    _rigid_body_into(x, u[0], u[1], u[2], u[3], 0.0, 0.0, 0.0, 0.0, p, out)
     return out
 
 
