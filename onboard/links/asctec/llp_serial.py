@@ -166,6 +166,16 @@ class LlStatus:
         return cls(*cls._S.unpack(payload))
 
 
+def _seek(buf: bytearray, pos: int, marker: bytes) -> tuple[int, int, bool]:
+    """Next `marker` (3 bytes) at or after pos: (new pos, bytes skipped, found). When there
+    is none, keep the last two bytes, which may be the start of a marker split across reads."""
+    start = buf.find(marker, pos)
+    if start < 0:
+        keep_from = max(pos, len(buf) - 2)
+        return keep_from, keep_from - pos, False
+    return start, start - pos, True
+
+
 class TelemetryParser:
     """Streaming parser of LLP -> ground telemetry frames; `feed` never raises.
 
@@ -188,15 +198,10 @@ class TelemetryParser:
         pos = 0
         n = len(buf)
         while True:
-            start = buf.find(TELEMETRY_START, pos)
-            if start < 0:
-                keep_from = n - 2
-                if keep_from > pos:
-                    self.bytes_skipped += keep_from - pos
-                    pos = keep_from
+            pos, skipped, found = _seek(buf, pos, TELEMETRY_START)
+            self.bytes_skipped += skipped
+            if not found:
                 break
-            self.bytes_skipped += start - pos
-            pos = start
             if n - pos < 6:
                 break
             length, desc = _TELEMETRY_HEAD.unpack_from(buf, pos + 3)
@@ -248,15 +253,10 @@ class CommandParser:
         pos = 0
         n = len(buf)
         while True:
-            start = buf.find(COMMAND_PREFIX, pos)
-            if start < 0:
-                keep_from = n - 2
-                if keep_from > pos:
-                    self.bytes_skipped += keep_from - pos
-                    pos = keep_from
+            pos, skipped, found = _seek(buf, pos, COMMAND_PREFIX)
+            self.bytes_skipped += skipped
+            if not found:
                 break
-            self.bytes_skipped += start - pos
-            pos = start
             if n - pos < 4:
                 break
             c = buf[pos + 3]
