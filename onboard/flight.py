@@ -3,14 +3,23 @@
 `FlightCore.step(t_s)` is called at the control rate by a thin wrapper (the `onboard`
 process, or the in-process simulator) that feeds it decoded telemetry and mocap frames
 through the estimator and carries its actions to the vehicle link. The same object flies
-in both, which is what makes the in-process and `--processes` runs comparable.
+in both, which is what makes the in-process and `--processes` runs comparable. A pilot
+(the MAVLink autopilot, onboard/links/mavlink/autopilot.py) drives it through the command
+methods `arm`, `disarm`, `takeoff`, `hold`, `land`, `return_home`, `fly_path`,
+`start_mission` and `start_offboard`; each either accepts or raises `FlightCommandError`
+with the reason, and changes nothing when it refuses.
 
-Modes::
+Modes (docs/modes.md has the full transition table)::
 
-    WAITING ──telemetry+mocap──▶ STARTING ──motors running──▶ FLYING ──path done──▶ HOLDING
-                                                               │   (ground path) ─▶ LANDED
-    any airborne mode ──mocap lost──▶ MOCAP_LOST_DESCENT ──on ground──▶ LANDED
-    any mode ──vehicle link silent──▶ LINK_LOST (the vehicle's own failsafe descends it)
+    WAITING ─telemetry+mocap─▶ ON_GROUND ─arm─▶ STARTING ─motors run─▶ ARMED ─takeoff─▶ TAKEOFF ─▶ HOLDING
+    HOLDING ◀─hold─ FLYING (a named path) · MISSION · OFFBOARD · RETURNING · LANDING
+    LANDING / RETURNING ─on the floor─▶ LANDED (motors stopped, disarmed) ─motors stopped─▶ ON_GROUND
+    any airborne mode ─mocap lost─▶ MOCAP_LOST_DESCENT ─on the floor─▶ LANDED
+    any mode ─vehicle link silent─▶ LINK_LOST (the vehicle's own failsafe descends it)
+
+With `FlightSettings.auto_start` (the scenario runs of `sim_vehicle fly`) the core arms
+itself as soon as it is ready and flies its path from the moment the motors run: the
+sequence WAITING → STARTING → FLYING → HOLDING / LANDED of the first issue, unchanged.
 
 Failsafe choices (documented in onboard/README.md):
 
@@ -21,32 +30,59 @@ Failsafe choices (documented in onboard/README.md):
   commanding so that the HLP's 300 ms command timeout hands the vehicle to the LLP's level
   1 m/s emergency descent, and say so. The mode is latched: a link that comes back does not
   resume the path (a pilot decides that).
+* Offboard set-points lost (none for `offboard_loss_s`): hold the last position.
+* Ground-station loss is the autopilot's business (it sees the heartbeats); it calls
+  `hold` and `land` with its reason.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 
 import numpy as np
 
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.estimation.estimator import StateEstimator
+from onboard.guidance.paths import SegmentTrajectory
 from onboard.model import quaternion as quat
 from onboard.model.airframe import Airframe
 
 
 class Mode(enum.Enum):
-    WAITING = "waiting"
-    STARTING = "starting"
-    FLYING = "flying"
+    WAITING = "waiting"                 # no telemetry or no mocap yet: not armable
+    ON_GROUND = "on_ground"             # ready, motors off
+    STARTING = "starting"               # motor start requested (armed, spinning up)
+    ARMED = "armed"                     # motors idle on the floor, waiting for a take-off
+    TAKEOFF = "takeoff"
+    FLYING = "flying"                   # a named path (onboard.guidance.paths)
+    MISSION = "mission"
+    OFFBOARD = "offboard"
     HOLDING = "holding"
+    RETURNING = "returning"
+    LANDING = "landing"
     MOCAP_LOST_DESCENT = "mocap_lost_descent"
     LINK_LOST = "link_lost"
-    LANDED = "landed"
+    LANDED = "landed"                   # down after a flight, motors stopped or stopping
 
 
-AIRBORNE_MODES = (Mode.FLYING, Mode.HOLDING, Mode.MOCAP_LOST_DESCENT)
+AIRBORNE_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOLDING,
+                  Mode.RETURNING, Mode.LANDING, Mode.MOCAP_LOST_DESCENT)
+# modes in which the position controller flies a reference
+GUIDED_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOLDING,
+                Mode.RETURNING, Mode.LANDING)
+DISARMED_MODES = (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED)
+
+
+class FlightCommandError(Exception):
+    """A pilot command the core refuses; `reason` says why (sent as STATUSTEXT).
+    `temporary`: retrying later may work (MAVLink TEMPORARILY_REJECTED, else DENIED)."""
+
+    def __init__(self, reason: str, temporary: bool = False):
+        super().__init__(reason)
+        self.reason = reason
+        self.temporary = temporary
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +98,20 @@ class FlightSettings:
     landed_height_m: float = 0.08
     landed_speed_m_s: float = 0.15
     land_at_end: bool = False             # the path ends on the floor: stop motors there
+    auto_start: bool = True               # arm and fly the path as soon as ready (scenario runs)
+    # pilot-commanded flight (MAVLink parameters of the same meaning, onboard/links/mavlink/params.py)
+    takeoff_altitude_m: float = 1.5       # MIS_TAKEOFF_ALT
+    return_altitude_m: float = 1.5        # RTL_RETURN_ALT
+    cruise_speed_m_s: float = 0.5         # MPC_XY_CRUISE: moves, missions, returns
+    vertical_speed_m_s: float = 0.4       # MPC_Z_VEL_MAX_UP: take-off and climbs
+    landing_speed_m_s: float = 0.3        # MPC_LAND_SPEED
+    max_accel_m_s2: float = 0.5           # MPC_ACC_HOR
+    acceptance_radius_m: float = 0.15     # NAV_ACC_RAD: a waypoint is reached within this
+    offboard_loss_s: float = 1.0          # COM_OF_LOSS_T: set-point silence → hold
+    offboard_fresh_s: float = 0.5         # entering OFFBOARD needs a set-point this recent (> 2 Hz)
+    motor_start_timeout_s: float = 3.0    # STARTING gives up after this
+    disarm_preflight_s: float = 10.0      # COM_DISARM_PRFLT: armed on the floor without a take-off
+    path_start_tolerance_m: float = 0.2   # closer than this to a path's start: start it at once
 
 
 @dataclasses.dataclass
@@ -71,6 +121,7 @@ class Telemetry:
     height_m: float | None = None
     climb_rate_m_s: float | None = None
     attitude_quaternion: np.ndarray | None = None  # the LLP's own fusion
+    battery_v: float | None = None
 
 
 @dataclasses.dataclass
@@ -88,15 +139,75 @@ class Event:
     text: str
 
 
+@dataclasses.dataclass(frozen=True)
+class MissionStep:
+    """One mission item in Tandem's terms (the autopilot converts MAVLink items).
+
+    kind: "waypoint" (fly to `position_m`, stay `hold_s`), "takeoff" (climb to
+    `position_m[2]` above the current point), "land", "rtl", "loiter_time" (stay
+    `hold_s` at `position_m`, or here when None), "delay" (stay `hold_s`),
+    "change_speed" (`speed_m_s`), "jump" (to `jump_to` index, `repeat` more times).
+    `seq` is the MAVLink sequence number reported in MISSION_CURRENT / ITEM_REACHED.
+    """
+    kind: str
+    seq: int
+    position_m: np.ndarray | None = None
+    hold_s: float = 0.0
+    acceptance_radius_m: float | None = None
+    yaw_rad: float | None = None
+    speed_m_s: float | None = None
+    jump_to: int = 0
+    repeat: int = 0
+
+
+@dataclasses.dataclass
+class OffboardTarget:
+    """A decoded offboard set-point (onboard/links/mavlink/offboard.py builds them)."""
+    position_m: np.ndarray | None = None
+    velocity_m_s: np.ndarray | None = None
+    acceleration_m_s2: np.ndarray | None = None
+    yaw_rad: float | None = None
+    yaw_rate_rad_s: float | None = None
+    quaternion: np.ndarray | None = None          # attitude set-point
+    thrust: float | None = None                   # normalised 0..1 of the airframe's max thrust
+
+
+class _Move:
+    """A rest-to-rest trajectory started at `t0_s`, flown at a fixed yaw."""
+
+    def __init__(self, trajectory: SegmentTrajectory, t0_s: float, yaw_rad: float):
+        self.trajectory, self.t0_s, self.yaw_rad = trajectory, t0_s, yaw_rad
+
+    def reference(self, t_s: float) -> Reference:
+        ref = self.trajectory.reference(t_s - self.t0_s)
+        return _with_yaw(ref, self.yaw_rad)
+
+    def done(self, t_s: float) -> bool:
+        return t_s - self.t0_s >= self.trajectory.duration_s
+
+    @property
+    def end_m(self) -> np.ndarray:
+        return self.trajectory.reference(self.trajectory.duration_s).position_m
+
+
+def _with_yaw(ref: Reference, yaw_rad: float, yaw_rate_rad_s: float = 0.0) -> Reference:
+    ref.yaw_rad, ref.yaw_rate_rad_s = float(yaw_rad), float(yaw_rate_rad_s)
+    ref.quaternion = quat.from_euler(0.0, 0.0, yaw_rad)
+    ref.angular_velocity_rad_s = np.array([0.0, 0.0, yaw_rate_rad_s])
+    return ref
+
+
 class FlightCore:
     def __init__(self, airframe: Airframe, controller, path, estimator: StateEstimator,
                  settings: FlightSettings = FlightSettings(), descent_controller=None):
         """`descent_controller` is an attitude law used level-only in the mocap-loss descent
-        (its thrust is replaced by the climb-rate loop); without one the torque is zero."""
+        (its thrust is replaced by the climb-rate loop) and for offboard attitude
+        set-points; without one the torque is zero."""
         self.airframe = airframe
         self.controller = controller
         self.descent_controller = descent_controller
         self.path = path
+        self.path_offset_m = np.zeros(3)
         self.estimator = estimator
         self.settings = settings
         self.mode = Mode.WAITING
@@ -104,8 +215,34 @@ class FlightCore:
         self.events: list[Event] = []
         self.path_t0_s: float | None = None
         self.t_last_telemetry: float | None = None
+        self.home_m: np.ndarray | None = None
+        self.home_yaw_rad = 0.0
+        self.mission: tuple[MissionStep, ...] = ()
+        self.mission_index = 0                   # index into `mission` of the current step
+        self.mission_reached: list[int] = []     # seqs reached since the autopilot last looked
+        self.mission_finished = False
         self._t_last_resend = -np.inf          # subscription retries
         self._t_last_motor_cmd = -np.inf       # motor start/stop retries (their own timer)
+        self._t_mode = 0.0
+        self._move: _Move | None = None         # TAKEOFF, transit, mission legs, RETURNING
+        self._hold_m: np.ndarray | None = None
+        self._hold_yaw = 0.0
+        self._after_start: str | None = None    # what STARTING leads to: "takeoff", "path", "mission"
+        self._takeoff_altitude_m = settings.takeoff_altitude_m
+        self._transit = False                   # FLYING: still moving to the path's start
+        self._landing_phase = False             # RETURNING: descending over home
+        self._step_t0 = 0.0                     # MISSION: when the current step began
+        self._step_arrived: float | None = None
+        self._jumps_left: dict[int, int] = {}
+        self._speed_m_s = settings.cruise_speed_m_s
+        self._offboard: OffboardTarget | None = None
+        self._t_offboard: float | None = None
+        self._t_offboard_prev: float | None = None
+        self._offboard_ref: Reference | None = None
+        self._t_last_step: float | None = None
+        self._dt_s = 0.0                        # since the previous step (offboard integration)
+        self._implicit_takeoff = False          # MISSION: climbing before the first item
+        self._settling = False                  # HOLDING at the end of a ground path: land there
         self.last_command: Command | None = None
         self.last_reference: Reference | None = None
         self.last_state: VehicleState | None = None
@@ -115,13 +252,176 @@ class FlightCore:
         """Any valid frame from the vehicle: the link is alive."""
         self.t_last_telemetry = t_s
 
+    # -- what the autopilot reports ------------------------------------------------------
+    @property
+    def armed(self) -> bool:
+        if self.mode is Mode.LINK_LOST:
+            return self.telemetry.motors_running
+        return self.mode not in DISARMED_MODES
+
+    def armable(self, t_s: float) -> str | None:
+        """None when `arm` would be accepted now, else the reason it would not."""
+        if self.mode is Mode.WAITING:
+            return "no telemetry or no mocap yet"
+        if self.mode is Mode.LINK_LOST:
+            return "vehicle link lost"
+        if self.mode not in (Mode.ON_GROUND, Mode.LANDED):
+            return "already armed"
+        if self.telemetry.motors_running:
+            return "motors still stopping"
+        if self.estimator.mocap_age_s(t_s) > self.settings.mocap_timeout_s:
+            return "no mocap"
+        if self.t_last_telemetry is None or t_s - self.t_last_telemetry > self.settings.link_timeout_s:
+            return "no telemetry"
+        return None
+
+    @property
+    def in_landing(self) -> bool:
+        return self.mode in (Mode.LANDING, Mode.MOCAP_LOST_DESCENT) or \
+            (self.mode is Mode.RETURNING and self._landing_phase)
+
+    # -- pilot commands --------------------------------------------------------------------
+    def arm(self, t_s: float) -> None:
+        why = self.armable(t_s)
+        if why is not None:
+            raise FlightCommandError(f"arming refused: {why}", temporary=self.mode is Mode.WAITING)
+        self._arm(t_s)
+
+    def _arm(self, t_s: float, quiet: bool = False) -> None:
+        state = self.estimator.estimate(t_s)
+        self.home_m = state.position_m.copy()
+        if self.telemetry.motors_running:
+            self.home_m[2] = 0.0                 # an airborne start: the floor is the world's z = 0
+        self.home_yaw_rad = float(quat.to_euler(state.quaternion)[2])
+        self._after_start = None
+        self._t_last_motor_cmd = -np.inf
+        self._set_mode(t_s, Mode.STARTING, "info", None if quiet else "arming: starting the motors")
+
+    def disarm(self, t_s: float, force: bool = False) -> None:
+        if self.mode in DISARMED_MODES:
+            return
+        if self.mode in AIRBORNE_MODES and not force:
+            raise FlightCommandError("disarming refused: in the air (land first, or force)")
+        airborne = self.mode in AIRBORNE_MODES
+        self._stop_motors(t_s, "forced disarm in the air: motors stopped" if airborne else "disarmed: motors stopped",
+                          "critical" if airborne else "info", sent=False)
+
+    def takeoff(self, t_s: float, altitude_m: float | None = None) -> None:
+        alt = self.settings.takeoff_altitude_m if altitude_m is None or not math.isfinite(altitude_m) else altitude_m
+        if not 0.2 <= alt <= 20.0:
+            raise FlightCommandError(f"take-off altitude {alt:g} m outside 0.2..20 m")
+        if self.mode is Mode.STARTING:
+            self._after_start, self._takeoff_altitude_m = "takeoff", alt
+            return
+        if self.mode is Mode.ARMED or (self.mode is Mode.OFFBOARD and self._on_floor(t_s)):
+            self._start_takeoff(t_s, alt)
+            return
+        if self.mode in (Mode.ON_GROUND, Mode.LANDED, Mode.WAITING):
+            raise FlightCommandError("take-off refused: not armed")
+        if self.mode is Mode.TAKEOFF:
+            return                               # a repeat
+        raise FlightCommandError(f"take-off refused: already flying ({self.mode.value})")
+
+    def hold(self, t_s: float, reason: str | None = None, severity: str = "info") -> None:
+        if self.mode in (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED, Mode.ARMED, Mode.STARTING):
+            return                                 # on the floor: nothing to hold
+        if self.mode in (Mode.MOCAP_LOST_DESCENT, Mode.LINK_LOST):
+            raise FlightCommandError(f"hold refused: failsafe {self.mode.value} in progress")
+        if self.mode is Mode.HOLDING:
+            return
+        self._start_hold(t_s, reason or "holding position", severity)
+
+    def land(self, t_s: float, reason: str | None = None, severity: str = "info") -> None:
+        if self.mode in (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED, Mode.LANDING):
+            return
+        if self.mode in (Mode.MOCAP_LOST_DESCENT, Mode.LINK_LOST):
+            raise FlightCommandError(f"land refused: failsafe {self.mode.value} in progress")
+        if self.mode in (Mode.ARMED, Mode.STARTING):
+            self._stop_motors(t_s, "landing on the floor: motors stopped", sent=False)
+            return
+        self._start_landing(t_s, Mode.LANDING, reason or "landing", severity)
+
+    def return_home(self, t_s: float) -> None:
+        if self.mode in (Mode.MOCAP_LOST_DESCENT, Mode.LINK_LOST):
+            raise FlightCommandError(f"return refused: failsafe {self.mode.value} in progress")
+        if self.mode in (Mode.ON_GROUND, Mode.LANDED, Mode.ARMED, Mode.STARTING, Mode.WAITING):
+            raise FlightCommandError("return refused: not flying")
+        if self.mode is Mode.RETURNING:
+            return
+        s = self.settings
+        state = self.estimator.estimate(t_s)
+        start = self._reference_start(state)
+        alt = self.home_m[2] + s.return_altitude_m
+        traj = SegmentTrajectory("return", start, self._speed_m_s, s.max_accel_m_s2, s.vertical_speed_m_s)
+        if start[2] < alt:
+            traj.line_to([start[0], start[1], alt], "climb", s.vertical_speed_m_s)
+        traj.line_to([self.home_m[0], self.home_m[1], max(alt, start[2])], "home")
+        self._move = _Move(traj.hold(0.5), t_s, self._yaw(state))
+        self._landing_phase = False
+        self._set_mode(t_s, Mode.RETURNING, "info",
+                       f"returning home at {max(alt, start[2]) - self.home_m[2]:.1f} m, then landing")
+
+    def fly_path(self, t_s: float, path, land_at_end: bool) -> None:
+        """Fly a named path from HOLDING or from the floor (armed or arming). Its start is
+        placed over home (x, y) with its z above the home's floor; when the vehicle is not
+        there, it first moves to the start at cruise speed."""
+        if self.mode not in (Mode.HOLDING, Mode.ARMED, Mode.STARTING, Mode.FLYING):
+            raise FlightCommandError(f"path refused: arm or hold first (mode {self.mode.value})")
+        self.path = path
+        self.settings = dataclasses.replace(self.settings, land_at_end=land_at_end)
+        self.path_offset_m = self.home_m - np.array([path.initial_position_m[0], path.initial_position_m[1], 0.0])
+        if self.mode is Mode.STARTING:
+            self._after_start = "path"
+            return
+        self._begin_path(t_s)
+
+    def start_mission(self, t_s: float, steps, first: int = 0) -> None:
+        steps = tuple(steps)
+        if not steps:
+            raise FlightCommandError("mission refused: no mission items")
+        if not 0 <= first < len(steps):
+            raise FlightCommandError(f"mission refused: no item {first}")
+        if self.mode not in (Mode.HOLDING, Mode.ARMED, Mode.STARTING, Mode.MISSION, Mode.FLYING,
+                             Mode.OFFBOARD, Mode.TAKEOFF):
+            raise FlightCommandError(f"mission refused: arm or fly first (mode {self.mode.value})")
+        self.mission, self.mission_index = steps, first
+        self.mission_finished = False
+        self.mission_reached = []
+        self._jumps_left = {}
+        self._speed_m_s = self.settings.cruise_speed_m_s
+        if self.mode is Mode.STARTING:
+            self._after_start = "mission"
+            return
+        self._begin_mission(t_s)
+
+    def offboard_setpoint(self, t_s: float, target: OffboardTarget) -> None:
+        self._offboard = target
+        self._t_offboard_prev, self._t_offboard = self._t_offboard, t_s
+
+    def start_offboard(self, t_s: float) -> None:
+        s = self.settings
+        if self.mode is Mode.OFFBOARD:
+            return
+        if self.mode not in GUIDED_MODES and self.mode is not Mode.ARMED:
+            raise FlightCommandError(f"offboard refused: arm or fly first (mode {self.mode.value})")
+        if self._t_offboard is None or t_s - self._t_offboard > s.offboard_fresh_s or \
+                self._t_offboard_prev is None or self._t_offboard - self._t_offboard_prev > s.offboard_fresh_s:
+            raise FlightCommandError("offboard refused: no set-point stream (> 2 Hz) yet")
+        if self.mode is Mode.ARMED:
+            self.controller.reset()
+        self._offboard_ref = None
+        self._set_mode(t_s, Mode.OFFBOARD, "info", "offboard: following set-points")
+
     # -- the control step ----------------------------------------------------------------
     def step(self, t_s: float) -> list[Action]:
         s = self.settings
         actions: list[Action] = []
         link_age = np.inf if self.t_last_telemetry is None else t_s - self.t_last_telemetry
+        self._dt_s = 0.0 if self._t_last_step is None else min(max(t_s - self._t_last_step, 0.0), 0.1)
+        self._t_last_step = t_s
 
-        if self.mode not in (Mode.WAITING, Mode.LINK_LOST, Mode.LANDED) and link_age > s.link_timeout_s:
+        if self.mode not in (Mode.WAITING, Mode.LINK_LOST, Mode.LANDED, Mode.ON_GROUND) and \
+                link_age > s.link_timeout_s:
             self._set_mode(t_s, Mode.LINK_LOST, "critical",
                            f"vehicle link lost ({link_age * 1000:.0f} ms without telemetry): "
                            "not commanding; the vehicle's own failsafe descends it")
@@ -132,30 +432,60 @@ class FlightCore:
                 self._t_last_resend = t_s
                 actions.append(Action("subscribe"))
             if link_age <= s.link_timeout_s and self.estimator.initialised:
-                self._set_mode(t_s, Mode.STARTING, "info", "telemetry and mocap present")
+                self._set_mode(t_s, Mode.ON_GROUND, "info", "telemetry and mocap present")
+                if s.auto_start:
+                    self._arm(t_s, quiet=True)
+                    self._after_start = "path"
+                elif self.telemetry.motors_running:
+                    state = self.estimator.estimate(t_s)
+                    self.home_m = state.position_m * np.array([1.0, 1.0, 0.0])
+                    self._start_hold(t_s, "found flying: holding position", "warning")
         if self.mode is Mode.STARTING:
             if self.telemetry.motors_running:
-                self.path_t0_s = t_s
-                self._set_mode(t_s, Mode.FLYING, "info", f"motors running: flying path {self.path.name!r}")
+                self._started(t_s)
+            elif not s.auto_start and t_s - self._t_mode > s.motor_start_timeout_s:
+                self._set_mode(t_s, Mode.ON_GROUND, "warning",
+                               f"motors did not start within {s.motor_start_timeout_s:g} s: disarmed")
+                self._t_last_motor_cmd = t_s
+                return [Action("motors", start=False)]
             elif t_s - self._t_last_motor_cmd >= s.resend_s:
                 self._t_last_motor_cmd = t_s
                 actions.append(Action("motors", start=True))
                 return actions
             else:
                 return actions
+        if self.mode is Mode.ARMED:
+            if self.estimator.mocap_age_s(t_s) > s.mocap_timeout_s:
+                self._stop_motors(t_s, "mocap lost on the floor: motors stopped", "critical")
+                return [Action("motors", start=False)]
+            if t_s - self._t_mode > s.disarm_preflight_s:
+                self._stop_motors(t_s, f"no take-off within {s.disarm_preflight_s:g} s: disarmed")
+                return [Action("motors", start=False)]
+            # idle on the floor: zero thrust keeps the rotors at their minimum speed and the
+            # HLP in control (no 300 ms timeout)
+            cmd = Command(thrust_n=0.0, torque_body_nm=np.zeros(3))
+            self.last_command = cmd
+            return [Action("control", command=cmd)]
 
-        if self.mode in (Mode.FLYING, Mode.HOLDING):
+        if self.mode in GUIDED_MODES:
             if self.estimator.mocap_age_s(t_s) > s.mocap_timeout_s:
                 self._set_mode(t_s, Mode.MOCAP_LOST_DESCENT, "critical",
                                f"mocap lost ({self.estimator.mocap_age_s(t_s) * 1000:.0f} ms without a frame): "
                                f"descending level at {s.descent_speed_m_s:g} m/s")
             else:
-                actions.extend(self._fly(t_s))
+                actions.extend(self._guided(t_s))
         if self.mode is Mode.MOCAP_LOST_DESCENT:
             actions.extend(self._descend(t_s))
-        if self.mode is Mode.LANDED and self.telemetry.motors_running and \
+        if self.mode is Mode.LANDED:
+            if self.telemetry.motors_running and t_s - self._t_last_motor_cmd >= s.resend_s:
+                # A stop frame can be lost on the radio: repeat it until STATUS says stopped.
+                self._t_last_motor_cmd = t_s
+                actions.append(Action("motors", start=False))
+            elif not self.telemetry.motors_running and not s.auto_start:
+                self._set_mode(t_s, Mode.ON_GROUND, "info", None)
+        elif self.mode is Mode.ON_GROUND and self.telemetry.motors_running and \
                 t_s - self._t_last_motor_cmd >= s.resend_s:
-            # A stop frame can be lost on the radio: repeat it until STATUS says stopped.
+            # disarmed but spinning (a start that completed after a disarm): stop them
             self._t_last_motor_cmd = t_s
             actions.append(Action("motors", start=False))
         return actions
@@ -164,25 +494,289 @@ class FlightCore:
         return None if self.path_t0_s is None else t_s - self.path_t0_s
 
     # -- modes ------------------------------------------------------------------------
-    def _fly(self, t_s: float) -> list[Action]:
-        s = self.settings
-        tp = t_s - self.path_t0_s
+    def _started(self, t_s: float) -> None:
+        after, self._after_start = self._after_start, None
+        self.controller.reset()
+        if after == "path":
+            if self.settings.auto_start:
+                self.path_t0_s = t_s
+                self._transit = False
+                self._set_mode(t_s, Mode.FLYING, "info", f"motors running: flying path {self.path.name!r}")
+            else:
+                self._begin_path(t_s)
+        elif after == "takeoff":
+            self._start_takeoff(t_s, self._takeoff_altitude_m)
+        elif after == "mission":
+            self._begin_mission(t_s)
+        else:
+            self._set_mode(t_s, Mode.ARMED, "info", "armed: motors idle")
+
+    def _guided(self, t_s: float) -> list[Action]:
         state = self.estimator.estimate(t_s)
+        m = self.mode
+        if m is Mode.FLYING:
+            return self._fly(t_s, state)
+        if m is Mode.OFFBOARD:
+            return self._fly_offboard(t_s, state)
+        if m is Mode.HOLDING:
+            ref = _with_yaw(Reference(t_s=t_s, position_m=self._hold_m.copy()), self._hold_yaw)
+            if self._settling and self._landed(state):
+                self._stop_motors(t_s, "landed: motors stopped")
+                return [Action("motors", start=False)]
+        elif m is Mode.MISSION:
+            ref = self._mission_reference(t_s, state)
+            if self.mode is not Mode.MISSION:        # the mission ended in this step
+                return self._guided(t_s) if self.mode in GUIDED_MODES else []
+        else:                                        # TAKEOFF, RETURNING, LANDING: a move
+            ref = self._move.reference(t_s)
+            if m is Mode.TAKEOFF and self._move.done(t_s):
+                self._start_hold(t_s, f"take-off complete at {self._move.end_m[2] - self.home_m[2]:.2f} m",
+                                 "info", point=self._move.end_m)
+            elif m is Mode.RETURNING and not self._landing_phase and self._move.done(t_s):
+                self._landing_phase = True
+                self._move = self._landing_move(t_s, state)
+                self.events.append(Event(t_s, "info", "over home: landing"))
+            elif self.in_landing and self._landed(state) and \
+                    state.position_m[2] - self._floor_m() < self._move.reference(t_s).position_m[2] - self._floor_m() + 0.1:
+                # down and slow, and the descent has (nearly) reached the floor too: not a
+                # pause in a descent that happens to be slow near the ground
+                self._stop_motors(t_s, "landed: motors stopped")
+                return [Action("motors", start=False)]
+        return [self._control(state, ref)]
+
+    def _control(self, state: VehicleState, ref: Reference) -> Action:
+        cmd = self.controller.compute(state, ref)
+        self.last_state, self.last_reference, self.last_command = state, ref, cmd
+        return Action("control", command=cmd)
+
+    def _fly(self, t_s: float, state: VehicleState) -> list[Action]:
+        s = self.settings
+        if self._transit:
+            if not self._move.done(t_s):
+                return [self._control(state, self._move.reference(t_s))]
+            self._transit = False
+            self.path_t0_s = t_s
+            self.events.append(Event(t_s, "info", f"at the start: flying path {self.path.name!r}"))
+        tp = t_s - self.path_t0_s
         if tp >= self.path.duration_s:
             if self.mode is Mode.FLYING:
                 if s.land_at_end:
-                    self._set_mode(t_s, Mode.HOLDING, "info", "path complete: settling on the floor")
+                    self.events.append(Event(t_s, "info", "path complete: settling on the floor"))
                 else:
-                    self._set_mode(t_s, Mode.HOLDING, "info", "path complete: holding the final point")
+                    self.events.append(Event(t_s, "info", "path complete: holding the final point"))
             tp = self.path.duration_s
+            end = self.path.reference(tp)
+            end.position_m = end.position_m + self.path_offset_m
             if s.land_at_end and self._landed(state):
-                self._set_mode(t_s, Mode.LANDED, "info", "landed: motors stopped")
-                self._t_last_motor_cmd = t_s
+                self._stop_motors(t_s, "landed: motors stopped")
                 return [Action("motors", start=False)]
+            self._start_hold(t_s, None, point=end.position_m, yaw=end.yaw_rad)
+            self._settling = s.land_at_end
+            return [self._control(state, end)]
         ref = self.path.reference(tp)
-        cmd = self.controller.compute(state, ref)
-        self.last_state, self.last_reference, self.last_command = state, ref, cmd
-        return [Action("control", command=cmd)]
+        if self.path_offset_m.any():
+            ref.position_m = ref.position_m + self.path_offset_m
+        return [self._control(state, ref)]
+
+    def _fly_offboard(self, t_s: float, state: VehicleState) -> list[Action]:
+        s = self.settings
+        if t_s - self._t_offboard > s.offboard_loss_s:
+            self._start_hold(t_s, f"offboard set-points lost ({t_s - self._t_offboard:.2f} s): holding", "warning")
+            return self._guided(t_s)
+        sp = self._offboard
+        dt = self._dt_s
+        if sp.quaternion is not None:                 # attitude set-point: the attitude law
+            ref = Reference(t_s=t_s, quaternion=np.asarray(sp.quaternion, float))
+            torque = (self.descent_controller.compute(state, ref).torque_body_nm
+                      if self.descent_controller is not None else np.zeros(3))
+            thrust = float(np.clip(sp.thrust if sp.thrust is not None else 0.0, 0.0, 1.0)) * self.airframe.max_thrust_n
+            cmd = Command(thrust_n=thrust, torque_body_nm=torque)
+            self.last_state, self.last_reference, self.last_command = state, ref, cmd
+            self._offboard_ref = None
+            return [Action("control", command=cmd)]
+        prev = self._offboard_ref
+        p_prev = prev.position_m if prev is not None else state.position_m.copy()
+        yaw_prev = prev.yaw_rad if prev is not None else self._yaw(state)
+        vel = np.zeros(3) if sp.velocity_m_s is None else np.asarray(sp.velocity_m_s, float)
+        if sp.position_m is not None:
+            pos = np.asarray(sp.position_m, float)
+        else:                                          # velocity only: integrate the set-point
+            pos = p_prev + vel * dt
+            lag = pos - state.position_m
+            if np.linalg.norm(lag) > 1.0:              # never run away from the vehicle
+                pos = state.position_m + lag / np.linalg.norm(lag)
+        yaw_rate = sp.yaw_rate_rad_s if sp.yaw_rate_rad_s is not None else 0.0
+        yaw = sp.yaw_rad if sp.yaw_rad is not None else yaw_prev + yaw_rate * dt
+        acc = np.zeros(3) if sp.acceleration_m_s2 is None else np.asarray(sp.acceleration_m_s2, float)
+        ref = _with_yaw(Reference(t_s=t_s, position_m=pos, velocity_m_s=vel, acceleration_m_s2=acc), yaw, yaw_rate)
+        self._offboard_ref = ref
+        return [self._control(state, ref)]
+
+    # -- missions ------------------------------------------------------------------------
+    def _begin_mission(self, t_s: float) -> None:
+        self._set_mode(t_s, Mode.MISSION, "info", f"mission: {len(self.mission)} items")
+        state = self.estimator.estimate(t_s)
+        if self._on_floor(t_s) and self.mission[self.mission_index].kind not in ("takeoff",):
+            # From the floor PX4 climbs to the take-off altitude first; so does Tandem.
+            self.controller.reset()
+            self._move = self._vertical_move(t_s, state, self.home_m[2] + self.settings.takeoff_altitude_m)
+            self._step_t0, self._step_arrived = t_s, None
+            self._implicit_takeoff = True
+            return
+        self._implicit_takeoff = False
+        self._enter_step(t_s, state)
+
+    def _enter_step(self, t_s: float, state: VehicleState) -> None:
+        s = self.settings
+        while True:
+            if self.mission_index >= len(self.mission):
+                self.mission_finished = True
+                self._start_hold(t_s, "mission complete: holding")
+                return
+            step = self.mission[self.mission_index]
+            if step.kind == "change_speed":
+                if step.speed_m_s is not None and step.speed_m_s > 0:
+                    self._speed_m_s = min(step.speed_m_s, 2.0)
+                self._reached(step)
+                continue
+            if step.kind == "jump":
+                left = self._jumps_left.setdefault(self.mission_index, step.repeat)
+                if left > 0 and 0 <= step.jump_to < len(self.mission):
+                    self._jumps_left[self.mission_index] = left - 1
+                    self.mission_index = step.jump_to
+                else:
+                    self.mission_index += 1
+                continue
+            break
+        self._step_t0, self._step_arrived = t_s, None
+        start = self._reference_start(state)
+        yaw = step.yaw_rad if step.yaw_rad is not None else self._yaw(state)
+        if step.kind == "waypoint" or (step.kind == "loiter_time" and step.position_m is not None):
+            traj = SegmentTrajectory("leg", start, self._speed_m_s, s.max_accel_m_s2, s.vertical_speed_m_s)
+            self._move = _Move(traj.line_to(step.position_m), t_s, yaw)
+        elif step.kind == "takeoff":
+            alt = step.position_m[2] if step.position_m is not None else self.home_m[2] + s.takeoff_altitude_m
+            if self._on_floor(t_s):
+                self.controller.reset()
+            self._move = self._vertical_move(t_s, state, alt, yaw)
+        elif step.kind in ("loiter_time", "delay"):
+            self._move = _Move(SegmentTrajectory("stay", start).hold(0.0), t_s, yaw)
+        elif step.kind == "land":
+            self._reached(step)
+            self.mission_finished = self.mission_index >= len(self.mission)
+            self._start_landing(t_s, Mode.LANDING, f"mission item {step.seq}: landing")
+        elif step.kind == "rtl":
+            self._reached(step)
+            self.mission_finished = self.mission_index >= len(self.mission)
+            self.return_home(t_s)
+        else:                                                   # validated by the autopilot
+            self.events.append(Event(t_s, "warning", f"mission item {step.seq}: {step.kind} skipped"))
+            self.mission_index += 1
+            self._enter_step(t_s, state)
+
+    def _mission_reference(self, t_s: float, state: VehicleState) -> Reference:
+        ref = self._move.reference(t_s)
+        if self._implicit_takeoff:
+            if self._move.done(t_s):
+                self._implicit_takeoff = False
+                self._enter_step(t_s, state)
+            return ref
+        step = self.mission[self.mission_index]
+        if not self._move.done(t_s):
+            return ref
+        radius = step.acceptance_radius_m or self.settings.acceptance_radius_m
+        if self._step_arrived is None:
+            if step.kind in ("waypoint", "loiter_time", "takeoff") and \
+                    np.linalg.norm(state.position_m - self._move.end_m) > max(radius, 0.05) and \
+                    t_s - self._step_t0 < self._move.trajectory.duration_s + 5.0:
+                return ref                                     # not there yet (5 s grace)
+            self._step_arrived = t_s
+        if t_s - self._step_arrived >= step.hold_s:
+            self._reached(step)
+            self._enter_step(t_s, state)
+            if self.mode is Mode.MISSION:
+                return self._move.reference(t_s)
+        return ref
+
+    def _reached(self, step: MissionStep) -> None:
+        self.mission_reached.append(step.seq)
+        self.mission_index += 1
+
+    @property
+    def mission_current_seq(self) -> int:
+        if not self.mission:
+            return 0
+        i = min(self.mission_index, len(self.mission) - 1)
+        return self.mission[i].seq
+
+    # -- transitions ---------------------------------------------------------------------
+    def _begin_path(self, t_s: float) -> None:
+        s = self.settings
+        state = self.estimator.estimate(t_s)
+        start = self.path.reference(0.0).position_m + self.path_offset_m
+        here = self._reference_start(state)
+        if self.mode is Mode.ARMED:
+            self.controller.reset()
+        self.path_t0_s = None
+        if np.linalg.norm(start - here) <= s.path_start_tolerance_m:
+            self._transit = False
+            self.path_t0_s = t_s
+            self._set_mode(t_s, Mode.FLYING, "info", f"flying path {self.path.name!r}")
+            return
+        traj = SegmentTrajectory("to the start", here, s.cruise_speed_m_s, s.max_accel_m_s2, s.vertical_speed_m_s)
+        if self.mode is Mode.ARMED and start[2] > here[2] + 0.3:
+            traj.line_to([here[0], here[1], start[2]], "climb", s.vertical_speed_m_s)
+        self._move = _Move(traj.line_to(start, "to the start").hold(1.0), t_s, 0.0)
+        self._transit = True
+        self._set_mode(t_s, Mode.FLYING, "info", f"moving to the start of path {self.path.name!r}")
+
+    def _start_takeoff(self, t_s: float, altitude_m: float) -> None:
+        state = self.estimator.estimate(t_s)
+        self.controller.reset()
+        self._move = self._vertical_move(t_s, state, self.home_m[2] + altitude_m)
+        self._set_mode(t_s, Mode.TAKEOFF, "info", f"taking off to {altitude_m:.2f} m")
+
+    def _vertical_move(self, t_s: float, state: VehicleState, z_m: float, yaw: float | None = None) -> _Move:
+        s = self.settings
+        start = self._reference_start(state)
+        traj = SegmentTrajectory("take-off", start, s.cruise_speed_m_s, s.max_accel_m_s2, s.vertical_speed_m_s)
+        traj.line_to([start[0], start[1], z_m], "take-off", s.vertical_speed_m_s).hold(0.5)
+        return _Move(traj, t_s, self._yaw(state) if yaw is None else yaw)
+
+    def _landing_move(self, t_s: float, state: VehicleState) -> _Move:
+        s = self.settings
+        start = self._reference_start(state)
+        floor = self.home_m[2] if self.home_m is not None else 0.0
+        traj = SegmentTrajectory("landing", start, s.cruise_speed_m_s, s.max_accel_m_s2, s.vertical_speed_m_s,
+                                 s.landing_speed_m_s)
+        # to 5 cm below the floor: the vehicle rests on it with less than hover thrust
+        traj.line_to([start[0], start[1], floor - 0.05], "landing", s.landing_speed_m_s)
+        return _Move(traj, t_s, self._yaw(state))
+
+    def _start_landing(self, t_s: float, mode: Mode, text: str, severity: str = "info") -> None:
+        state = self.estimator.estimate(t_s)
+        self._move = self._landing_move(t_s, state)
+        self._set_mode(t_s, mode, severity, text)
+
+    def _start_hold(self, t_s: float, text: str | None, severity: str = "info", point=None, yaw=None) -> None:
+        state = self.estimator.estimate(t_s)
+        if point is None:
+            # stop where a constant deceleration at max_accel would: no lurch back
+            v = state.velocity_m_s
+            brake = v * (np.linalg.norm(v) / (2.0 * self.settings.max_accel_m_s2))
+            n = np.linalg.norm(brake)
+            point = state.position_m + (brake if n < 1.0 else brake / n)
+        self._hold_m = np.asarray(point, float).copy()
+        self._hold_yaw = self._yaw(state) if yaw is None else yaw
+        self._set_mode(t_s, Mode.HOLDING, severity, text)
+
+    def _stop_motors(self, t_s: float, text: str, severity: str = "info", sent: bool = True) -> None:
+        """Into LANDED. `sent`: the caller returns the stop action itself in this step; else
+        (a pilot command between steps) the next step sends it."""
+        self._t_last_motor_cmd = t_s if sent else -np.inf
+        self._move = None
+        self._settling = False
+        self._set_mode(t_s, Mode.LANDED, severity, text)
 
     def _descend(self, t_s: float) -> list[Action]:
         s = self.settings
@@ -191,8 +785,7 @@ class FlightCore:
         tel = self.telemetry
         if tel.height_m is not None and tel.height_m < s.landed_height_m and \
                 abs(tel.climb_rate_m_s or 0.0) < s.landed_speed_m_s:
-            self._set_mode(t_s, Mode.LANDED, "info", "landed after mocap loss: motors stopped")
-            self._t_last_motor_cmd = t_s
+            self._stop_motors(t_s, "landed after mocap loss: motors stopped")
             return [Action("motors", start=False)]
         # Level attitude, keep the heading: q_d from the yaw of the propagated attitude.
         yaw = quat.to_euler(state.quaternion)[2]
@@ -206,12 +799,40 @@ class FlightCore:
         self.last_state, self.last_reference, self.last_command = state, ref, cmd
         return [Action("control", command=cmd)]
 
+    # -- helpers -------------------------------------------------------------------------
+    def _reference_start(self, state: VehicleState) -> np.ndarray:
+        """Where a new move starts: the reference being flown when the vehicle is close to
+        it (no jump in the set-point), else the estimate."""
+        ref = self.last_reference
+        if ref is not None and self.mode in GUIDED_MODES and \
+                np.linalg.norm(ref.position_m - state.position_m) < 0.3:
+            return ref.position_m.copy()
+        return state.position_m.copy()
+
+    def _yaw(self, state: VehicleState) -> float:
+        return float(quat.to_euler(state.quaternion)[2])
+
+    def _floor_m(self) -> float:
+        return float(self.home_m[2]) if self.home_m is not None else 0.0
+
+    def _on_floor(self, t_s: float) -> bool:
+        if self.mode in (Mode.ARMED, Mode.STARTING):
+            return True
+        return self._landed(self.estimator.estimate(t_s))
+
     def _landed(self, state: VehicleState) -> bool:
         s = self.settings
-        return bool(state.position_m[2] < s.landed_height_m and np.linalg.norm(state.velocity_m_s) < s.landed_speed_m_s)
+        return bool(state.position_m[2] - self._floor_m() < s.landed_height_m and
+                    np.linalg.norm(state.velocity_m_s) < s.landed_speed_m_s)
 
-    def _set_mode(self, t_s: float, mode: Mode, severity: str, text: str) -> None:
+    def _set_mode(self, t_s: float, mode: Mode, severity: str, text: str | None) -> None:
         if mode is self.mode:
+            if text:
+                self.events.append(Event(t_s, severity, text))
             return
         self.mode = mode
-        self.events.append(Event(t_s, severity, text))
+        self._t_mode = t_s
+        if mode is not Mode.HOLDING:
+            self._settling = False
+        if text:
+            self.events.append(Event(t_s, severity, text))
