@@ -20,7 +20,7 @@ from onboard.model.airframe import DEFAULT_AIRFRAME, load_airframe
 
 def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: str, gains: str,
                rate_hz: float = 50.0, imu_period_ms: int = 10, log_path: str | None = None,
-               mocap_object: str | None = None):
+               mocap_object: str | None = None, auto_start: bool = True):
     """Everything one vehicle flies with; shared by the process and the in-process runner."""
     from onboard.control import make_controller
     from onboard.guidance.paths import make_path
@@ -33,7 +33,8 @@ def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: 
     # same attitude gains as the flying law.
     descent = make_controller("hinf-quat-attitude", airframe, gains)
     lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
-    settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands)
+    settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands,
+                              auto_start=auto_start)
     return OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
                        descent_controller=descent, log_path=log_path, mocap_object=mocap_object)
 

@@ -160,18 +160,6 @@ class MissionStep:
     repeat: int = 0
 
 
-@dataclasses.dataclass
-class OffboardTarget:
-    """A decoded offboard set-point (onboard/links/mavlink/offboard.py builds them)."""
-    position_m: np.ndarray | None = None
-    velocity_m_s: np.ndarray | None = None
-    acceleration_m_s2: np.ndarray | None = None
-    yaw_rad: float | None = None
-    yaw_rate_rad_s: float | None = None
-    quaternion: np.ndarray | None = None          # attitude set-point
-    thrust: float | None = None                   # normalised 0..1 of the airframe's max thrust
-
-
 class _Move:
     """A rest-to-rest trajectory started at `t0_s`, flown at a fixed yaw."""
 
@@ -235,7 +223,7 @@ class FlightCore:
         self._step_arrived: float | None = None
         self._jumps_left: dict[int, int] = {}
         self._speed_m_s = settings.cruise_speed_m_s
-        self._offboard: OffboardTarget | None = None
+        self._offboard = None                   # the latest offboard set-point
         self._t_offboard: float | None = None
         self._t_offboard_prev: float | None = None
         self._offboard_ref: Reference | None = None
@@ -243,6 +231,7 @@ class FlightCore:
         self._dt_s = 0.0                        # since the previous step (offboard integration)
         self._implicit_takeoff = False          # MISSION: climbing before the first item
         self._settling = False                  # HOLDING at the end of a ground path: land there
+        self.pending_gains = False              # new gains wait for the next arming
         self.last_command: Command | None = None
         self.last_reference: Reference | None = None
         self.last_state: VehicleState | None = None
@@ -394,7 +383,33 @@ class FlightCore:
             return
         self._begin_mission(t_s)
 
-    def offboard_setpoint(self, t_s: float, target: OffboardTarget) -> None:
+    def goto(self, t_s: float, position_m, yaw_rad: float | None = None, speed_m_s: float | None = None) -> None:
+        """Fly to a point and hold there (MAVLink DO_REPOSITION): HOLDING with a move."""
+        if self.mode not in GUIDED_MODES or self.mode in (Mode.LANDING, Mode.TAKEOFF):
+            raise FlightCommandError(f"reposition refused: not flying (mode {self.mode.value})")
+        s = self.settings
+        state = self.estimator.estimate(t_s)
+        start = self._reference_start(state)
+        traj = SegmentTrajectory("reposition", start, speed_m_s or self._speed_m_s, s.max_accel_m_s2,
+                                 s.vertical_speed_m_s).line_to(position_m)
+        yaw = self._yaw(state) if yaw_rad is None else yaw_rad
+        self._start_hold(t_s, f"repositioning to {np.round(np.asarray(position_m, float), 2).tolist()}",
+                         point=position_m, yaw=yaw)
+        self._move = _Move(traj, t_s, yaw)
+
+    def set_speed(self, speed_m_s: float) -> None:
+        """Cruise speed of the next moves (MAVLink DO_CHANGE_SPEED)."""
+        self._speed_m_s = float(speed_m_s)
+
+    def announce(self, severity: str, text: str) -> None:
+        """An event from outside the core (the autopilot's own failsafes)."""
+        self.events.append(Event(self._t_last_step or 0.0, severity, text))
+
+    def offboard_setpoint(self, t_s: float, target) -> None:
+        """`target`: an offboard set-point with the fields position_m, velocity_m_s,
+        acceleration_m_s2, yaw_rad, yaw_rate_rad_s (None = not commanded, NaN components =
+        not commanded either), quaternion and thrust (normalised 0..1 of the maximum thrust)
+        — onboard.links.mavlink.offboard.Setpoint."""
         self._offboard = target
         self._t_offboard_prev, self._t_offboard = self._t_offboard, t_s
 
@@ -519,7 +534,12 @@ class FlightCore:
         if m is Mode.OFFBOARD:
             return self._fly_offboard(t_s, state)
         if m is Mode.HOLDING:
-            ref = _with_yaw(Reference(t_s=t_s, position_m=self._hold_m.copy()), self._hold_yaw)
+            if self._move is not None:               # a reposition on its way
+                ref = self._move.reference(t_s)
+                if self._move.done(t_s):
+                    self._move = None
+            else:
+                ref = _with_yaw(Reference(t_s=t_s, position_m=self._hold_m.copy()), self._hold_yaw)
             if self._settling and self._landed(state):
                 self._stop_motors(t_s, "landed: motors stopped")
                 return [Action("motors", start=False)]
@@ -597,9 +617,11 @@ class FlightCore:
         prev = self._offboard_ref
         p_prev = prev.position_m if prev is not None else state.position_m.copy()
         yaw_prev = prev.yaw_rad if prev is not None else self._yaw(state)
-        vel = np.zeros(3) if sp.velocity_m_s is None else np.asarray(sp.velocity_m_s, float)
+        vel = np.zeros(3) if sp.velocity_m_s is None else np.nan_to_num(np.asarray(sp.velocity_m_s, float))
         if sp.position_m is not None:
+            # a component left uncommanded (NaN) follows the integrated velocity
             pos = np.asarray(sp.position_m, float)
+            pos = np.where(np.isnan(pos), p_prev + vel * dt, pos)
         else:                                          # velocity only: integrate the set-point
             pos = p_prev + vel * dt
             lag = pos - state.position_m
@@ -607,7 +629,7 @@ class FlightCore:
                 pos = state.position_m + lag / np.linalg.norm(lag)
         yaw_rate = sp.yaw_rate_rad_s if sp.yaw_rate_rad_s is not None else 0.0
         yaw = sp.yaw_rad if sp.yaw_rad is not None else yaw_prev + yaw_rate * dt
-        acc = np.zeros(3) if sp.acceleration_m_s2 is None else np.asarray(sp.acceleration_m_s2, float)
+        acc = np.zeros(3) if sp.acceleration_m_s2 is None else np.nan_to_num(np.asarray(sp.acceleration_m_s2, float))
         ref = _with_yaw(Reference(t_s=t_s, position_m=pos, velocity_m_s=vel, acceleration_m_s2=acc), yaw, yaw_rate)
         self._offboard_ref = ref
         return [self._control(state, ref)]
@@ -766,6 +788,7 @@ class FlightCore:
             brake = v * (np.linalg.norm(v) / (2.0 * self.settings.max_accel_m_s2))
             n = np.linalg.norm(brake)
             point = state.position_m + (brake if n < 1.0 else brake / n)
+        self._move = None
         self._hold_m = np.asarray(point, float).copy()
         self._hold_yaw = self._yaw(state) if yaw is None else yaw
         self._set_mode(t_s, Mode.HOLDING, severity, text)

@@ -547,6 +547,18 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
                   "MAVLink system id (not 245, MAVSDK's default; 255 is the GCS)"),
         ParamSpec("MIS_TAKEOFF_ALT", REAL32, 1.5, 0.3, 10.0, "m", "take-off altitude above home"),
         ParamSpec("RTL_RETURN_ALT", REAL32, 1.5, 0.3, 10.0, "m", "altitude of the return to home"),
+        ParamSpec("MPC_XY_CRUISE", REAL32, 0.5, 0.05, 2.0, "m/s", "speed of moves, missions and returns"),
+        ParamSpec("MPC_Z_VEL_MAX_UP", REAL32, 0.4, 0.05, 1.5, "m/s", "climb speed of take-offs"),
+        ParamSpec("MPC_LAND_SPEED", REAL32, 0.3, 0.05, 1.0, "m/s", "descent speed of landings"),
+        ParamSpec("NAV_ACC_RAD", REAL32, 0.15, 0.02, 2.0, "m", "a waypoint is reached within this"),
+        ParamSpec("COM_DISARM_PRFLT", REAL32, 10.0, 1.0, 60.0, "s", "disarm when armed this long without a take-off"),
+        ParamSpec("COM_OF_LOSS_T", REAL32, 1.0, 0.1, 5.0, "s", "offboard set-point silence before Hold"),
+        ParamSpec("COM_DL_LOSS_T", REAL32, 5.0, -1.0, 300.0, "s",
+                  "ground-station heartbeat silence before Hold (wall clock; -1 off)"),
+        ParamSpec("TDM_DL_LAND_T", REAL32, 15.0, -1.0, 600.0, "s",
+                  "ground-station heartbeat silence before landing (wall clock; -1 off)"),
+        ParamSpec("TDM_MOCAP_TO_S", REAL32, 0.25, 0.05, 2.0, "s", "mocap silence before the level descent"),
+        ParamSpec("TDM_LINK_TO_S", REAL32, 0.2, 0.05, 2.0, "s", "vehicle-link silence before LINK_LOST"),
         ParamSpec("TDM_PATH", INT32, paths.index("path1"), 0, len(paths) - 1, "",
                   "path: index into PATHS (" + ", ".join(paths) + ")"),
         ParamSpec("HINF_KQ_XY", REAL32, float(g.k_q[0]), 1e-4, 5.0, "N.m", "k_q roll/pitch"),
@@ -565,6 +577,11 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
 
 
 def _tandem_check(table: ParamTable, name: str, value) -> str | None:
+    if name in ("COM_DL_LOSS_T", "TDM_DL_LAND_T"):
+        t = {k: table.get(k) for k in ("COM_DL_LOSS_T", "TDM_DL_LAND_T")}
+        t[name] = value
+        if t["COM_DL_LOSS_T"] >= 0 and t["TDM_DL_LAND_T"] >= 0 and t["TDM_DL_LAND_T"] <= t["COM_DL_LOSS_T"]:
+            return "need TDM_DL_LAND_T > COM_DL_LOSS_T"
     if name == "MAV_SYS_ID" and value == 245:
         return "245 is MAVSDK's own default system id"
     if name in ("HINF_KP_Z", "HINF_KV_Z", "HINF_KI_Z"):

@@ -1,0 +1,604 @@
+"""`MavlinkAutopilot`: the MAVLink face of one vehicle (mavlink_autopilot.md; DESIGN.md §7).
+
+Pure like the services it wires together: received pymavlink messages and the time go in
+(`handle(msg, link_id, t_s, wall_s)`, `tick(t_s, wall_s)`), `(link_id, message)` pairs come
+out (`link_id` None = every link). It owns
+
+* the micro-services — commands, parameters, missions (commands.py, params.py,
+  missions.py), one telemetry `StreamScheduler` per link (streams.py);
+* the translation between MAVLink and the `FlightCore` mode machine (onboard/flight.py):
+  COMMAND_LONG / COMMAND_INT, DO_SET_MODE and SET_MODE become the core's pilot commands, the
+  core's refusals become DENIED / TEMPORARILY_REJECTED with a STATUSTEXT, the core's modes
+  become PX4 custom modes and landed states (table `PX4_MODE_OF`);
+* the ground-station failsafe: the core cannot see heartbeats, this object can.
+
+`t_s` is the vehicle's control clock (the simulated time at a speed-up); `wall_s` is the
+wall clock, on which a ground station's heartbeats arrive, so the heartbeat-loss failsafe
+is timed on it (mavlink_autopilot.md, "Multi-vehicle SITL conventions").
+
+Fly a thesis path by name: MAV_CMD_USER_1 (31010, ``MAV_CMD_TDM_FLY_PATH``) with param1 =
+the path's index in `onboard.guidance.paths.PATHS` (NaN: parameter TDM_PATH), from Hold or
+armed on the floor. Its x/y start is placed over home. docs/mavlink.md lists every command,
+mode and parameter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from onboard.flight import FlightCommandError, FlightCore, MissionStep, Mode
+from onboard.links.mavlink import frames, px4_modes, responders
+from onboard.links.mavlink.commands import CommandResult, CommandService
+from onboard.links.mavlink.frames import GeodeticOrigin
+from onboard.links.mavlink.missions import MissionService
+from onboard.links.mavlink.offboard import SetpointError, decode_setpoint
+from onboard.links.mavlink.params import ParamService, ParamTable, tandem_parameters
+from onboard.links.mavlink.px4_modes import ModeError, PX4Mode
+from onboard.model import quaternion as quat
+from onboard.links.mavlink.streams import ID, StreamScheduler, TANDEM_DEFAULT_RATES_HZ, TelemetryBuilder
+
+M = mavlink2
+MAV_CMD_TDM_FLY_PATH = M.MAV_CMD_USER_1           # 31010: fly a named path
+FORCE_MAGIC = 21196                               # ARM_DISARM param2: force
+ID_POSITION_TARGET = M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+
+# PX4's Zurich SITL home: a place every PX4 user's tools already show sensibly.
+DEFAULT_ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
+
+RATES_HZ = dict(TANDEM_DEFAULT_RATES_HZ)
+RATES_HZ[ID["MISSION_CURRENT"]] = 1.0
+RATES_HZ[ID_POSITION_TARGET] = 10.0               # what the vehicle aims for: `gcs log plot`
+
+PX4_MODE_OF = {
+    Mode.WAITING: PX4Mode.AUTO_LOITER, Mode.ON_GROUND: PX4Mode.AUTO_LOITER,
+    Mode.STARTING: PX4Mode.AUTO_LOITER, Mode.ARMED: PX4Mode.AUTO_LOITER,
+    Mode.TAKEOFF: PX4Mode.AUTO_TAKEOFF, Mode.FLYING: PX4Mode.AUTO_MISSION,
+    Mode.MISSION: PX4Mode.AUTO_MISSION, Mode.OFFBOARD: PX4Mode.OFFBOARD,
+    Mode.HOLDING: PX4Mode.AUTO_LOITER, Mode.RETURNING: PX4Mode.AUTO_RTL,
+    Mode.LANDING: PX4Mode.AUTO_LAND, Mode.MOCAP_LOST_DESCENT: PX4Mode.AUTO_LAND,
+    Mode.LINK_LOST: PX4Mode.AUTO_LAND, Mode.LANDED: PX4Mode.AUTO_LOITER,
+}
+_SEVERITY = {"info": M.MAV_SEVERITY_INFO, "warning": M.MAV_SEVERITY_WARNING,
+             "critical": M.MAV_SEVERITY_CRITICAL}
+
+
+@dataclasses.dataclass
+class _Link:
+    scheduler: StreamScheduler
+
+
+def _ok() -> CommandResult:
+    return CommandResult(M.MAV_RESULT_ACCEPTED)
+
+
+def _refused(exc: FlightCommandError) -> CommandResult:
+    return CommandResult(M.MAV_RESULT_TEMPORARILY_REJECTED if exc.temporary else M.MAV_RESULT_DENIED,
+                         exc.reason)
+
+
+def _denied(reason: str) -> CommandResult:
+    return CommandResult(M.MAV_RESULT_DENIED, reason)
+
+
+class MavlinkAutopilot:
+    def __init__(self, core: FlightCore, *, sysid: int, compid: int = 1,
+                 origin: GeodeticOrigin = DEFAULT_ORIGIN, params: ParamTable | None = None,
+                 paths=None, path_factory=None):
+        """`paths`: the names flown by MAV_CMD_TDM_FLY_PATH in index order; `path_factory(name)`
+        builds one (defaults: onboard.guidance.paths)."""
+        from onboard.guidance import paths as path_registry
+        self.core = core
+        self.sysid, self.compid = int(sysid), int(compid)
+        self.origin = origin
+        self.paths = list(paths if paths is not None else path_registry.PATHS)
+        self.path_factory = path_factory or path_registry.make_path
+        self.params = params if params is not None else tandem_parameters()
+        if "MAV_SYS_ID" in self.params and self.params.get("MAV_SYS_ID") != self.sysid:
+            self.params.set("MAV_SYS_ID", self.sysid)
+        self.telemetry = TelemetryBuilder(self.sysid, self.compid, origin=origin)
+        self.commands = CommandService(self.sysid, self.compid, on_request_message=self._request_message,
+                                       on_set_interval=self._set_interval)
+        self.param_service = ParamService(self.params, self.sysid, self.compid)
+        self.missions = MissionService(self.sysid, self.compid)
+        self.links: dict[int, _Link] = {}
+        self._link_now: int | None = None
+        self._n_events = 0
+        self._home_set = False
+        self._mission_version_flown = -1
+        self.gcs_heartbeat_wall_s: float | None = None
+        self._gcs_stage = 0                      # 0 fine, 1 held, 2 landing (ground-station loss)
+        self.setpoints_refused = 0
+        self.messages_in = 0
+        self._register_commands()
+        self.params.on_change(self._on_param)
+        self._apply_settings()
+
+    # -- links ------------------------------------------------------------------------------
+    def add_link(self, link_id: int) -> None:
+        self.links[link_id] = _Link(StreamScheduler(RATES_HZ, extra_supported=()))
+
+    # -- input ------------------------------------------------------------------------------
+    def handle(self, msg, link_id: int, t_s: float, wall_s: float) -> list:
+        """Answers to one received message, as (link_id or None, message) pairs."""
+        self.messages_in += 1
+        kind = msg.get_type()
+        if kind == "BAD_DATA" or msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
+            return []
+        self._link_now = link_id
+        here = lambda msgs: [(link_id, m) for m in msgs]   # noqa: E731  answers go back where asked
+        try:
+            if kind == "HEARTBEAT":
+                self._on_heartbeat(msg, wall_s)
+                return []
+            if kind in ("COMMAND_LONG", "COMMAND_INT"):
+                return here(self.commands.handle(msg, t_s))
+            if kind.startswith("PARAM_"):
+                return here(self.param_service.handle(msg, t_s))
+            if kind.startswith("MISSION_"):
+                out = here(self.missions.handle(msg, t_s))
+                if kind == "MISSION_SET_CURRENT" and self.core.mode is Mode.MISSION:
+                    self._start_mission(t_s, self.missions.current)
+                return out
+            if kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"):
+                return here(self._on_setpoint(msg, t_s))
+            if kind == "SET_MODE":
+                if msg.target_system != self.sysid:
+                    return []
+                res = self._set_px4_mode(t_s, px4_modes.decode(int(msg.custom_mode)))
+                return here(self._statustext_for(res))
+            if kind == "PING":
+                return here(responders.answer_ping(msg, self.sysid, self.compid, t_s))
+            if kind == "TIMESYNC":
+                return here(responders.answer_timesync(msg, self.sysid, self.compid, t_s))
+            if kind == "REQUEST_DATA_STREAM":
+                if link_id in self.links:
+                    self.links[link_id].scheduler.handle_request_data_stream(msg, self.sysid, self.compid)
+                return []
+        except ModeError as exc:
+            return here([self.telemetry.statustext(M.MAV_SEVERITY_WARNING, f"mode refused: {exc.reason}")])
+        finally:
+            self._link_now = None
+        return []
+
+    # -- the control instant ------------------------------------------------------------------
+    def tick(self, t_s: float, wall_s: float) -> list:
+        core = self.core
+        out: list = []
+        self._gcs_failsafe(t_s, wall_s)
+        self._follow_home(t_s)
+        for ev in core.events[self._n_events:]:
+            out.append((None, self.telemetry.statustext(_SEVERITY.get(ev.severity, M.MAV_SEVERITY_INFO), ev.text)))
+        self._n_events = len(core.events)
+        if core.mission_reached:
+            for seq in core.mission_reached:
+                out.append((None, self.missions.item_reached(seq)))
+            core.mission_reached = []
+            if core.mode is Mode.MISSION or core.mission_finished:
+                self.missions.set_current(core.mission_current_seq)
+        out += [(None, m) for m in self.param_service.tick(t_s)]
+        out += [(None, m) for m in self.missions.tick(t_s)]
+        state = core.last_state if core.last_state is not None else (
+            core.estimator.estimate(t_s) if core.estimator.initialised else None)
+        for link_id, link in self.links.items():
+            for msg_id in link.scheduler.due(t_s):
+                m = self._build(msg_id, state, t_s)
+                if m is not None:
+                    out.append((link_id, m))
+        return out
+
+    # -- telemetry ----------------------------------------------------------------------------
+    @property
+    def px4_mode(self) -> PX4Mode:
+        return PX4_MODE_OF[self.core.mode]
+
+    def landed_state(self) -> int:
+        core = self.core
+        if core.mode in (Mode.WAITING, Mode.ON_GROUND, Mode.STARTING, Mode.ARMED, Mode.LANDED):
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if core.mode is Mode.TAKEOFF:
+            return M.MAV_LANDED_STATE_TAKEOFF
+        if core.in_landing:
+            return M.MAV_LANDED_STATE_LANDING
+        if core.mode is Mode.LINK_LOST:
+            return M.MAV_LANDED_STATE_UNDEFINED
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def system_status(self) -> int:
+        core = self.core
+        if core.mode is Mode.LINK_LOST:
+            return M.MAV_STATE_EMERGENCY
+        if core.mode is Mode.MOCAP_LOST_DESCENT or self._gcs_stage:
+            return M.MAV_STATE_CRITICAL
+        return M.MAV_STATE_ACTIVE if core.armed else M.MAV_STATE_STANDBY
+
+    def _build(self, msg_id: int, state, t_s: float):
+        tb, core = self.telemetry, self.core
+        if msg_id == ID["HEARTBEAT"]:
+            return tb.heartbeat(self.px4_mode, core.armed, self.system_status())
+        if msg_id == ID["SYS_STATUS"]:
+            return tb.sys_status(core.armable(t_s) is None, voltage_v=core.telemetry.battery_v)
+        if msg_id == ID["EXTENDED_SYS_STATE"]:
+            return tb.extended_sys_state(self.landed_state())
+        if msg_id == ID["BATTERY_STATUS"]:
+            return tb.battery_status(voltage_v=core.telemetry.battery_v)
+        if msg_id == ID["MISSION_CURRENT"]:
+            return self.missions.mission_current()
+        if msg_id == ID["AUTOPILOT_VERSION"]:
+            return tb.autopilot_version()
+        if msg_id == ID["HOME_POSITION"]:
+            return tb.home_position(t_s) if self._home_set else None
+        if state is None:
+            return None
+        if msg_id == ID["ATTITUDE"]:
+            return tb.attitude(state, t_s)
+        if msg_id == ID["ATTITUDE_QUATERNION"]:
+            return tb.attitude_quaternion(state, t_s)
+        if msg_id == ID["LOCAL_POSITION_NED"]:
+            return tb.local_position_ned(state, t_s)
+        if msg_id == ID["GLOBAL_POSITION_INT"]:
+            return tb.global_position_int(state, t_s)
+        if msg_id == ID["GPS_RAW_INT"]:
+            return tb.gps_raw_int(state, t_s)
+        if msg_id == ID["VFR_HUD"]:
+            cmd = core.last_command
+            throttle = 0.0 if cmd is None or not core.armed else 100.0 * cmd.thrust_n / core.airframe.max_thrust_n
+            return tb.vfr_hud(state, throttle)
+        if msg_id == ID_POSITION_TARGET:
+            return self._position_target(t_s)
+        return None
+
+    def _position_target(self, t_s: float):
+        ref = self.core.last_reference
+        if ref is None or self.core.mode not in (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD,
+                                                 Mode.HOLDING, Mode.RETURNING, Mode.LANDING):
+            return None
+        x, y, z = frames.position_ned_m(ref.position_m)
+        vx, vy, vz = frames.velocity_ned_m_s(ref.velocity_m_s)
+        ax, ay, az = frames.acceleration_ned_m_s2(ref.acceleration_m_s2)
+        return M.MAVLink_position_target_local_ned_message(
+            self.telemetry.time_boot_ms(t_s), M.MAV_FRAME_LOCAL_NED, 0, x, y, z, vx, vy, vz, ax, ay, az,
+            frames.yaw_ned_rad(ref.yaw_rad), frames.yaw_rate_ned_rad_s(ref.yaw_rate_rad_s))
+
+    def _follow_home(self, t_s: float) -> None:
+        """Home is where the vehicle stands when it becomes ready, then where it arms."""
+        core = self.core
+        if core.home_m is not None:
+            if not self._home_set or not np.array_equal(core.home_m, self.telemetry.home_position_m):
+                self.telemetry.set_home(core.home_m, core.home_yaw_rad)
+                self._home_set = True
+        elif not self._home_set and core.mode is Mode.ON_GROUND:
+            st = core.estimator.estimate(t_s)
+            self.telemetry.set_home(st.position_m, 0.0)
+            self._home_set = True
+
+    def _home_alt_amsl_m(self) -> float:
+        return self.origin.alt_m + float(self.telemetry.home_position_m[2])
+
+    # -- failsafes ------------------------------------------------------------------------------
+    def _on_heartbeat(self, msg, wall_s: float) -> None:
+        if msg.type == M.MAV_TYPE_GCS or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+            if self._gcs_stage and self.gcs_heartbeat_wall_s is not None:
+                self._announce("info", f"ground station heartbeat back after "
+                                       f"{wall_s - self.gcs_heartbeat_wall_s:.1f} s")
+            self.gcs_heartbeat_wall_s = wall_s
+            self._gcs_stage = 0
+
+    def _announce(self, severity: str, text: str) -> None:
+        self.core.announce(severity, text)
+
+    def _gcs_failsafe(self, t_s: float, wall_s: float) -> None:
+        """Ground station heartbeat lost: hold after COM_DL_LOSS_T, land after TDM_DL_LAND_T
+        (wall-clock seconds; < 0 disables). Only in the air, and only once a GCS was heard."""
+        if self.gcs_heartbeat_wall_s is None:
+            return
+        silent = wall_s - self.gcs_heartbeat_wall_s
+        core = self.core
+        airborne = core.mode in (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOLDING,
+                                 Mode.RETURNING)
+        hold_s, land_s = self.params.get("COM_DL_LOSS_T"), self.params.get("TDM_DL_LAND_T")
+        if self._gcs_stage < 2 and land_s >= 0 and silent > land_s and (airborne or core.mode is Mode.LANDING):
+            self._gcs_stage = 2
+            if core.mode is not Mode.LANDING:
+                core.land(t_s, f"ground station lost ({silent:.1f} s): landing", "critical")
+        elif self._gcs_stage < 1 and hold_s >= 0 and silent > hold_s and airborne:
+            self._gcs_stage = 1
+            if core.mode is Mode.HOLDING:
+                self._announce("critical", f"ground station lost ({silent:.1f} s): holding")
+            else:
+                core.hold(t_s, f"ground station lost ({silent:.1f} s): holding", "critical")
+
+    # -- offboard -------------------------------------------------------------------------------
+    def _on_setpoint(self, msg, t_s: float) -> list:
+        if getattr(msg, "target_system", self.sysid) != self.sysid:
+            return []
+        core = self.core
+        st = core.last_state if core.last_state is not None else (
+            core.estimator.estimate(t_s) if core.estimator.initialised else None)
+        if st is None:
+            return []
+        try:
+            sp = decode_setpoint(msg, position_m=st.position_m,
+                                 yaw_rad=float(quat.to_euler(st.quaternion)[2]),
+                                 origin=self.origin, home_alt_amsl_m=self._home_alt_amsl_m())
+        except SetpointError as exc:
+            self.setpoints_refused += 1
+            # one STATUSTEXT per burst, not one per set-point at 20 Hz
+            if self.setpoints_refused == 1 or self.setpoints_refused % 50 == 0:
+                return [self.telemetry.statustext(M.MAV_SEVERITY_WARNING, f"set-point refused: {exc}")]
+            return []
+        core.offboard_setpoint(t_s, sp)
+        return []
+
+    # -- commands -------------------------------------------------------------------------------
+    def _register_commands(self) -> None:
+        c = self.commands
+        c.register(M.MAV_CMD_COMPONENT_ARM_DISARM, self._cmd_arm)
+        c.register(M.MAV_CMD_NAV_TAKEOFF, self._cmd_takeoff)
+        c.register(M.MAV_CMD_NAV_LAND, self._cmd(lambda t, p: self.core.land(t)))
+        c.register(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, self._cmd(lambda t, p: self.core.return_home(t)))
+        c.register(M.MAV_CMD_DO_SET_MODE, self._cmd_set_mode)
+        c.register(M.MAV_CMD_MISSION_START, self._cmd_mission_start)
+        c.register(M.MAV_CMD_DO_REPOSITION, self._cmd_reposition)
+        c.register(M.MAV_CMD_DO_CHANGE_SPEED, self._cmd_change_speed)
+        c.register(M.MAV_CMD_DO_SET_HOME, self._cmd_set_home)
+        c.register(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, self._cmd_capabilities)
+        c.register(MAV_CMD_TDM_FLY_PATH, self._cmd_fly_path)
+
+    def _cmd(self, action):
+        def handler(params, ctx) -> CommandResult:
+            try:
+                action(ctx.t_s, params)
+            except FlightCommandError as exc:
+                return _refused(exc)
+            return _ok()
+        return handler
+
+    def _cmd_arm(self, params, ctx) -> CommandResult:
+        p1, p2 = params[0], params[1]
+        force = p2 == FORCE_MAGIC
+        try:
+            if p1 == 1.0:
+                if not self.core.armed:
+                    if self.core.pending_gains and self.core.armable(ctx.t_s) is None:
+                        self._apply_gains()
+                    self.core.arm(ctx.t_s)
+            elif p1 == 0.0:
+                self.core.disarm(ctx.t_s, force=force)
+            else:
+                return _denied(f"arm: param1 must be 0 or 1 (got {p1:g})")
+        except FlightCommandError as exc:
+            return _refused(exc)
+        return _ok()
+
+    def _cmd_takeoff(self, params, ctx) -> CommandResult:
+        alt_amsl = params[6]
+        rel = None
+        if math.isfinite(alt_amsl):
+            # PX4: param7 is the altitude AMSL; relative to home it must make sense
+            rel = alt_amsl - self._home_alt_amsl_m()
+            if not 0.2 <= rel <= 20.0:
+                return _denied(f"take-off alt {alt_amsl:.1f} m AMSL is {rel:.1f} m above home")
+        try:
+            self.core.takeoff(ctx.t_s, rel)
+        except FlightCommandError as exc:
+            return _refused(exc)
+        return _ok()
+
+    def _cmd_set_mode(self, params, ctx) -> CommandResult:
+        base = params[0]
+        if not math.isfinite(base) or not int(base) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return _denied("DO_SET_MODE needs the custom-mode flag (PX4 modes)")
+        try:
+            mode = px4_modes.from_main_sub(params[1], 0 if math.isnan(params[2]) else params[2])
+        except ModeError as exc:
+            return _denied(exc.reason)
+        return self._set_px4_mode(ctx.t_s, mode)
+
+    def _set_px4_mode(self, t_s: float, mode: PX4Mode) -> CommandResult:
+        core = self.core
+        try:
+            if mode is self.px4_mode:
+                return _ok()
+            if mode is PX4Mode.AUTO_LOITER:
+                core.hold(t_s)
+            elif mode is PX4Mode.AUTO_RTL:
+                core.return_home(t_s)
+            elif mode is PX4Mode.AUTO_LAND:
+                core.land(t_s)
+            elif mode is PX4Mode.AUTO_TAKEOFF:
+                core.takeoff(t_s, None)
+            elif mode is PX4Mode.AUTO_MISSION:
+                self._start_mission(t_s, self.missions.current)
+            elif mode is PX4Mode.OFFBOARD:
+                core.start_offboard(t_s)
+            else:
+                return _denied(f"{mode.name_px4} needs a pilot's sticks; Tandem has none")
+        except FlightCommandError as exc:
+            return _refused(exc)
+        return _ok()
+
+    def _cmd_mission_start(self, params, ctx) -> CommandResult:
+        first = params[0]
+        seq = self.missions.current if not math.isfinite(first) or first <= 0 and first != 0 else int(first)
+        try:
+            self._start_mission(ctx.t_s, seq)
+        except FlightCommandError as exc:
+            return _refused(exc)
+        return _ok()
+
+    def _start_mission(self, t_s: float, first_seq: int) -> None:
+        items = self.missions.items
+        if not items:
+            raise FlightCommandError("mission refused: no mission uploaded")
+        steps = [self._mission_step(it) for it in items]
+        self.core.start_mission(t_s, steps, first=min(max(int(first_seq), 0), len(steps) - 1))
+        self._mission_version_flown = self.missions.version
+
+    def _mission_step(self, it) -> MissionStep:
+        cmd = it.command
+        pos = self._item_position(it)
+        yaw = None if not math.isfinite(it.param4) else frames.yaw_from_ned_rad(math.radians(it.param4))
+        hold = it.param1 if math.isfinite(it.param1) else 0.0
+        if cmd == M.MAV_CMD_NAV_WAYPOINT:
+            radius = it.param2 if math.isfinite(it.param2) and it.param2 > 0 else None
+            return MissionStep("waypoint", it.seq, pos, hold_s=hold, acceptance_radius_m=radius, yaw_rad=yaw)
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            return MissionStep("takeoff", it.seq, pos, yaw_rad=yaw)
+        if cmd == M.MAV_CMD_NAV_LAND:
+            return MissionStep("land", it.seq)
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return MissionStep("rtl", it.seq)
+        if cmd == M.MAV_CMD_NAV_LOITER_TIME:
+            return MissionStep("loiter_time", it.seq, pos, hold_s=hold, yaw_rad=yaw)
+        if cmd == M.MAV_CMD_NAV_DELAY:
+            return MissionStep("delay", it.seq, hold_s=hold)
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            return MissionStep("change_speed", it.seq, speed_m_s=it.param2 if it.param2 > 0 else None)
+        if cmd == M.MAV_CMD_DO_JUMP:
+            return MissionStep("jump", it.seq, jump_to=self._index_of_seq(int(it.param1)),
+                               repeat=10 ** 6 if it.param2 < 0 else int(it.param2))
+        raise FlightCommandError(f"mission item {it.seq}: command {cmd} not supported")
+
+    def _index_of_seq(self, seq: int) -> int:
+        for i, it in enumerate(self.missions.items):
+            if it.seq == seq:
+                return i
+        return seq
+
+    def _item_position(self, it) -> np.ndarray | None:
+        f = it.frame
+        if f in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            return self.origin.to_local(it.x * 1e-7, it.y * 1e-7, it.z)
+        if f in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            return self.origin.to_local(it.x * 1e-7, it.y * 1e-7, self._home_alt_amsl_m() + it.z)
+        if f == M.MAV_FRAME_LOCAL_NED:
+            return frames.position_from_ned_m([it.x * 1e-4, it.y * 1e-4, it.z])
+        return None
+
+    def _cmd_reposition(self, params, ctx) -> CommandResult:
+        speed, flags, _, yaw_deg, lat, lon, alt = params
+        st = self.core.estimator.estimate(ctx.t_s)
+        here = self.origin.to_global(st.position_m)
+        lat = lat if math.isfinite(lat) else here[0] * 1e-7
+        lon = lon if math.isfinite(lon) else here[1] * 1e-7
+        alt = alt if math.isfinite(alt) else here[2] * 1e-3
+        target = self.origin.to_local(lat, lon, alt)
+        if np.linalg.norm(target - st.position_m) > 100.0:
+            return _denied("reposition: target more than 100 m away")
+        yaw = None if not math.isfinite(yaw_deg) else frames.yaw_from_ned_rad(math.radians(yaw_deg))
+        try:
+            self.core.goto(ctx.t_s, target, yaw, speed if math.isfinite(speed) and speed > 0 else None)
+        except FlightCommandError as exc:
+            return _refused(exc)
+        return _ok()
+
+    def _cmd_change_speed(self, params, ctx) -> CommandResult:
+        speed = params[1]
+        if not math.isfinite(speed) or speed == -1:
+            return _ok()
+        if not 0.05 <= speed <= 2.0:
+            return _denied(f"speed {speed:g} m/s outside 0.05..2")
+        self.core.set_speed(speed)
+        return _ok()
+
+    def _cmd_set_home(self, params, ctx) -> CommandResult:
+        core = self.core
+        if params[0] == 1.0:
+            home = core.estimator.estimate(ctx.t_s).position_m.copy()
+        else:
+            lat, lon, alt = params[4], params[5], params[6]
+            if not all(math.isfinite(v) for v in (lat, lon, alt)):
+                return _denied("set home: lat, lon and alt needed")
+            home = self.origin.to_local(lat, lon, alt)
+            if np.linalg.norm(home) > 1000.0:
+                return _denied("set home: more than 1 km from the origin")
+        core.home_m = home
+        return _ok()
+
+    def _cmd_capabilities(self, params, ctx) -> CommandResult:
+        if self._link_now in self.links:
+            return self.links[self._link_now].scheduler.request_once(ID["AUTOPILOT_VERSION"])
+        return _ok()
+
+    def _cmd_fly_path(self, params, ctx) -> CommandResult:
+        idx = params[0]
+        if math.isnan(idx):
+            idx = self.params.get("TDM_PATH")
+        if not float(idx).is_integer() or not 0 <= idx < len(self.paths):
+            return _denied(f"no path {idx:g} (0..{len(self.paths) - 1})")
+        name = self.paths[int(idx)]
+        path = self.path_factory(name)
+        lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
+        try:
+            self.core.fly_path(ctx.t_s, path, land_at_end=lands)
+        except FlightCommandError as exc:
+            return _refused(exc)
+        return _ok()
+
+    def _request_message(self, msg_id: int, params: tuple) -> CommandResult:
+        if self._link_now not in self.links:
+            return _denied("no link")
+        return self.links[self._link_now].scheduler.request_message(msg_id, params)
+
+    def _set_interval(self, msg_id: int, interval_us: int) -> CommandResult:
+        if self._link_now not in self.links:
+            return _denied("no link")
+        return self.links[self._link_now].scheduler.set_interval(msg_id, interval_us)
+
+    def _statustext_for(self, res: CommandResult) -> list:
+        if res.result == M.MAV_RESULT_ACCEPTED:
+            return []
+        return [self.telemetry.statustext(M.MAV_SEVERITY_WARNING, res.reason)]
+
+    # -- parameters -----------------------------------------------------------------------------
+    _SETTING_OF = {
+        "MIS_TAKEOFF_ALT": "takeoff_altitude_m", "RTL_RETURN_ALT": "return_altitude_m",
+        "MPC_XY_CRUISE": "cruise_speed_m_s", "MPC_Z_VEL_MAX_UP": "vertical_speed_m_s",
+        "MPC_LAND_SPEED": "landing_speed_m_s", "NAV_ACC_RAD": "acceptance_radius_m",
+        "COM_OF_LOSS_T": "offboard_loss_s", "COM_DISARM_PRFLT": "disarm_preflight_s",
+        "TDM_MOCAP_TO_S": "mocap_timeout_s", "TDM_LINK_TO_S": "link_timeout_s",
+    }
+
+    def _apply_settings(self) -> None:
+        values = {field: float(self.params.get(name)) for name, field in self._SETTING_OF.items()
+                  if name in self.params}
+        self.core.settings = dataclasses.replace(self.core.settings, **values)
+
+    def _on_param(self, name: str, old, new) -> None:
+        if name in self._SETTING_OF:
+            self._apply_settings()
+        elif name.startswith("HINF_"):
+            if self.core.armed:
+                self.core.pending_gains = True
+                self._announce("info", f"{name} takes effect at the next arming")
+            else:
+                self._apply_gains()
+
+    _GAIN_OF = {"HINF_KQ_XY": ("k_q", (0, 1)), "HINF_KQ_Z": ("k_q", (2,)),
+                "HINF_KW_XY": ("k_omega", (0, 1)), "HINF_KW_Z": ("k_omega", (2,)),
+                "HINF_KP_XY": ("k_p", (0, 1)), "HINF_KP_Z": ("k_p", (2,)),
+                "HINF_KV_XY": ("k_v", (0, 1)), "HINF_KV_Z": ("k_v", (2,))}
+
+    def _apply_gains(self) -> None:
+        """Rebuild the H∞ laws from the HINF_* parameters (on the floor only: a new law
+        object starts with a cleared z integral)."""
+        core = self.core
+        gains = getattr(core.controller, "gains", None)
+        if gains is None or not hasattr(gains, "k_q"):
+            return
+        vec = {k: np.array(getattr(gains, k), float) for k in ("k_q", "k_omega", "k_p", "k_v")}
+        for name, (field, idx) in self._GAIN_OF.items():
+            if name in self.params:
+                for i in idx:
+                    vec[field][i] = self.params.get(name)
+        new = dataclasses.replace(gains, **vec, k_iz=float(self.params.get("HINF_KI_Z")),
+                                  max_tilt_rad=math.radians(self.params.get("HINF_TILT_MAX")))
+        core.controller = type(core.controller)(core.airframe, new)
+        if core.descent_controller is not None:
+            core.descent_controller = type(core.descent_controller)(core.airframe, new)
+        core.pending_gains = False
+
