@@ -39,6 +39,25 @@ def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: 
                        descent_controller=descent, log_path=log_path, mocap_object=mocap_object)
 
 
+def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | None = None):
+    """The MAVLink autopilot around a node; `origin` "LAT,LON,ALT" or None (PX4's SITL home)."""
+    from onboard.guidance.paths import PATHS
+    from onboard.links.mavlink.autopilot import DEFAULT_ORIGIN, MavlinkAutopilot
+    from onboard.links.mavlink.frames import GeodeticOrigin
+    from onboard.links.mavlink.params import tandem_parameters
+
+    geo = DEFAULT_ORIGIN
+    if origin is not None:
+        try:
+            lat, lon, alt = (float(v) for v in origin.split(","))
+        except ValueError:
+            raise ValueError(f"--origin must be LAT,LON,ALT (got {origin!r})") from None
+        geo = GeodeticOrigin(lat, lon, alt)
+    params = tandem_parameters(gains)
+    params.set("TDM_PATH", list(PATHS).index(path_name))
+    return MavlinkAutopilot(node.core, sysid=sysid, origin=geo, params=params)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="onboard", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -47,7 +66,19 @@ def main(argv=None) -> int:
     ap.add_argument("--mocap-object", default=None, help="Vicon object name (default hummingbirdN)")
     ap.add_argument("--id", type=int, default=1, help="vehicle id (1..254)")
     ap.add_argument("--airframe", default=str(DEFAULT_AIRFRAME), help="airframe TOML file")
-    ap.add_argument("--path", required=True, help="path or experiment to fly (onboard.guidance.paths)")
+    ap.add_argument("--path", required=True,
+                    help="path or experiment to fly (onboard.guidance.paths); with --mavlink, the "
+                         "default of parameter TDM_PATH, flown when a pilot says so")
+    ap.add_argument("--mavlink", action="append", default=[], metavar="URL",
+                    help="be a MAVLink autopilot on this link (repeatable): udp:HOST:PORT[/LOCAL_PORT], "
+                         "udpin:HOST:PORT or serial:DEVICE:BAUD; the vehicle then waits on the ground for "
+                         "a pilot instead of flying --path at once")
+    ap.add_argument("--origin", default=None, metavar="LAT,LON,ALT",
+                    help="geodetic origin of the mocap world (deg, deg, m AMSL; default PX4's SITL home "
+                         "47.397742,8.545594,488)")
+    ap.add_argument("--tlog", default=None, help="record every MAVLink packet of every link to this tlog")
+    ap.add_argument("--time-scale", type=float, default=1.0,
+                    help="run the control clock this many times faster than the wall clock (SITL speed-up)")
     ap.add_argument("--controller", default="hinf-quat", help="controller name")
     ap.add_argument("--gains", required=True, help="gain table, e.g. path1")
     ap.add_argument("--rate-hz", type=float, default=50.0, help="control-loop rate")
@@ -61,10 +92,15 @@ def main(argv=None) -> int:
 
     if not 1 <= args.id <= 254:
         ap.error("--id must be 1..254")
+    if not 0.1 <= args.time_scale <= 20.0:
+        ap.error("--time-scale must be 0.1..20")
+    autopilot = None
     try:
         node = build_node(args.id, args.airframe, args.path, args.controller, args.gains,
                           rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
-                          mocap_object=args.mocap_object)
+                          mocap_object=args.mocap_object, auto_start=not args.mavlink)
+        if args.mavlink:
+            autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin)
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 2
@@ -72,7 +108,8 @@ def main(argv=None) -> int:
     from onboard.process import run
     try:
         return run(node, args.vehicle, args.mocap, duration_s=args.duration_s, capture=args.capture, summary=args.summary,
-                   log=lambda s: print(s, file=sys.stderr, flush=True))
+                   log=lambda s: print(s, file=sys.stderr, flush=True), autopilot=autopilot,
+                   mavlink_urls=tuple(args.mavlink), tlog=args.tlog, time_scale=args.time_scale)
     except (TransportError, OSError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 1

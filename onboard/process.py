@@ -50,7 +50,16 @@ class MocapSocket:
 
 
 def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
-        capture: str | None = None, summary: str | None = None, log=print) -> int:
+        capture: str | None = None, summary: str | None = None, log=print,
+        autopilot=None, mavlink_urls: tuple[str, ...] = (), tlog: str | None = None,
+        time_scale: float = 1.0) -> int:
+    """Run the loop until SIGTERM/SIGINT (or `duration_s` of path time).
+
+    `autopilot` (a MavlinkAutopilot) speaks on every `mavlink_urls` link
+    (onboard/links/mavlink/endpoints.py); `tlog` records both directions of all of them.
+    `time_scale`: the control clock runs this many times faster than the wall clock — the
+    SITL's `--speedup`; failsafes on ground-station heartbeats stay on the wall clock.
+    """
     node.warm_up()
     link = open_transport(vehicle_url)
     if capture:
@@ -59,6 +68,26 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     sel = selectors.DefaultSelector()
     sel.register(link.fileno(), selectors.EVENT_READ, "vehicle")
     sel.register(mocap.fileno(), selectors.EVENT_READ, "mocap")
+    endpoints = {}
+    tlog_writer = None
+    if autopilot is not None:
+        from onboard.links.mavlink.endpoints import open_endpoint
+        from onboard.links.mavlink.tlog import TlogWriter
+        tlog_writer = TlogWriter(tlog) if tlog else None
+        for i, url in enumerate(mavlink_urls):
+            ep = open_endpoint(url, i, sysid=autopilot.sysid, compid=autopilot.compid, tlog=tlog_writer)
+            endpoints[i] = ep
+            autopilot.add_link(i)
+            sel.register(ep.fileno(), selectors.EVENT_READ, i)
+            log(f"onboard[{node.vehicle_id}] MAVLink link {i}: {url}")
+
+    def send(pairs) -> None:
+        for link_id, msg in pairs:
+            if link_id is None:
+                for ep in endpoints.values():
+                    ep.send([msg])
+            elif link_id in endpoints:
+                endpoints[link_id].send([msg])
 
     stopping = {"flag": False}
 
@@ -69,7 +98,8 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     signal.signal(signal.SIGINT, _stop)
 
     t0 = time.monotonic()
-    period = 1.0 / node.control_rate_hz
+    scale = float(time_scale)
+    period = 1.0 / (node.control_rate_hz * scale)           # wall seconds per control period
     next_tick = t0
     n_events = 0
     late_ticks = 0
@@ -79,35 +109,46 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
             now = time.monotonic()
             timeout = max(0.0, next_tick - now)
             for key, _ in sel.select(timeout):
-                t = time.monotonic() - t0
+                wall = time.monotonic()
+                t = (wall - t0) * scale
                 if key.data == "vehicle":
                     data = link.read()
                     if data:
                         node.receive_vehicle(data, t)
-                else:
+                elif key.data == "mocap":
                     for datagram in mocap.read_all():
                         node.receive_mocap(datagram, t)
+                else:
+                    for msg in endpoints[key.data].read():
+                        send(autopilot.handle(msg, key.data, t, wall))
             now = time.monotonic()
             if now >= next_tick:
                 if now - next_tick > period:
                     late_ticks += 1           # a missed control deadline: counted, reported
                     next_tick = now
-                out = node.tick(now - t0, wall_time_s=time.time())
+                t = (now - t0) * scale
+                out = node.tick(t, wall_time_s=time.time())
                 if out:
                     if first_uplink is None:
                         first_uplink = now - t0
                     link.write(out)
+                if autopilot is not None:
+                    send(autopilot.tick(t, now))
                 next_tick += period
                 for ev in node.core.events[n_events:]:
                     log(f"onboard[{node.vehicle_id}] t={ev.t_s:7.3f} {ev.severity.upper()}: {ev.text}")
                 n_events = len(node.core.events)
-                if duration_s is not None and node.finished(now - t0, duration_s):
+                if duration_s is not None and node.finished(t, duration_s):
                     break
     finally:
         node.deadline_misses = late_ticks
         if summary:
             write_summary(node, summary, first_uplink_s=first_uplink)
         node.close()
+        for ep in endpoints.values():
+            ep.close()
+        if tlog_writer is not None:
+            tlog_writer.close()
         sel.close()
         link.close()
         mocap.close()
