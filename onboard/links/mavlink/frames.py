@@ -35,6 +35,13 @@ Consequences worth remembering: world +y is West (east = −y); a positive Tande
 positive in both; nose-up is negative Tandem pitch and positive MAVLink pitch; climbing is a
 negative NED vz.
 
+Geodetic origin (``GeodeticOrigin``): GLOBAL_POSITION_INT, GPS_RAW_INT, HOME_POSITION and
+SET_POSITION_TARGET_GLOBAL_INT place Tandem's world origin at a configured WGS-84 latitude,
+longitude and altitude AMSL. Flat earth: a local tangent plane with the equatorial radius
+for both directions, valid for the few hundred metres a lab or field flight covers (at 1 km
+the error is below 0.1 m). North and east come from the NED helpers here, so the geodetic
+maths never sees Tandem's axes.
+
 Every function is pure (no state, no I/O), takes and returns SI units (m, m/s, rad, rad/s)
 as named, and has an exact inverse. Functions that take MAVLink input validate it, because
 those numbers come off the wire (DESIGN.md §8: bad input gets a clear error).
@@ -42,6 +49,7 @@ those numbers come off the wire (DESIGN.md §8: bad input gets a clear error).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -59,7 +67,10 @@ __all__ = [
     "euler_ned_frd_rad", "quaternion_from_euler_ned_frd_rad",
     "yaw_ned_rad", "yaw_from_ned_rad",
     "yaw_rate_ned_rad_s", "yaw_rate_from_ned_rad_s",
+    "GeodeticOrigin", "EARTH_RADIUS_M",
 ]
+
+EARTH_RADIUS_M = 6378137.0           # WGS-84 equatorial radius, flat-earth approximation
 
 # F = diag(1, -1, -1): rotation of π about x. It is its own inverse and transpose, so the
 # same sign pattern converts in both directions and for world and body vectors alike.
@@ -222,3 +233,56 @@ def yaw_rate_ned_rad_s(yaw_rate_rad_s: float) -> float:
 def yaw_rate_from_ned_rad_s(yaw_rate_ned_rad_s_: float) -> float:
     """NED yaw rate (e.g. SET_POSITION_TARGET yaw_rate) [rad/s] → Tandem [rad/s]."""
     return -_finite(yaw_rate_ned_rad_s_, "yaw_rate_ned_rad_s")
+
+
+# --- geodetic origin ----------------------------------------------------------------------
+
+def _wrap_180(angle_deg: float) -> float:
+    return (angle_deg + 180.0) % 360.0 - 180.0
+
+
+@dataclasses.dataclass(frozen=True)
+class GeodeticOrigin:
+    """WGS-84 position of Tandem's world origin: latitude, longitude [deg], altitude AMSL [m].
+
+    Flat earth (see the module docstring); latitude limited to ±89° because east distances
+    divide by cos(latitude). Raises FrameError for a non-finite or out-of-range origin.
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+    def __post_init__(self):
+        for name in ("lat_deg", "lon_deg", "alt_m"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                raise FrameError(f"origin {name} must be finite, got {v}")
+            object.__setattr__(self, name, v)
+        if not -89.0 <= self.lat_deg <= 89.0:
+            raise FrameError(f"origin lat_deg must be within ±89° (flat earth), got "
+                             f"{self.lat_deg}")
+        object.__setattr__(self, "lon_deg", _wrap_180(self.lon_deg))
+
+    @property
+    def _east_radius_m(self) -> float:
+        return EARTH_RADIUS_M * math.cos(math.radians(self.lat_deg))
+
+    def to_global(self, position_m) -> tuple[int, int, int]:
+        """Tandem world position [m] → (lat 1e7 deg, lon 1e7 deg, alt AMSL mm), the integer
+        fields of GLOBAL_POSITION_INT / GPS_RAW_INT / HOME_POSITION (rounded to nearest)."""
+        north, east, down = position_ned_m(position_m)
+        lat = self.lat_deg + math.degrees(north / EARTH_RADIUS_M)
+        lon = _wrap_180(self.lon_deg + math.degrees(east / self._east_radius_m))
+        return (round(lat * 1e7), round(lon * 1e7), round((self.alt_m - down) * 1000.0))
+
+    def to_local(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+        """(lat, lon [deg], alt AMSL [m]), e.g. SET_POSITION_TARGET_GLOBAL_INT → Tandem world
+        position [m]. Longitude differences are wrapped, so the antimeridian is no edge."""
+        lat, lon, alt = (_finite(v, what) for v, what in (
+            (lat_deg, "lat_deg"), (lon_deg, "lon_deg"), (alt_amsl_m, "alt_amsl_m")))
+        if not -90.0 <= lat <= 90.0:
+            raise FrameError(f"lat_deg must be within ±90°, got {lat}")
+        north = math.radians(lat - self.lat_deg) * EARTH_RADIUS_M
+        east = math.radians(_wrap_180(lon - self.lon_deg)) * self._east_radius_m
+        return position_from_ned_m([north, east, self.alt_m - alt])

@@ -35,7 +35,9 @@ Scheduling rules (decisions)
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import math
+import re
 from typing import Iterable, Mapping
 
 import numpy as np
@@ -44,11 +46,14 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.control.types import VehicleState
 from onboard.links.mavlink import frames, px4_modes
 from onboard.links.mavlink.commands import CommandResult
+from onboard.links.mavlink.frames import EARTH_RADIUS_M, GeodeticOrigin
+from onboard.links.mavlink.params import STATUSTEXT_LEN
 from onboard.model import quaternion as quat
 
 __all__ = [
     "StreamScheduler", "TelemetryBuilder", "DATA_STREAM_GROUPS", "TANDEM_DEFAULT_RATES_HZ",
-    "DEFAULT_SENSORS", "EARTH_RADIUS_M", "MAX_DATA_STREAM_RATE_HZ",
+    "DEFAULT_SENSORS", "EARTH_RADIUS_M", "MAX_DATA_STREAM_RATE_HZ", "CAPABILITIES",
+    "flight_sw_version",
 ]
 
 M = mavlink2
@@ -60,7 +65,8 @@ ID = {name: getattr(M, f"MAVLINK_MSG_ID_{name}") for name in (
     "SYSTEM_TIME", "POWER_STATUS", "AUTOPILOT_VERSION")}
 
 # What Tandem streams unprompted (mavlink_autopilot.md rates). Only messages the builder
-# below can make; GPS_RAW_INT and MISSION_CURRENT are added by whoever builds them.
+# below can make; MISSION_CURRENT is added by whoever builds it. 0 Hz = supported (may be
+# requested with REQUEST_MESSAGE / SET_MESSAGE_INTERVAL) but not streamed.
 TANDEM_DEFAULT_RATES_HZ: dict[int, float] = {
     ID["HEARTBEAT"]: 1.0,
     ID["SYS_STATUS"]: 2.0,
@@ -72,6 +78,8 @@ TANDEM_DEFAULT_RATES_HZ: dict[int, float] = {
     ID["GLOBAL_POSITION_INT"]: 10.0,
     ID["BATTERY_STATUS"]: 1.0,
     ID["VFR_HUD"]: 4.0,
+    ID["GPS_RAW_INT"]: 2.0,
+    ID["AUTOPILOT_VERSION"]: 0.0,
 }
 
 # Legacy MAV_DATA_STREAM groups, after ArduPilot's GCS_MAVLink stream tables (which MAVProxy
@@ -248,7 +256,6 @@ class StreamScheduler:
 # --------------------------------------------------------------------------------------
 # Building the messages
 
-EARTH_RADIUS_M = 6378137.0           # WGS-84 equatorial radius, flat-earth approximation
 UINT16_MAX = 2 ** 16 - 1
 INT16_MAX = 2 ** 15 - 1
 
@@ -266,31 +273,98 @@ def _clamp_int(x: float, lo: int, hi: int) -> int:
     return int(min(max(round(x), lo), hi))
 
 
+# AUTOPILOT_VERSION.capabilities: only what Tandem's services really do (common.xml
+# MAV_PROTOCOL_CAPABILITY). Not MISSION_FLOAT: missions.py tolerates a legacy MISSION_ITEM
+# on upload, but it requests items with MISSION_REQUEST_INT and answers every download
+# (legacy MISSION_REQUEST included) with MISSION_ITEM_INT, so a float-only client would not
+# get the float protocol. Not PARAM_FLOAT (deprecated) nor PARAM_ENCODE_C_CAST (params.py
+# encodes byte-wise; the two flags are exclusive). MAVSDK refuses mission uploads without
+# MISSION_INT (mavlink_autopilot.md).
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+_FALLBACK_VERSION = "0.1.0"
+# PEP 440 pre-release / dev markers → common.xml FIRMWARE_VERSION_TYPE.
+_VERSION_TYPES = (("dev", M.FIRMWARE_VERSION_TYPE_DEV), ("rc", M.FIRMWARE_VERSION_TYPE_RC),
+                  ("a", M.FIRMWARE_VERSION_TYPE_ALPHA), ("b", M.FIRMWARE_VERSION_TYPE_BETA))
+
+
+def flight_sw_version(version: str | None = None) -> int:
+    """AUTOPILOT_VERSION.flight_sw_version: major<<24 | minor<<16 | patch<<8 | type.
+
+    ``version`` defaults to the installed ``tandem`` distribution's version (pyproject.toml,
+    via importlib.metadata), 0.1.0 when not installed. Type is OFFICIAL (255, a release)
+    unless the version carries a PEP 440 dev / rc / alpha / beta marker. Components are
+    clamped to 0..255.
+    """
+    if version is None:
+        try:
+            version = importlib.metadata.version("tandem")
+        except importlib.metadata.PackageNotFoundError:
+            version = _FALLBACK_VERSION
+    m = re.match(r"\s*v?(\d+)(?:\.(\d+))?(?:\.(\d+))?(.*)", version)
+    if m is None:
+        m = re.match(r"(\d+)\.(\d+)\.(\d+)(.*)", _FALLBACK_VERSION)
+    major, minor, patch = (min(int(g or 0), 255) for g in m.groups()[:3])
+    rest = m.group(4).lower().split("+")[0]          # a local version label is no marker
+    vtype = M.FIRMWARE_VERSION_TYPE_OFFICIAL
+    for marker, t in _VERSION_TYPES:
+        if re.search(rf"(^|[.\-_]|\d){marker}\d*", rest):
+            vtype = t
+            break
+    return (major << 24) | (minor << 16) | (patch << 8) | vtype
+
+
 class TelemetryBuilder:
     """MAVLink 2 telemetry from Tandem's state. ``time_boot_ms`` = t_s − boot_t_s, never
     decreasing. GLOBAL_POSITION_INT / HOME_POSITION / VFR_HUD.alt come from the configured
     geodetic origin (WGS-84 lat/lon in degrees, altitude AMSL in metres) placed at Tandem's
     world origin, north = world +x, east = world −y (frames.py)."""
 
-    def __init__(self, sysid: int, compid: int = 1, *, origin_lat_deg: float,
-                 origin_lon_deg: float, origin_alt_m: float, boot_t_s: float = 0.0):
+    # GPS_RAW_INT quality (decisions): the "fix" is Vicon, millimetre-accurate, so the
+    # figures are small but honest-looking: HDOP/VDOP 0.5, 12 satellites, 1 cm / 1 cm/s.
+    GPS_SATELLITES = 12
+    GPS_DOP_X100 = 50
+    GPS_ACC_MM = 10
+    GPS_VEL_ACC_MM_S = 10
+    GPS_COG_MIN_SPEED_M_S = 0.05   # below this the course over ground is sent as unknown
+
+    def __init__(self, sysid: int, compid: int = 1, *, origin_lat_deg: float | None = None,
+                 origin_lon_deg: float | None = None, origin_alt_m: float | None = None,
+                 origin: GeodeticOrigin | None = None, boot_t_s: float = 0.0):
+        """The origin is given either as ``origin`` or as the three ``origin_*`` numbers."""
         if not 1 <= int(sysid) <= 254:
             raise ValueError(f"sysid must be 1..254, got {sysid}")
-        for name, v in (("origin_lat_deg", origin_lat_deg), ("origin_lon_deg", origin_lon_deg),
-                        ("origin_alt_m", origin_alt_m), ("boot_t_s", boot_t_s)):
-            if not math.isfinite(float(v)):
-                raise ValueError(f"{name} must be finite, got {v}")
-        if not -89.0 <= origin_lat_deg <= 89.0:
-            raise ValueError(f"origin_lat_deg must be within ±89° (flat earth), got "
-                             f"{origin_lat_deg}")
+        if not math.isfinite(float(boot_t_s)):
+            raise ValueError(f"boot_t_s must be finite, got {boot_t_s}")
+        if origin is None:
+            if None in (origin_lat_deg, origin_lon_deg, origin_alt_m):
+                raise ValueError("need origin= or all of origin_lat_deg/lon_deg/alt_m")
+            origin = GeodeticOrigin(origin_lat_deg, origin_lon_deg, origin_alt_m)
+        elif not (origin_lat_deg is None and origin_lon_deg is None and origin_alt_m is None):
+            raise ValueError("give origin= or the origin_* numbers, not both")
         self.sysid, self.compid = int(sysid), int(compid)
-        self.origin_lat_deg = float(origin_lat_deg)
-        self.origin_lon_deg = float(origin_lon_deg)
-        self.origin_alt_m = float(origin_alt_m)
+        self.origin = origin
         self.boot_t_s = float(boot_t_s)
         self._last_ms = 0
         self.home_position_m = np.zeros(3)
         self.home_yaw_rad = 0.0
+
+    @property
+    def origin_lat_deg(self) -> float:
+        return self.origin.lat_deg
+
+    @property
+    def origin_lon_deg(self) -> float:
+        return self.origin.lon_deg
+
+    @property
+    def origin_alt_m(self) -> float:
+        return self.origin.alt_m
 
     # -- helpers
     def time_boot_ms(self, t_s: float) -> int:
@@ -307,13 +381,13 @@ class TelemetryBuilder:
         self.home_yaw_rad = float(yaw_rad)
 
     def geodetic(self, position_m) -> tuple[int, int, int]:
-        """(lat 1e7 deg, lon 1e7 deg, alt AMSL mm) of a Tandem world position (flat earth)."""
-        north, east, down = frames.position_ned_m(position_m)
-        lat = self.origin_lat_deg + math.degrees(north / EARTH_RADIUS_M)
-        lon = self.origin_lon_deg + math.degrees(
-            east / (EARTH_RADIUS_M * math.cos(math.radians(self.origin_lat_deg))))
-        lon = (lon + 180.0) % 360.0 - 180.0
-        return (round(lat * 1e7), round(lon * 1e7), round((self.origin_alt_m - down) * 1000.0))
+        """(lat 1e7 deg, lon 1e7 deg, alt AMSL mm) of a Tandem world position; delegates to
+        ``self.origin.to_global`` (kept for existing callers)."""
+        return self.origin.to_global(position_m)
+
+    def time_boot_us(self, t_s: float) -> int:
+        """µs since boot (HOME_POSITION / GPS_RAW_INT time_usec), 0 before boot."""
+        return max(0, int(math.floor((float(t_s) - self.boot_t_s) * 1e6)))
 
     @staticmethod
     def _hdg_cdeg(yaw_ned_rad: float) -> int:
@@ -357,7 +431,7 @@ class TelemetryBuilder:
         q = frames.quaternion_ned_frd(quat.from_euler(0.0, 0.0, self.home_yaw_rad))
         return M.MAVLink_home_position_message(
             lat, lon, alt_mm, x, y, z, [float(c) for c in q], 0.0, 0.0, 0.0,
-            max(0, int(math.floor((float(t_s) - self.boot_t_s) * 1e6))))
+            self.time_boot_us(t_s))
 
     def extended_sys_state(self, landed_state: int):
         return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED,
@@ -401,3 +475,55 @@ class TelemetryBuilder:
         alt_m = self.origin_alt_m - frames.position_ned_m(state.position_m)[2]
         return M.MAVLink_vfr_hud_message(ground, ground, round(math.degrees(yaw)) % 360,
                                          _clamp_int(throttle_pct, 0, 100), alt_m, -vd)
+
+    def gps_raw_int(self, state: VehicleState, t_s: float):
+        """GPS_RAW_INT synthesised from the state and the origin (time_usec since boot).
+
+        fix_type 3D_FIX, not RTK_FIXED (decision): the position is as good as RTK, but
+        RTK claims a base station and corrections, which ground stations show and act on
+        (QGC's RTK status, PX4-style checks of GPS_RTK messages) and which do not exist.
+        alt_ellipsoid = alt (no geoid model; geoid separation taken as 0). cog is
+        UINT16_MAX ("unknown", common.xml) below GPS_COG_MIN_SPEED_M_S; GPS yaw 0 = none.
+        """
+        lat, lon, alt_mm = self.origin.to_global(state.position_m)
+        vn, ve, _ = frames.velocity_ned_m_s(state.velocity_m_s)
+        ground_m_s = math.hypot(vn, ve)
+        vel = _clamp_int(ground_m_s * 100.0, 0, UINT16_MAX - 1)
+        if ground_m_s < self.GPS_COG_MIN_SPEED_M_S:
+            cog = UINT16_MAX
+        else:
+            cog = round(math.degrees(math.atan2(ve, vn)) * 100.0) % 36000
+        return M.MAVLink_gps_raw_int_message(
+            self.time_boot_us(t_s), M.GPS_FIX_TYPE_3D_FIX, lat, lon, alt_mm,
+            self.GPS_DOP_X100, self.GPS_DOP_X100, vel, cog, self.GPS_SATELLITES,
+            alt_ellipsoid=alt_mm, h_acc=self.GPS_ACC_MM, v_acc=self.GPS_ACC_MM,
+            vel_acc=self.GPS_VEL_ACC_MM_S, hdg_acc=0, yaw=0)
+
+    def uid(self) -> int:
+        """AUTOPILOT_VERSION.uid: non-zero, fixed per system id ("TDM" tag | sysid), so a
+        client sees the same vehicle across restarts and two instances never collide."""
+        return (0x54444D << 40) | self.sysid
+
+    def uid2(self) -> list[int]:
+        """AUTOPILOT_VERSION.uid2 (18 bytes): b"TANDEM", the sysid, zero padding."""
+        raw = b"TANDEM" + bytes([self.sysid])
+        return list(raw.ljust(18, b"\0"))
+
+    def autopilot_version(self, version: str | None = None):
+        """AUTOPILOT_VERSION (answer to REQUEST_MESSAGE(148) and
+        MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES): CAPABILITIES, ``flight_sw_version(version)``,
+        uid/uid2 from the sysid; the other versions and ids are 0 (not available)."""
+        return M.MAVLink_autopilot_version_message(
+            CAPABILITIES, flight_sw_version(version), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+            0, 0, self.uid(), self.uid2())
+
+    @staticmethod
+    def statustext(severity: int, text: str):
+        """STATUSTEXT (the one place Tandem truncates it): ASCII ("?" for anything else),
+        at most STATUSTEXT_LEN = 50 characters — common.xml char[50], no terminator needed
+        when full. Longer texts are cut, not split into chunks (id 0)."""
+        severity = int(severity)
+        if not M.MAV_SEVERITY_EMERGENCY <= severity <= M.MAV_SEVERITY_DEBUG:
+            raise ValueError(f"severity must be MAV_SEVERITY 0..7, got {severity}")
+        data = str(text).encode("ascii", errors="replace")[:STATUSTEXT_LEN]
+        return M.MAVLink_statustext_message(severity, data)

@@ -1,0 +1,78 @@
+"""PING and TIMESYNC responders (mavlink_autopilot.md, "Links and discovery": "Answer PING
+(same seq and time, target = requester). TIMESYNC responder.").
+
+Pure: a received pymavlink message, our ids and our clock in; the replies out as a list
+(empty when there is nothing to answer). Time is injected as ``t_s`` [s] — the caller's one
+clock (boot time or Unix time; TIMESYNC only uses differences, common.xml).
+
+PING (common.xml PING, mavlink.io/en/services/ping.html)
+    ``target_system`` 0 means "request ping from all receiving systems"; > 0 marks a
+    response, sent to the system that asked. So only a PING with target_system 0 is a
+    request and is answered, with the same ``seq`` and ``time_usec`` and target = the
+    requester's system and component ids. Responses (target_system > 0) are never answered,
+    which is also what stops two responders from ping-ponging forever. target_component is
+    not examined (PX4 also requires it to be 0; a request with target_system 0 and a non-zero
+    component is contradictory in the spec and answered here — decision).
+
+TIMESYNC (common.xml TIMESYNC, mavlink.io/en/services/timesync.html)
+    ``tc1 == 0`` is a request: the reply carries ``tc1`` = our time [ns] and ``ts1`` = the
+    requester's ``ts1`` unchanged. tc1 ≠ 0 is a response to someone's request: ignored (the
+    vehicle does not start time syncs). Newer common.xml adds ``target_system`` /
+    ``target_component``: the reply sets them to the requester; a request addressed to
+    another system (target_system neither 0 nor ours) is ignored. The pymavlink dialect in
+    use may predate those fields (2.4.50's common has only tc1/ts1); then they are neither
+    read nor sent.
+
+Our own messages (source = our sysid and compid, e.g. echoed by a broadcast link) are never
+answered.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+__all__ = ["answer_ping", "answer_timesync", "TIMESYNC_HAS_TARGETS"]
+
+M = mavlink2
+
+#: Whether this pymavlink dialect's TIMESYNC carries target_system / target_component.
+TIMESYNC_HAS_TARGETS = "target_system" in M.MAVLink_timesync_message.fieldnames
+
+
+def _from_self(msg, sysid: int, compid: int) -> bool:
+    return msg.get_srcSystem() == sysid and msg.get_srcComponent() == compid
+
+
+def answer_ping(msg, sysid: int, compid: int, t_s: float) -> list:
+    """Reply to a PING request (target_system 0): same seq and time_usec, target = sender.
+
+    ``t_s`` is unused (the reply echoes the requester's time, as the spec asks) and kept so
+    that both responders have one signature.
+    """
+    if msg.get_type() != "PING" or _from_self(msg, sysid, compid):
+        return []
+    if msg.target_system != 0:
+        return []                           # a response to somebody's request
+    return [M.MAVLink_ping_message(int(msg.time_usec), int(msg.seq), msg.get_srcSystem(),
+                                   msg.get_srcComponent())]
+
+
+def answer_timesync(msg, sysid: int, compid: int, t_s: float) -> list:
+    """Reply to a TIMESYNC request (tc1 == 0): tc1 = our ``t_s`` in ns, ts1 echoed."""
+    if msg.get_type() != "TIMESYNC" or _from_self(msg, sysid, compid):
+        return []
+    if int(msg.tc1) != 0:
+        return []                           # a response, not a request
+    target = getattr(msg, "target_system", 0)
+    if target not in (0, sysid):
+        return []
+    t_s = float(t_s)
+    if not math.isfinite(t_s):
+        raise ValueError(f"t_s must be finite, got {t_s}")
+    now_ns = int(round(t_s * 1e9))
+    if TIMESYNC_HAS_TARGETS:
+        return [M.MAVLink_timesync_message(now_ns, int(msg.ts1), msg.get_srcSystem(),
+                                           msg.get_srcComponent())]
+    return [M.MAVLink_timesync_message(now_ns, int(msg.ts1))]
