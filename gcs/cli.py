@@ -1,12 +1,599 @@
-"""The ground-station CLI. It arrives with the MAVLink autopilot; until then it says so."""
+"""``gcs``: the ground-station command line (a thin printing layer over ``gcs.Team``).
 
+    gcs [--connect URL ...] [--sysid N|all] [--timeout-s S] [--source-system N] COMMAND
+
+Exit codes: 0 every selected vehicle accepted / the command succeeded; 1 a vehicle refused,
+timed out or was not heard (one line per vehicle: ``vehicle N: refused (DENIED): reason``);
+2 the request itself was invalid (command line, unknown path, bad mission file, unreadable
+log) and nothing was sent; 130 interrupted by Ctrl-C (``watch`` and ``log record`` end with 0
+on Ctrl-C, that being their normal end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import math
+import pathlib
 import sys
+import threading
+import time
+from typing import Callable
+
+from gcs.errors import GcsError
+
+__all__ = ["main", "build_parser", "format_status_table"]
+
+DEFAULT_URL = "udpin:0.0.0.0:14550"
+EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+# --------------------------------------------------------------------------------------
+# argument parsing
+
+def _sysid(text: str):
+    if text.strip().lower() == "all":
+        return None
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a system id 1..254 or 'all', got {text!r}")
+    if not 1 <= v <= 254:
+        raise argparse.ArgumentTypeError(f"system id must be 1..254, got {v}")
+    return v
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}")
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def _altitude(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an altitude in metres, got {text!r}")
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"altitude must be a positive number of metres, got {text!r}")
+    return v
+
+
+def _source_system(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a system id 1..255, got {text!r}")
+    if not 1 <= v <= 255:
+        raise argparse.ArgumentTypeError(f"system id must be 1..255, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gcs", description="Ground station for a team of Tandem (PX4-like) vehicles.",
+        epilog="Exit codes: 0 accepted, 1 refused / timed out / not heard, 2 invalid request.")
+    p.add_argument("--connect", action="append", metavar="URL",
+                   help=f"MAVLink link (repeatable; default {DEFAULT_URL}): udpin:HOST:PORT, "
+                        "udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE:BAUD")
+    p.add_argument("--sysid", type=_sysid, default=None, metavar="N|all",
+                   help="vehicle to address (default all: every vehicle heard in the "
+                        "discovery window)")
+    p.add_argument("--timeout-s", type=_positive, default=3.0, metavar="S",
+                   help="discovery window: how long to wait for vehicle heartbeats (default 3)")
+    p.add_argument("--source-system", type=_source_system, default=255, metavar="N",
+                   help="our MAVLink system id (default 255)")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    sub.add_parser("status", help="one table row per vehicle")
+    sub.add_parser("watch", help="the status table, refreshed every second until Ctrl-C")
+    sub.add_parser("arm", help="arm (COMPONENT_ARM_DISARM 1)")
+    d = sub.add_parser("disarm", help="disarm (COMPONENT_ARM_DISARM 0)")
+    d.add_argument("--force", action="store_true", help="force (param2 = 21196), even in flight")
+
+    def waitable(sp, what):
+        sp.add_argument("--wait", action="store_true", help=f"wait until {what}")
+        sp.add_argument("--wait-timeout-s", type=_positive, default=300.0, metavar="S",
+                        help="give up waiting after S seconds (default 300)")
+
+    t = sub.add_parser("takeoff", help="NAV_TAKEOFF")
+    t.add_argument("alt", nargs="?", type=_altitude, metavar="ALT",
+                   help="metres above home (default: the vehicle's MIS_TAKEOFF_ALT)")
+    waitable(t, "at ALT (±0.2 m) in AUTO.LOITER")
+    waitable(sub.add_parser("land", help="NAV_LAND"), "on the ground and disarmed")
+    waitable(sub.add_parser("rtl", help="NAV_RETURN_TO_LAUNCH"), "on the ground and disarmed")
+    sub.add_parser("hold", help="AUTO.LOITER (DO_SET_MODE 1, 4, 3)")
+    f = sub.add_parser("fly", help="fly a thesis path / experiment by name (MAV_CMD_USER_1)")
+    f.add_argument("path", metavar="PATH", help="name in onboard.guidance.paths.PATHS")
+    waitable(f, "back in AUTO.LOITER")
+
+    m = sub.add_parser("mission", help="mission upload / download / clear")
+    msub = m.add_subparsers(dest="mission_command", metavar="ACTION", required=True)
+    mu = msub.add_parser("upload", help="upload a QGC WPL 110 or TOML mission")
+    mu.add_argument("file", metavar="FILE")
+    md = msub.add_parser("download", help="print or write the mission as QGC WPL 110")
+    md.add_argument("file", nargs="?", metavar="FILE")
+    msub.add_parser("clear", help="MISSION_CLEAR_ALL")
+
+    pr = sub.add_parser("params", help="parameters")
+    psub = pr.add_subparsers(dest="params_command", metavar="ACTION", required=True)
+    pl = psub.add_parser("list", help="every parameter")
+    pl.add_argument("--out", metavar="FILE", help="also write a QGC .params file")
+    pg = psub.add_parser("get", help="one parameter")
+    pg.add_argument("name", metavar="NAME")
+    ps = psub.add_parser("set", help="set a parameter (type from the vehicle)")
+    ps.add_argument("name", metavar="NAME")
+    ps.add_argument("value", metavar="VALUE")
+
+    lg = sub.add_parser("log", help="telemetry logs (.tlog)")
+    lsub = lg.add_subparsers(dest="log_command", metavar="ACTION", required=True)
+    lr = lsub.add_parser("record", help="every packet of the links into a .tlog")
+    lr.add_argument("file", metavar="FILE.tlog")
+    lr.add_argument("--duration-s", type=_positive, metavar="S", help="stop after S s")
+    ls = lsub.add_parser("show", help="counts, time span, modes, STATUSTEXTs")
+    ls.add_argument("file", metavar="FILE.tlog")
+    ls.add_argument("--types", metavar="T,..", help="count only these message types")
+    lp = lsub.add_parser("plot", help="PNG plots per vehicle")
+    lp.add_argument("file", metavar="FILE.tlog")
+    lp.add_argument("--out", required=True, metavar="DIR")
+    return p
+
+
+# --------------------------------------------------------------------------------------
+# output helpers
+
+def _fmt(v, spec: str) -> str:
+    if v is None:
+        return "-"
+    return format(v, spec)
+
+
+_COLUMNS = [
+    ("sys", 4, lambda s: str(s.sysid)),
+    ("mode", 11, lambda s: s.mode),
+    ("armed", 6, lambda s: "yes" if s.armed else "no"),
+    ("landed", 10, lambda s: s.landed_state or "-"),
+    ("north_m", 8, lambda s: _fmt(s.north_m, ".2f")),
+    ("east_m", 8, lambda s: _fmt(s.east_m, ".2f")),
+    ("down_m", 8, lambda s: _fmt(s.down_m, ".2f")),
+    ("rel_alt_m", 9, lambda s: _fmt(s.rel_alt_m, ".2f")),
+    ("roll_deg", 8, lambda s: _fmt(s.roll_deg, ".1f")),
+    ("pitch_deg", 9, lambda s: _fmt(s.pitch_deg, ".1f")),
+    ("yaw_deg", 8, lambda s: _fmt(s.yaw_deg, ".1f")),
+    ("batt_v", 6, lambda s: _fmt(s.battery_v, ".2f")),
+    ("batt_%", 6, lambda s: _fmt(s.battery_pct, ".0f")),
+    ("link_%", 6, lambda s: _fmt(None if s.link_quality is None else 100 * s.link_quality, ".0f")),
+    ("hb_age_s", 8, lambda s: _fmt(s.heartbeat_age_s, ".1f")),
+]
+
+
+def format_status_table(statuses) -> str:
+    """The ``status`` table (header + one row per VehicleStatus)."""
+    head = " ".join(f"{name:>{w}}" for name, w, _ in _COLUMNS)
+    rows = [" ".join(f"{fn(s):>{w}}" for _, w, fn in _COLUMNS) for s in statuses]
+    return "\n".join([head] + rows)
+
+
+def _fmt_value(v) -> str:
+    return str(v) if isinstance(v, int) else f"{v:.7g}"
+
+
+class _ProgressLine:
+    """One stderr line showing every vehicle's progress, redrawn in place."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self.period = 0.2 if self.tty else 2.0
+        self.parts: dict[int, str] = {}
+        self.lock = threading.Lock()
+        self.t_last = 0.0
+        self.drawn = False
+
+    def update(self, sysid: int, text: str) -> None:
+        with self.lock:
+            self.parts[sysid] = text
+            now = time.monotonic()
+            if now - self.t_last < self.period:
+                return
+            self.t_last = now
+            line = " | ".join(f"vehicle {k}: {v}" for k, v in sorted(self.parts.items()))
+            if self.tty:
+                self.stream.write("\r\x1b[K" + line)
+            else:
+                self.stream.write(line + "\n")
+            self.stream.flush()
+            self.drawn = True
+
+    def end(self) -> None:
+        with self.lock:
+            if self.drawn and self.tty:
+                self.stream.write("\n")
+                self.stream.flush()
+
+
+def _report_error(e: GcsError, sysid: int | None = None) -> str:
+    sysid = e.sysid if sysid is None else sysid
+    who = f"vehicle {sysid}: " if sysid is not None else "gcs: "
+    if e.code == "TIMEOUT":
+        return f"{who}timed out: {e.reason}"
+    if e.code in (None, "USAGE"):
+        return f"{who}error: {e.reason}"
+    return f"{who}refused ({e.code}): {e.reason}"
+
+
+def _for_each(vehicles, fn: Callable) -> dict[int, tuple[bool, object]]:
+    """Run ``fn(vehicle)`` for every vehicle in parallel → sysid → (ok, result | GcsError)."""
+    out: dict[int, tuple[bool, object]] = {}
+    if not vehicles:
+        return out
+
+    def run(v):
+        try:
+            return True, fn(v)
+        except GcsError as e:
+            return False, e if e.sysid is not None else e.for_vehicle(v.sysid)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=len(vehicles)) as pool:
+        futures = {v.sysid: pool.submit(run, v) for v in vehicles}
+        for sysid, fut in futures.items():
+            out[sysid] = fut.result()
+    return out
+
+
+def _print_results(results, ok_text: Callable[[int, object], str | None]) -> int:
+    code = EXIT_OK
+    for sysid, (ok, value) in sorted(results.items()):
+        if ok:
+            text = ok_text(sysid, value)
+            if text:
+                print(text)
+        else:
+            print(_report_error(value, sysid), file=sys.stderr)
+            code = EXIT_FAIL
+    return code
+
+
+# --------------------------------------------------------------------------------------
+# commands
+
+def _open_team(args):
+    from gcs.team import Team
+    return Team(args.connect or [DEFAULT_URL], source_system=args.source_system).open()
+
+
+def _select(team, args):
+    wanted = None if args.sysid is None else [args.sysid]
+    return team.wait_for_vehicles(wanted, timeout_s=args.timeout_s)
+
+
+def _path_index(name: str) -> int:
+    from onboard.guidance.paths import PATHS
+    names = list(PATHS)
+    if name not in names:
+        raise GcsError(f"unknown path {name!r} (known: {', '.join(names)})", code="USAGE")
+    return names.index(name)
+
+
+def _cmd_status(args, team) -> int:
+    vehicles = _select(team, args)
+    t_end = time.monotonic() + 1.5
+    for v in vehicles:
+        for kind in ("LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE", "SYS_STATUS"):
+            v.wait_message(kind, max(0.0, t_end - time.monotonic()))
+    print(format_status_table([v.status() for v in vehicles]))
+    return EXIT_OK
+
+
+def _cmd_watch(args, team) -> int:
+    out = sys.stdout
+    try:
+        while True:
+            vehicles = [v for s, v in team.vehicles.items()
+                        if args.sysid is None or s == args.sysid]
+            text = format_status_table([v.status() for v in vehicles])
+            if not vehicles:
+                text += f"\n(waiting for vehicles on {', '.join(team.urls)})"
+            out.write("\x1b[H\x1b[2J" + time.strftime("%H:%M:%S  gcs watch  (Ctrl-C ends)\n")
+                      + text + "\n")
+            out.flush()
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        return EXIT_OK
+
+
+def _simple_command(action: str, fn: Callable):
+    def run(args, team) -> int:
+        vehicles = _select(team, args)
+        return _print_results(_for_each(vehicles, fn), lambda s, _: f"vehicle {s}: {action} accepted")
+    return run
+
+
+def _waiting_command(args, team, action: str, command: Callable, wait: Callable | None) -> int:
+    vehicles = _select(team, args)
+    line = _ProgressLine()
+
+    def run(v):
+        result = command(v)
+        if args.wait and wait is not None:
+            wait(v, result, lambda text: line.update(v.sysid, text))
+        return result
+
+    results = _for_each(vehicles, run)
+    line.end()
+    done = "done" if args.wait else "accepted"
+    return _print_results(results, lambda s, _: f"vehicle {s}: {action} {done}")
+
+
+def _cmd_takeoff(args, team) -> int:
+    def command(v):
+        v.takeoff(args.alt)
+        if args.wait:
+            if args.alt is not None:
+                return args.alt
+            return float(v.param_get("MIS_TAKEOFF_ALT").value)
+        return args.alt
+
+    def wait(v, alt, progress):
+        v.wait_takeoff(alt, timeout_s=args.wait_timeout_s, progress=progress)
+
+    return _waiting_command(args, team, "takeoff", command, wait)
+
+
+def _cmd_land(args, team) -> int:
+    return _waiting_command(args, team, "land", lambda v: v.land(),
+                            lambda v, _, pr: v.wait_landed(timeout_s=args.wait_timeout_s,
+                                                           progress=pr))
+
+
+def _cmd_rtl(args, team) -> int:
+    return _waiting_command(args, team, "rtl", lambda v: v.rtl(),
+                            lambda v, _, pr: v.wait_landed(timeout_s=args.wait_timeout_s,
+                                                           progress=pr))
+
+
+def _cmd_fly(args, team) -> int:
+    index = args.path_index
+    return _waiting_command(args, team, f"fly {args.path}", lambda v: v.fly_path(index),
+                            lambda v, _, pr: v.wait_path_done(timeout_s=args.wait_timeout_s,
+                                                              progress=pr))
+
+
+def _progress_bars(vehicles, unit: str):
+    from tqdm import tqdm
+    bars = {v.sysid: tqdm(total=0, desc=f"vehicle {v.sysid}", unit=unit, position=i,
+                          leave=True, file=sys.stderr, dynamic_ncols=True)
+            for i, v in enumerate(vehicles)}
+    lock = threading.Lock()
+
+    def progress_for(sysid):
+        def progress(done, total):
+            with lock:
+                bar = bars[sysid]
+                if bar.total != total:
+                    bar.total = total
+                bar.n = done
+                bar.refresh()
+        return progress
+
+    def close():
+        for bar in bars.values():
+            bar.close()
+    return progress_for, close
+
+
+def _cmd_mission(args, team) -> int:
+    action = args.mission_command
+    vehicles = _select(team, args)
+    if action == "clear":
+        return _print_results(_for_each(vehicles, lambda v: v.mission_clear()),
+                              lambda s, _: f"vehicle {s}: mission cleared")
+    if action == "upload":
+        plan = args.plan
+        progress_for, close = _progress_bars(vehicles, "item")
+
+        def upload(v):
+            if plan.needs_home:
+                home = v.home_position()
+                items = plan.resolve(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+            else:
+                items = plan.resolve()
+            v.mission_upload(items, progress=progress_for(v.sysid))
+            return len(items)
+        try:
+            results = _for_each(vehicles, upload)
+        finally:
+            close()
+        return _print_results(results, lambda s, n: f"vehicle {s}: mission of {n} items uploaded")
+    # download
+    from gcs.mission_file import format_qgc_wpl
+    progress_for, close = _progress_bars(vehicles, "item") if args.file else (lambda s: None, lambda: None)
+
+    def download(v):
+        items = v.mission_download(progress=progress_for(v.sysid))
+        try:
+            h = v.home_position(timeout_s=1.5)
+            home = (h.lat_deg, h.lon_deg, h.alt_amsl_m)
+        except GcsError:
+            home = None
+        return items, format_qgc_wpl(items, home)
+    try:
+        results = _for_each(vehicles, download)
+    finally:
+        close()
+
+    def ok(sysid, value):
+        items, text = value
+        if not args.file:
+            return (f"# vehicle {sysid}: {len(items)} items\n" if len(vehicles) > 1 else "") + text.rstrip("\n")
+        path = pathlib.Path(args.file)
+        if len(vehicles) > 1:
+            path = path.with_name(f"{path.stem}-{sysid}{path.suffix}")
+        path.write_text(text)
+        return f"vehicle {sysid}: {len(items)} items written to {path}"
+    return _print_results(results, ok)
+
+
+def _cmd_params(args, team) -> int:
+    action = args.params_command
+    vehicles = _select(team, args)
+    if action == "get":
+        return _print_results(
+            _for_each(vehicles, lambda v: v.param_get(args.name)),
+            lambda s, p: f"vehicle {s}: {p.name} = {_fmt_value(p.value)} ({p.type_name})")
+    if action == "set":
+        return _print_results(
+            _for_each(vehicles, lambda v: v.param_set(args.name, args.value)),
+            lambda s, p: f"vehicle {s}: {p.name} = {_fmt_value(p.value)} ({p.type_name}) set")
+    progress_for, close = _progress_bars(vehicles, "param")
+    try:
+        results = _for_each(vehicles, lambda v: v.param_list(progress=progress_for(v.sysid)))
+    finally:
+        close()
+    if args.out:
+        lines = ["# Onboard parameters (gcs params list)", "#",
+                 "# Vehicle-Id Component-Id Name Value Type"]
+        for sysid, (ok, params) in sorted(results.items()):
+            if ok:
+                lines += [f"{sysid}\t1\t{p.name}\t{_fmt_value(p.value)}\t{p.mav_type}" for p in params]
+        pathlib.Path(args.out).write_text("\n".join(lines) + "\n")
+
+    def ok(sysid, params):
+        width = max((len(p.name) for p in params), default=4)
+        rows = [f"vehicle {sysid}: {len(params)} parameters"]
+        rows += [f"  {p.name:<{width}}  {_fmt_value(p.value):>14}  {p.type_name}" for p in params]
+        if args.out:
+            rows.append(f"  (written to {args.out})")
+        return "\n".join(rows)
+    return _print_results(results, ok)
+
+
+def _cmd_log(args) -> int:
+    action = args.log_command
+    if action == "show":
+        from gcs.tlogview import summarize_tlog
+        types = args.types.split(",") if args.types else None
+        s = summarize_tlog(args.file, types)
+        print(f"{s.path}: {s.packets} packets, {s.duration_s:.1f} s "
+              f"({time.strftime('%Y-%m-%d %H:%M:%S', time.localtime(s.t_first_unix_s))} .. "
+              f"{time.strftime('%H:%M:%S', time.localtime(s.t_last_unix_s))})")
+        print("messages per type:")
+        for k, n in s.counts_by_type.items():
+            print(f"  {k:<28} {n:>8}")
+        print("messages per system:")
+        for sysid, n in s.counts_by_system.items():
+            print(f"  system {sysid:<3} {n:>8}")
+        print("modes seen:")
+        for sysid, modes in s.modes_by_system.items():
+            print(f"  system {sysid}: {' -> '.join(modes)}")
+        print(f"STATUSTEXT ({len(s.statustexts)}):")
+        for st in s.statustexts:
+            t = st.t_unix_s - s.t_first_unix_s
+            print(f"  {t:8.2f} s  system {st.sysid}  {st.severity:<9} {st.text}")
+        return EXIT_OK
+    if action == "plot":
+        from gcs.tlogview import plot_tlog
+        for f in plot_tlog(args.file, args.out):
+            print(f)
+        return EXIT_OK
+    return None      # record: needs links
+
+
+def _cmd_log_record(args, team) -> int:
+    from onboard.links.mavlink.tlog import TlogWriter
+    path = pathlib.Path(args.file)
+    try:
+        writer = TlogWriter(path)
+    except (OSError, ValueError) as e:
+        raise GcsError(f"{path}: cannot write: {e}", code="USAGE") from None
+    count = [0]
+    lock = threading.Lock()
+
+    def listener(buf, t_unix):
+        with lock:
+            writer.write(buf, t_unix)
+            count[0] += 1
+    team.add_packet_listener(listener)
+    t0 = time.monotonic()
+    line = _ProgressLine()
+    try:
+        while args.duration_s is None or time.monotonic() - t0 < args.duration_s:
+            time.sleep(0.2)
+            line.update(0, f"{count[0]} packets, {len(team.vehicles)} vehicles, "
+                           f"{time.monotonic() - t0:.0f} s")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        team.remove_packet_listener(listener)
+        with lock:
+            writer.close()
+        line.end()
+    print(f"{count[0]} packets written to {path}")
+    return EXIT_OK
+
+
+_LINK_COMMANDS = {
+    "status": _cmd_status,
+    "watch": _cmd_watch,
+    "arm": _simple_command("arm", lambda v: v.arm()),
+    "hold": _simple_command("hold", lambda v: v.hold()),
+    "takeoff": _cmd_takeoff,
+    "land": _cmd_land,
+    "rtl": _cmd_rtl,
+    "fly": _cmd_fly,
+    "mission": _cmd_mission,
+    "params": _cmd_params,
+}
+
+
+def _validate(args) -> None:
+    """Checks made before any link is opened (GcsError USAGE → exit 2, nothing sent)."""
+    if args.command == "fly":
+        args.path_index = _path_index(args.path)
+    elif args.command == "mission" and args.mission_command == "upload":
+        from gcs.mission_file import load_mission
+        args.plan = load_mission(args.file)
+    elif args.command == "params" and args.params_command in ("get", "set"):
+        if not args.name or len(args.name) > 16 or not args.name.isascii():
+            raise GcsError(f"parameter name {args.name!r} must be 1..16 ASCII characters",
+                           code="USAGE")
 
 
 def main(argv=None) -> int:
-    print("gcs: the ground station is not available yet; it comes with the MAVLink autopilot "
-          "(see README, 'Roadmap').", file=sys.stderr)
-    return 2
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:                 # argparse: 0 for --help, 2 for errors
+        return int(e.code or 0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        _validate(args)
+        if args.command == "log":
+            code = _cmd_log(args)
+            if code is not None:
+                return code
+        team = _open_team(args)
+        try:
+            if args.command == "disarm":
+                force = args.force
+                return _simple_command("disarm", lambda v: v.disarm(force))(args, team)
+            if args.command == "log":
+                return _cmd_log_record(args, team)
+            return _LINK_COMMANDS[args.command](args, team)
+        finally:
+            team.close()
+    except GcsError as e:
+        print(_report_error(e), file=sys.stderr)
+        return EXIT_USAGE if e.code == "USAGE" else EXIT_FAIL
+    except KeyboardInterrupt:
+        print("gcs: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":
