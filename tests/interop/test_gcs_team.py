@@ -1,0 +1,57 @@
+"""Two vehicles at once through the `gcs` CLI, as a pilot would type it: both go up to
+1.5 m and come down again, and `gcs status` shows both (real processes, loopback UDP)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from tests.support.sitl_run import sitl
+
+pytestmark = pytest.mark.processes
+
+
+def gcs(s, *args, timeout=120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gcs.cli", "--connect", s.gcs_url, *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def rows(status_out: str) -> dict[int, dict[str, str]]:
+    lines = [line.split() for line in status_out.strip().splitlines()]
+    head = lines[0]
+    return {int(r[0]): dict(zip(head, r)) for r in lines[1:] if r and r[0].isdigit()}
+
+
+def test_two_vehicles_take_off_and_land_together_and_status_shows_both():
+    with sitl(2) as s:
+        st = gcs(s, "status")
+        assert st.returncode == 0, st.stderr
+        before = rows(st.stdout)
+        assert sorted(before) == [1, 2]
+        assert all(r["landed"] == "ON_GROUND" and r["armed"] == "no" for r in before.values())
+        # spaced start positions: vehicle 2 stands 2 m east of vehicle 1
+        assert float(before[2]["east_m"]) - float(before[1]["east_m"]) == pytest.approx(2.0, abs=0.05)
+
+        assert gcs(s, "--sysid", "all", "arm").returncode == 0
+        up = gcs(s, "--sysid", "all", "takeoff", "1.5", "--wait")
+        assert up.returncode == 0, up.stdout + up.stderr
+        air = rows(gcs(s, "status").stdout)
+        for r in air.values():
+            assert r["landed"] == "IN_AIR" and r["armed"] == "yes"
+            assert float(r["rel_alt_m"]) == pytest.approx(1.5, abs=0.2)
+
+        down = gcs(s, "--sysid", "all", "land", "--wait")
+        assert down.returncode == 0, down.stdout + down.stderr
+        after = rows(gcs(s, "status").stdout)
+        assert sorted(after) == [1, 2]
+        assert all(r["landed"] == "ON_GROUND" and r["armed"] == "no" for r in after.values())
+
+
+def test_a_refused_command_exits_non_zero_with_the_vehicles_reason():
+    with sitl(1) as s:
+        p = gcs(s, "takeoff", "1.5")               # not armed
+        assert p.returncode == 1
+        assert "vehicle 1: refused (DENIED)" in p.stdout + p.stderr
+        assert "not armed" in p.stdout + p.stderr
