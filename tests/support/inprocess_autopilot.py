@@ -117,3 +117,40 @@ class Sim:
 
     def local_ned(self) -> np.ndarray:
         return frames.position_ned_m(self.position_m)
+
+    # -- conveniences for the autopilot tests (tests/unit/test_autopilot*.py)
+    def fly_to_hold(self, wait_s: float = 12.0) -> None:
+        """Arm, take off to MIS_TAKEOFF_ALT and wait until HOLDING."""
+        from onboard.flight import Mode
+        self.run(1.0)
+        assert self.ack(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == mavlink2.MAV_RESULT_ACCEPTED
+        assert self.ack(mavlink2.MAV_CMD_NAV_TAKEOFF, *[float("nan")] * 7)[0] == mavlink2.MAV_RESULT_ACCEPTED
+        assert self.run(wait_s, until=lambda s: s.core.mode is Mode.HOLDING), self.core.mode
+        self.run(1.0)
+
+    def next_msg(self, kind: str, timeout_s: float = 3.0):
+        """Run until the vehicle sends a new `kind` message; return it (None on time-out)."""
+        n = len(self.received)
+        found = []
+
+        def seen(s):
+            for _, m in s.received[n:]:
+                if m.get_type() == kind:
+                    found.append(m)
+                    return True
+            return False
+        self.run(timeout_s, until=seen)
+        return found[0] if found else None
+
+    def upload_mission(self, items) -> int:
+        """The mission protocol: MISSION_COUNT, answer each MISSION_REQUEST_INT with the
+        MISSION_ITEM_INT of that seq; returns the MISSION_ACK type."""
+        out = self.send(mavlink2.MAVLink_mission_count_message(self.ap.sysid, 1, len(items), 0))
+        for _ in range(len(items) + 2):
+            acks = [m for m in out if m.get_type() == "MISSION_ACK"]
+            if acks:
+                return acks[0].type
+            reqs = [m for m in out if m.get_type() == "MISSION_REQUEST_INT"]
+            assert reqs, out
+            out = self.send(items[reqs[0].seq])
+        raise AssertionError("mission upload did not end")

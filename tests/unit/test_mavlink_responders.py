@@ -1,10 +1,12 @@
-"""PING and TIMESYNC responders (onboard.links.mavlink.responders), over pymavlink bytes."""
+"""PING, TIMESYNC and FTP responders (onboard.links.mavlink.responders), over pymavlink bytes."""
 
 from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from onboard.links.mavlink.responders import TIMESYNC_HAS_TARGETS, answer_ping, answer_timesync
+import struct
+
+from onboard.links.mavlink.responders import TIMESYNC_HAS_TARGETS, answer_ftp, answer_ping, answer_timesync
 
 M = mavlink2
 
@@ -46,3 +48,40 @@ def test_timesync_response_ignored():
     assert answer_timesync(resp, 1, 1, 12.5) == []
     own = over_wire(M.MAVLink_timesync_message(0, 1), sysid=1, compid=1)
     assert answer_timesync(own, 1, 1, 1.0) == []
+
+
+def _ftp_request(seq, session, opcode, data=b"", target=(1, 1)):
+    payload = struct.pack("<HBBBBBBI", seq, session, opcode, len(data), 0, 0, 0, 0) + data
+    return over_wire(M.MAVLink_file_transfer_protocol_message(0, target[0], target[1],
+                                                              list(payload.ljust(251, b"\0"))))
+
+
+def _ftp_reply(reply):
+    reply = over_wire(reply, 1, 1)
+    raw = bytes(bytearray(reply.payload))
+    seq, session, opcode, size, req_opcode = struct.unpack("<HBBBB", raw[:6])
+    return reply, seq, session, opcode, size, req_opcode, raw[12:12 + size]
+
+
+def test_ftp_open_is_refused_at_once_file_not_found():
+    # MAVProxy's first step of a parameter download: OpenFileRO @PARAM/param.pck
+    req = _ftp_request(7, 33, 4, b"@PARAM/param.pck?withdefaults=1")
+    (reply,) = answer_ftp(req, 1, 1)
+    msg, seq, session, opcode, size, req_opcode, data = _ftp_reply(reply)
+    assert (msg.target_system, msg.target_component) == (255, 190)
+    assert (seq, session, opcode, req_opcode, data) == (8, 33, 129, 4, bytes([10]))
+
+
+def test_ftp_terminate_and_reset_are_acked_others_nacked():
+    for opcode, want in ((1, (128, b"")), (2, (128, b"")), (5, (129, bytes([4]))),
+                         (6, (129, bytes([9]))), (3, (129, bytes([10]))), (99, (129, bytes([7])))):
+        (reply,) = answer_ftp(_ftp_request(65535, 2, opcode), 1, 1)
+        _, seq, _, got, _, req_opcode, data = _ftp_reply(reply)
+        assert (got, data) == want and req_opcode == opcode and seq == 0, opcode
+
+
+def test_ftp_not_for_us_or_a_reply_is_not_answered():
+    assert answer_ftp(_ftp_request(1, 0, 4, target=(2, 1)), 1, 1) == []
+    assert answer_ftp(_ftp_request(1, 0, 4, target=(1, 100)), 1, 1) == []
+    assert answer_ftp(_ftp_request(1, 0, 129), 1, 1) == []
+    assert len(answer_ftp(_ftp_request(1, 0, 4, target=(1, 0)), 1, 1)) == 1

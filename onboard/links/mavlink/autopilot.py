@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.flight import FlightCommandError, FlightCore, MissionStep, Mode
 from onboard.links.mavlink import frames, px4_modes, responders
 from onboard.links.mavlink.commands import CommandResult, CommandService
-from onboard.links.mavlink.frames import GeodeticOrigin
+from onboard.links.mavlink.frames import FrameError, GeodeticOrigin
 from onboard.links.mavlink.missions import MissionService
 from onboard.links.mavlink.offboard import SetpointError, decode_setpoint
 from onboard.links.mavlink.params import ParamService, ParamTable, tandem_parameters
@@ -140,8 +140,15 @@ class MavlinkAutopilot:
                 return here(self.param_service.handle(msg, t_s))
             if kind.startswith("MISSION_"):
                 out = here(self.missions.handle(msg, t_s))
-                if kind == "MISSION_SET_CURRENT" and self.core.mode is Mode.MISSION:
-                    self._start_mission(t_s, self.missions.current)
+                if self.core.mode is Mode.MISSION and (kind == "MISSION_SET_CURRENT" or
+                                                       self.missions.version != self._mission_version_flown):
+                    # a new current item, or the mission replaced / cleared in flight (PX4:
+                    # fly the new one from its current item; none left: hold)
+                    try:
+                        self._start_mission(t_s, self.missions.current)
+                    except FlightCommandError as exc:
+                        self._mission_version_flown = self.missions.version
+                        self.core.hold(t_s, f"{exc.reason}: holding", "warning")
                 return out
             if kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"):
                 return here(self._on_setpoint(msg, t_s))
@@ -154,6 +161,8 @@ class MavlinkAutopilot:
                 return here(responders.answer_ping(msg, self.sysid, self.compid, t_s))
             if kind == "TIMESYNC":
                 return here(responders.answer_timesync(msg, self.sysid, self.compid, t_s))
+            if kind == "FILE_TRANSFER_PROTOCOL":      # no files: NAK at once (MAVProxy's param FTP)
+                return here(responders.answer_ftp(msg, self.sysid, self.compid, t_s))
             if kind == "REQUEST_DATA_STREAM":
                 if link_id in self.links:
                     self.links[link_id].scheduler.handle_request_data_stream(msg, self.sysid, self.compid)
@@ -401,7 +410,9 @@ class MavlinkAutopilot:
     def _set_px4_mode(self, t_s: float, mode: PX4Mode) -> CommandResult:
         core = self.core
         try:
-            if mode is self.px4_mode:
+            # FLYING (a named path) shows as AUTO.MISSION too: asking for AUTO.MISSION then
+            # means "fly the uploaded mission" (MAVSDK's start_mission), not "stay"
+            if mode is self.px4_mode and not (mode is PX4Mode.AUTO_MISSION and core.mode is Mode.FLYING):
                 return _ok()
             if mode is PX4Mode.AUTO_LOITER:
                 core.hold(t_s)
@@ -486,7 +497,10 @@ class MavlinkAutopilot:
         lat = lat if math.isfinite(lat) else here[0] * 1e-7
         lon = lon if math.isfinite(lon) else here[1] * 1e-7
         alt = alt if math.isfinite(alt) else here[2] * 1e-3
-        target = self.origin.to_local(lat, lon, alt)
+        try:
+            target = self.origin.to_local(lat, lon, alt)
+        except FrameError as exc:
+            return _denied(f"reposition: {exc}")
         if np.linalg.norm(target - st.position_m) > 100.0:
             return _denied("reposition: target more than 100 m away")
         yaw = None if not math.isfinite(yaw_deg) else frames.yaw_from_ned_rad(math.radians(yaw_deg))
@@ -513,9 +527,17 @@ class MavlinkAutopilot:
             lat, lon, alt = params[4], params[5], params[6]
             if not all(math.isfinite(v) for v in (lat, lon, alt)):
                 return _denied("set home: lat, lon and alt needed")
-            home = self.origin.to_local(lat, lon, alt)
+            try:
+                home = self.origin.to_local(lat, lon, alt)
+            except FrameError as exc:
+                return _denied(f"set home: {exc}")
             if np.linalg.norm(home) > 1000.0:
                 return _denied("set home: more than 1 km from the origin")
+        if core.home_m is not None:
+            # home z is the floor landings descend to (FlightCore): a home set in the air
+            # (or at a made-up altitude) moves it in x/y only, else the vehicle would take
+            # the air under it for the floor and stop its motors there
+            home[2] = core.home_m[2]
         core.home_m = home
         return _ok()
 

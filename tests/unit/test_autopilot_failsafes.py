@@ -1,0 +1,162 @@
+"""Failsafe timings of MavlinkAutopilot on the in-process simulator, asserted both ways with
+one control period (0.02 s) as the tolerance: the mode is sampled at every control step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from onboard.flight import Mode
+from onboard.guidance.paths import PATHS
+from tests.support.inprocess_autopilot import Sim
+from tests.unit.test_autopilot import ACCEPTED, local_ned_sp, mode_cmd, set_param, stream
+
+PERIOD = 0.02
+EPS = 1e-6
+MEASURED: dict[str, float] = {}       # printed with -s: the measured delays
+
+
+def sample_modes(s: Sim, seconds: float, stop=None) -> list[tuple[float, Mode]]:
+    """(t, mode) after every control step."""
+    seen: list[tuple[float, Mode]] = []
+    last_ctrl = [None]
+
+    def rec(s):
+        if s._next_ctrl != last_ctrl[0]:
+            last_ctrl[0] = s._next_ctrl
+            seen.append((s.t, s.core.mode))
+        return stop is not None and stop(s)
+    s.run(seconds, until=rec)
+    return seen
+
+
+def first(seen, mode: Mode) -> float | None:
+    return next((t for t, m in seen if m is mode), None)
+
+
+def enter_offboard(s: Sim) -> np.ndarray:
+    s.fly_to_hold()
+    p = s.position_m.copy()
+    sp = local_ned_sp(s, n=p[0], e=-p[1], d=-p[2])
+    stream(s, sp, 0.5)
+    assert mode_cmd(s, 6)[0] == ACCEPTED and s.core.mode is Mode.OFFBOARD
+    stream(s, sp, 1.0)
+    return sp
+
+
+def test_offboard_loss_holds_at_com_of_loss_t():
+    s = Sim()
+    sp = enter_offboard(s)
+    s.send(sp)
+    t_last = s.t
+    seen = sample_modes(s, 1.5)
+    t_hold = first(seen, Mode.HOLDING)
+    assert t_hold is not None
+    assert all(m is Mode.OFFBOARD for t, m in seen if t - t_last < 1.0 - EPS)
+    assert 1.0 - EPS <= t_hold - t_last <= 1.0 + PERIOD + EPS, t_hold - t_last
+    MEASURED["offboard loss → HOLDING"] = t_hold - t_last
+    assert any("offboard set-points lost" in x for x in s.texts())
+    # a different COM_OF_LOSS_T is honoured
+    s.run(1.0)
+    set_param(s, "COM_OF_LOSS_T", 0.5)
+    stream(s, sp, 0.5)
+    assert mode_cmd(s, 6)[0] == ACCEPTED
+    stream(s, sp, 0.5)
+    s.send(sp)
+    t_last = s.t
+    seen = sample_modes(s, 1.0)
+    t_hold = first(seen, Mode.HOLDING)
+    assert 0.5 - EPS <= t_hold - t_last <= 0.5 + PERIOD + EPS, t_hold - t_last
+
+
+def silence_gcs(s: Sim) -> float:
+    """Stop the ground station right after one of its heartbeats; the time of that one."""
+    t0 = s.ap.gcs_heartbeat_wall_s
+    assert s.run(1.5, until=lambda s: s.ap.gcs_heartbeat_wall_s != t0)
+    s.gcs_heartbeat_s = None
+    return s.ap.gcs_heartbeat_wall_s
+
+
+def test_gcs_heartbeat_loss_holds_then_lands():
+    s = Sim()
+    s.fly_to_hold()
+    assert s.ack(31010, list(PATHS).index("path1"))[0] == ACCEPTED      # 40 s: hold is visible
+    s.run(1.0)
+    t_last = silence_gcs(s)
+    seen = sample_modes(s, 15.5)
+    t_hold, t_land = first(seen, Mode.HOLDING), first(seen, Mode.LANDING)
+    assert t_hold is not None and t_land is not None
+    assert all(m is Mode.FLYING for t, m in seen if t - t_last < 5.0 - EPS)
+    assert 5.0 - EPS <= t_hold - t_last <= 5.0 + PERIOD + EPS, t_hold - t_last
+    assert all(m is Mode.HOLDING for t, m in seen if t_hold <= t < t_last + 15.0 - EPS)
+    assert 15.0 - EPS <= t_land - t_last <= 15.0 + PERIOD + EPS, t_land - t_last
+    MEASURED["GCS loss → HOLDING"] = t_hold - t_last
+    MEASURED["GCS loss → LANDING"] = t_land - t_last
+    texts = s.texts()
+    assert any("ground station lost" in x and "holding" in x for x in texts)
+    assert any("ground station lost" in x and "landing" in x for x in texts)
+    assert s.next_msg("HEARTBEAT").system_status == M.MAV_STATE_CRITICAL
+    # the ground station comes back: said so, status no longer critical
+    s.gcs_heartbeat_s = 1.0
+    s._next_hb = s.t
+    s.run(0.1)
+    assert any("heartbeat back" in x for x in s.texts())
+    assert s.next_msg("HEARTBEAT").system_status == M.MAV_STATE_ACTIVE
+
+
+def test_gcs_heartbeat_loss_disabled_with_minus_one():
+    s = Sim()
+    s.fly_to_hold()
+    pv, texts = set_param(s, "COM_DL_LOSS_T", -1.0)
+    assert pv[0].param_value == -1.0, texts
+    pv, texts = set_param(s, "TDM_DL_LAND_T", -1.0)
+    assert pv[0].param_value == -1.0, texts
+    assert s.ack(31010, list(PATHS).index("path1"))[0] == ACCEPTED
+    s.run(0.5)
+    silence_gcs(s)
+    seen = sample_modes(s, 20.0)
+    assert all(m is Mode.FLYING for _, m in seen)
+    assert not any("ground station lost" in x for x in s.texts())
+
+
+def test_gcs_loss_on_the_floor_does_nothing():
+    s = Sim()
+    s.run(1.5)
+    silence_gcs(s)
+    seen = sample_modes(s, 16.0)
+    assert all(m is Mode.ON_GROUND for _, m in seen)
+
+
+def test_mocap_loss_descends_after_the_timeout():
+    s = Sim()
+    s.fly_to_hold()
+    deliveries = []
+    real = s.node.receive_mocap
+
+    def spy(datagram, t):
+        deliveries.append(t)
+        return real(datagram, t)
+    s.node.receive_mocap = spy
+    s.vicon.outage_s = (s.t + 0.3, 1e9)
+    seen = sample_modes(s, 1.5)
+    t_last = deliveries[-1]
+    t_desc = first(seen, Mode.MOCAP_LOST_DESCENT)
+    assert t_desc is not None
+    timeout = s.core.settings.mocap_timeout_s
+    assert timeout == pytest.approx(0.25)
+    assert all(m is Mode.HOLDING for t, m in seen if t - t_last < timeout - EPS)
+    assert timeout - EPS <= t_desc - t_last <= timeout + PERIOD + EPS, t_desc - t_last
+    MEASURED["mocap loss → MOCAP_LOST_DESCENT"] = t_desc - t_last
+    assert any("mocap lost" in x for x in s.texts())
+    hb = s.next_msg("HEARTBEAT")
+    assert hb.system_status == M.MAV_STATE_CRITICAL and hb.custom_mode == 100925440   # AUTO.LAND
+    # the pilot cannot take it out of the failsafe; it comes down level and stops
+    res, text = mode_cmd(s, 4, 3)
+    assert res != ACCEPTED and text and s.core.mode is Mode.MOCAP_LOST_DESCENT
+    assert s.run(8.0, until=lambda s: not s.core.armed)
+    assert s.position_m[2] < 0.1
+
+
+def test_report_measured_timings():
+    print("\nmeasured failsafe delays:", {k: round(v, 4) for k, v in MEASURED.items()})
