@@ -2,6 +2,8 @@
 
     sim_vehicle fly SCENARIO_OR_TOML [--condition C] [--json FILE|-] [--plot DIR] [--processes]
     sim_vehicle serve SCENARIO_OR_TOML [--condition C] [--link pty|udp:HOST:PORT] [--mocap-port P]
+                      [--vehicle-id ID] [--position-m=X,Y,Z] [--speedup K]
+    sim_vehicle run -n N [--scenario NAME] [--condition C] [--speedup K] [--work-dir DIR]
     sim_vehicle list
 """
 
@@ -117,7 +119,61 @@ def cmd_serve(args) -> int:
     scenario.condition(args.condition)
     return serve(scenario, args.condition, link=args.link, mocap_host=args.mocap_host, mocap_port=args.mocap_port,
                  truth_log=args.truth_log, capture=args.capture, summary=args.summary, seed=args.seed,
-                 duration_s=args.duration_s, out=lambda s: print(s, flush=True))
+                 duration_s=args.duration_s, out=lambda s: print(s, flush=True),
+                 vehicle_id=args.vehicle_id, position_m=args.position_m, speedup=args.speedup)
+
+
+def cmd_run(args) -> int:
+    from sim_vehicle.run import PortPlan, run_vehicles
+    from sim_vehicle.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    scenario.condition(args.condition)
+    ports = PortPlan(mocap=args.mocap_base_port, mavlink=args.mavlink_base_port,
+                     mavlink_local=args.mavlink_local_base_port, gcs=args.gcs_port,
+                     gcs_local=args.gcs_local_base_port)
+    return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
+                        work_dir=args.work_dir, ports=ports)
+
+
+def _position(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres (got {text!r})")
+    return values
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a positive number (got {text!r})")
+    return value
+
+
+def _vehicle_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 254:
+        raise argparse.ArgumentTypeError(f"expected a vehicle id 1..254 (got {text!r})")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 254:
+        raise argparse.ArgumentTypeError(f"expected 1..254 vehicles (got {text!r})")
+    return value
 
 
 def cmd_list(args) -> int:
@@ -157,7 +213,36 @@ def main(argv=None) -> int:
     srv.add_argument("--summary", default=None, help="JSON counters at exit")
     srv.add_argument("--seed", type=int, default=None)
     srv.add_argument("--duration-s", type=float, default=None, help="stop after this much simulated time")
+    srv.add_argument("--vehicle-id", type=_vehicle_id, default=None, metavar="ID",
+                     help="serve this vehicle (the scenario's vehicle of that id, else its first one renamed); "
+                          "also names the Vicon object hummingbird<ID>")
+    srv.add_argument("--position-m", type=_position, default=None, metavar="X,Y,Z",
+                     help="start position in m (x north, y west, z up) instead of the scenario's; "
+                          "write --position-m=X,Y,Z when X is negative")
+    srv.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
+                     help="run plant, firmware, link and Vicon at K times wall time (default 1)")
     srv.set_defaults(func=cmd_serve)
+
+    run = sub.add_parser("run", help="multi-vehicle SITL: N simulated vehicles with their onboard autopilots, "
+                                     "until Ctrl-C")
+    run.add_argument("-n", type=_count, default=1, metavar="N", help="number of vehicles (default 1)")
+    run.add_argument("--scenario", default="sitl", help="scenario name or TOML file (default sitl)")
+    run.add_argument("--condition", default="nominal")
+    run.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
+                     help="simulated time runs at K times wall time (default 1)")
+    run.add_argument("--work-dir", default=None, metavar="DIR",
+                     help="logs and flight logs here (default: a fresh temporary directory)")
+    run.add_argument("--mocap-base-port", type=int, default=51001, metavar="P",
+                     help="vehicle i's Vicon stream goes to 127.0.0.1:P+i (default 51001)")
+    run.add_argument("--mavlink-base-port", type=int, default=14540, metavar="P",
+                     help="vehicle i's API MAVLink link talks to 127.0.0.1:P+i (default 14540)")
+    run.add_argument("--mavlink-local-base-port", type=int, default=14580, metavar="P",
+                     help="... from onboard's local port P+i (default 14580)")
+    run.add_argument("--gcs-port", type=int, default=14550, metavar="P",
+                     help="every vehicle's ground-station MAVLink link talks to 127.0.0.1:P (default 14550)")
+    run.add_argument("--gcs-local-base-port", type=int, default=18570, metavar="P",
+                     help="... from onboard's local port P+i (default 18570)")
+    run.set_defaults(func=cmd_run)
 
     lst = sub.add_parser("list", help="list the scenarios and their conditions")
     lst.set_defaults(func=cmd_list)

@@ -11,9 +11,6 @@ wall clock.
 from __future__ import annotations
 
 import json
-import os
-import select
-import signal
 import socket
 import subprocess
 import sys
@@ -30,6 +27,7 @@ from sim_vehicle.metrics import FlightRecordBuilder
 from sim_vehicle.runner import (FlightError, FlightResult, VehicleResult, reference_position,
                                  reference_quaternion)
 from sim_vehicle.scenario import Scenario
+from sim_vehicle.supervisor import StartupError, read_endpoints, stop_process
 
 STARTUP_TIMEOUT_S = 60.0
 FLYING_MODES = ("flying", "holding")
@@ -43,35 +41,14 @@ def free_udp_port() -> int:
 
 def _read_endpoints(proc: subprocess.Popen, timeout_s: float) -> dict[str, str]:
     """The LINK/MOCAP lines `sim_vehicle serve` prints before READY."""
-    found: dict[str, str] = {}
-    deadline = time.monotonic() + timeout_s
-    buf = b""
-    fd = proc.stdout.fileno()
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise FlightError(f"sim_vehicle serve exited with {proc.returncode} before it was ready")
-        ready, _, _ = select.select([fd], [], [], 0.2)
-        if not ready:
-            continue
-        chunk = os.read(fd, 4096)
-        buf += chunk
-        while b"\n" in buf:
-            line, buf = buf.split(b"\n", 1)
-            key, _, value = line.decode().strip().partition(" ")
-            if key == "READY":
-                return found
-            found[key] = value
-    raise FlightError(f"sim_vehicle serve did not report its endpoints within {timeout_s:g} s")
+    try:
+        return read_endpoints(proc, timeout_s)
+    except StartupError as exc:
+        raise FlightError(str(exc)) from None
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    stop_process(proc, timeout_s)
 
 
 def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,

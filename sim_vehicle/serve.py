@@ -13,18 +13,25 @@ Stdout carries one line per endpoint for whoever started it::
     LINK serial:/dev/pts/7:57600
     MOCAP udp:127.0.0.1:51001
     READY
+
+`sim_vehicle run` starts one of these per vehicle with `vehicle_id` (which also names the
+Vicon object `hummingbird<ID>`), `position_m` (the start position, overriding the
+scenario's) and `speedup` K: the plant, the firmware, the link and the Vicon stream then run
+on sim time = K·(wall time since the first uplink byte), and every sleep is scaled by 1/K.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import selectors
 import signal
 import time
 
 from onboard.flightlog import CsvLog
 from sim_vehicle.link import PtyEndpoint, UdpEndpoint
-from sim_vehicle.scenario import Scenario
+from sim_vehicle.scenario import Scenario, VehicleSpec
 from sim_vehicle.vicon import ViconUdpSender
 from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
 
@@ -32,11 +39,57 @@ TRUTH_COLUMNS = ["wall_s", "t_s"] + [f"x{i}" for i in range(17)]
 TRUTH_PERIOD_S = 0.01
 
 
+def served_vehicle(scenario: Scenario, *, vehicle_index: int = 0, vehicle_id: int | None = None,
+                   position_m=None) -> VehicleSpec:
+    """The vehicle `serve` flies: the scenario's vehicle `vehicle_index`, or, with `vehicle_id`,
+    the scenario's vehicle of that id if it lists one and otherwise its first vehicle as a
+    template renamed to that id; `position_m` (x, y, z) replaces the start position."""
+    spec = scenario.vehicles[vehicle_index]
+    if vehicle_id is not None:
+        if not 1 <= int(vehicle_id) <= 254:
+            raise ValueError(f"vehicle id must be 1..254 (got {vehicle_id})")
+        spec = next((v for v in scenario.vehicles if v.id == vehicle_id), spec)
+        spec = dataclasses.replace(spec, id=int(vehicle_id))
+    if position_m is not None:
+        position = tuple(float(v) for v in position_m)
+        if len(position) != 3 or not all(math.isfinite(v) for v in position):
+            raise ValueError(f"position must be three finite numbers x,y,z in m (got {position_m!r})")
+        spec = dataclasses.replace(spec, position_m=position)
+    return spec
+
+
+class SimClock:
+    """Sim time: 0 until started, then speedup·(monotonic − t0)."""
+
+    def __init__(self, speedup: float = 1.0, monotonic=time.monotonic):
+        if not (math.isfinite(speedup) and speedup > 0.0):
+            raise ValueError(f"speedup must be a positive number (got {speedup})")
+        self.speedup = float(speedup)
+        self._monotonic = monotonic
+        self.t0: float | None = None
+
+    def start(self) -> None:
+        self.t0 = self._monotonic()
+
+    def __call__(self) -> float:
+        if self.t0 is None:
+            return 0.0
+        if self.speedup == 1.0:
+            return self._monotonic() - self.t0
+        return self.speedup * (self._monotonic() - self.t0)
+
+    def wall_s(self, sim_s: float) -> float:
+        """How long `sim_s` of sim time lasts on the wall clock."""
+        return sim_s if self.speedup == 1.0 else sim_s / self.speedup
+
+
 def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: str = "pty",
           mocap_host: str = "127.0.0.1", mocap_port: int = 51001, truth_log: str | None = None,
           capture: str | None = None, summary: str | None = None, seed: int | None = None,
-          duration_s: float | None = None, out=print) -> int:
-    spec = scenario.vehicles[vehicle_index]
+          duration_s: float | None = None, out=print, vehicle_id: int | None = None,
+          position_m=None, speedup: float = 1.0) -> int:
+    spec = served_vehicle(scenario, vehicle_index=vehicle_index, vehicle_id=vehicle_id, position_m=position_m)
+    sim_clock = SimClock(speedup)
     cond = scenario.condition(condition)
     setup = vehicle_setup(scenario, cond, spec)
     sd = seeds(scenario, spec.id, seed)
@@ -49,9 +102,6 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
     vicon = make_vicon(scenario, spec, sd["vicon"])
     params = link_params(scenario)
     clock = {"t0": None}
-
-    def sim_clock() -> float:
-        return 0.0 if clock["t0"] is None else time.monotonic() - clock["t0"]
 
     if link == "pty":
         endpoint = PtyEndpoint(params, seed=sd["link"], clock=sim_clock)
@@ -89,7 +139,8 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
             if clock["t0"] is None:
                 # Held until the ground speaks: the first uplink byte starts the clock.
                 if sel.select(0.05):
-                    clock["t0"] = time.monotonic()
+                    sim_clock.start()
+                    clock["t0"] = sim_clock.t0
                     clock["t0_wall"] = time.time()
                 continue
             now = sim_clock()
@@ -120,7 +171,7 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
             wait = min(due) - sim_clock()
             if wait < -0.005:
                 late_ms += 1
-            sel.select(max(0.0, wait))
+            sel.select(max(0.0, sim_clock.wall_s(wait)))
     finally:
         counters = dict(vehicle.counters)
         counters["late_ticks"] = late_ms
@@ -129,6 +180,10 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
         # by their plant time, not by when the (possibly late) loop wrote them.
         counters["t0_wall_s"] = clock.get("t0_wall")
         counters["touchdowns"] = [list(td) for td in vehicle.plant.touchdowns]
+        if speedup != 1.0:
+            counters["speedup"] = float(speedup)
+        if vehicle_id is not None:
+            counters["vehicle_id"] = spec.id
         if summary:
             with open(summary, "w") as fh:
                 json.dump(counters, fh, indent=1)

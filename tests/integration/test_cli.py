@@ -48,6 +48,6 @@ def test_unknown_condition_lists_the_available_ones():
     assert "no condition 'windy'" in p.stderr and "disturbed" in p.stderr and "plus30" in p.stderr
 
 
-def test_gcs_says_it_is_not_available_yet():
+def test_gcs_without_a_command_is_a_usage_error():
     p = _run("gcs.cli")
-    assert p.returncode == 2 and "not available yet" in p.stderr
+    assert p.returncode == 2 and "usage: gcs" in p.stderr

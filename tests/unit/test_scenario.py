@@ -18,7 +18,7 @@ from sim_vehicle.scenario import (SCENARIO_DIR, STANDARD_CONDITIONS, ImuSettings
                                   resolve_scenario_path)
 
 SHIPPED = ["exp-circle", "exp-hover", "exp-spiral", "exp-square",
-           "hinf-quat-attitude", "hinf-quat-path1", "hinf-quat-path2"]
+           "hinf-quat-attitude", "hinf-quat-path1", "hinf-quat-path2", "sitl"]
 
 BASE = """\
 name = "t"
@@ -77,7 +77,7 @@ def test_every_shipped_scenario_loads(name):
         assert all(v.start == "ground" for v in sc.vehicles)
         # without duration_s: the path's duration plus 3 s to settle
         assert sc.duration_s == pytest.approx(make_path(sc.path).duration_s + 3.0)
-    if name != "hinf-quat-attitude":
+    if name not in ("hinf-quat-attitude", "sitl"):      # sitl: vehicles waiting for a pilot
         assert sc.condition("disturbed").force_pulses
 
 

@@ -1,0 +1,239 @@
+"""`sim_vehicle run -n N`: the multi-vehicle SITL.
+
+For each vehicle i = 0..N-1 one `sim_vehicle serve` (its own pseudo-terminal, its Vicon
+stream to 127.0.0.1:51001+i, Vicon object `hummingbird<i+1>`) and one `onboard` autopilot
+with MAVLink links to 127.0.0.1:14540+i (from local port 14580+i: APIs, scripts) and to
+127.0.0.1:14550 (from local port 18570+i: the ground station). Vehicle i starts on the
+ground at x = 0, y = −2.0·i m (2 m east of the previous one), unless the scenario lists N
+vehicles, whose positions are then used. Stdout, once everything is up::
+
+    VEHICLE 1 mavlink udp:127.0.0.1:14540 gcs udp:127.0.0.1:14550 link serial:/dev/pts/7:57600 mocap udp:127.0.0.1:51001 log /tmp/tandem-run-x
+    VEHICLE 2 mavlink udp:127.0.0.1:14541 gcs udp:127.0.0.1:14550 link serial:/dev/pts/8:57600 mocap udp:127.0.0.1:51002 log /tmp/tandem-run-x
+    READY
+
+Then it stays up until SIGINT (Ctrl-C), SIGTERM or SIGHUP, stops every child by pid and
+exits 0; if a child dies on its own, it names it and its exit code on stderr, stops the
+others and exits 1. Children run under `sim_vehicle.supervisor` (own process group,
+SIGTERM on the launcher's death), with their stdout and stderr in DIR/<name>.log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from sim_vehicle.scenario import Scenario
+from sim_vehicle.supervisor import StartupError, Supervisor, describe_returncode, read_endpoints
+
+SPACING_M = 2.0                      # vehicle i at y = -SPACING_M * i (east of vehicle 0)
+SERVE_STARTUP_TIMEOUT_S = 60.0
+ONBOARD_STARTUP_TIMEOUT_S = 60.0
+ONBOARD_SETTLE_S = 2.0               # without /proc: how long an onboard must live to count as up
+HOST = "127.0.0.1"
+
+
+@dataclasses.dataclass(frozen=True)
+class PortPlan:
+    mocap: int = 51001               # vehicle i's Vicon stream: HOST:mocap+i
+    mavlink: int = 14540             # vehicle i's API link: remote HOST:mavlink+i ...
+    mavlink_local: int = 14580       # ... from onboard's local port mavlink_local+i
+    gcs: int = 14550                 # every vehicle's ground-station link: remote HOST:gcs ...
+    gcs_local: int = 18570           # ... from onboard's local port gcs_local+i
+
+
+@dataclasses.dataclass(frozen=True)
+class VehiclePlan:
+    index: int
+    sysid: int
+    position_m: tuple[float, float, float]
+    mocap_port: int
+    mavlink_port: int
+    mavlink_local_port: int
+    gcs_port: int
+    gcs_local_port: int
+
+    @property
+    def name(self) -> str:
+        return str(self.sysid)
+
+
+class _Shutdown(Exception):
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def plan_vehicles(scenario: Scenario, n: int, ports: PortPlan = PortPlan()) -> list[VehiclePlan]:
+    if not 1 <= n <= 254:
+        raise ValueError(f"-n must be 1..254 (got {n})")
+    own = len(scenario.vehicles) == n
+    plans = []
+    for i in range(n):
+        position = (tuple(scenario.vehicles[i].position_m) if own else (0.0, -SPACING_M * i, 0.0))
+        plans.append(VehiclePlan(i, i + 1, position, ports.mocap + i, ports.mavlink + i,
+                                 ports.mavlink_local + i, ports.gcs, ports.gcs_local + i))
+    return plans
+
+
+def _fmt_position(p) -> str:
+    return ",".join(f"{float(v) + 0.0:g}" for v in p)     # + 0.0: no "-0"
+
+
+def serve_command(scenario: Scenario, condition: str, v: VehiclePlan, speedup: float, work: Path) -> list[str]:
+    return [sys.executable, "-m", "sim_vehicle.cli", "serve", str(scenario.file), "--condition", condition,
+            "--mocap-host", HOST, "--mocap-port", str(v.mocap_port), "--vehicle-id", str(v.sysid),
+            f"--position-m={_fmt_position(v.position_m)}", "--speedup", f"{speedup:g}",
+            "--summary", str(work / f"vehicle{v.sysid}.json")]
+
+
+def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: float, work: Path) -> list[str]:
+    spec = next((s for s in scenario.vehicles if s.id == v.sysid), scenario.vehicles[0])
+    cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:{HOST}:{v.mocap_port}",
+           "--id", str(v.sysid), "--gains", scenario.gains, "--path", scenario.path,
+           "--mavlink", f"udp:{HOST}:{v.mavlink_port}/{v.mavlink_local_port}",
+           "--mavlink", f"udp:{HOST}:{v.gcs_port}/{v.gcs_local_port}",
+           "--time-scale", f"{speedup:g}",
+           "--log", str(work / f"onboard{v.sysid}.csv"), "--summary", str(work / f"onboard{v.sysid}.json"),
+           "--controller", scenario.controller, "--airframe", str(spec.airframe_path),
+           "--rate-hz", f"{scenario.control_rate_hz:g}", "--imu-period-ms", str(scenario.imu.period_ms)]
+    return cmd
+
+
+def vehicle_line(v: VehiclePlan, link: str, work: Path) -> str:
+    return (f"VEHICLE {v.sysid} mavlink udp:{HOST}:{v.mavlink_port} gcs udp:{HOST}:{v.gcs_port} "
+            f"link {link} mocap udp:{HOST}:{v.mocap_port} log {work}")
+
+
+def _busy_ports(ports: list[int]) -> list[int]:
+    busy = []
+    for port in ports:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((HOST, port))
+            except OSError:
+                busy.append(port)
+    return busy
+
+
+def _has_open(pid: int, path: str) -> bool | None:
+    """Whether process `pid` holds `path` open (None where /proc cannot tell)."""
+    fd_dir = f"/proc/{pid}/fd"
+    try:
+        names = os.listdir(fd_dir)
+    except FileNotFoundError:
+        return False if os.path.isdir("/proc/self/fd") else None
+    except OSError:
+        return None
+    for name in names:
+        try:
+            if os.readlink(f"{fd_dir}/{name}") == path:
+                return True
+        except OSError:
+            continue
+    return False
+
+
+def _wait_onboards_up(sup: Supervisor, onboards, ptys: dict[str, str]) -> None:
+    """Until every onboard has opened its vehicle's pty (it has warmed up and is talking)."""
+    t_start = time.monotonic()
+    pending = dict(ptys)
+    while pending:
+        sup.pump(0.05)
+        dead = sup.exited()
+        if dead:
+            raise StartupError("; ".join(f"{c.name} (pid {c.pid}) exited with "
+                                         f"{describe_returncode(c.returncode)} while starting" for c in dead))
+        for child in onboards:
+            if child.name not in pending:
+                continue
+            state = _has_open(child.pid, pending[child.name])
+            if state or (state is None and time.monotonic() - t_start >= ONBOARD_SETTLE_S):
+                del pending[child.name]
+        if time.monotonic() - t_start > ONBOARD_STARTUP_TIMEOUT_S:
+            raise StartupError(f"{', '.join(sorted(pending))} did not open the vehicle link within "
+                               f"{ONBOARD_STARTUP_TIMEOUT_S:g} s")
+
+
+def _say(text: str) -> None:
+    print(f"sim_vehicle run: {text}", file=sys.stderr, flush=True)
+
+
+def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", speedup: float = 1.0,
+                 work_dir: str | Path | None = None, ports: PortPlan = PortPlan(), out=None) -> int:
+    """Start N vehicles, print their endpoints and READY, supervise until a signal; the
+    exit status (0 after a signal, 1 when a child died, 2 when nothing could start)."""
+    out = out or (lambda s: print(s, flush=True))
+    scenario.condition(condition)
+    plans = plan_vehicles(scenario, n, ports)
+    needed = [p for v in plans for p in (v.mocap_port, v.mavlink_local_port, v.gcs_local_port)]
+    busy = _busy_ports(needed)
+    if busy:
+        _say(f"UDP port(s) {', '.join(map(str, busy))} on {HOST} already in use "
+             f"(another sim_vehicle run?); choose other base ports (--mocap-base-port, ...)")
+        return 2
+    work = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="tandem-run-"))
+    work.mkdir(parents=True, exist_ok=True)
+    work = work.resolve()
+
+    def _on_signal(signum, frame):
+        raise _Shutdown(signum)
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    sup = Supervisor(work)
+    status = 0
+    try:
+        try:
+            serves = [sup.start(f"serve{v.sysid}", serve_command(scenario, condition, v, speedup, work),
+                                pipe_stdout=True) for v in plans]
+            links: dict[int, str] = {}
+            for v, child in zip(plans, serves):
+                endpoints = read_endpoints(child.proc, SERVE_STARTUP_TIMEOUT_S, tee=child.log,
+                                           what=f"{child.name} (pid {child.pid})")
+                if "LINK" not in endpoints:
+                    raise StartupError(f"{child.name} (pid {child.pid}) reported no LINK")
+                links[v.sysid] = endpoints["LINK"]
+            onboards = [sup.start(f"onboard{v.sysid}",
+                                  onboard_command(scenario, v, links[v.sysid], speedup, work),
+                                  tier=1)
+                        for v in plans]
+            ptys = {f"onboard{v.sysid}": links[v.sysid].split(":")[1] for v in plans
+                    if links[v.sysid].startswith("serial:")}
+            _wait_onboards_up(sup, onboards, ptys)
+        except StartupError as exc:
+            _say(f"could not start: {exc} (logs in {work})")
+            status = 1
+            return status
+        for v in plans:
+            out(vehicle_line(v, links[v.sysid], work))
+        out("READY")
+        _say(f"{n} vehicle(s) up at {speedup:g}x, logs in {work}; Ctrl-C to stop")
+        while True:
+            sup.pump(0.2)
+            dead = sup.exited()
+            if dead:
+                for child in dead:
+                    _say(f"{child.name} (pid {child.pid}) died: {describe_returncode(child.returncode)} "
+                         f"(log {child.log_path})")
+                status = 1
+                return status
+    except _Shutdown as sig:
+        _say(f"{sig}: stopping")
+        return status
+    finally:
+        # No second signal may cut the stop short; it takes at most the grace period.
+        for s in old:
+            signal.signal(s, signal.SIG_IGN)
+        try:
+            running = sup.running()
+            sup.stop_all()
+            if running:
+                _say(f"stopped {', '.join(f'{c.name} (pid {c.pid})' for c in running)}")
+        finally:
+            for s, handler in old.items():
+                signal.signal(s, handler)
