@@ -104,25 +104,32 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     n_events = 0
     late_ticks = 0
     first_uplink = None
+
+    def service(timeout_s: float) -> None:
+        for key, _ in sel.select(timeout_s):
+            wall = time.monotonic()
+            t = (wall - t0) * scale
+            if key.data == "vehicle":
+                data = link.read()
+                if data:
+                    node.receive_vehicle(data, t)
+            elif key.data == "mocap":
+                for datagram in mocap.read_all():
+                    node.receive_mocap(datagram, t)
+            else:
+                for msg in endpoints[key.data].read():
+                    send(autopilot.handle(msg, key.data, t, wall))
+
     try:
         while not stopping["flag"]:
-            now = time.monotonic()
-            timeout = max(0.0, next_tick - now)
-            for key, _ in sel.select(timeout):
-                wall = time.monotonic()
-                t = (wall - t0) * scale
-                if key.data == "vehicle":
-                    data = link.read()
-                    if data:
-                        node.receive_vehicle(data, t)
-                elif key.data == "mocap":
-                    for datagram in mocap.read_all():
-                        node.receive_mocap(datagram, t)
-                else:
-                    for msg in endpoints[key.data].read():
-                        send(autopilot.handle(msg, key.data, t, wall))
+            service(max(0.0, next_tick - time.monotonic()))
             now = time.monotonic()
             if now >= next_tick:
+                if now - next_tick > 0.5 * period:
+                    # Woken late (the host descheduled us): what arrived meanwhile sits unread
+                    # in the buffers, and a link-loss check must not blame the vehicle for it.
+                    service(0.0)
+                    now = time.monotonic()
                 if now - next_tick > period:
                     late_ticks += 1           # a missed control deadline: counted, reported
                     next_tick = now
@@ -143,7 +150,11 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     finally:
         node.deadline_misses = late_ticks
         if summary:
-            write_summary(node, summary, first_uplink_s=first_uplink)
+            extra = {}
+            if autopilot is not None:        # MAVLink counters: rx_packets, rx_bad, rx_unknown, ...
+                extra["mavlink"] = {"links": {str(i): {"url": ep.url, **ep.stats} for i, ep in endpoints.items()},
+                                    "messages_in": autopilot.messages_in}
+            write_summary(node, summary, first_uplink_s=first_uplink, **extra)
         node.close()
         for ep in endpoints.values():
             ep.close()
