@@ -57,6 +57,13 @@ class Drone:
         self.mission = MissionAsync(system)
         self.param = ParamAsync(system)
 
+    def close(self) -> None:
+        """Destroy the plugins here, before the Mavsdk instance: left to the garbage
+        collector, a plugin may be destroyed on an executor thread while Mavsdk.destroy()
+        runs on this one, and the native library aborts the process (seen with 4.1.0)."""
+        for plugin in (self.telemetry, self.action, self.offboard, self.mission, self.param):
+            plugin.destroy()
+
 
 async def _connect(port: int, body):
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -65,7 +72,11 @@ async def _connect(port: int, body):
         system = await _t(mav.first_autopilot(timeout_s=10.0), 12.0)
         assert system is not None, "no autopilot heartbeat within 10 s"
         assert await _t(system.is_connected())
-        await body(Drone(mav, system))
+        drone = Drone(mav, system)
+        try:
+            await body(drone)
+        finally:
+            drone.close()
 
 
 def _run(sitl, body, timeout_s: float):
