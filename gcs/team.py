@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import os
 import select
-import socket
 import threading
 import time
 from typing import Callable, Iterable

@@ -26,7 +26,7 @@ import queue
 import struct
 import threading
 import time
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Sequence
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2

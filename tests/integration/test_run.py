@@ -7,48 +7,25 @@ through /proc by parent pid) are SIGKILLed at the end if still alive.
 from __future__ import annotations
 
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import time
 
 import pytest
 
+from tests.support.sitl_run import free_base
+
 pytestmark = pytest.mark.processes
 
 READY_TIMEOUT_S = 30.0
 
 
-def _free_base(n: int, taken: set[int]) -> int:
-    """A base port P with P..P+n-1 free on 127.0.0.1 (UDP) and clear of `taken`."""
-    for _ in range(200):
-        base = random.randrange(20000, 60000)
-        ports = range(base, base + n)
-        if taken.intersection(ports):
-            continue
-        try:
-            socks = []
-            for port in ports:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-        taken.update(ports)
-        return base
-    raise RuntimeError("no free UDP ports")
-
-
 def _port_args(n: int) -> list[str]:
     taken: set[int] = set()
-    return ["--mocap-base-port", str(_free_base(n, taken)), "--mavlink-base-port", str(_free_base(n, taken)),
-            "--mavlink-local-base-port", str(_free_base(n, taken)), "--gcs-port", str(_free_base(1, taken)),
-            "--gcs-local-base-port", str(_free_base(n, taken))]
+    return ["--mocap-base-port", str(free_base(n, taken)), "--mavlink-base-port", str(free_base(n, taken)),
+            "--mavlink-local-base-port", str(free_base(n, taken)), "--gcs-port", str(free_base(1, taken)),
+            "--gcs-local-base-port", str(free_base(n, taken))]
 
 
 def _state(pid: int) -> str | None:

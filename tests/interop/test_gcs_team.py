@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from tests.support.sitl_run import sitl
+from tests.support.sitl_run import sitl as running_sitl
 
 pytestmark = pytest.mark.processes
 
@@ -25,7 +25,7 @@ def rows(status_out: str) -> dict[int, dict[str, str]]:
 
 
 def test_two_vehicles_take_off_and_land_together_and_status_shows_both():
-    with sitl(2) as s:
+    with running_sitl(2) as s:
         st = gcs(s, "status")
         assert st.returncode == 0, st.stderr
         before = rows(st.stdout)
@@ -50,7 +50,7 @@ def test_two_vehicles_take_off_and_land_together_and_status_shows_both():
 
 
 def test_a_refused_command_exits_non_zero_with_the_vehicles_reason():
-    with sitl(1) as s:
+    with running_sitl(1) as s:
         p = gcs(s, "takeoff", "1.5")               # not armed
         assert p.returncode == 1
         assert "vehicle 1: refused (DENIED)" in p.stdout + p.stderr

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from tests.support.sitl_run import sitl
+from tests.support.sitl_run import sitl as running_sitl
 
 pytestmark = pytest.mark.processes
 
@@ -29,15 +29,20 @@ def _wait(m, pred, timeout_s: float, what: str):
 
 def test_gcs_records_a_standard_tlog_of_a_flight(tmp_path):
     tlog = tmp_path / "flight.tlog"
-    with sitl(1) as s:
+    with running_sitl(1) as s:
         rec = subprocess.Popen([sys.executable, "-m", "gcs.cli", "--connect", s.gcs_url, "log", "record",
                                 str(tlog), "--duration-s", "30"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True)
         try:
             m = mavutil.mavlink_connection(s.api_url(), source_system=254)
             assert m.wait_heartbeat(timeout=10) is not None
-            m.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
-            m.mav.command_long_send(1, 1, 22, 0, *([math.nan] * 7))
+            # armable (SYS_STATUS PREARM_CHECK healthy) before arming, as MAVSDK's is_armable
+            _wait(m, lambda x: x.get_type() == "SYS_STATUS" and x.onboard_control_sensors_health & 0x10000000,
+                  20, "armable")
+            for command, params in ((400, (1, 0, 0, 0, 0, 0, 0)), (22, (math.nan,) * 7)):
+                m.mav.command_long_send(1, 1, command, 0, *params)
+                ack = _wait(m, lambda x: x.get_type() == "COMMAND_ACK" and x.command == command, 5, f"ack {command}")
+                assert ack.result == 0, ack
             _wait(m, lambda x: x.get_type() == "EXTENDED_SYS_STATE" and x.landed_state == 2, 20, "in air")
             _wait(m, lambda x: x.get_type() == "GLOBAL_POSITION_INT" and abs(x.relative_alt - 1500) < 100, 20,
                   "1.5 m")

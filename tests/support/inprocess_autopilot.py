@@ -10,7 +10,6 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.cli import build_node
-from onboard.flight import FlightSettings
 from onboard.links.mavlink.autopilot import MavlinkAutopilot
 from onboard.links.mavlink import frames
 from sim_vehicle.link import LinkPair

@@ -1,18 +1,25 @@
-"""Start `sim_vehicle run -n N` on free loopback ports for a test, and stop it by pid."""
+"""Start `sim_vehicle run -n N` for a test on free loopback ports, and stop it by pid.
+
+The launcher gets a parent-death signal, so that even a test process that dies without
+its teardown (a native crash, a SIGKILL) leaves no SITL behind: the launcher then stops
+its own children, which have one too.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
 import os
-import queue
 import random
+import select
 import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
+from pathlib import Path
+
+from sim_vehicle.supervisor import parent_death_preexec
 
 READY_TIMEOUT_S = 60.0
 
@@ -40,16 +47,47 @@ def free_base(n: int, taken: set[int]) -> int:
     raise RuntimeError("no free UDP ports")
 
 
+def children_of(pid: int) -> dict[int, str]:
+    """pid → command line of every process whose parent is `pid` (/proc)."""
+    out = {}
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            if ppid != pid:
+                continue
+            with open(f"/proc/{name}/cmdline", "rb") as fh:
+                out[int(name)] = fh.read().replace(b"\0", b" ").decode(errors="replace")
+        except (FileNotFoundError, ProcessLookupError, IndexError, ValueError):
+            continue
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
 @dataclasses.dataclass
 class Sitl:
     proc: subprocess.Popen
     n: int
-    mocap_base: int
-    mavlink_base: int            # vehicle i's API link talks to this + i (MAVSDK's udpin port)
-    mavlink_local_base: int      # ... from the vehicle's own port this + i
-    gcs_port: int                # every vehicle's ground-station link talks here
-    gcs_local_base: int
+    work: Path
+    err_path: Path
     lines: list[str]
+    mavlink_base: int            # vehicle i's API link talks to this + i (MAVSDK's udpin port)
+    gcs_port: int                # every vehicle's ground-station link talks here
+    children: dict[int, str]
+    sysid: int = 1               # the first vehicle's system id
+
+    @property
+    def api_port(self) -> int:
+        return self.mavlink_base
 
     @property
     def gcs_url(self) -> str:
@@ -58,39 +96,84 @@ class Sitl:
     def api_url(self, i: int = 0) -> str:
         return f"udpin:127.0.0.1:{self.mavlink_base + i}"
 
+    def stderr(self) -> str:
+        return self.err_path.read_text(errors="replace")
+
+    def logs(self) -> str:
+        """The launcher's stderr and the tail of every child log, for assertion messages."""
+        out = [f"--- launcher stderr\n{self.stderr()[-3000:]}"]
+        for p in sorted(self.work.glob("*.log")):
+            out.append(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}")
+        return "\n".join(out)
+
+
+def start_sitl(tmp: Path, n: int = 1, *extra: str) -> Sitl:
+    taken: set[int] = set()
+    mocap, api, api_local = free_base(n, taken), free_base(n, taken), free_base(n, taken)
+    gcs, gcs_local = free_base(1, taken), free_base(n, taken)
+    work, err_path = tmp / "run", tmp / "launcher.err"
+    tmp.mkdir(parents=True, exist_ok=True)
+    with open(err_path, "wb") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "sim_vehicle.cli", "run", "-n", str(n), "--work-dir", str(work),
+             "--mocap-base-port", str(mocap), "--mavlink-base-port", str(api), "--mavlink-local-base-port",
+             str(api_local), "--gcs-port", str(gcs), "--gcs-local-base-port", str(gcs_local), *extra],
+            stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, stderr=err, preexec_fn=parent_death_preexec())
+    lines: list[str] = []
+    buf = b""
+    fd = proc.stdout.fileno()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < READY_TIMEOUT_S and "READY" not in lines:
+        if not select.select([fd], [], [], 0.1)[0]:
+            if proc.poll() is not None:
+                break
+            continue
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            break
+        buf += chunk
+        *done, buf = buf.split(b"\n")
+        lines += [line.decode() for line in done]
+    sitl = Sitl(proc, n, work, err_path, lines, api, gcs, children_of(proc.pid))
+    if "READY" not in lines:
+        stop_sitl(sitl)
+        raise RuntimeError(f"sim_vehicle run did not become READY: {lines}\n{sitl.logs()}")
+    fields = next(line.split() for line in lines if line.startswith("VEHICLE "))
+    sitl.sysid = int(fields[1])
+    kv = dict(zip(fields[2::2], fields[3::2]))
+    assert kv["mavlink"] == f"udp:127.0.0.1:{api}" and kv["gcs"] == f"udp:127.0.0.1:{gcs}", lines
+    return sitl
+
+
+def stop_sitl(sitl: Sitl) -> None:
+    """SIGTERM the launcher (it stops its children by pid); SIGKILL whatever is left."""
+    if sitl.proc.poll() is None:
+        sitl.proc.send_signal(signal.SIGTERM)
+        try:
+            sitl.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            pass
+    for pid in [sitl.proc.pid, *sitl.children]:
+        if alive(pid):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    try:
+        sitl.proc.wait(10)
+    except subprocess.TimeoutExpired:
+        pass
+    sitl.proc.stdout.close()
+
 
 @contextlib.contextmanager
-def sitl(n: int = 1, *extra: str):
-    taken: set[int] = set()
-    ports = dict(mocap_base=free_base(n, taken), mavlink_base=free_base(n, taken),
-                 mavlink_local_base=free_base(n, taken), gcs_port=free_base(1, taken),
-                 gcs_local_base=free_base(n, taken))
-    cmd = [sys.executable, "-m", "sim_vehicle.cli", "run", "-n", str(n),
-           "--mocap-base-port", str(ports["mocap_base"]), "--mavlink-base-port", str(ports["mavlink_base"]),
-           "--mavlink-local-base-port", str(ports["mavlink_local_base"]), "--gcs-port", str(ports["gcs_port"]),
-           "--gcs-local-base-port", str(ports["gcs_local_base"]), *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            start_new_session=True)
-    lines: list[str] = []
-    q: queue.Queue = queue.Queue()
-    # a thread reads stdout: select() cannot see lines already in the pipe's Python buffer
-    threading.Thread(target=lambda: [q.put(line.strip()) for line in proc.stdout], daemon=True).start()
-    try:
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < deadline and "READY" not in lines:
-            try:
-                lines.append(q.get(timeout=0.5))
-            except queue.Empty:
-                if proc.poll() is not None:
-                    break
-        if "READY" not in lines:
-            raise RuntimeError(f"sim_vehicle run did not become ready: {lines}")
-        yield Sitl(proc, n, lines=lines, **ports)
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=5)
+def sitl(n: int = 1, *extra: str, tmp: Path | None = None):
+    import tempfile
+    with contextlib.ExitStack() as stack:
+        if tmp is None:
+            tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="tandem-sitl-")))
+        s = start_sitl(tmp, n, *extra)
+        try:
+            yield s
+        finally:
+            stop_sitl(s)

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as M
 
 from onboard.flight import Mode
 from tests.support.inprocess_autopilot import Sim
-from tests.unit.test_autopilot import (ACCEPTED, DENIED, TEMP, local_ned_sp, mode_cmd, set_param,
+from tests.unit.test_autopilot import (ACCEPTED, DENIED, local_ned_sp, mode_cmd, set_param,
                                        stream, wp)
 
 INF = math.inf
