@@ -49,6 +49,9 @@ class MocapSocket:
         self.sock.close()
 
 
+STALL_S = 0.05      # a wake-up this late is a stall of the host, not jitter
+
+
 def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
         capture: str | None = None, summary: str | None = None, log=print,
         autopilot=None, mavlink_urls: tuple[str, ...] = (), tlog: str | None = None,
@@ -125,9 +128,11 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
             service(max(0.0, next_tick - time.monotonic()))
             now = time.monotonic()
             if now >= next_tick:
-                if now - next_tick > 0.5 * period:
-                    # Woken late (the host descheduled us): what arrived meanwhile sits unread
-                    # in the buffers, and a link-loss check must not blame the vehicle for it.
+                if now - next_tick > STALL_S:
+                    # Woken very late (the host descheduled us): what arrived meanwhile sits
+                    # unread in the buffers, and a link-loss check must not blame the vehicle
+                    # for it. Only for real stalls: after an ordinary late wake-up the command
+                    # goes out first (measured: draining first then costs tracking accuracy).
                     service(0.0)
                     now = time.monotonic()
                 if now - next_tick > period:
