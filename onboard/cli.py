@@ -39,12 +39,14 @@ def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: 
                        descent_controller=descent, log_path=log_path, mocap_object=mocap_object)
 
 
-def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | None = None):
-    """The MAVLink autopilot around a node; `origin` "LAT,LON,ALT" or None (PX4's SITL home)."""
+def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | None = None,
+                    param_overrides=()):
+    """The MAVLink autopilot around a node; `origin` "LAT,LON,ALT" or None (PX4's SITL home);
+    `param_overrides` "NAME=VALUE" strings, checked like a PARAM_SET (ValueError says why)."""
     from onboard.guidance.paths import PATHS
     from onboard.links.mavlink.autopilot import DEFAULT_ORIGIN, MavlinkAutopilot
     from onboard.links.mavlink.frames import GeodeticOrigin
-    from onboard.links.mavlink.params import tandem_parameters
+    from onboard.links.mavlink.params import ParamError, tandem_parameters
 
     geo = DEFAULT_ORIGIN
     if origin is not None:
@@ -55,6 +57,14 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
         geo = GeodeticOrigin(lat, lon, alt)
     params = tandem_parameters(gains)
     params.set("TDM_PATH", list(PATHS).index(path_name))
+    for item in param_overrides:
+        name, sep, text = item.partition("=")
+        if not sep or name not in params:
+            raise ValueError(f"--param {item!r}: expected NAME=VALUE with a known NAME")
+        try:
+            params.set(name, float(text) if params.spec(name).type == "REAL32" else int(text))
+        except (ValueError, ParamError) as exc:
+            raise ValueError(f"--param {item!r}: {exc}") from None
     return MavlinkAutopilot(node.core, sysid=sysid, origin=geo, params=params)
 
 
@@ -77,6 +87,8 @@ def main(argv=None) -> int:
                     help="geodetic origin of the mocap world (deg, deg, m AMSL; default PX4's SITL home "
                          "47.397742,8.545594,488)")
     ap.add_argument("--tlog", default=None, help="record every MAVLink packet of every link to this tlog")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="set a MAVLink parameter at boot (repeatable; docs/mavlink.md lists them)")
     ap.add_argument("--time-scale", type=float, default=1.0,
                     help="run the control clock this many times faster than the wall clock (SITL speed-up)")
     ap.add_argument("--controller", default="hinf-quat", help="controller name")
@@ -100,7 +112,9 @@ def main(argv=None) -> int:
                           rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
                           mocap_object=args.mocap_object, auto_start=not args.mavlink)
         if args.mavlink:
-            autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin)
+            autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param)
+        elif args.param:
+            ap.error("--param needs --mavlink (the parameters are the autopilot's)")
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 2

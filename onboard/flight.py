@@ -225,7 +225,6 @@ class FlightCore:
         self._speed_m_s = settings.cruise_speed_m_s
         self._offboard = None                   # the latest offboard set-point
         self._t_offboard: float | None = None
-        self._t_offboard_prev: float | None = None
         self._offboard_ref: Reference | None = None
         self._t_last_step: float | None = None
         self._dt_s = 0.0                        # since the previous step (offboard integration)
@@ -411,7 +410,7 @@ class FlightCore:
         not commanded either), quaternion and thrust (normalised 0..1 of the maximum thrust)
         — onboard.links.mavlink.offboard.Setpoint."""
         self._offboard = target
-        self._t_offboard_prev, self._t_offboard = self._t_offboard, t_s
+        self._t_offboard = t_s
 
     def start_offboard(self, t_s: float) -> None:
         s = self.settings
@@ -419,8 +418,10 @@ class FlightCore:
             return
         if self.mode not in GUIDED_MODES and self.mode is not Mode.ARMED:
             raise FlightCommandError(f"offboard refused: arm or fly first (mode {self.mode.value})")
-        if self._t_offboard is None or t_s - self._t_offboard > s.offboard_fresh_s or \
-                self._t_offboard_prev is None or self._t_offboard - self._t_offboard_prev > s.offboard_fresh_s:
+        # PX4's rule: a set-point younger than the stream's period at 2 Hz. One is enough —
+        # MAVSDK sends its first set-point and asks for OFFBOARD within the same few ms, its
+        # 20 Hz stream following; the loss timeout then holds the stream to > 1/COM_OF_LOSS_T.
+        if self._t_offboard is None or t_s - self._t_offboard > s.offboard_fresh_s:
             raise FlightCommandError("offboard refused: no set-point stream (> 2 Hz) yet")
         if self.mode is Mode.ARMED:
             self.controller.reset()

@@ -133,7 +133,7 @@ def cmd_run(args) -> int:
                      mavlink_local=args.mavlink_local_base_port, gcs=args.gcs_port,
                      gcs_local=args.gcs_local_base_port)
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
-                        work_dir=args.work_dir, ports=ports)
+                        work_dir=args.work_dir, ports=ports, params=tuple(args.param))
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -242,6 +242,8 @@ def main(argv=None) -> int:
                      help="every vehicle's ground-station MAVLink link talks to 127.0.0.1:P (default 14550)")
     run.add_argument("--gcs-local-base-port", type=int, default=18570, metavar="P",
                      help="... from onboard's local port P+i (default 18570)")
+    run.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="a MAVLink parameter for every vehicle's autopilot at boot (repeatable)")
     run.set_defaults(func=cmd_run)
 
     lst = sub.add_parser("list", help="list the scenarios and their conditions")

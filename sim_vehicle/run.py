@@ -92,7 +92,8 @@ def serve_command(scenario: Scenario, condition: str, v: VehiclePlan, speedup: f
             "--summary", str(work / f"vehicle{v.sysid}.json")]
 
 
-def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: float, work: Path) -> list[str]:
+def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: float, work: Path,
+                    params: tuple[str, ...] = ()) -> list[str]:
     spec = next((s for s in scenario.vehicles if s.id == v.sysid), scenario.vehicles[0])
     cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:{HOST}:{v.mocap_port}",
            "--id", str(v.sysid), "--gains", scenario.gains, "--path", scenario.path,
@@ -102,6 +103,8 @@ def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: floa
            "--log", str(work / f"onboard{v.sysid}.csv"), "--summary", str(work / f"onboard{v.sysid}.json"),
            "--controller", scenario.controller, "--airframe", str(spec.airframe_path),
            "--rate-hz", f"{scenario.control_rate_hz:g}", "--imu-period-ms", str(scenario.imu.period_ms)]
+    for p in params:
+        cmd += ["--param", p]
     return cmd
 
 
@@ -165,7 +168,8 @@ def _say(text: str) -> None:
 
 
 def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", speedup: float = 1.0,
-                 work_dir: str | Path | None = None, ports: PortPlan = PortPlan(), out=None) -> int:
+                 work_dir: str | Path | None = None, ports: PortPlan = PortPlan(), out=None,
+                 params: tuple[str, ...] = ()) -> int:
     """Start N vehicles, print their endpoints and READY, supervise until a signal; the
     exit status (0 after a signal, 1 when a child died, 2 when nothing could start)."""
     out = out or (lambda s: print(s, flush=True))
@@ -199,7 +203,7 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
                     raise StartupError(f"{child.name} (pid {child.pid}) reported no LINK")
                 links[v.sysid] = endpoints["LINK"]
             onboards = [sup.start(f"onboard{v.sysid}",
-                                  onboard_command(scenario, v, links[v.sysid], speedup, work),
+                                  onboard_command(scenario, v, links[v.sysid], speedup, work, params),
                                   tier=1)
                         for v in plans]
             ptys = {f"onboard{v.sysid}": links[v.sysid].split(":")[1] for v in plans

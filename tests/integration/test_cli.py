@@ -51,3 +51,15 @@ def test_unknown_condition_lists_the_available_ones():
 def test_gcs_without_a_command_is_a_usage_error():
     p = _run("gcs.cli")
     assert p.returncode == 2 and "usage: gcs" in p.stderr
+
+
+def test_onboard_param_overrides_are_checked_like_a_param_set():
+    bad = _run("onboard.cli", "--vehicle", "udp:127.0.0.1:9", "--path", "path1", "--gains", "path1",
+               "--mavlink", "udp:127.0.0.1:9", "--param", "TDM_LINK_TO_S=9")
+    assert bad.returncode == 2 and "TDM_LINK_TO_S=9 out of range" in bad.stderr
+    unknown = _run("onboard.cli", "--vehicle", "udp:127.0.0.1:9", "--path", "path1", "--gains", "path1",
+                   "--mavlink", "udp:127.0.0.1:9", "--param", "NOPE=1")
+    assert unknown.returncode == 2 and "known NAME" in unknown.stderr
+    no_mavlink = _run("onboard.cli", "--vehicle", "udp:127.0.0.1:9", "--path", "path1", "--gains", "path1",
+                      "--param", "TDM_LINK_TO_S=0.5")
+    assert no_mavlink.returncode == 2 and "--param needs --mavlink" in no_mavlink.stderr

@@ -22,6 +22,11 @@ from pathlib import Path
 from sim_vehicle.supervisor import parent_death_preexec
 
 READY_TIMEOUT_S = 60.0
+# The test machines are shared 2-core VMs that deschedule a process for 200+ ms now and
+# then (measured: docs/results.md); the simulator then truly sends nothing for that long.
+# The hardware defaults (0.2 s / 0.25 s) would declare the link or the mocap lost; the
+# tests are about MAVLink, not about the host, so their vehicles wait 0.5 s.
+SITL_PARAMS = ("--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5")
 
 
 def free_base(n: int, taken: set[int]) -> int:
@@ -117,7 +122,8 @@ def start_sitl(tmp: Path, n: int = 1, *extra: str) -> Sitl:
         proc = subprocess.Popen(
             [sys.executable, "-m", "sim_vehicle.cli", "run", "-n", str(n), "--work-dir", str(work),
              "--mocap-base-port", str(mocap), "--mavlink-base-port", str(api), "--mavlink-local-base-port",
-             str(api_local), "--gcs-port", str(gcs), "--gcs-local-base-port", str(gcs_local), *extra],
+             str(api_local), "--gcs-port", str(gcs), "--gcs-local-base-port", str(gcs_local), *SITL_PARAMS,
+             *extra],
             stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, stderr=err, preexec_fn=parent_death_preexec())
     lines: list[str] = []
     buf = b""

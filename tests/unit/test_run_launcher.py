@@ -50,6 +50,9 @@ def test_onboard_gets_the_contract_command_line():
                            "--path exp-hover --mavlink udp:127.0.0.1:14541/14581 "
                            "--mavlink udp:127.0.0.1:14550/18571 --time-scale 2 "
                            "--log /tmp/w/onboard2.csv --summary /tmp/w/onboard2.json"), line
+    assert "--param" not in cmd          # hardware defaults unless asked
+    with_params = onboard_command(sc, v, "serial:/dev/pts/9:57600", 2.0, WORK, ("TDM_LINK_TO_S=0.5", "COM_OF_LOSS_T=2"))
+    assert with_params[-4:] == ["--param", "TDM_LINK_TO_S=0.5", "--param", "COM_OF_LOSS_T=2"]
 
 
 def test_serve_gets_id_position_speedup_and_its_mocap_port():
