@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from tests.support.sitl_run import free_base
+from tests.support.sitl_run import children_of, free_base
 
 pytestmark = pytest.mark.processes
 
@@ -39,24 +39,6 @@ def _state(pid: int) -> str | None:
 
 def _alive(pid: int) -> bool:
     return _state(pid) not in (None, "Z", "X")      # a zombie has exited
-
-
-def _children(pid: int) -> dict[int, str]:
-    """{pid: command line} of the processes whose parent is `pid`."""
-    out = {}
-    for name in os.listdir("/proc"):
-        if not name.isdigit():
-            continue
-        try:
-            with open(f"/proc/{name}/stat") as fh:
-                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-            if ppid != pid:
-                continue
-            with open(f"/proc/{name}/cmdline", "rb") as fh:
-                out[int(name)] = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except (FileNotFoundError, ProcessLookupError, IndexError, ValueError):
-            continue
-    return out
 
 
 def _wait_gone(pids, timeout_s: float) -> list[int]:
@@ -95,7 +77,7 @@ class Launch:
             *done, buf = buf.split(b"\n")
             self.lines += [line.decode() for line in done]
         self.ready_s = time.monotonic() - t0
-        self.children = _children(self.proc.pid)
+        self.children = children_of(self.proc.pid)
 
     def stderr(self) -> str:
         return self.err_path.read_text()

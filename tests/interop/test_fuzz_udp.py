@@ -65,6 +65,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 from pymavlink.generator.mavcrc import x25crc
 
+from tests.support.sitl_run import alive
+
 pytestmark = pytest.mark.processes
 
 SEED = 0x7A9D3
@@ -281,14 +283,6 @@ def _steal_s() -> float:
     return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
 
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-
-
 class Client:
     """A pymavlink ground-station-like client on the vehicle's API port."""
 
@@ -313,7 +307,7 @@ class Client:
             if now >= self._next_gcs_hb:
                 self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
                 self._next_gcs_hb = now + 1.0
-                self.dead += [p for p in self.pids if not _alive(p) and p not in self.dead]
+                self.dead += [p for p in self.pids if not alive(p) and p not in self.dead]
             if until is not None and until():
                 return True
             if now >= end:
@@ -492,7 +486,7 @@ def test_100k_bad_datagrams_change_nothing(sitl):
             if not changed and not (c.mode() == HOLD_MODE and c.armed()
                                     and c.landed_state() == M.MAV_LANDED_STATE_IN_AIR):
                 changed.append((time.monotonic() - t_fuzz, c.mode(), c.armed(), c.landed_state()))
-            return not thread.is_alive()
+            return not thread.isalive()
         c.pump(120.0, watch)
         thread.join(5.0)
         fuzz_s = time.monotonic() - t_fuzz
@@ -510,7 +504,7 @@ def test_100k_bad_datagrams_change_nothing(sitl):
               f"largest gap {gap:.2f} s; {len(c.positions)} positions, farthest {worst:.3f} m from the hold point")
 
         assert c.dead == [], f"died during the fuzz: {c.dead}\n{sitl.logs()}"
-        assert all(_alive(p) for p in pids), sitl.logs()
+        assert all(alive(p) for p in pids), sitl.logs()
         assert gap <= 1.5, (gap, sitl.logs())
         assert n_hb >= 0.8 * fuzz_s, (n_hb, fuzz_s)
         assert worst <= 0.1, (worst, sitl.logs())
@@ -527,7 +521,7 @@ def test_100k_bad_datagrams_change_nothing(sitl):
         assert c.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED, sitl.logs()
         assert c.pump(30.0, lambda: c.landed_state() == M.MAV_LANDED_STATE_ON_GROUND and not c.armed()), \
             (c.mode(), c.armed(), c.landed_state(), sitl.logs())
-        assert all(_alive(p) for p in pids), sitl.logs()
+        assert all(alive(p) for p in pids), sitl.logs()
     finally:
         c.close()
 
