@@ -111,13 +111,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("path", metavar="PATH", help="name in onboard.guidance.paths.PATHS")
     waitable(f, "back in AUTO.LOITER")
 
-    m = sub.add_parser("mission", help="mission upload / download / clear")
+    m = sub.add_parser("mission", help="mission upload / download / clear / start")
     msub = m.add_subparsers(dest="mission_command", metavar="ACTION", required=True)
     mu = msub.add_parser("upload", help="upload a QGC WPL 110 or TOML mission")
     mu.add_argument("file", metavar="FILE")
     md = msub.add_parser("download", help="print or write the mission as QGC WPL 110")
     md.add_argument("file", nargs="?", metavar="FILE")
     msub.add_parser("clear", help="MISSION_CLEAR_ALL")
+    ms = msub.add_parser("start", help="fly the uploaded mission from its first item (MISSION_START)")
+    waitable(ms, "the mission is over (back in AUTO.LOITER)")
 
     pr = sub.add_parser("params", help="parameters")
     psub = pr.add_subparsers(dest="params_command", metavar="ACTION", required=True)
@@ -392,6 +394,10 @@ def _cmd_mission(args, team) -> int:
     if action == "clear":
         return _print_results(_for_each(vehicles, lambda v: v.mission_clear()),
                               lambda s, _: f"vehicle {s}: mission cleared")
+    if action == "start":
+        return _waiting_command(args, team, "mission start", lambda v: v.mission_start(),
+                                lambda v, _, pr: v.wait_path_done(timeout_s=args.wait_timeout_s,
+                                                                  progress=pr))
     if action == "upload":
         plan = args.plan
         progress_for, close = _progress_bars(vehicles, "item")

@@ -503,6 +503,10 @@ class VehicleLink:
         path table (onboard.guidance.paths.PATHS order for Tandem)."""
         return self.command_long(M.MAV_CMD_USER_1, (float(index),))
 
+    def mission_start(self, first_item: int = 0):
+        """MAV_CMD_MISSION_START (300) from ``first_item`` (PX4 switches to AUTO.MISSION)."""
+        return self.command_long(M.MAV_CMD_MISSION_START, (float(first_item), 0.0))
+
     def request_message(self, msg_id: int):
         """MAV_CMD_REQUEST_MESSAGE (512) for ``msg_id``."""
         return self.command_long(M.MAV_CMD_REQUEST_MESSAGE, (float(msg_id),))

@@ -55,3 +55,25 @@ def test_a_refused_command_exits_non_zero_with_the_vehicles_reason():
         assert p.returncode == 1
         assert "vehicle 1: refused (DENIED)" in p.stdout + p.stderr
         assert "not armed" in p.stdout + p.stderr
+
+
+def test_a_toml_mission_flown_through_gcs(tmp_path):
+    mission = tmp_path / "box.toml"
+    mission.write_text('[[item]]\ncommand = "takeoff"\nup_m = 1.0\n'
+                       '[[item]]\ncommand = "waypoint"\nnorth_m = 1.0\neast_m = 0.0\nup_m = 1.0\n'
+                       '[[item]]\ncommand = "waypoint"\nnorth_m = 1.0\neast_m = 1.0\nup_m = 1.0\n'
+                       '[[item]]\ncommand = "land"\n')
+    with running_sitl(1) as s:
+        up = gcs(s, "mission", "upload", str(mission))
+        assert up.returncode == 0 and "mission of 4 items uploaded" in up.stdout, up.stdout + up.stderr
+        down = gcs(s, "mission", "download")
+        assert down.returncode == 0 and down.stdout.startswith("QGC WPL 110"), down.stdout
+        assert len(down.stdout.strip().splitlines()) == 1 + 1 + 4        # header, home, 4 items
+        assert gcs(s, "arm").returncode == 0
+        flown = gcs(s, "mission", "start", "--wait", "--wait-timeout-s", "90")
+        assert flown.returncode == 0, flown.stdout + flown.stderr
+        # it landed at the last waypoint, 1 m north and 1 m east of home, and disarmed
+        r = rows(gcs(s, "status").stdout)[1]
+        assert r["landed"] == "ON_GROUND" and r["armed"] == "no"
+        assert float(r["north_m"]) == pytest.approx(1.0, abs=0.15)
+        assert float(r["east_m"]) == pytest.approx(1.0, abs=0.15)
