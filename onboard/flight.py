@@ -580,11 +580,8 @@ class FlightCore:
             self.events.append(Event(t_s, "info", f"at the start: flying path {self.path.name!r}"))
         tp = t_s - self.path_t0_s
         if tp >= self.path.duration_s:
-            if self.mode is Mode.FLYING:
-                if s.land_at_end:
-                    self.events.append(Event(t_s, "info", "path complete: settling on the floor"))
-                else:
-                    self.events.append(Event(t_s, "info", "path complete: holding the final point"))
+            self.events.append(Event(t_s, "info", "path complete: settling on the floor" if s.land_at_end
+                                     else "path complete: holding the final point"))
             tp = self.path.duration_s
             end = self.path.reference(tp)
             end.position_m = end.position_m + self.path_offset_m
