@@ -434,7 +434,8 @@ class MavlinkAutopilot:
 
     def _cmd_mission_start(self, params, ctx) -> CommandResult:
         first = params[0]
-        seq = self.missions.current if not math.isfinite(first) or first <= 0 and first != 0 else int(first)
+        # p1 = first item (PX4); NaN or negative: the current item
+        seq = int(first) if math.isfinite(first) and first >= 0 else self.missions.current
         try:
             self._start_mission(ctx.t_s, seq)
         except FlightCommandError as exc:
