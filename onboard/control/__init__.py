@@ -15,6 +15,7 @@ from typing import Any
 _ENTRIES: dict[str, str] = {
     "hinf-quat": "onboard.control.hinf_quat:HinfQuatPath",
     "hinf-quat-attitude": "onboard.control.hinf_quat:HinfQuatAttitude",
+    "lqr": "onboard.control.lqr:LqrHover",
 }
 
 
