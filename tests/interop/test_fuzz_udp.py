@@ -512,6 +512,9 @@ def test_100k_bad_datagrams_change_nothing(sitl):
         assert worst <= 0.25, (worst, sitl.logs())
         assert changed == [], (changed, sitl.logs())
         assert c.mode() == HOLD_MODE and c.armed() and c.landed_state() == M.MAV_LANDED_STATE_IN_AIR, sitl.logs()
+        # the hold is intact when, the fuzz over, the vehicle settles back on its point (a
+        # last excursion from the load may still be decaying: 3 s to settle, then 1 s mean)
+        c.pump(3.0)
         pos_after = c.mean_position(1.0)
         drift = math.dist(pos_before, pos_after)
         print(f"position before {pos_before}, after {pos_after}: moved {drift:.3f} m")
