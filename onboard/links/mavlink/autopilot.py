@@ -84,6 +84,22 @@ def _denied(reason: str) -> CommandResult:
     return CommandResult(M.MAV_RESULT_DENIED, reason)
 
 
+class _RefusingRegistry:
+    """Registers handlers so that the core's FlightCommandError becomes the command's
+    refusal (DENIED / TEMPORARILY_REJECTED with the reason) in one place."""
+
+    def __init__(self, service: CommandService):
+        self.service = service
+
+    def register(self, command_id: int, handler) -> None:
+        def refusing(params, ctx) -> CommandResult:
+            try:
+                return handler(params, ctx)
+            except FlightCommandError as exc:
+                return _refused(exc)
+        self.service.register(command_id, refusing)
+
+
 class MavlinkAutopilot:
     def __init__(self, core: FlightCore, *, sysid: int, compid: int = 1,
                  origin: GeodeticOrigin = DEFAULT_ORIGIN, params: ParamTable | None = None,
@@ -344,7 +360,7 @@ class MavlinkAutopilot:
 
     # -- commands -------------------------------------------------------------------------------
     def _register_commands(self) -> None:
-        c = self.commands
+        c = _RefusingRegistry(self.commands)
         c.register(M.MAV_CMD_COMPONENT_ARM_DISARM, self._cmd_arm)
         c.register(M.MAV_CMD_NAV_TAKEOFF, self._cmd_takeoff)
         c.register(M.MAV_CMD_NAV_LAND, self._cmd(lambda t, p: self.core.land(t)))
@@ -358,29 +374,24 @@ class MavlinkAutopilot:
         c.register(MAV_CMD_TDM_FLY_PATH, self._cmd_fly_path)
 
     def _cmd(self, action):
+        """A handler for a command that only calls the core (its refusal: `_refusing`)."""
         def handler(params, ctx) -> CommandResult:
-            try:
-                action(ctx.t_s, params)
-            except FlightCommandError as exc:
-                return _refused(exc)
+            action(ctx.t_s, params)
             return _ok()
         return handler
 
     def _cmd_arm(self, params, ctx) -> CommandResult:
         p1, p2 = params[0], params[1]
         force = p2 == FORCE_MAGIC
-        try:
-            if p1 == 1.0:
-                if not self.core.armed:
-                    if self.core.pending_gains and self.core.armable(ctx.t_s) is None:
-                        self._apply_gains()
-                    self.core.arm(ctx.t_s)
-            elif p1 == 0.0:
-                self.core.disarm(ctx.t_s, force=force)
-            else:
-                return _denied(f"arm: param1 must be 0 or 1 (got {p1:g})")
-        except FlightCommandError as exc:
-            return _refused(exc)
+        if p1 == 1.0:
+            if not self.core.armed:
+                if self.core.pending_gains and self.core.armable(ctx.t_s) is None:
+                    self._apply_gains()
+                self.core.arm(ctx.t_s)
+        elif p1 == 0.0:
+            self.core.disarm(ctx.t_s, force=force)
+        else:
+            return _denied(f"arm: param1 must be 0 or 1 (got {p1:g})")
         return _ok()
 
     def _cmd_takeoff(self, params, ctx) -> CommandResult:
@@ -391,10 +402,7 @@ class MavlinkAutopilot:
             rel = alt_amsl - self._home_alt_amsl_m()
             if not 0.2 <= rel <= 20.0:
                 return _denied(f"take-off alt {alt_amsl:.1f} m AMSL is {rel:.1f} m above home")
-        try:
-            self.core.takeoff(ctx.t_s, rel)
-        except FlightCommandError as exc:
-            return _refused(exc)
+        self.core.takeoff(ctx.t_s, rel)
         return _ok()
 
     def _cmd_set_mode(self, params, ctx) -> CommandResult:
@@ -436,10 +444,7 @@ class MavlinkAutopilot:
         first = params[0]
         # p1 = first item (PX4); NaN or negative: the current item
         seq = int(first) if math.isfinite(first) and first >= 0 else self.missions.current
-        try:
-            self._start_mission(ctx.t_s, seq)
-        except FlightCommandError as exc:
-            return _refused(exc)
+        self._start_mission(ctx.t_s, seq)
         return _ok()
 
     def _start_mission(self, t_s: float, first_seq: int) -> None:
@@ -505,10 +510,7 @@ class MavlinkAutopilot:
         if np.linalg.norm(target - st.position_m) > 100.0:
             return _denied("reposition: target more than 100 m away")
         yaw = None if not math.isfinite(yaw_deg) else frames.yaw_from_ned_rad(math.radians(yaw_deg))
-        try:
-            self.core.goto(ctx.t_s, target, yaw, speed if math.isfinite(speed) and speed > 0 else None)
-        except FlightCommandError as exc:
-            return _refused(exc)
+        self.core.goto(ctx.t_s, target, yaw, speed if math.isfinite(speed) and speed > 0 else None)
         return _ok()
 
     def _cmd_change_speed(self, params, ctx) -> CommandResult:
@@ -556,10 +558,7 @@ class MavlinkAutopilot:
         name = self.paths[int(idx)]
         path = self.path_factory(name)
         lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
-        try:
-            self.core.fly_path(ctx.t_s, path, land_at_end=lands)
-        except FlightCommandError as exc:
-            return _refused(exc)
+        self.core.fly_path(ctx.t_s, path, land_at_end=lands)
         return _ok()
 
     def _request_message(self, msg_id: int, params: tuple) -> CommandResult:
