@@ -14,6 +14,8 @@ Paths (docs/paths.md has the details):
   (docs/errata.md E4). Flagged; near the singularities y is clipped with a
   ``PathSingularityWarning`` (``strict=True`` raises ``PathSingularityError`` instead).
 * ``path2``          Tandem's repaired second path, used for comparisons.
+* ``euler-path1``, ``euler-path2``  Section 3.5.2, the two circles of the Euler-angle
+  chapter (also flown by IBS-Euler, 5.3.2, and iLQR/LQR, 6.5.2).
 * ``attitude``       hold an attitude (for hinf-quat-attitude).
 * ``exp-hover``, ``exp-square``, ``exp-circle``, ``exp-spiral``: the flights of Section
   3.6.2, built from rest-to-rest segments whose speed profile has C² velocity ramps, so
@@ -204,6 +206,64 @@ class Path2:
             a[1] = A * w * w * (-16.0 * su * cu ** 5 + 20.0 * su * s2 * cu * c2)
             j[1] = A * w ** 3 * (-16.0 * c2 ** 3 + 140.0 * s2 * c2 * c2 - 60.0 * s2 * s2 * c2)
         return _yaw_reference(t, p, v, a, j, 0.0, 0.0)
+
+
+class _CirclePath:
+    """x = x0 + r·f(ωt + φ0), y = y0 + r·g(ωt + φ0) on a circle, z = 1 + 0.1 t, constant yaw.
+
+    Written as p = c + r [cos θ, sin θ] with θ = ωt + θ0, so one analytic derivative chain
+    serves both circles of Section 3.5.2.
+    """
+
+    name = ""
+
+    def __init__(self, radius_m: float, omega_rad_s: float, theta0_rad: float, yaw_rad: float,
+                 initial_position_m, duration_s: float = 40.0):
+        self.radius_m = float(radius_m)
+        self.omega_rad_s = float(omega_rad_s)
+        self.theta0_rad = float(theta0_rad)
+        self.yaw_rad = float(yaw_rad)
+        self.duration_s = float(duration_s)
+        self.initial_position_m = np.asarray(initial_position_m, dtype=float)
+        self.initial_quaternion = _Q_IDENTITY.copy()      # [φ, θ, ψ](0) = 0 (Section 3.5.2)
+
+    def reference(self, t_s: float) -> Reference:
+        t = max(float(t_s), 0.0)
+        r, w = self.radius_m, self.omega_rad_s
+        th = w * t + self.theta0_rad
+        c, s = math.cos(th), math.sin(th)
+        p = np.array([r * c, r * s, 1.0 + 0.1 * t])
+        v = np.array([-r * w * s, r * w * c, 0.1])
+        a = np.array([-r * w * w * c, -r * w * w * s, 0.0])
+        j = np.array([r * w ** 3 * s, -r * w ** 3 * c, 0.0])
+        return _yaw_reference(t, p, v, a, j, self.yaw_rad, 0.0)
+
+
+class EulerPath1(_CirclePath):
+    """x = 2 cos(πt/80), y = 2 sin(πt/80), z = 1 + 0.1 t, ψ_d = π/6 (Section 3.5.2, first path).
+
+    p(0) = [2, 0, 0], [φ, θ, ψ](0) = 0. Flown by the Euler-angle laws of Sections 3.5.2 and
+    5.3.2 and by iLQR/LQR in Section 6.5.2 ("the trajectories of Subsection 3.4.2"). The run
+    length is not stated; 40 s as for the quaternion paths.
+    """
+
+    name = "euler-path1"
+
+    def __init__(self, duration_s: float = 40.0):
+        super().__init__(2.0, math.pi / 80.0, 0.0, math.pi / 6.0, [2.0, 0.0, 0.0], duration_s)
+
+
+class EulerPath2(_CirclePath):
+    """x = 0.5 sin(0.5 t), y = 0.5 cos(0.5 t), z = 1 + 0.1 t, ψ_d = 0 (Section 3.5.2, second path).
+
+    p(0) = [0, 0.5, 0], [φ, θ, ψ](0) = 0. As a circle p = r [cos θ, sin θ] with
+    θ = π/2 − 0.5 t, i.e. ω = −0.5 rad/s.
+    """
+
+    name = "euler-path2"
+
+    def __init__(self, duration_s: float = 40.0):
+        super().__init__(0.5, -0.5, math.pi / 2.0, 0.0, [0.0, 0.5, 0.0], duration_s)
 
 
 class AttitudeHold:
@@ -445,6 +505,9 @@ PATHS: dict[str, Callable[..., Path]] = {
     "exp-square": exp_square,
     "exp-circle": exp_circle,
     "exp-spiral": exp_spiral,
+    # Appended, not inserted: the index of a path is a contract (MAVLink TDM_PATH, MAV_CMD_TDM_FLY_PATH).
+    "euler-path1": EulerPath1,
+    "euler-path2": EulerPath2,
 }
 
 

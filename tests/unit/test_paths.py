@@ -67,7 +67,24 @@ def test_path1_values():
     assert r.yaw_rad == 0.0 and r.yaw_rate_rad_s == 0.0
 
 
-@pytest.mark.parametrize("name", ["path1", "path2", "exp-hover", "exp-square", "exp-circle", "exp-spiral", "attitude"])
+def test_euler_paths_are_the_printed_formulas():
+    """Section 3.5.2: path 1 x = 2 cos(tπ/80), y = 2 sin(tπ/80), ψ = π/6; path 2 x = 0.5 sin(0.5t),
+    y = 0.5 cos(0.5t), ψ = 0; both z = 1 + 0.1 t, starting from the stated initial positions."""
+    p1, p2 = make_path("euler-path1"), make_path("euler-path2")
+    np.testing.assert_array_equal(p1.initial_position_m, [2.0, 0.0, 0.0])
+    np.testing.assert_array_equal(p2.initial_position_m, [0.0, 0.5, 0.0])
+    for t in (0.0, 3.7, 19.0, 40.0):
+        r1, r2 = p1.reference(t), p2.reference(t)
+        np.testing.assert_allclose(r1.position_m, [2 * math.cos(t * math.pi / 80), 2 * math.sin(t * math.pi / 80),
+                                                   1 + 0.1 * t], atol=1e-12)
+        np.testing.assert_allclose(r2.position_m, [0.5 * math.sin(0.5 * t), 0.5 * math.cos(0.5 * t), 1 + 0.1 * t],
+                                   atol=1e-12)
+        assert r1.yaw_rad == pytest.approx(math.pi / 6) and r2.yaw_rad == 0.0
+        assert r1.yaw_rate_rad_s == 0.0 and r2.yaw_rate_rad_s == 0.0
+
+
+@pytest.mark.parametrize("name", ["path1", "path2", "euler-path1", "euler-path2", "exp-hover", "exp-square",
+                                  "exp-circle", "exp-spiral", "attitude"])
 def test_derivatives_match_finite_differences(name):
     p = make_path(name)
     ts, P, V, A, J = sample(p, 0.0, p.duration_s)
