@@ -20,23 +20,31 @@ from onboard.model.airframe import DEFAULT_AIRFRAME, load_airframe
 
 def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: str, gains: str,
                rate_hz: float = 50.0, imu_period_ms: int = 10, log_path: str | None = None,
-               mocap_object: str | None = None, auto_start: bool = True):
-    """Everything one vehicle flies with; shared by the process and the in-process runner."""
+               mocap_object: str | None = None, auto_start: bool = True, controller_options: dict | None = None):
+    """Everything one vehicle flies with; shared by the process and the in-process runner.
+
+    `controller_options` replace fields of the gain record (e.g. {"iterations": 5} for iLQR)."""
     from onboard.control import make_controller
     from onboard.guidance.paths import make_path
     from onboard.node import OnboardNode
 
     airframe = load_airframe(airframe_path)
     path = make_path(path_name)
-    controller = make_controller(controller_name, airframe, gains)
-    # The mocap-loss descent holds the attitude with the H∞ attitude law (3.15) and the
-    # same attitude gains as the flying law.
-    descent = make_controller("hinf-quat-attitude", airframe, gains)
+    controller = make_controller(controller_name, airframe, gains, **(controller_options or {}))
+    descent = make_controller("hinf-quat-attitude", airframe, descent_gains(controller_name, gains))
     lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
     settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands,
                               auto_start=auto_start)
     return OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
                        descent_controller=descent, log_path=log_path, mocap_object=mocap_object)
+
+
+def descent_gains(controller_name: str, gains: str) -> str:
+    """The gain family of the mocap-loss descent, which holds the attitude with the H∞
+    attitude law (3.15): the flying law's own family when it is an H∞ quaternion one (same
+    attitude gains as in flight), the quoted attitude family otherwise."""
+    from onboard.control.hinf_quat import FAMILIES
+    return gains if controller_name.startswith("hinf-quat") and gains in FAMILIES else "attitude"
 
 
 def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | None = None,
@@ -55,8 +63,13 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
         except ValueError:
             raise ValueError(f"--origin must be LAT,LON,ALT (got {origin!r})") from None
         geo = GeodeticOrigin(lat, lon, alt)
-    params = tandem_parameters(gains)
+    from onboard.control.hinf_quat import FAMILIES
+    from onboard.links.mavlink.params import FLIGHT_CONTROLLERS
+    # The HINF_* defaults come from the flying family when it is an H∞ quaternion one.
+    params = tandem_parameters(gains if gains in FAMILIES and gains != "attitude" else "path1")
     params.set("TDM_PATH", list(PATHS).index(path_name))
+    if node.core.controller.name in FLIGHT_CONTROLLERS:
+        params.set("TDM_CTRL", FLIGHT_CONTROLLERS.index(node.core.controller.name))
     for item in param_overrides:
         name, sep, text = item.partition("=")
         if not sep or name not in params:
@@ -93,6 +106,8 @@ def main(argv=None) -> int:
                     help="run the control clock this many times faster than the wall clock (SITL speed-up)")
     ap.add_argument("--controller", default="hinf-quat", help="controller name")
     ap.add_argument("--gains", required=True, help="gain table, e.g. path1")
+    ap.add_argument("--iterations", type=int, default=None, metavar="N",
+                    help="iLQR iterations per control step (the thesis flies 1 and 5; default: the gain table's)")
     ap.add_argument("--rate-hz", type=float, default=50.0, help="control-loop rate")
     ap.add_argument("--imu-period-ms", type=int, default=10, help="IMU stream period to subscribe")
     ap.add_argument("--duration-s", type=float, default=None,
@@ -110,7 +125,8 @@ def main(argv=None) -> int:
     try:
         node = build_node(args.id, args.airframe, args.path, args.controller, args.gains,
                           rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
-                          mocap_object=args.mocap_object, auto_start=not args.mavlink)
+                          mocap_object=args.mocap_object, auto_start=not args.mavlink,
+                          controller_options={} if args.iterations is None else {"iterations": args.iterations})
         if args.mavlink:
             autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param)
         elif args.param:

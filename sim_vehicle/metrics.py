@@ -13,6 +13,8 @@ Error definitions (docs/results.md):
   (q3d of Section 3.3.2), so q1, q2 there include the tilt the path needs and only q3 is
   comparable with Tables 3.3–3.4;
 * RMSE over the whole run (as the thesis' tables) and over t ≥ capture_s;
+* yaw error ψ_d − ψ (rad, wrapped to (−π, π]), the Z-Y-X yaw of q_d and of q, reported
+  as ``yaw_rad`` for Euler-form controllers (Tables 3.5 and 5.3 print ψ);
 * caught_s: the first time |p̃| < 0.05 m (attitude runs: |q̃| < 0.01, the norm of the vector
   part of q⁻¹ ⊗ q_d).
 """
@@ -107,6 +109,21 @@ def errors(record: FlightRecord) -> dict[str, np.ndarray]:
     return out
 
 
+def is_euler_form(controller: str) -> bool:
+    """Euler-angle controllers are registered with "euler" in their name (hinf-euler, ibs-euler)."""
+    return "euler" in controller
+
+
+def _yaw(q: np.ndarray) -> np.ndarray:
+    """Z-Y-X yaw of each row of an (N, 4) scalar-first quaternion array."""
+    return np.arctan2(2.0 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1.0 - 2.0 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+
+
+def yaw_error_rad(record: FlightRecord) -> np.ndarray:
+    d = _yaw(record.ref_quaternion) - _yaw(record.truth[:, 6:10])
+    return (d + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def attitude_error_norm(record: FlightRecord) -> np.ndarray:
     return np.array([np.linalg.norm(quat.error(qd, q)[1:])
                      for qd, q in zip(record.ref_quaternion, record.truth[:, 6:10])])
@@ -126,14 +143,20 @@ def caught_time_s(record: FlightRecord, kind: str) -> float | None:
     return float(record.t_s[below[0]]) if below.size else None
 
 
-def summary(record: FlightRecord, capture_s: float) -> dict:
+def summary(record: FlightRecord, capture_s: float, yaw: bool = False) -> dict:
+    """RMSE (whole run, after capture) and maximum error after capture per key; with `yaw`
+    also ``yaw_rad``."""
     e = errors(record)
+    keys = ERROR_KEYS
+    if yaw:
+        e["yaw_rad"] = yaw_error_rad(record)
+        keys = ERROR_KEYS + ("yaw_rad",)
     after = record.t_s >= capture_s
     return {
-        "rmse": {k: _rmse(e[k]) for k in ERROR_KEYS},
-        "rmse_after_capture": {k: _rmse(e[k][after]) for k in ERROR_KEYS},
+        "rmse": {k: _rmse(e[k]) for k in keys},
+        "rmse_after_capture": {k: _rmse(e[k][after]) for k in keys},
         "max_abs_error_after_capture": {k: float(np.max(np.abs(e[k][after]))) if after.any() else float("nan")
-                                        for k in ERROR_KEYS},
+                                        for k in keys},
     }
 
 

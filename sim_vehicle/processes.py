@@ -83,12 +83,14 @@ def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int |
         onboard_cmd = [python, "-m", "onboard.cli", "--vehicle", endpoints["LINK"],
                        "--mocap", f"udp:127.0.0.1:{port}", "--id", str(spec.id),
                        "--airframe", str(spec.airframe_path), "--path", scenario.path,
-                       "--controller", scenario.controller, "--gains", scenario.gains,
+                       "--controller", spec.controller, "--gains", spec.gains,
                        "--rate-hz", str(scenario.control_rate_hz), "--imu-period-ms", str(scenario.imu.period_ms),
                        "--duration-s", str(scenario.duration_s), "--log", str(flight_log),
                        "--summary", str(onboard_summary)]
         if capture:
             onboard_cmd += ["--capture", str(work / "onboard.cap")]
+        for name, value in scenario.options_for(spec).items():
+            onboard_cmd += [f"--{name}", str(value)]
         onboard_p = subprocess.Popen(onboard_cmd, stderr=open(work / "onboard.err", "wb"))
         deadline = time.monotonic() + STARTUP_TIMEOUT_S + scenario.duration_s
         next_progress = time.monotonic() + 1.0

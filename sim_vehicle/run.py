@@ -96,13 +96,15 @@ def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: floa
                     params: tuple[str, ...] = ()) -> list[str]:
     spec = next((s for s in scenario.vehicles if s.id == v.sysid), scenario.vehicles[0])
     cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:{HOST}:{v.mocap_port}",
-           "--id", str(v.sysid), "--gains", scenario.gains, "--path", scenario.path,
+           "--id", str(v.sysid), "--gains", spec.gains, "--path", scenario.path,
            "--mavlink", f"udp:{HOST}:{v.mavlink_port}/{v.mavlink_local_port}",
            "--mavlink", f"udp:{HOST}:{v.gcs_port}/{v.gcs_local_port}",
            "--time-scale", f"{speedup:g}",
            "--log", str(work / f"onboard{v.sysid}.csv"), "--summary", str(work / f"onboard{v.sysid}.json"),
-           "--controller", scenario.controller, "--airframe", str(spec.airframe_path),
+           "--controller", spec.controller, "--airframe", str(spec.airframe_path),
            "--rate-hz", f"{scenario.control_rate_hz:g}", "--imu-period-ms", str(scenario.imu.period_ms)]
+    for name, value in scenario.options_for(spec).items():
+        cmd += [f"--{name}", str(value)]
     for p in params:
         cmd += ["--param", p]
     return cmd

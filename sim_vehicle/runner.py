@@ -58,6 +58,7 @@ class FlightResult:
             "scenario": sc.name,
             "condition": self.condition,
             "controller": sc.controller,
+            "gains": sc.gains,
             "duration_s": sc.duration_s,
             "capture_s": sc.capture_s,
             "caught_s": metrics.caught_time_s(v0.record, sc.kind),
@@ -66,10 +67,14 @@ class FlightResult:
             "vehicles": {},
             "run": self.mode,
         }
+        if sc.iterations is not None:
+            out["iterations"] = sc.iterations
         cond = sc.condition(self.condition)
         for v in self.vehicles:
-            entry = {"role": "single" if len(self.vehicles) == 1 else "vehicle"}
-            entry.update(metrics.summary(v.record, sc.capture_s))
+            spec = next(s for s in sc.vehicles if s.id == v.vehicle_id)
+            entry = {"role": "single" if len(self.vehicles) == 1 else "vehicle",
+                     "controller": spec.controller, "gains": spec.gains}
+            entry.update(metrics.summary(v.record, sc.capture_s, yaw=metrics.is_euler_form(spec.controller)))
             entry["link"] = {k: v.link[k] for k in ("frames_sent", "frames_bad", "command_timeouts")}
             entry["caught_s"] = metrics.caught_time_s(v.record, sc.kind)
             if cond.force_pulses and sc.kind == "path":
@@ -109,8 +114,9 @@ def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int 
     vehicle = make_vehicle(setup, sd["firmware"])
     vicon = make_vicon(scenario, spec, sd["vicon"])
     link = LinkPair(link_params(scenario), seed=sd["link"])
-    node = build_node(spec.id, spec.airframe_path, scenario.path, scenario.controller, scenario.gains,
-                      rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms)
+    node = build_node(spec.id, spec.airframe_path, scenario.path, spec.controller, spec.gains,
+                      rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms,
+                      controller_options=scenario.options_for(spec))
     core = node.core
     period = 1.0 / scenario.control_rate_hz
     builder = FlightRecordBuilder()

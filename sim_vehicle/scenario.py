@@ -61,6 +61,9 @@ STANDARD_CONDITIONS = {
                            torque="d2", torque_units="N*m"),
     "plus30": Condition("plus30", "+30% mass and inertia in the plant", mass_factor=1.3, inertia_factor=1.3),
     "minus30": Condition("minus30", "-30% mass and inertia in the plant", mass_factor=0.7, inertia_factor=0.7),
+    # Section 5.3.1.2: the quaternion IBS runs "recover no more than ±15%".
+    "plus15": Condition("plus15", "+15% mass and inertia in the plant", mass_factor=1.15, inertia_factor=1.15),
+    "minus15": Condition("minus15", "-15% mass and inertia in the plant", mass_factor=0.85, inertia_factor=0.85),
 }
 
 
@@ -71,6 +74,8 @@ class VehicleSpec:
     position_m: tuple[float, float, float]
     quaternion: tuple[float, float, float, float]
     start: str                               # "airborne" (rotors at hover) or "ground"
+    controller: str = ""                     # this vehicle's law; the scenario's [controller] when unset
+    gains: str = ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,6 +123,25 @@ class Scenario:
     imu: ImuSettings
     mocap: MocapSettings
     link: LinkSettings
+    iterations: int | None = None             # iLQR iterations per control step ([controller] iterations)
+
+    @property
+    def controller_options(self) -> dict:
+        """Options of the scenario's [controller] for onboard.control.make_controller."""
+        return {} if self.iterations is None else {"iterations": self.iterations}
+
+    def options_for(self, spec: VehicleSpec) -> dict:
+        """The [controller] options apply to the vehicles that fly the scenario's controller;
+        a vehicle with a controller of its own takes that controller's defaults."""
+        return self.controller_options if spec.controller == self.controller else {}
+
+    def with_iterations(self, iterations: int | None) -> "Scenario":
+        """The same scenario with another iLQR iteration count (checked like the file's)."""
+        if iterations is None:
+            return self
+        sc = dataclasses.replace(self, iterations=int(iterations))
+        _build_controller(sc.controller, sc.gains, sc.controller_options)
+        return sc
 
     def condition(self, name: str) -> Condition:
         try:
@@ -170,7 +194,7 @@ def _read_condition(name: str, cfg: ConfigReader) -> Condition:
     return cond
 
 
-def _read_vehicle(cfg: ConfigReader, index: int) -> VehicleSpec:
+def _read_vehicle(cfg: ConfigReader, index: int, controller: str, gains: str, options: dict) -> VehicleSpec:
     airframe = cfg.string("airframe", "hummingbird")
     airframe_path = VEHICLE_DIR / f"{airframe}.toml"
     if not airframe_path.exists():
@@ -185,7 +209,13 @@ def _read_vehicle(cfg: ConfigReader, index: int) -> VehicleSpec:
         position_m=tuple(cfg.vector("position_m", 3, [0.0, 0.0, 0.0])),
         quaternion=tuple(q),
         start=cfg.string("start", "airborne", choices=list(START_MODES)),
+        controller=cfg.string("controller", controller),
+        gains=cfg.string("gains", gains if not cfg.has("controller") else ""),
     )
+    if (spec.controller, spec.gains) != (controller, gains):
+        if not spec.gains:
+            raise cfg.error("gains", f"a vehicle with its own controller ({spec.controller!r}) needs its own gains")
+        _check_controller(cfg, spec.controller, spec.gains, options if spec.controller == controller else {})
     cfg.reject_unknown()
     return spec
 
@@ -199,15 +229,17 @@ def load_scenario(name_or_path: str) -> Scenario:
     ctrl_name = controller.string("name")
     gains = controller.string("gains")
     rate = controller.number("rate_hz", 50.0, min=1.0, max=1000.0)
+    iterations = controller.integer("iterations", min=1, max=50) if controller.has("iterations") else None
+    options = {} if iterations is None else {"iterations": iterations}
     controller.reject_unknown()
-    _check_controller(controller, ctrl_name, gains)
+    _check_controller(controller, ctrl_name, gains, options, key="iterations" if options else "gains")
 
     path_cfg = cfg.table("path")
     path_name = path_cfg.string("name")
     path_cfg.reject_unknown()
     _check_path(path_cfg, path_name)
 
-    vehicles = tuple(_read_vehicle(v, i) for i, v in enumerate(cfg.tables("vehicles")))
+    vehicles = tuple(_read_vehicle(v, i, ctrl_name, gains, options) for i, v in enumerate(cfg.tables("vehicles")))
     if not vehicles:
         raise cfg.error("vehicles", "at least one [[vehicles]] entry is required")
     ids = [v.id for v in vehicles]
@@ -277,19 +309,27 @@ def load_scenario(name_or_path: str) -> Scenario:
         imu=imu,
         mocap=mocap,
         link=link,
+        iterations=iterations,
     )
     cfg.reject_unknown()
     return scenario
 
 
-def _check_controller(cfg: ConfigReader, name: str, gains: str) -> None:
-    """The controller exists and its gain table loads (a bad table is refused here)."""
-    from onboard.control import CONTROLLERS, make_controller
+def _build_controller(name: str, gains: str, options: dict):
+    from onboard.control import make_controller
     from onboard.model.airframe import load_airframe
+    return make_controller(name, load_airframe(), gains, **options)
+
+
+def _check_controller(cfg: ConfigReader, name: str, gains: str, options: dict | None = None,
+                      key: str = "gains") -> None:
+    """The controller exists, its gain table loads and takes the options (refused here)."""
+    from onboard.control import CONTROLLERS
+    key_name = "name" if cfg.has("name") else "controller"
     if name not in CONTROLLERS:
-        raise cfg.error("name", f"unknown controller {name!r} (available: {', '.join(sorted(CONTROLLERS))})")
+        raise cfg.error(key_name, f"unknown controller {name!r} (available: {', '.join(sorted(CONTROLLERS))})")
     try:
-        make_controller(name, load_airframe(), gains)
+        _build_controller(name, gains, options or {})
     except ConfigError as exc:
         if exc.key == gains:
             # The gain file has no table of that name: the scenario's value is wrong, so
@@ -298,7 +338,7 @@ def _check_controller(cfg: ConfigReader, name: str, gains: str) -> None:
             raise cfg.error("gains", exc.reason) from None
         raise
     except (KeyError, ValueError) as exc:
-        raise cfg.error("gains", str(exc)) from None
+        raise cfg.error(key, str(exc)) from None
 
 
 def _check_path(cfg: ConfigReader, name: str) -> None:

@@ -28,7 +28,7 @@ class Sim:
         self.vehicle = make_vehicle(vehicle_setup(sc, cond, spec), sd["firmware"])
         self.vicon = make_vicon(sc, spec, sd["vicon"])
         self.link = LinkPair(link_params(sc), seed=sd["link"])
-        self.node = build_node(spec.id, spec.airframe_path, sc.path, sc.controller, sc.gains,
+        self.node = build_node(spec.id, spec.airframe_path, sc.path, spec.controller, spec.gains,
                                auto_start=False)
         self.core = self.node.core
         self.ap = MavlinkAutopilot(self.core, sysid=sysid)
