@@ -74,6 +74,14 @@ GUIDED_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOL
                 Mode.RETURNING, Mode.LANDING)
 DISARMED_MODES = (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED)
 
+# A controller switch in the air is bumpless when the new law, asked about the present state
+# and reference, commands within these of the active law (≈ 10 % of hover thrust; the torque
+# of a ≈ 2° attitude error under the H∞ attitude gains); the two commands are then blended
+# linearly over CONTROLLER_BLEND_S so that neither the rotors nor the integrators see a step.
+BUMPLESS_THRUST_N = 0.5
+BUMPLESS_TORQUE_NM = 0.02
+CONTROLLER_BLEND_S = 0.5
+
 
 class FlightCommandError(Exception):
     """A pilot command the core refuses; `reason` says why (sent as STATUSTEXT).
@@ -231,6 +239,7 @@ class FlightCore:
         self._implicit_takeoff = False          # MISSION: climbing before the first item
         self._settling = False                  # HOLDING at the end of a ground path: land there
         self.pending_gains = False              # new gains wait for the next arming
+        self._blend_from = None                 # (previous controller, switch time): bumpless blend
         self.last_command: Command | None = None
         self.last_reference: Reference | None = None
         self.last_state: VehicleState | None = None
@@ -567,8 +576,59 @@ class FlightCore:
 
     def _control(self, state: VehicleState, ref: Reference) -> Action:
         cmd = self.controller.compute(state, ref)
+        if self._blend_from is not None:
+            old, t0 = self._blend_from
+            w = (state.t_s - t0) / CONTROLLER_BLEND_S
+            if w >= 1.0:
+                self._blend_from = None
+            else:
+                w = max(w, 0.0)
+                prev = old.compute(state, ref)
+                cmd = Command(thrust_n=w * cmd.thrust_n + (1.0 - w) * prev.thrust_n,
+                              torque_body_nm=w * np.asarray(cmd.torque_body_nm) + (1.0 - w) * np.asarray(prev.torque_body_nm),
+                              desired_quaternion=cmd.desired_quaternion,
+                              desired_angular_velocity_rad_s=cmd.desired_angular_velocity_rad_s)
         self.last_state, self.last_reference, self.last_command = state, ref, cmd
         return Action("control", command=cmd)
+
+    # -- controller switching ------------------------------------------------------------
+    def controller_switch_refusal(self, controller, allow_in_air: bool = False) -> str | None:
+        """None when `switch_controller(controller, allow_in_air)` would be accepted now,
+        else why not. On the floor any law may take over; in the air only when allowed and
+        bumpless: the thrust (df) and largest torque (dtau) the new law commands for the
+        present state and reference within BUMPLESS_THRUST_N, BUMPLESS_TORQUE_NM of the
+        active law's. Changes nothing."""
+        if self.mode not in AIRBORNE_MODES:
+            return "vehicle link lost" if self.mode is Mode.LINK_LOST else None
+        if not allow_in_air:
+            return "in the air (TDM_CTRL_AIRSW is 0)"
+        if self._blend_from is not None:
+            return "the previous switch is still blending"
+        if self.last_command is None or self.last_state is None or self.last_reference is None:
+            return "no control step flown yet"
+        trial = controller.compute(self.last_state, self.last_reference)
+        controller.reset()
+        d_f = abs(trial.thrust_n - self.last_command.thrust_n)
+        d_tau = float(np.max(np.abs(np.asarray(trial.torque_body_nm) - np.asarray(self.last_command.torque_body_nm))))
+        if not (d_f <= BUMPLESS_THRUST_N and d_tau <= BUMPLESS_TORQUE_NM):
+            # short: it travels in a 50-byte STATUSTEXT behind the parameter's name
+            return f"not bumpless: df {d_f:.2f} N, dtau {d_tau:.3f} Nm"
+        return None
+
+    def switch_controller(self, controller, allow_in_air: bool = False) -> None:
+        """Fly `controller` from the next control step; FlightCommandError(reason) and no
+        change when controller_switch_refusal says so. In the air the old law's command
+        fades into the new one's over CONTROLLER_BLEND_S."""
+        why = self.controller_switch_refusal(controller, allow_in_air)
+        if why is not None:
+            raise FlightCommandError(f"controller switch refused: {why}")
+        t_s = self._t_last_step or 0.0
+        airborne = self.mode in AIRBORNE_MODES
+        controller.reset()
+        self._blend_from = (self.controller, t_s) if airborne else None
+        self.controller = controller
+        self.events.append(Event(t_s, "info", f"controller {controller.name!r}" +
+                                 (f" (bumpless, blended over {CONTROLLER_BLEND_S:g} s)" if airborne else "")))
 
     def _fly(self, t_s: float, state: VehicleState) -> list[Action]:
         s = self.settings

@@ -36,7 +36,8 @@ from onboard.links.mavlink.commands import CommandResult, CommandService
 from onboard.links.mavlink.frames import FrameError, GeodeticOrigin
 from onboard.links.mavlink.missions import MissionService
 from onboard.links.mavlink.offboard import SetpointError, decode_setpoint
-from onboard.links.mavlink.params import ParamService, ParamTable, tandem_parameters
+from onboard.config import ConfigError
+from onboard.links.mavlink.params import FLIGHT_CONTROLLERS, ParamService, ParamTable, tandem_parameters
 from onboard.links.mavlink.px4_modes import ModeError, PX4Mode
 from onboard.model import quaternion as quat
 from onboard.links.mavlink.streams import ID, StreamScheduler, TANDEM_DEFAULT_RATES_HZ, TelemetryBuilder
@@ -130,6 +131,8 @@ class MavlinkAutopilot:
         self.setpoints_refused = 0
         self.messages_in = 0
         self._register_commands()
+        self._next_controller = None             # built by the TDM_CTRL check, installed on change
+        self.params.add_check(self._check_param)
         self.params.on_change(self._on_param)
         self._apply_settings()
 
@@ -590,8 +593,30 @@ class MavlinkAutopilot:
                   if name in self.params}
         self.core.settings = dataclasses.replace(self.core.settings, **values)
 
+    def _check_param(self, table, name: str, value) -> str | None:
+        """State-dependent refusals: a controller switch the flight core would not take now."""
+        if name != "TDM_CTRL":
+            return None
+        from onboard.control import make_controller
+        candidate = FLIGHT_CONTROLLERS[int(value)]
+        if candidate == self.core.controller.name:
+            self._next_controller = None
+            return None
+        try:
+            new = make_controller(candidate, self.core.airframe)
+        except (ValueError, KeyError, ConfigError) as exc:
+            return f"{candidate}: {exc}"
+        why = self.core.controller_switch_refusal(new, allow_in_air=table.get("TDM_CTRL_AIRSW") == 1)
+        if why is not None:
+            return why
+        self._next_controller = new
+        return None
+
     def _on_param(self, name: str, old, new) -> None:
-        if name in self._SETTING_OF:
+        if name == "TDM_CTRL" and self._next_controller is not None:
+            ctrl, self._next_controller = self._next_controller, None
+            self.core.switch_controller(ctrl, allow_in_air=self.params.get("TDM_CTRL_AIRSW") == 1)
+        elif name in self._SETTING_OF:
             self._apply_settings()
         elif name.startswith("HINF_"):
             if self.core.armed:

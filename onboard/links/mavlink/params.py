@@ -270,7 +270,7 @@ class ParamTable:
             if spec.name in self._index:
                 raise ParamError(f"duplicate parameter name {spec.name}")
             self._index[spec.name] = i
-        self._check = check
+        self._checks: list[CrossCheck] = [check] if check is not None else []
         self._values: list[int | float] = [s.default for s in self._specs]
         self._callbacks: list[ChangeCallback] = []
 
@@ -321,11 +321,15 @@ class ParamTable:
         i = self._resolve(key)
         spec = self._specs[i]
         v = spec.validate(value)
-        if self._check is not None:
-            reason = self._check(self, spec.name, v)
+        for check in self._checks:
+            reason = check(self, spec.name, v)
             if reason:
                 raise ParamError(f"{spec.name}={_fmt(v)}: {reason}", _ERR_RANGE)
         return v
+
+    def add_check(self, check: CrossCheck) -> None:
+        """Another cross check, run after those before it (e.g. one that knows the flight state)."""
+        self._checks.append(check)
 
     def set(self, key: str | int, value) -> int | float:
         """Validate and store; returns the stored value (float32-rounded for REAL32).
@@ -524,6 +528,12 @@ def pack(msgs: Sequence | object, mav) -> bytes:
 # --------------------------------------------------------------------------------------
 # Tandem's table
 
+# The laws TDM_CTRL chooses among, in a fixed order (the index is the contract): those that fly
+# a position reference. The attitude-only laws (hinf-quat-attitude, hinf-euler-attitude, pd2)
+# cannot hold a vehicle in place and are not offered.
+FLIGHT_CONTROLLERS = ("hinf-quat", "hinf-euler", "ibs-quat", "ibs-euler", "lqr", "ilqr")
+
+
 def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
     """Tandem's parameters, in their fixed order.
 
@@ -533,7 +543,8 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
     bounds — the table's cross check adds Routh–Hurwitz for the z loop.
     ``TDM_PATH`` is an index into ``onboard.guidance.paths.PATHS`` in its insertion order
     (0 path1, 1 path2, 2 path2-printed, 3 attitude, 4 exp-hover, 5 exp-square,
-    6 exp-circle, 7 exp-spiral).
+    6 exp-circle, 7 exp-spiral, 8 euler-path1, 9 euler-path2). ``TDM_CTRL`` is an index into
+    ``FLIGHT_CONTROLLERS``.
     """
     from onboard.control.hinf_quat import load_gains
     from onboard.guidance.paths import PATHS
@@ -561,6 +572,11 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
         ParamSpec("TDM_LINK_TO_S", REAL32, 0.2, 0.05, 2.0, "s", "vehicle-link silence before LINK_LOST"),
         ParamSpec("TDM_PATH", INT32, paths.index("path1"), 0, len(paths) - 1, "",
                   "path: index into PATHS (" + ", ".join(paths) + ")"),
+        ParamSpec("TDM_CTRL", INT32, 0, 0, len(FLIGHT_CONTROLLERS) - 1, "",
+                  "controller: index into (" + ", ".join(FLIGHT_CONTROLLERS) + "); on the floor, "
+                  "or in the air when TDM_CTRL_AIRSW allows and the switch is bumpless"),
+        ParamSpec("TDM_CTRL_AIRSW", INT32, 0, 0, 1, "",
+                  "1: allow a bumpless controller switch in the air (0: on the floor only)"),
         ParamSpec("HINF_KQ_XY", REAL32, float(g.k_q[0]), 1e-4, 5.0, "N.m", "k_q roll/pitch"),
         ParamSpec("HINF_KQ_Z", REAL32, float(g.k_q[2]), 1e-4, 5.0, "N.m", "k_q yaw"),
         ParamSpec("HINF_KW_XY", REAL32, float(g.k_omega[0]), 1e-5, 1.0, "N.m.s/rad", "k_omega roll/pitch"),
