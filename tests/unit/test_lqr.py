@@ -142,9 +142,9 @@ def test_bad_weights_are_refused(tmp_path):
         load_gains("nope")
     cases = {
         "r_thrust = 1.0                       # 1/N²": ("r_thrust = 0.0", "hover.r_thrust"),
-        "q_position = [25.0, 25.0, 100.0]": ("q_position = [25.0, 0.0, 100.0]", "hover.q_position"),
-        "q_rate = [0.02, 0.02, 0.01]": ("q_rate = [0.02, -1.0, 0.01]", "hover.q_rate"),
-        "r_torque = [25.0, 25.0, 25.0]": ("r_torque = [25.0, 25.0]", "hover.r_torque"),
+        "q_position = [4.0, 4.0, 100.0]": ("q_position = [4.0, 0.0, 100.0]", "hover.q_position"),
+        "q_rate = [6.0, 6.0, 0.01]": ("q_rate = [6.0, -1.0, 0.01]", "hover.q_rate"),
+        "r_torque = [2400.0, 2400.0, 25.0]": ("r_torque = [2400.0, 2400.0]", "hover.r_torque"),
         "acceleration_feedforward = true": ("acceleration_feedforward = 1", "hover.acceleration_feedforward"),
     }
     for old, (new, key) in cases.items():
