@@ -252,3 +252,20 @@ def test_recovery_is_counted_from_the_end_of_the_pulse_at_the_earliest():
     r = M.disturbance_recovery(_pulse_record(lambda t: 0.01), [Pulse("x", 0.5, 10.0, 0.25)])[0]
     assert r["recovery_s"] == pytest.approx(0.26, abs=1e-9)     # first 50 Hz sample after 10.25 s
     assert r["peak_error_m"] == pytest.approx(0.01)
+
+
+def test_yaw_error_is_wrapped_and_reported_only_when_asked():
+    from onboard.model.quaternion import from_euler
+    t = grid(2.0)
+    n = len(t)
+    # desired ψ = 179°, flown ψ = −179°: 2° apart the short way, not 358°; tilts do not count
+    q_ref = np.tile(from_euler(0.0, 0.0, math.radians(179.0)), (n, 1))
+    q_truth = np.tile(from_euler(math.radians(5.0), math.radians(-3.0), math.radians(-179.0)), (n, 1))
+    rec = record(t, q_truth=q_truth, q_ref=q_ref)
+    e = M.yaw_error_rad(rec)
+    np.testing.assert_allclose(e, math.radians(-2.0), atol=2e-3)
+    assert "yaw_rad" not in M.summary(rec, 1.0)["rmse"]
+    s = M.summary(rec, 1.0, yaw=True)
+    assert s["rmse"]["yaw_rad"] == pytest.approx(math.radians(2.0), abs=2e-3)
+    assert s["max_abs_error_after_capture"]["yaw_rad"] == pytest.approx(math.radians(2.0), abs=2e-3)
+    assert M.is_euler_form("hinf-euler") and M.is_euler_form("ibs-euler") and not M.is_euler_form("ibs-quat")

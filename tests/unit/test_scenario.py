@@ -403,3 +403,42 @@ def test_config_reader_types_and_limits():
         r.raw("absent")
     assert info.value.key == "root.absent" and info.value.reason == "required key is missing"
     r.reject_unknown()                                   # every key was read
+
+
+# ------------------------------------------------------------------ controllers per vehicle, options
+
+def test_a_vehicle_may_fly_its_own_controller_and_the_others_take_the_scenarios(tmp_path):
+    text = BASE.format(top="", controller="", vehicle='controller = "lqr"\ngains = "hover"', rest="""
+        [[vehicles]]
+        id = 2
+        position_m = [0, -2, 0]
+        """)
+    sc = load_scenario(str(write(tmp_path, text=text)))
+    assert [(v.id, v.controller, v.gains) for v in sc.vehicles] == [(1, "lqr", "hover"), (2, "hinf-quat", "path1")]
+    # a controller of its own needs gains of its own (the scenario's family is another law's)
+    err = refused(write(tmp_path, vehicle='controller = "lqr"'))
+    assert err.key == "vehicles[0].gains" and "needs its own gains" in err.reason
+    err = refused(write(tmp_path, vehicle='controller = "lqr"\ngains = "path1"'))
+    assert err.key == "vehicles[0].gains" and "unknown gain family" in err.reason
+    err = refused(write(tmp_path, vehicle='controller = "no-such-law"\ngains = "x"'))
+    assert err.key == "vehicles[0].controller" and "unknown controller" in err.reason
+
+
+def test_iterations_is_an_option_of_the_controllers_that_have_it(tmp_path):
+    text = BASE.format(top="", controller="iterations = 5", vehicle="id = 1", rest="").replace(
+        'name = "hinf-quat"\ngains = "path1"', 'name = "ilqr"\ngains = "path"')
+    sc = load_scenario(str(write(tmp_path, text=text)))
+    assert sc.iterations == 5 and sc.options_for(sc.vehicles[0]) == {"iterations": 5}
+    assert sc.with_iterations(1).iterations == 1 and sc.with_iterations(None) is sc
+    err = refused(write(tmp_path, controller="iterations = 5"))          # hinf-quat has none
+    assert err.key == "controller.iterations" and "no option 'iterations'" in err.reason
+    err = refused(write(tmp_path, text=text.replace("iterations = 5", "iterations = 0")))
+    assert err.key == "controller.iterations"
+    with pytest.raises(ValueError, match="no option 'iterations'"):
+        load_scenario("hinf-quat-path1").with_iterations(5)
+
+
+def test_the_ibs_conditions_of_section_5_3_1_2():
+    for name, factor in (("plus15", 1.15), ("minus15", 0.85)):
+        c = STANDARD_CONDITIONS[name]
+        assert (c.mass_factor, c.inertia_factor, c.torque, c.force_pulses) == (factor, factor, None, ())
