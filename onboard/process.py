@@ -16,6 +16,8 @@ import socket
 import sys
 import time
 
+import numpy as np
+
 from onboard.links.capture import CaptureTransport, CaptureWriter
 from onboard.links.transport import open_transport
 from onboard.node import OnboardNode
@@ -123,6 +125,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                 for msg in endpoints[key.data].read():
                     send(autopilot.handle(msg, key.data, t, wall))
 
+    step_s: list[float] = []        # compute time of each control step (estimate, guidance, law)
     try:
         while not stopping["flag"]:
             service(max(0.0, next_tick - time.monotonic()))
@@ -139,7 +142,9 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                     late_ticks += 1           # a missed control deadline: counted, reported
                     next_tick = now
                 t = (now - t0) * scale
+                c0 = time.perf_counter()
                 out = node.tick(t, wall_time_s=time.time())
+                step_s.append(time.perf_counter() - c0)
                 if out:
                     if first_uplink is None:
                         first_uplink = now - t0
@@ -159,7 +164,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
             if autopilot is not None:        # MAVLink counters: rx_packets, rx_bad, rx_unknown, ...
                 extra["mavlink"] = {"links": {str(i): {"url": ep.url, **ep.stats} for i, ep in endpoints.items()},
                                     "messages_in": autopilot.messages_in}
-            write_summary(node, summary, first_uplink_s=first_uplink, **extra)
+            write_summary(node, summary, first_uplink_s=first_uplink, control_step_ms=step_stats_ms(step_s), **extra)
         node.close()
         for ep in endpoints.values():
             ep.close()
@@ -170,6 +175,16 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         mocap.close()
     log(f"onboard[{node.vehicle_id}] stopped: {node.summary_line()}; missed control deadlines: {late_ticks}")
     return 0
+
+
+def step_stats_ms(step_s) -> dict:
+    """Median, 99th percentile and maximum of the control steps' compute times, in ms: what
+    the loop itself costs, apart from the host's scheduling (a deadline miss can be either)."""
+    if not step_s:
+        return {"steps": 0}
+    ms = np.asarray(step_s) * 1e3
+    return {"steps": int(ms.size), "median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max())}
 
 
 def write_summary(node: OnboardNode, path: str, **extra) -> None:

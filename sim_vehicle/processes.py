@@ -161,5 +161,6 @@ def _assemble(scenario: Scenario, condition: str, truth_log: Path, flight_log: P
     path_t0_plant = float(onboard.get("path_t0_s") or 0.0) - float(onboard.get("first_uplink_s") or 0.0)
     events = [Event(**e) for e in onboard.get("events", [])]
     result = VehicleResult(scenario.vehicles[0].id, builder.build(), link, events, path_t0_plant,
-                           deadline_misses=int(onboard.get("deadline_misses", 0)))
+                           deadline_misses=int(onboard.get("deadline_misses", 0)),
+                           control_step_ms=onboard.get("control_step_ms"))
     return FlightResult(scenario, condition, [result], wall, "processes")

@@ -41,6 +41,7 @@ class VehicleResult:
     events: list
     path_t0_s: float
     deadline_misses: int = 0
+    control_step_ms: dict | None = None      # --processes: compute time per control step (onboard summary)
 
 
 @dataclasses.dataclass
@@ -82,6 +83,8 @@ class FlightResult:
                 pulses = [dataclasses.replace(p, start_s=p.start_s - v.path_t0_s) for p in cond.force_pulses]
                 entry["disturbance_recovery"] = metrics.disturbance_recovery(v.record, pulses)
             entry["deadline_misses"] = v.deadline_misses
+            if v.control_step_ms is not None:
+                entry["control_step_ms"] = v.control_step_ms
             entry["events"] = [f"{e.t_s:.3f} {e.severity}: {e.text}" for e in v.events]
             out["vehicles"][str(v.vehicle_id)] = entry
         return out
