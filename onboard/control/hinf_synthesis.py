@@ -28,8 +28,23 @@ which hold (docs/control.md §4 has the table and the derivation):
 Synthesis (``synthesize_attitude`` / ``synthesize_path``) uses the element-wise reading,
 which reproduces the quoted gains to rounding.
 
+Euler-angle laws (Section 3.4): conditions (3.36)/(3.37) (attitude) and Theorem 3.4
+(3.44)–(3.47) (path), in the same three readings:
+
+    (3.36)  C_ζ K_η ≥ J K_ζ²,  C_ζ = K_ζ K_η (1 − 1/γ²),  ‖K_ζ‖² ≥ γ² ‖W2‖/(γ² − 1)   (= 3.45)
+    (3.37)  ‖K_η‖² ≥ γ² (‖W4‖ + 2‖J‖‖K_ζ‖)/(γ² − 1)                                (= 3.47)
+    (3.44)  ‖K_p‖² ≥ γ² ‖W1‖/(γ² − 1),  (3.46) ‖K_v‖² ≥ γ² (‖W3‖ + 2‖K_p‖)/(γ² − 1)
+
+Here C_ζ carries the right sign, and redoing the Hamiltonian of (3.32)/(3.34) per axis gives
+exactly the element-wise bounds (the C_ζ cross term cancels ζ̃ᵀK_ζK_η η̃ only if C_ζ is the
+diagonal K_ζ K_η (1 − 1/γ²), not the scalar "C_ζ I" of (3.34)); V ≥ 0 is the pair of 2×2
+blocks C_p K_v ≥ K_p² and C_ζ K_η ≥ J K_ζ² (the third printed line of Theorem 3.4 is not a
+minor of that block-diagonal matrix). So ``re-derived`` = ``element-wise`` plus the block
+conditions, and the cubic terms ζ̃ᵀK_ζ S(η̃)Jη̃, η̃ᵀK_η S(η̃)Jη̃ that the proof drops (they are
+not zero for non-scalar gains) remain third order.
+
 ``python -m onboard.control.hinf_synthesis`` prints the report for every gain family of
-configs/gains/hinf_quat.toml.
+configs/gains/hinf_quat.toml and configs/gains/hinf_euler.toml.
 """
 
 from __future__ import annotations
@@ -324,10 +339,159 @@ def family_report(family: str, airframe=None) -> str:
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------------------
+# Euler-angle laws: (3.36)/(3.37) and Theorem 3.4 (3.44)–(3.47)
+# --------------------------------------------------------------------------------------
+
+def euler_rate_bound(gamma: float, w4, j, k_zeta, reading: str = "element-wise") -> np.ndarray:
+    """(3.37)/(3.47) lower bound on K_η: K_η² ≥ γ² (W4 + 2 J K_ζ)/(γ² − 1).
+
+    ``printed``: one bound from the spectral norms ‖W4‖, ‖J‖, ‖K_ζ‖, returned for all axes;
+    ``element-wise`` and ``re-derived`` (the same for the Euler laws): per axis.
+    """
+    w4, j, k_z = (np.asarray(x, dtype=float) for x in (w4, j, k_zeta))
+    if reading == "printed":
+        return np.full(3, math.sqrt(_ratio(gamma) * (w4.max() + 2.0 * j.max() * k_z.max())))
+    if reading in ("element-wise", "re-derived"):
+        return np.sqrt(_ratio(gamma) * (w4 + 2.0 * j * k_z))
+    raise ValueError(f"unknown reading {reading!r}")
+
+
+def synthesize_euler_attitude(gamma: float, w2, w4, j) -> AttitudeSynthesis:
+    """Smallest (K_ζ, K_η) meeting (3.36)/(3.37) element-wise; returned as (k_q, k_omega) fields."""
+    k_z = proportional_bound(gamma, w2)
+    k_e = euler_rate_bound(gamma, w4, j, k_z)
+    return AttitudeSynthesis(k_z, k_e, check_euler_attitude(gamma, w2, w4, j, k_z, k_e))
+
+
+def synthesize_euler_path(gamma: float, w1, w2, w3, w4, j) -> PathSynthesis:
+    """Smallest gains meeting Theorem 3.4's bounds (3.44)–(3.47), element-wise (NaN: weight not given)."""
+    k_p = proportional_bound(gamma, w1)
+    k_v = velocity_bound(gamma, w3, k_p)
+    att = synthesize_euler_attitude(gamma, w2, w4, j)
+    conds = check_euler_path(gamma, w1, w2, w3, w4, j, k_p, k_v, att.k_q, att.k_omega)
+    return PathSynthesis(k_p, k_v, att.k_q, att.k_omega, conds)
+
+
+def check_euler_attitude(gamma: float, w2, w4, j, k_zeta, k_eta) -> list[Condition]:
+    """(3.36) V ≥ 0 and the K_ζ bound, (3.37) the K_η bound, three readings."""
+    return _euler_attitude_conditions(gamma, w2, w4, j, k_zeta, k_eta, "(3.36)", "(3.36)", "(3.37)")
+
+
+def _euler_attitude_conditions(gamma, w2, w4, j, k_zeta, k_eta, eq_v, eq_z, eq_e) -> list[Condition]:
+    w2, w4, j, k_z, k_e = (np.asarray(x, dtype=float) for x in (w2, w4, j, k_zeta, k_eta))
+    r = _ratio(gamma)
+    c_z = k_z * k_e * (1.0 - 1.0 / gamma ** 2)
+    # As printed, C_ζ is one scalar (V has C_ζ I): take the spectral norm of the diagonal.
+    c_z_printed = float(np.max(c_z))
+    return [
+        Condition(eq_v, "C_ζ K_η ≥ J K_ζ², C_ζ scalar = ‖K_ζ K_η‖(1 − 1/γ²)", "printed",
+                  _v3(c_z_printed * k_e.max()), _v3(j.max() * k_z.max() ** 2)),
+        Condition(eq_v, "C_ζ K_η ≥ J K_ζ², C_ζ = K_ζ K_η (1 − 1/γ²)", "element-wise", c_z * k_e, j * k_z ** 2),
+        Condition(eq_v, "2×2 block of V: C_ζ K_η ≥ J K_ζ² per axis", "re-derived", c_z * k_e, j * k_z ** 2),
+        Condition(eq_z, "‖K_ζ‖² ≥ γ²‖W2‖/(γ²−1)", "printed", _v3(k_z.max() ** 2), _v3(r * w2.max())),
+        Condition(eq_z, "K_ζ² ≥ γ² W2/(γ²−1)", "element-wise", k_z ** 2, r * w2),
+        Condition(eq_e, "‖K_η‖² ≥ γ²(‖W4‖ + 2‖J‖‖K_ζ‖)/(γ²−1)", "printed",
+                  _v3(k_e.max() ** 2), _v3(r * (w4.max() + 2.0 * j.max() * k_z.max()))),
+        Condition(eq_e, "K_η² ≥ γ²(W4 + 2 J K_ζ)/(γ²−1)", "element-wise", k_e ** 2, r * (w4 + 2.0 * j * k_z)),
+    ]
+
+
+def check_euler_path(gamma: float, w1, w2, w3, w4, j, k_p, k_v, k_zeta, k_eta) -> list[Condition]:
+    """Theorem 3.4: V ≥ 0 conditions and (3.44)–(3.47). Axes with NaN weights are skipped."""
+    w1, w3, k_p, k_v = (_v3(x) for x in (w1, w3, k_p, k_v))
+    w2, w4, j, k_z, k_e = (np.asarray(x, dtype=float) for x in (w2, w4, j, k_zeta, k_eta))
+    r = _ratio(gamma)
+    axes = tuple(i for i in range(3) if all(math.isfinite(a[i]) for a in (w1, w3, k_p, k_v)))
+    c_p = k_p * k_v * (1.0 - 1.0 / gamma ** 2)
+    c_z = k_z * k_e * (1.0 - 1.0 / gamma ** 2)
+    # Third printed line: C_p C_ζ K_v K_η ≥ C_p J K_ζ² K_v − J K_ζ² K_p² + C_ζ K_p² K_η, index by index.
+    lhs3 = c_p * c_z * k_v * k_e
+    rhs3 = c_p * j * k_z ** 2 * k_v - j * k_z ** 2 * k_p ** 2 + c_z * k_p ** 2 * k_e
+
+    def sn(a):
+        return float(np.max(np.abs(a[list(axes)]))) if axes else math.nan
+
+    out = [
+        Condition("(3.44)", "C_p C_ζ ≥ 0", "element-wise", c_p * c_z, np.zeros(3), axes),
+        Condition("(3.44)", "C_p K_v ≥ K_p²", "element-wise", c_p * k_v, k_p ** 2, axes),
+        Condition("(3.44)", "C_p C_ζ K_v K_η ≥ C_p J K_ζ² K_v − J K_ζ² K_p² + C_ζ K_p² K_η", "element-wise",
+                  lhs3, rhs3, axes),
+        Condition("(3.44)", "‖K_p‖² ≥ γ²‖W1‖/(γ²−1)", "printed", _v3(sn(k_p) ** 2), _v3(r * sn(w1)), axes),
+        Condition("(3.44)", "K_p² ≥ γ² W1/(γ²−1)", "element-wise", k_p ** 2, r * w1, axes),
+        Condition("(3.46)", "‖K_v‖² ≥ γ²(‖W3‖ + 2‖K_p‖)/(γ²−1)", "printed",
+                  _v3(sn(k_v) ** 2), _v3(r * (sn(w3) + 2.0 * sn(k_p))), axes),
+        Condition("(3.46)", "K_v² ≥ γ²(W3 + 2 K_p)/(γ²−1)", "element-wise", k_v ** 2, r * (w3 + 2.0 * k_p), axes),
+    ]
+    return out + _euler_attitude_conditions(gamma, w2, w4, j, k_z, k_e, "(3.44)", "(3.45)", "(3.47)")
+
+
+THESIS_QUOTED_EULER = {
+    "attitude": dict(k_zeta=[10.0, 50.0, 50.0], k_eta=[0.1, 8.09, 8.4]),
+    "path": dict(k_zeta=[10.0, 50.0, 50.0], k_eta=[0.1, 8.09, 8.4], k_pz=90.0, k_vz=50.0),
+}
+
+
+def euler_family_report(family: str, airframe=None) -> str:
+    """Report for one hinf_euler.toml family: synthesised vs quoted vs flown, conditions, margins."""
+    from onboard.control.hinf_euler import load_gains
+    from onboard.model.airframe import load_airframe
+
+    af = airframe or load_airframe()
+    gains = load_gains(family)
+    d = gains.design
+    j = af.inertia_kg_m2
+    g3 = lambda a: "(" + ", ".join(f"{x:g}" for x in a) + ")"
+    f3 = lambda a: "(" + ", ".join(f"{x:.4g}" for x in a) + ")"
+    lines = [f"== euler/{family}: {gains.source}",
+             f"   eta = {gains.eta}; gamma = {d.gamma:g}, W2 = {g3(d.w2)}, W4 = {g3(d.w4)}"
+             + ("" if d.w1z is None else f", W1z = {d.w1z:g}, W3z = {d.w3z:g}")]
+    att = synthesize_euler_attitude(d.gamma, d.w2, d.w4, j)
+    quoted = THESIS_QUOTED_EULER["attitude" if d.w1z is None else "path"]
+    lines.append(f"   K_zeta   synthesised {f3(att.k_q)}  quoted {f3(quoted['k_zeta'])}  flown {f3(gains.k_zeta)}")
+    lines.append(f"   K_eta    synthesised {f3(att.k_omega)}  quoted {f3(quoted['k_eta'])}  flown {f3(gains.k_eta)}"
+                 f"  [with the quoted K_zeta: >= {f3(euler_rate_bound(d.gamma, d.w4, j, quoted['k_zeta']))}; "
+                 f"printed (norms): >= {euler_rate_bound(d.gamma, d.w4, j, quoted['k_zeta'], 'printed')[0]:.4g}]")
+    if d.w1z is not None:
+        kpz = float(proportional_bound(d.gamma, d.w1z))
+        kvz = float(velocity_bound(d.gamma, d.w3z, kpz))
+        lines.append(f"   k_pz     synthesised {kpz:.4g}  quoted {quoted['k_pz']:g}  flown {gains.k_p[2]:g}")
+        lines.append(f"   k_vz     synthesised {kvz:.4g} (with k_pz = {kpz:.4g}; "
+                     f"{float(velocity_bound(d.gamma, d.w3z, quoted['k_pz'])):.4g} with the quoted k_pz)  "
+                     f"quoted {quoted['k_vz']:g}  flown {gains.k_v[2]:g}")
+        lines.append(f"   k_pxy, k_vxy flown {gains.k_p[0]:g}, {gains.k_v[0]:g}; k_iz flown {gains.k_iz:g}")
+        conds = check_euler_path(d.gamma, [math.nan, math.nan, d.w1z], d.w2, [math.nan, math.nan, d.w3z], d.w4, j,
+                                 [math.nan, math.nan, gains.k_p[2]], [math.nan, math.nan, gains.k_v[2]],
+                                 gains.k_zeta, gains.k_eta)
+        lines.append("   conditions for the flown gains (z axis for the translational ones):")
+    else:
+        conds = check_euler_attitude(d.gamma, d.w2, d.w4, j, gains.k_zeta, gains.k_eta)
+        lines.append("   conditions for the flown gains:")
+    lines += ["     " + c.describe() for c in conds]
+    for lat in (0.010, 0.020):
+        tau = lat + 0.01  # + half a 50 Hz sample (zero-order hold)
+        parts = []
+        for name, i in (("roll", 0), ("pitch", 1), ("yaw", 2)):
+            # Small-angle design model (A.32): J_i ζ̈_i = τ_i, so the plant gain is 1/J_i (no ½ as for q̃).
+            wc, pm, gm = loop_margins(gains.k_zeta[i], gains.k_eta[i], 1.0 / float(j[i]), delay_s=tau)
+            nyq = " (beyond Nyquist: not realisable at 50 Hz)" if wc > math.pi * 50.0 else ""
+            parts.append(f"{name} wc {wc:.1f} rad/s PM {pm:.0f} deg GM {gm:.1f} dB{nyq}")
+        if gains.has_position_loop:
+            wc, pm, gm = loop_margins(gains.k_p[2], gains.k_v[2], 1.0, k_i=gains.k_iz, delay_s=tau)
+            parts.append(f"z wc {wc:.1f} rad/s PM {pm:.0f} deg GM {gm:.1f} dB")
+        lines.append(f"   margins at 50 Hz, {1000 * lat:.0f} ms latency: " + "; ".join(parts))
+    return "\n".join(lines)
+
+
 def main() -> None:  # pragma: no cover - a report printer
-    from onboard.control.hinf_quat import FAMILIES
-    for fam in FAMILIES:
+    from onboard.control import hinf_euler, hinf_quat
+    print("######## H-infinity, quaternion form (Theorems 3.2, 3.3; configs/gains/hinf_quat.toml)\n")
+    for fam in hinf_quat.FAMILIES:
         print(family_report(fam))
+        print()
+    print("######## H-infinity, Euler-angle form ((3.36)/(3.37), Theorem 3.4; configs/gains/hinf_euler.toml)\n")
+    for fam in hinf_euler.FAMILIES:
+        print(euler_family_report(fam))
         print()
 
 

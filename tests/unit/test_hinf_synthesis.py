@@ -146,3 +146,15 @@ def test_family_report_runs_for_every_family():
 def test_gamma_must_exceed_one():
     with pytest.raises(ValueError):
         proportional_bound(1.0, 1.0)
+
+
+def test_report_covers_quaternion_and_euler_families(capsys):
+    """`python -m onboard.control.hinf_synthesis` prints every H∞ family of both gain files."""
+    from onboard.control import hinf_euler, hinf_quat
+    from onboard.control.hinf_synthesis import main
+    main()
+    out = capsys.readouterr().out
+    for fam in hinf_quat.FAMILIES:
+        assert f"== {fam}:" in out
+    for fam in hinf_euler.FAMILIES:
+        assert f"== euler/{fam}:" in out
