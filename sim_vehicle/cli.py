@@ -5,6 +5,7 @@
                       [--vehicle-id ID] [--position-m=X,Y,Z] [--speedup K]
     sim_vehicle run -n N [--scenario NAME] [--condition C] [--speedup K] [--work-dir DIR]
     sim_vehicle list
+    sim_vehicle reproduce [--chapter 3|5|6|all] [--table T ...] --out DIR [--json FILE] [--jobs N] [--quiet]
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def results_table(result_json: dict) -> str:
         header = f"{'':>6} {'RMSE':>9} {'thesis':>9} {'ratio':>7} {'RMSE>cap':>9} {'max>cap':>9} {'thesis max':>10}"
         lines.append(f"vehicle {vid} — errors (m for x, y, z); 'cap' = after {result_json['capture_s']:g} s capture")
         lines.append(header)
-        for k in ERROR_KEYS:
+        for k in ERROR_KEYS + (("yaw_rad",) if "yaw_rad" in v["rmse"] else ()):
             t_rmse = thesis["rmse"].get(k)
             ratio = v["rmse"][k] / t_rmse if t_rmse else None
             lines.append(f"{k:>6} {_fmt(v['rmse'][k]):>9} {_fmt(t_rmse):>9} "
@@ -48,6 +49,10 @@ def results_table(result_json: dict) -> str:
         lines.append(f"link: {link['frames_sent']} frames sent, {link['frames_bad']} bad, "
                      f"{link['command_timeouts']} command timeouts; missed control deadlines: "
                      f"{v.get('deadline_misses', 0)}")
+        if "control_step_ms" in v and v["control_step_ms"].get("steps"):
+            c = v["control_step_ms"]
+            lines.append(f"control step compute time: median {c['median']:.2f} ms, p99 {c['p99']:.2f} ms, "
+                         f"max {c['max']:.2f} ms over {c['steps']} steps")
         for rec in v.get("disturbance_recovery", []):
             lines.append(f"push {rec['magnitude_n']:+.1f} N along {rec['axis']} at {rec['start_s']:.2f} s: "
                          f"peak error {rec['peak_error_m']:.3f} m, back within 0.05 m after "
@@ -76,6 +81,10 @@ def cmd_fly(args) -> int:
 
     scenario = load_scenario(args.scenario)
     scenario.condition(args.condition)
+    try:
+        scenario = scenario.with_iterations(args.iterations)
+    except ValueError as exc:
+        raise SystemExit(f"sim_vehicle fly: --iterations: {exc}") from None
     show = not args.quiet and sys.stderr.isatty()
     if args.processes:
         from sim_vehicle.processes import fly_processes
@@ -166,6 +175,16 @@ def _vehicle_id(text: str) -> int:
     return value
 
 
+def _iterations(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 1 <= n <= 50:
+        raise argparse.ArgumentTypeError(f"must be 1..50, got {n}")
+    return n
+
+
 def _count(text: str) -> int:
     try:
         value = int(text)
@@ -176,12 +195,48 @@ def _count(text: str) -> int:
     return value
 
 
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of worker processes (got {text!r})")
+    return value
+
+
 def cmd_list(args) -> int:
     from sim_vehicle.scenario import available_scenarios, load_scenario
     for name in available_scenarios():
         sc = load_scenario(name)
         print(f"{name:22s} {sc.description}")
         print(f"{'':22s} conditions: {', '.join(sorted(sc.conditions))}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    import shlex
+
+    from sim_vehicle.reproduce import reproduce, select_tables
+    tables = select_tables(args.chapter, args.table)
+    if not tables:
+        raise SystemExit(f"sim_vehicle reproduce: no table of chapter {args.chapter} among {', '.join(args.table)}")
+    # The report's "How to rerun" gives the command that makes this very report.
+    words = ["sim_vehicle", "reproduce"]
+    if args.chapter != "all":
+        words += ["--chapter", args.chapter]
+    for t in args.table or []:
+        words += ["--table", t]
+    words += ["--out", args.out] + (["--json", args.json] if args.json else [])
+    command = shlex.join(words)
+    data = reproduce(tables, args.out, args.json, jobs=args.jobs,
+                     progress=not args.quiet and sys.stderr.isatty(), command=command)
+    runs = data["runs"].values()
+    bad = sum(r["status"] != "ok" for r in runs)
+    print(f"{args.out}/report.md: tables {', '.join(tables)}; {len(runs)} flights, {bad} failed or not available; "
+          f"{len(data['flagged'])} cells outside [0.5, 2] x thesis; {data['meta']['wall_s']:.1f} s")
+    if args.json:
+        print(f"json: {args.json}")
     return 0
 
 
@@ -197,6 +252,8 @@ def main(argv=None) -> int:
     fly.add_argument("--processes", action="store_true",
                      help="real sim_vehicle and onboard processes over a pseudo-terminal, in real time")
     fly.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    fly.add_argument("--iterations", type=_iterations, default=None, metavar="N",
+                     help="iLQR iterations per control step (the thesis flies 1 and 5)")
     fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")
     fly.add_argument("--capture", action="store_true", help="--processes: record the serial link at both ends")
     fly.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -248,6 +305,21 @@ def main(argv=None) -> int:
 
     lst = sub.add_parser("list", help="list the scenarios and their conditions")
     lst.set_defaults(func=cmd_list)
+
+    import os
+
+    from sim_vehicle.thesis_tables import TABLES
+    rep = sub.add_parser("reproduce", help="fly every flight behind the thesis' tables 3.2-6.2 and write "
+                                           "a thesis-vs-Tandem report (report.md, figures, JSON)")
+    rep.add_argument("--chapter", choices=["3", "5", "6", "all"], default="all", help="tables of this chapter")
+    rep.add_argument("--table", action="append", default=None, choices=list(TABLES), metavar="T",
+                     help=f"only this table (repeatable): {', '.join(TABLES)}")
+    rep.add_argument("--out", required=True, metavar="DIR", help="report.md and the figures go here")
+    rep.add_argument("--json", default=None, metavar="FILE", help="every number of the report, keyed as printed")
+    rep.add_argument("--jobs", type=_jobs, default=os.cpu_count() or 1, metavar="N",
+                     help="flights in parallel worker processes (default: one per CPU)")
+    rep.add_argument("--quiet", action="store_true", help="no progress bar")
+    rep.set_defaults(func=cmd_reproduce)
 
     args = ap.parse_args(argv)
     try:
