@@ -8,6 +8,7 @@ compile every controller's numba kernels. Add a controller by adding one line to
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Iterator, Mapping
 from typing import Any
@@ -15,7 +16,13 @@ from typing import Any
 _ENTRIES: dict[str, str] = {
     "hinf-quat": "onboard.control.hinf_quat:HinfQuatPath",
     "hinf-quat-attitude": "onboard.control.hinf_quat:HinfQuatAttitude",
+    "hinf-euler": "onboard.control.hinf_euler:HinfEulerPath",
+    "hinf-euler-attitude": "onboard.control.hinf_euler:HinfEulerAttitude",
+    "pd2": "onboard.control.pd2:Pd2Attitude",
+    "ibs-quat": "onboard.control.ibs:IbsQuat",
+    "ibs-euler": "onboard.control.ibs:IbsEuler",
     "lqr": "onboard.control.lqr:LqrHover",
+    "ilqr": "onboard.control.ilqr:Ilqr",
 }
 
 
@@ -44,9 +51,22 @@ class _Registry(Mapping):
 CONTROLLERS: Mapping[str, type] = _Registry(_ENTRIES)
 
 
-def make_controller(name: str, airframe, gains: Any = None):
-    """Build the controller registered as ``name``; ``gains=None`` uses its default gains."""
-    return CONTROLLERS[name](airframe, gains)
+def make_controller(name: str, airframe, gains: Any = None, **options):
+    """Build the controller registered as ``name``; ``gains=None`` uses its default gains.
+
+    ``options`` replace fields of the loaded gain record (``iterations=5`` for iLQR): a
+    run-time choice that is not worth a gain family of its own. An option the controller's
+    gains do not have raises ValueError naming it.
+    """
+    cls = CONTROLLERS[name]
+    ctrl = cls(airframe, gains)
+    if not options:
+        return ctrl
+    known = {f.name for f in dataclasses.fields(ctrl.gains)} if dataclasses.is_dataclass(ctrl.gains) else set()
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(f"controller {name!r} has no option {', '.join(map(repr, unknown))}")
+    return cls(airframe, dataclasses.replace(ctrl.gains, **options))
 
 
 __all__ = ["CONTROLLERS", "make_controller"]
