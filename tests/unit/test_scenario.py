@@ -81,7 +81,7 @@ def test_every_shipped_scenario_loads(name):
         assert all(v.start == "ground" for v in sc.vehicles)
         # without duration_s: the path's duration plus 3 s to settle
         assert sc.duration_s == pytest.approx(make_path(sc.path).duration_s + 3.0)
-    if name not in ("hinf-quat-attitude", "sitl"):      # sitl: vehicles waiting for a pilot
+    if sc.kind == "path" and name != "sitl":      # sitl: vehicles waiting for a pilot
         assert sc.condition("disturbed").force_pulses
 
 

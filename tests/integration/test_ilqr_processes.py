@@ -1,0 +1,45 @@
+"""iLQR inside the real `onboard` process at 50 Hz (Section 6.3), beside the SITL vehicle.
+
+Five iterations of the linearise / backward-recursion / roll-out loop per control step, in
+real time on the pseudo-terminal link: the flight must track, the control step's own compute
+time must stay far below the 20 ms period, and no control deadline may be missed. A miss
+can also come from the host descheduling the process (docs/results.md, "Real processes"),
+so a flight with misses is flown again, up to ATTEMPTS times, each attempt printed; the
+compute-time figure tells the two causes apart.
+"""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from sim_vehicle.processes import fly_processes
+from sim_vehicle.scenario import SCENARIO_DIR, load_scenario
+
+pytestmark = pytest.mark.processes
+
+ATTEMPTS = 3
+DURATION_S = 12.0
+
+
+def test_ilqr_five_iterations_in_the_onboard_process_misses_no_deadline(tmp_path):
+    text = (SCENARIO_DIR / "ilqr-path2.toml").read_text()
+    text = re.sub(r"^duration_s = .*$", f"duration_s = {DURATION_S}", text, flags=re.M)
+    path = tmp_path / "ilqr-path2-short.toml"
+    path.write_text(text)
+    sc = load_scenario(str(path)).with_iterations(5)
+    for attempt in range(1, ATTEMPTS + 1):
+        v = fly_processes(sc, "nominal", work_dir=tmp_path / f"run{attempt}").to_json()["vehicles"]["1"]
+        step = v["control_step_ms"]
+        after = v["rmse_after_capture"]
+        print(f"attempt {attempt}: deadline misses {v['deadline_misses']}, control step median "
+              f"{step['median']:.2f} ms p99 {step['p99']:.2f} ms max {step['max']:.2f} ms, "
+              f"after-capture RMSE x {after['x_m']:.4f} y {after['y_m']:.4f} z {after['z_m']:.4f} m")
+        assert step["steps"] > 0.9 * 50 * DURATION_S
+        assert step["p99"] < 10.0                  # the law itself: half the period at most
+        assert max(after["x_m"], after["y_m"], after["z_m"]) < 0.15
+        assert v["link"]["frames_bad"] == 0
+        if v["deadline_misses"] == 0:
+            return
+    pytest.fail(f"missed control deadlines in all {ATTEMPTS} attempts (last: {v['deadline_misses']})")
