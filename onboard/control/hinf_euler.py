@@ -56,7 +56,7 @@ from onboard.control.hinf_quat import (
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.model import euler
 from onboard.model.airframe import CONFIG_DIR, Airframe
-from onboard.model.quaternion import error, rotation_matrix
+from onboard.model.quaternion import error, from_euler, rotation_matrix
 
 GAINS_FILE = CONFIG_DIR / "gains" / "hinf_euler.toml"
 FAMILIES = ("attitude", "path1", "path2", "attitude-thesis", "path-thesis")
@@ -187,6 +187,28 @@ def _euler_torque(q, omega, q_d, omega_d, params, rotor_speed, spin):
 
 
 @njit(cache=True)
+def heading_setpoint(q, q_d):
+    """q_d with its roll and pitch re-expressed for the CURRENT heading ψ (yaw kept at ψ_d).
+
+    (3.49) drives φ → φ_d and θ → θ_d separately, but φ_d, θ_d of the guidance's q_d are
+    tilts about the axes of the *desired* heading ψ_d, while φ, θ tilt the thrust about the
+    axes of the current heading ψ. While ψ̃ ≠ 0 the thrust then points Rz(−ψ̃) away from
+    where the position loop asked, a rotated actuator in the x/y loop. Solving
+    b3_d = Rz(ψ) Ry(θ_c) Rx(φ_c) e3 for (φ_c, θ_c) with the measured ψ removes that: the
+    thrust direction is the guidance's at every ψ, and at ψ = ψ_d the set-point is q_d itself.
+    """
+    r = rotation_matrix(q_d)
+    zeta = euler.from_quaternion(q)
+    psi_d = euler.from_quaternion(q_d)[2]
+    c, s = math.cos(zeta[2]), math.sin(zeta[2])
+    vx = c * r[0, 2] + s * r[1, 2]             # Rz(−ψ) b3_d = [cφ sθ, −sφ, cφ cθ]
+    vy = -s * r[0, 2] + c * r[1, 2]
+    phi_c = math.asin(min(1.0, max(-1.0, -vy)))
+    theta_c = math.atan2(vx, r[2, 2])
+    return from_euler(phi_c, theta_c, psi_d)
+
+
+@njit(cache=True)
 def _from_current_body(q, q_d, w_body):
     """ω_d of the desired body frame from its image R(q̃) ω_d in the current body frame."""
     return rotation_matrix(error(q_d, q)).T @ w_body
@@ -279,9 +301,12 @@ class HinfEulerPath(_HinfEulerBase):
     def compute(self, state: VehicleState, ref: Reference) -> Command:
         guide = self._guidance.compute(state, ref)     # f of (3.48), q_d, R(q̃) ω_d
         q = _as_vec(state.quaternion, 4)
-        q_d = guide.desired_quaternion
+        q_g = guide.desired_quaternion
+        q_d = heading_setpoint(q, q_g)                # roll/pitch for the current heading
+        # The guidance's ω_d already seen in the current body frame stays what η̃ compares with.
         omega_d = _from_current_body(q, q_d, guide.desired_angular_velocity_rad_s)
         tau, _, w_d = _euler_torque(q, _as_vec(state.angular_velocity_rad_s, 3), q_d, omega_d,
                                     self._params, self._rotors(state), self._spin)
-        return Command(thrust_n=guide.thrust_n, torque_body_nm=tau, desired_quaternion=q_d,
+        # Log the guidance's q_d (the attitude aimed for); q_d here is a per-angle set-point.
+        return Command(thrust_n=guide.thrust_n, torque_body_nm=tau, desired_quaternion=q_g,
                        desired_angular_velocity_rad_s=w_d)

@@ -234,9 +234,15 @@ class _IbsBase(Controller):
             float(ref.yaw_rate_rad_s), self._p_bar, self._params)
         self._tilt_limited = bool(limited)
         self._thrust_saturated = bool(sat)
-        inner = self.inner.compute(state, Reference(t_s=ref.t_s, quaternion=q_d, angular_velocity_rad_s=w_d))
+        inner = self.inner.compute(state, Reference(t_s=ref.t_s, quaternion=self._attitude_setpoint(q, q_d),
+                                                    angular_velocity_rad_s=w_d))
         return Command(thrust_n=float(f), torque_body_nm=inner.torque_body_nm, desired_quaternion=q_d,
                        desired_angular_velocity_rad_s=inner.desired_angular_velocity_rad_s)
+
+
+    def _attitude_setpoint(self, q: np.ndarray, q_d: np.ndarray) -> np.ndarray:
+        """What the inner loop is asked to track for the outer loop's q_d (q_d itself)."""
+        return q_d
 
 
 class IbsQuat(_IbsBase):
@@ -266,3 +272,9 @@ class IbsEuler(_IbsBase):
     def _make_inner(self, airframe: Airframe) -> Controller:
         from onboard.control.hinf_euler import HinfEulerAttitude   # the colleague's law, not a copy
         return HinfEulerAttitude(airframe, self.inner_family)
+
+    def _attitude_setpoint(self, q: np.ndarray, q_d: np.ndarray) -> np.ndarray:
+        # The per-angle law (3.38) tilts about the current heading's axes: re-express q_d's
+        # tilt there, as HinfEulerPath does, or a yaw error rotates the thrust (hinf_euler.py).
+        from onboard.control.hinf_euler import heading_setpoint
+        return heading_setpoint(q, q_d)

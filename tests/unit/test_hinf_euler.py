@@ -210,12 +210,14 @@ def test_path_x_error_tilts_forward_and_yaw_follows_the_path():
     cmd = c.compute(state(p=(0, 0, 1.0)), ref)
     zeta_d = euler.from_quaternion(cmd.desired_quaternion)
     assert zeta_d[2] == pytest.approx(math.pi / 6, abs=1e-12)
-    # with yaw π/6 the x error splits into pitch and roll of the yawed frame:
-    # Rz(ψ)ᵀ b3 ∝ [a cos ψ, −a sin ψ, 1] = [sθ cφ, −sφ, cθ cφ] ⇒ tan θ_d = a cos ψ
+    # The logged q_d is the guidance's (yaw π/6, so the x error splits into pitch and roll
+    # of the yawed frame: tan θ_d = a cos ψ_d); the torque uses the set-point for the
+    # current heading ψ = 0 (heading_setpoint): pure pitch atan(a), no roll.
     a = 0.4 / 9.81
     assert math.tan(zeta_d[1]) == pytest.approx(a * math.cos(math.pi / 6), rel=1e-9)
     assert cmd.torque_body_nm[2] == pytest.approx(0.0475 * math.pi / 6, rel=1e-9)
-    assert cmd.torque_body_nm[1] > 0.0
+    assert cmd.torque_body_nm[1] == pytest.approx(0.25 * math.atan(a), rel=1e-9)
+    assert cmd.torque_body_nm[0] == pytest.approx(0.0, abs=1e-12)
     c0 = HinfEulerPath(AF, "path1")
     cmd0 = c0.compute(state(p=(0, 0, 1.0)), Reference(0.0, position_m=np.array([0.1, 0.0, 1.0])))
     assert cmd0.torque_body_nm[1] == pytest.approx(0.25 * math.atan(0.4 / 9.81), rel=1e-9)
@@ -342,3 +344,27 @@ def test_path_closed_loop_on_the_plant():
     assert np.linalg.norm(plant.x[0:3] - ref.position_m) < 0.03
     assert zmin > -0.01
     assert abs(euler.from_quaternion(plant.x[6:10])[2] - math.pi / 6) < math.radians(1.0)
+
+
+def test_path_tilt_set_point_is_for_the_current_heading():
+    """ψ = 0, guidance q_d = yaw 30° tilted towards world +x: the thrust must tilt to +x.
+
+    Literal (3.49) on the guidance's angles would pitch about the desired heading's y axis
+    (τ_x = 0 in the level, unyawed body); the heading set-point pitches about world y.
+    """
+    from onboard.control.hinf_euler import heading_setpoint
+    b3 = np.array([math.sin(0.1), 0.0, math.cos(0.1)])          # 0.1 rad towards +x
+    # R_d = [b1 b2 b3] with yaw 30° (as the guidance builds it), then its quaternion.
+    yc = np.array([-math.sin(math.pi / 6), math.cos(math.pi / 6), 0.0])
+    b1 = np.cross(yc, b3); b1 /= np.linalg.norm(b1); b2 = np.cross(b3, b1)
+    q_g = quat.from_rotation_matrix(np.column_stack([b1, b2, b3]))
+    q_sp = heading_setpoint(np.array([1.0, 0.0, 0.0, 0.0]), q_g)
+    zeta = euler.from_quaternion(q_sp)
+    assert zeta[0] == pytest.approx(0.0, abs=1e-12)             # no roll in the current heading
+    assert zeta[1] == pytest.approx(0.1, abs=1e-12)             # pitch 0.1 rad: thrust to +x
+    assert zeta[2] == pytest.approx(math.pi / 6, abs=1e-12)     # yaw set-point unchanged
+    # Reached at the current heading (ψ = 0), these angles put the thrust along b3_d.
+    assert quat.rotation_matrix(quat.from_euler(zeta[0], zeta[1], 0.0))[:, 2] == pytest.approx(b3, abs=1e-12)
+    # At ψ = ψ_d the set-point is the guidance's q_d itself.
+    q_now = quat.from_euler(0.0, 0.0, math.pi / 6)
+    assert np.allclose(quat.rotation_matrix(heading_setpoint(q_now, q_g)), quat.rotation_matrix(q_g), atol=1e-12)
