@@ -132,3 +132,12 @@ class ConfigReader:
         unknown = sorted(set(self.data) - self._used)
         if unknown:
             raise self.error(unknown[0], "unknown key" + (f" (also: {', '.join(unknown[1:])})" if len(unknown) > 1 else ""))
+
+
+def read_family(path: str | Path, family: str, families) -> ConfigReader:
+    """The table `family` of the gain file `path`: every controller's gain file holds one
+    table per scenario family; an unknown family is refused with the file and the names known."""
+    path = Path(path)
+    if family not in families:
+        raise ConfigError(path, family, f"unknown gain family (known: {', '.join(families)})")
+    return ConfigReader(load_toml(path), path).table(family)

@@ -43,15 +43,15 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from onboard.config import ConfigError, ConfigReader, load_toml
+from onboard.config import read_family
 from onboard.control.base import Controller
 from onboard.control.hinf_quat import (
-    RATE_FEEDFORWARD,
     DesignWeights,
     HinfQuatGains,
     HinfQuatPath,
     _as_vec,
     _read_design,
+    read_translational,
 )
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.model import euler
@@ -111,10 +111,7 @@ def load_gains(family: str, path: str | Path = GAINS_FILE) -> HinfEulerGains:
     quoted gains of Section 3.5 verbatim (not flyable at 50 Hz, docs/control.md §8).
     """
     path = Path(path)
-    root = ConfigReader(load_toml(path), path)
-    if family not in FAMILIES:
-        raise ConfigError(path, family, f"unknown gain family (known: {', '.join(FAMILIES)})")
-    cfg = root.table(family)
+    cfg = read_family(path, family, FAMILIES)
     source = cfg.string("source")
     k_zeta = np.array(cfg.vector("k_zeta", 3, min=0.0, strict_min=True))
     k_eta = np.array(cfg.vector("k_eta", 3, min=0.0, strict_min=True))
@@ -123,25 +120,7 @@ def load_gains(family: str, path: str | Path = GAINS_FILE) -> HinfEulerGains:
     design = _read_design(cfg.table("design"), path_law=path_law)
     kwargs = {}
     if path_law:
-        k_pxy = cfg.number("k_pxy", min=0.0, strict_min=True)
-        k_vxy = cfg.number("k_vxy", min=0.0, strict_min=True)
-        k_pz = cfg.number("k_pz", min=0.0, strict_min=True)
-        k_vz = cfg.number("k_vz", min=0.0, strict_min=True)
-        tilt = cfg.number("max_tilt_deg", min=0.0, strict_min=True, max=60.0)
-        k_iz = cfg.number("k_iz", min=0.0)
-        if k_iz >= k_pz * k_vz:
-            # Routh–Hurwitz for s³ + k_vz s² + k_pz s + k_iz.
-            raise cfg.error("k_iz", f"must be < k_pz * k_vz = {k_pz * k_vz:g} for a stable z loop (got {k_iz:g})")
-        kwargs = dict(
-            k_iz=k_iz,
-            integral_zone_m=cfg.number("integral_zone_m", min=0.0, strict_min=True),
-            integral_limit_m_s2=cfg.number("integral_limit_m_s2", min=0.0),
-            k_p=np.array([k_pxy, k_pxy, k_pz]),
-            k_v=np.array([k_vxy, k_vxy, k_vz]),
-            max_tilt_rad=math.radians(tilt),
-            z_acceleration_feedforward=cfg.boolean("z_acceleration_feedforward"),
-            rate_feedforward=cfg.string("rate_feedforward", choices=list(RATE_FEEDFORWARD)),
-        )
+        kwargs = read_translational(cfg)
     cfg.string("notes", "")
     cfg.reject_unknown()
     return HinfEulerGains(family=family, k_zeta=k_zeta, k_eta=k_eta, eta=eta, design=design,

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from onboard.config import ConfigError, ConfigReader, load_toml
+from onboard.config import ConfigReader, read_family
 from onboard.control.base import Controller
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.model.airframe import CONFIG_DIR, Airframe
@@ -92,38 +92,42 @@ def load_gains(family: str, path: str | Path = GAINS_FILE) -> HinfQuatGains:
     verbatim (not flyable at 50 Hz with link latency, docs/control.md §5).
     """
     path = Path(path)
-    root = ConfigReader(load_toml(path), path)
-    if family not in FAMILIES:
-        raise ConfigError(path, family, f"unknown gain family (known: {', '.join(FAMILIES)})")
-    cfg = root.table(family)
+    cfg = read_family(path, family, FAMILIES)
     source = cfg.string("source")
     k_q = np.array(cfg.vector("k_q", 3, min=0.0, strict_min=True))
     k_omega = np.array(cfg.vector("k_omega", 3, min=0.0, strict_min=True))
     design = _read_design(cfg.table("design"), path_law=(family != "attitude"))
     kwargs = {}
     if family != "attitude":
-        k_pxy = cfg.number("k_pxy", min=0.0, strict_min=True)
-        k_vxy = cfg.number("k_vxy", min=0.0, strict_min=True)
-        k_pz = cfg.number("k_pz", min=0.0, strict_min=True)
-        k_vz = cfg.number("k_vz", min=0.0, strict_min=True)
-        tilt = cfg.number("max_tilt_deg", min=0.0, strict_min=True, max=60.0)
-        k_iz = cfg.number("k_iz", min=0.0)
-        if k_iz >= k_pz * k_vz:
-            # Routh–Hurwitz for s³ + k_vz s² + k_pz s + k_iz.
-            raise cfg.error("k_iz", f"must be < k_pz * k_vz = {k_pz * k_vz:g} for a stable z loop (got {k_iz:g})")
-        kwargs = dict(
-            k_iz=k_iz,
-            integral_zone_m=cfg.number("integral_zone_m", min=0.0, strict_min=True),
-            integral_limit_m_s2=cfg.number("integral_limit_m_s2", min=0.0),
-            k_p=np.array([k_pxy, k_pxy, k_pz]),
-            k_v=np.array([k_vxy, k_vxy, k_vz]),
-            max_tilt_rad=math.radians(tilt),
-            z_acceleration_feedforward=cfg.boolean("z_acceleration_feedforward"),
-            rate_feedforward=cfg.string("rate_feedforward", choices=list(RATE_FEEDFORWARD)),
-        )
+        kwargs = read_translational(cfg)
     cfg.string("notes", "")
     cfg.reject_unknown()
     return HinfQuatGains(family=family, k_q=k_q, k_omega=k_omega, design=design, source=source, **kwargs)
+
+
+def read_translational(cfg: ConfigReader) -> dict:
+    """The translational gains of a path family (k_pxy, k_vxy, k_pz, k_vz, k_iz, the integral
+    zone and limit, the tilt limit, the feed-forwards) as HinfQuatGains fields; shared by the
+    Euler path law, whose translational part is this law's (hinf_euler.py)."""
+    k_pxy = cfg.number("k_pxy", min=0.0, strict_min=True)
+    k_vxy = cfg.number("k_vxy", min=0.0, strict_min=True)
+    k_pz = cfg.number("k_pz", min=0.0, strict_min=True)
+    k_vz = cfg.number("k_vz", min=0.0, strict_min=True)
+    tilt = cfg.number("max_tilt_deg", min=0.0, strict_min=True, max=60.0)
+    k_iz = cfg.number("k_iz", min=0.0)
+    if k_iz >= k_pz * k_vz:
+        # Routh–Hurwitz for s³ + k_vz s² + k_pz s + k_iz.
+        raise cfg.error("k_iz", f"must be < k_pz * k_vz = {k_pz * k_vz:g} for a stable z loop (got {k_iz:g})")
+    return dict(
+        k_iz=k_iz,
+        integral_zone_m=cfg.number("integral_zone_m", min=0.0, strict_min=True),
+        integral_limit_m_s2=cfg.number("integral_limit_m_s2", min=0.0),
+        k_p=np.array([k_pxy, k_pxy, k_pz]),
+        k_v=np.array([k_vxy, k_vxy, k_vz]),
+        max_tilt_rad=math.radians(tilt),
+        z_acceleration_feedforward=cfg.boolean("z_acceleration_feedforward"),
+        rate_feedforward=cfg.string("rate_feedforward", choices=list(RATE_FEEDFORWARD)),
+    )
 
 
 def _read_design(cfg: ConfigReader, path_law: bool) -> DesignWeights:

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from onboard.config import ConfigError, ConfigReader, load_toml
+from onboard.config import read_family
 from onboard.control.base import Controller
 from onboard.control.hinf_quat import HinfQuatAttitude
 from onboard.control.types import Command, Reference, VehicleState
@@ -78,10 +78,7 @@ def load_gains(family: str, path: str | Path = GAINS_FILE) -> IbsGains:
     closed loop s³ + (b + c) s² + (1 + bc + k) s + ck is Hurwitz for every value.
     """
     path = Path(path)
-    root = ConfigReader(load_toml(path), path)
-    if family not in FAMILIES:
-        raise ConfigError(path, family, f"unknown gain family (known: {', '.join(FAMILIES)})")
-    cfg = root.table(family)
+    cfg = read_family(path, family, FAMILIES)
     source = cfg.string("source")
     b = np.array(cfg.vector("b", 3, min=0.0, strict_min=True))
     c = np.array(cfg.vector("c", 3, min=0.0, strict_min=True))

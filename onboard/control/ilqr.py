@@ -70,7 +70,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from onboard.config import ConfigError, ConfigReader, load_toml
+from onboard.config import ConfigReader, read_family
 from onboard.control.base import Controller
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.model import dynamics as dyn
@@ -124,10 +124,7 @@ def load_gains(family: str = "path", path: str | Path = GAINS_FILE) -> IlqrGains
     positive definite for every S_{k+1}); 1 ≤ iterations ≤ 20, 1 ≤ N ≤ 500, 1 ms ≤ dt ≤ 0.1 s.
     """
     path = Path(path)
-    root = ConfigReader(load_toml(path), path)
-    if family not in FAMILIES:
-        raise ConfigError(path, family, f"unknown gain family (known: {', '.join(FAMILIES)})")
-    cfg = root.table(family)
+    cfg = read_family(path, family, FAMILIES)
     source = cfg.string("source")
     cfg.string("notes", "")
     iterations = cfg.integer("iterations", min=1, max=20)

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 import scipy.linalg
 
-from onboard.config import ConfigError, ConfigReader, load_toml
+from onboard.config import read_family
 from onboard.control.base import Controller
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.model import dynamics as dyn
@@ -86,10 +86,7 @@ def load_gains(family: str = "hover", path: str | Path = GAINS_FILE) -> LqrGains
     Riccati equation has a stabilising solution.
     """
     path = Path(path)
-    root = ConfigReader(load_toml(path), path)
-    if family not in FAMILIES:
-        raise ConfigError(path, family, f"unknown gain family (known: {', '.join(FAMILIES)})")
-    cfg = root.table(family)
+    cfg = read_family(path, family, FAMILIES)
     source = cfg.string("source")
     q_p = cfg.vector("q_position", 3, min=0.0, strict_min=True)
     q_v = cfg.vector("q_velocity", 3, min=0.0)

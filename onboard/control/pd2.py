@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from onboard.config import ConfigError, ConfigReader, load_toml
+from onboard.config import read_family
 from onboard.control.base import Controller
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.model.airframe import CONFIG_DIR, Airframe
@@ -55,10 +55,7 @@ class Pd2Gains:
 def load_gains(family: str = "attitude", path: str | Path = GAINS_FILE) -> Pd2Gains:
     """Read one family; a bad value raises ConfigError naming file, key and reason."""
     path = Path(path)
-    root = ConfigReader(load_toml(path), path)
-    if family not in FAMILIES:
-        raise ConfigError(path, family, f"unknown gain family (known: {', '.join(FAMILIES)})")
-    cfg = root.table(family)
+    cfg = read_family(path, family, FAMILIES)
     source = cfg.string("source")
     mu1 = np.array(cfg.vector("mu1", 3, min=0.0, strict_min=True))
     mu2 = np.array(cfg.vector("mu2", 3, min=0.0, strict_min=True))
