@@ -27,6 +27,7 @@ from sim_vehicle.scenario import Scenario
 from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
 
 START_TIMEOUT_S = 10.0     # the onboard node must be flying its path by then
+RECORDED_MODES = (Mode.FLYING, Mode.HOLDING)
 
 
 class FlightError(RuntimeError):
@@ -105,92 +106,114 @@ def reference_quaternion(scenario: Scenario, ref) -> np.ndarray:
     return quat.from_euler(0.0, 0.0, ref.yaw_rad)
 
 
+class VehicleSim:
+    """One vehicle of an in-process flight: its plant and firmware, serial-link emulation,
+    Vicon emulator and onboard node, serviced only at its own instants (firmware events, link
+    deliveries, Vicon frames, control ticks). `next_event_s()` says when it next has
+    something to do; `step(t)` does everything due at t. A team flight interleaves several.
+    """
+
+    def __init__(self, scenario: Scenario, cond, spec, seed: int | None, path_name: str | None = None,
+                 flight_settings=None):
+        self.scenario, self.spec = scenario, spec
+        setup = vehicle_setup(scenario, cond, spec)
+        sd = seeds(scenario, spec.id, seed)
+        self.vehicle = make_vehicle(setup, sd["firmware"])
+        self.vicon = make_vicon(scenario, spec, sd["vicon"])
+        self.link = LinkPair(link_params(scenario), seed=sd["link"])
+        self.node = build_node(spec.id, spec.airframe_path, path_name or scenario.path, spec.controller, spec.gains,
+                               rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms,
+                               controller_options=scenario.options_for(spec))
+        self.core = self.node.core
+        self.period = 1.0 / scenario.control_rate_hz
+        self.builder = FlightRecordBuilder()
+        self.k_ctrl = 0
+        self.t_end = math.inf                   # path start + duration (or a second after landing)
+        self.x_view = self.vehicle.plant.x_view
+        self.up_due = self.down_due = math.inf  # completion times of chunks in the two pipes
+        self.up_q: list[float] = []
+        self.down_q: list[float] = []
+        self.ticked = False                     # the last step ran a control tick
+
+    def next_event_s(self) -> float:
+        return min(self.k_ctrl * self.period, self.vehicle.next_event_s(), self.vicon.next_event_s(),
+                   self.up_due, self.down_due)
+
+    def step(self, t: float) -> None:
+        vehicle, link, node, core = self.vehicle, self.link, self.node, self.core
+        t_ctrl = self.k_ctrl * self.period
+        self.ticked = False
+        if t >= vehicle.next_event_s() or t >= self.vicon.next_event_s() or t >= self.up_due or t >= t_ctrl - 1e-12:
+            for t_emit, data in vehicle.advance_to(t):
+                link.downlink.write(data, t_emit)
+                heapq.heappush(self.down_q, link.downlink.last_delivery_s())
+                self.down_due = self.down_q[0]
+        if t >= self.down_due:
+            while self.down_q and self.down_q[0] <= t + 1e-12:
+                heapq.heappop(self.down_q)
+            self.down_due = self.down_q[0] if self.down_q else math.inf
+            node.receive_vehicle(link.downlink.read(t), t)
+        if t >= self.up_due:
+            while self.up_q and self.up_q[0] <= t + 1e-12:
+                heapq.heappop(self.up_q)
+            self.up_due = self.up_q[0] if self.up_q else math.inf
+            vehicle.receive(link.uplink.read(t), t)
+        if t >= self.vicon.next_event_s():
+            for t_deliver, datagram in self.vicon.sample(t, self.x_view):
+                node.receive_mocap(datagram, t_deliver)
+
+        if t >= t_ctrl - 1e-12:
+            out = node.tick(t)
+            self.ticked = True
+            if out:
+                link.uplink.write(out, t)
+                heapq.heappush(self.up_q, link.uplink.last_delivery_s())
+                self.up_due = self.up_q[0]
+            self.k_ctrl += 1
+            sc = self.scenario
+            if core.path_t0_s is not None:
+                if math.isinf(self.t_end):
+                    self.t_end = core.path_t0_s + sc.duration_s
+                ref = core.last_reference
+                if ref is not None and core.mode in RECORDED_MODES:
+                    cmd = core.last_command
+                    self.builder.append(t - core.path_t0_s, self.x_view, reference_position(sc, ref),
+                                        reference_quaternion(sc, ref),
+                                        cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m,
+                                        cmd.desired_quaternion)
+                elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
+                    self.t_end = min(self.t_end, t + 1.0)       # down and done: a second more for the record
+            elif t > START_TIMEOUT_S:
+                raise FlightError(f"{sc.name}: the onboard node of vehicle {self.spec.id} was not flying after "
+                                  f"{START_TIMEOUT_S:g} s (mode {core.mode.value}; events: {[e.text for e in core.events]})")
+
+    def result(self) -> VehicleResult:
+        core = self.core
+        if len(self.builder) == 0:
+            raise FlightError(f"{self.scenario.name}: no samples recorded for vehicle {self.spec.id} "
+                              f"(events: {[e.text for e in core.events]})")
+        counters = self.vehicle.counters
+        link_stats = self.node.link_stats()
+        link_stats["frames_bad"] = link_stats["frames_bad_downlink"] + counters["rx_bad_crc"] + \
+            counters["rx_bad_length"] + counters["rx_unknown_type"] + counters["rx_bad_value"]
+        link_stats["command_timeouts"] = counters["command_timeouts"]
+        return VehicleResult(self.spec.id, self.builder.build(), link_stats, list(core.events), core.path_t0_s)
+
+
 def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
                    progress=None) -> FlightResult:
     """Fly one vehicle of `scenario` under `condition`; `progress(t_s)` is called ~1/s."""
     if len(scenario.vehicles) != 1:
         raise FlightError(f"{scenario.name}: in-process flights take one vehicle (got {len(scenario.vehicles)})")
-    spec = scenario.vehicles[0]
-    cond = scenario.condition(condition)
-    setup = vehicle_setup(scenario, cond, spec)
-    sd = seeds(scenario, spec.id, seed)
-    vehicle = make_vehicle(setup, sd["firmware"])
-    vicon = make_vicon(scenario, spec, sd["vicon"])
-    link = LinkPair(link_params(scenario), seed=sd["link"])
-    node = build_node(spec.id, spec.airframe_path, scenario.path, spec.controller, spec.gains,
-                      rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms,
-                      controller_options=scenario.options_for(spec))
-    core = node.core
-    period = 1.0 / scenario.control_rate_hz
-    builder = FlightRecordBuilder()
+    sim = VehicleSim(scenario, scenario.condition(condition), scenario.vehicles[0], seed)
     t = 0.0
-    k_ctrl = 0
-    t_end = math.inf
     next_progress = 1.0
     wall0 = time.perf_counter()
-    x_view = vehicle.plant.x_view
-
-    # Each source is serviced only at its own instants: the event loop is the hot path.
-    up_due = down_due = math.inf          # completion times of chunks in the two pipes
-    up_q: list[float] = []
-    down_q: list[float] = []
-    while t < t_end:
-        t_ctrl = k_ctrl * period
-        t_vehicle = vehicle.next_event_s()
-        t_vicon = vicon.next_event_s()
-        t = max(t, min(t_ctrl, t_vehicle, t_vicon, up_due, down_due))
-        if t >= t_vehicle or t >= t_vicon or t >= up_due or t >= t_ctrl - 1e-12:
-            for t_emit, data in vehicle.advance_to(t):
-                link.downlink.write(data, t_emit)
-                heapq.heappush(down_q, link.downlink.last_delivery_s())
-                down_due = down_q[0]
-        if t >= down_due:
-            while down_q and down_q[0] <= t + 1e-12:
-                heapq.heappop(down_q)
-            down_due = down_q[0] if down_q else math.inf
-            node.receive_vehicle(link.downlink.read(t), t)
-        if t >= up_due:
-            while up_q and up_q[0] <= t + 1e-12:
-                heapq.heappop(up_q)
-            up_due = up_q[0] if up_q else math.inf
-            vehicle.receive(link.uplink.read(t), t)
-        if t >= t_vicon:
-            for t_deliver, datagram in vicon.sample(t, x_view):
-                node.receive_mocap(datagram, t_deliver)
-
-        if t >= t_ctrl - 1e-12:
-            out = node.tick(t)
-            if out:
-                link.uplink.write(out, t)
-                heapq.heappush(up_q, link.uplink.last_delivery_s())
-                up_due = up_q[0]
-            k_ctrl += 1
-            if core.path_t0_s is not None:
-                if math.isinf(t_end):
-                    t_end = core.path_t0_s + scenario.duration_s
-                ref = core.last_reference
-                if ref is not None and core.mode in (Mode.FLYING, Mode.HOLDING):
-                    cmd = core.last_command
-                    builder.append(t - core.path_t0_s, x_view, reference_position(scenario, ref),
-                                   reference_quaternion(scenario, ref),
-                                   cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m,
-                                   cmd.desired_quaternion)
-                elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
-                    t_end = min(t_end, t + 1.0)       # down and done: a second more for the record
-            elif t > START_TIMEOUT_S:
-                raise FlightError(f"{scenario.name}: the onboard node was not flying after {START_TIMEOUT_S:g} s "
-                                  f"(mode {core.mode.value}; events: {[e.text for e in core.events]})")
-            if progress is not None and t >= next_progress:
-                progress(t)
-                next_progress += 1.0
-
+    while t < sim.t_end:
+        t = max(t, sim.next_event_s())
+        sim.step(t)
+        if sim.ticked and progress is not None and t >= next_progress:
+            progress(t)
+            next_progress += 1.0
     wall = time.perf_counter() - wall0
-    if len(builder) == 0:
-        raise FlightError(f"{scenario.name}: no samples recorded (events: {[e.text for e in core.events]})")
-    counters = vehicle.counters
-    link_stats = node.link_stats()
-    link_stats["frames_bad"] = link_stats["frames_bad_downlink"] + counters["rx_bad_crc"] + \
-        counters["rx_bad_length"] + counters["rx_unknown_type"] + counters["rx_bad_value"]
-    link_stats["command_timeouts"] = counters["command_timeouts"]
-    result = VehicleResult(spec.id, builder.build(), link_stats, list(core.events), core.path_t0_s)
-    return FlightResult(scenario, condition, [result], wall, "in-process")
+    return FlightResult(scenario, condition, [sim.result()], wall, "in-process")
