@@ -218,14 +218,14 @@ class _CirclePath:
     name = ""
 
     def __init__(self, radius_m: float, omega_rad_s: float, theta0_rad: float, yaw_rad: float,
-                 initial_position_m, duration_s: float = 40.0):
+                 initial_position_m, duration_s: float = 40.0, initial_quaternion=_Q_IDENTITY):
         self.radius_m = float(radius_m)
         self.omega_rad_s = float(omega_rad_s)
         self.theta0_rad = float(theta0_rad)
         self.yaw_rad = float(yaw_rad)
         self.duration_s = float(duration_s)
         self.initial_position_m = np.asarray(initial_position_m, dtype=float)
-        self.initial_quaternion = _Q_IDENTITY.copy()      # [φ, θ, ψ](0) = 0 (Section 3.5.2)
+        self.initial_quaternion = np.array(initial_quaternion, dtype=float)   # [φ, θ, ψ](0) = 0 (3.5.2)
 
     def reference(self, t_s: float) -> Reference:
         t = max(float(t_s), 0.0)
@@ -264,6 +264,26 @@ class EulerPath2(_CirclePath):
 
     def __init__(self, duration_s: float = 40.0):
         super().__init__(0.5, -0.5, math.pi / 2.0, 0.0, [0.0, 0.5, 0.0], duration_s)
+
+
+class FormationPath1(_CirclePath):
+    """The leader's first path of Section 4.4: x = 2 cos(tπ/80), y = 2 sin(tπ/80), z = 1 + 0.1 t,
+    q_L3d = 0; p_L(0) = [2, 0, 0], Q(0) = [−1, 0, 0, 0] (euler-path1 with ψ_d = 0)."""
+
+    name = "formation-path1"
+
+    def __init__(self, duration_s: float = 40.0):
+        super().__init__(2.0, math.pi / 80.0, 0.0, 0.0, [2.0, 0.0, 0.0], duration_s, _Q_MINUS_IDENTITY)
+
+
+class FormationPath2(_CirclePath):
+    """The leader's second path of Section 4.4: x = sin(tπ/20), y = cos(tπ/20), z = 1 + 0.1 t,
+    q_L3d = 0; p_L(0) = [0, 1, 0], Q(0) = [−1, 0, 0, 0]. As a circle θ = π/2 − πt/20."""
+
+    name = "formation-path2"
+
+    def __init__(self, duration_s: float = 40.0):
+        super().__init__(1.0, -math.pi / 20.0, math.pi / 2.0, 0.0, [0.0, 1.0, 0.0], duration_s, _Q_MINUS_IDENTITY)
 
 
 class AttitudeHold:
@@ -508,6 +528,8 @@ PATHS: dict[str, Callable[..., Path]] = {
     # Appended, not inserted: the index of a path is a contract (MAVLink TDM_PATH, MAV_CMD_TDM_FLY_PATH).
     "euler-path1": EulerPath1,
     "euler-path2": EulerPath2,
+    "formation-path1": FormationPath1,
+    "formation-path2": FormationPath2,
 }
 
 

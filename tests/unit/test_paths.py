@@ -83,7 +83,23 @@ def test_euler_paths_are_the_printed_formulas():
         assert r1.yaw_rate_rad_s == 0.0 and r2.yaw_rate_rad_s == 0.0
 
 
-@pytest.mark.parametrize("name", ["path1", "path2", "euler-path1", "euler-path2", "exp-hover", "exp-square",
+def test_formation_paths_are_the_printed_formulas():
+    """Section 4.4: leader path 1 x = 2 cos(tπ/80), y = 2 sin(tπ/80); path 2 x = sin(tπ/20),
+    y = cos(tπ/20); both z = 1 + 0.1 t, q_L3d = 0, Q(0) = [−1, 0, 0, 0]."""
+    p1, p2 = make_path("formation-path1"), make_path("formation-path2")
+    np.testing.assert_array_equal(p1.initial_position_m, [2.0, 0.0, 0.0])
+    np.testing.assert_array_equal(p2.initial_position_m, [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(p2.initial_quaternion, [-1.0, 0.0, 0.0, 0.0])
+    for t in (0.0, 3.7, 19.0, 40.0):
+        np.testing.assert_allclose(p1.reference(t).position_m, [2 * math.cos(t * math.pi / 80),
+                                                               2 * math.sin(t * math.pi / 80), 1 + 0.1 * t], atol=1e-12)
+        np.testing.assert_allclose(p2.reference(t).position_m, [math.sin(t * math.pi / 20),
+                                                               math.cos(t * math.pi / 20), 1 + 0.1 * t], atol=1e-12)
+        assert p1.reference(t).yaw_rad == 0.0 and p2.reference(t).yaw_rad == 0.0
+
+
+@pytest.mark.parametrize("name", ["path1", "path2", "euler-path1", "euler-path2", "formation-path1",
+                                  "formation-path2", "exp-hover", "exp-square",
                                   "exp-circle", "exp-spiral", "attitude"])
 def test_derivatives_match_finite_differences(name):
     p = make_path(name)
