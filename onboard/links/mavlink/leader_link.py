@@ -1,0 +1,64 @@
+"""The leader's state on the wire: one MAVLink ODOMETRY (#331) per sample.
+
+A follower needs the leader's position, velocity, attitude and body rates, time-stamped
+where they were measured (thesis 4.2.1; docs/formation.md). ODOMETRY carries all of them
+in one message, in float32 metres (FOLLOW_TARGET's 1e-7° integers quantise to ≈ 1 cm), with
+a timestamp the spec allows to be Unix time:
+
+* ``time_usec``: the source's clock at the estimate, µs (Unix epoch on a team sharing NTP or
+  one host; the simulated clock in-process);
+* ``frame_id`` = MAV_FRAME_LOCAL_NED: x, y, z and ``q`` (FRD body in NED) — the conversions
+  of frames.py, the one place Tandem's z-up world meets NED;
+* ``child_frame_id`` = MAV_FRAME_LOCAL_NED: the velocity is given in the world frame, so the
+  receiver needs no attitude to use it; rollspeed/pitchspeed/yawspeed are FRD body rates;
+* covariances unknown (first element NaN, as the spec says), ``estimator_type`` MOCAP.
+
+No acceleration travels: the follower's tracker estimates it from successive velocities
+(onboard/guidance/leader_state.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from onboard.guidance.leader_state import LeaderState
+from onboard.links.mavlink import frames
+
+_NAN21 = [math.nan] + [0.0] * 20
+
+
+def leader_state_message(t_source_s: float, position_m, velocity_m_s, quaternion,
+                         angular_velocity_rad_s) -> mavlink2.MAVLink_odometry_message:
+    """ODOMETRY of one estimate of the sending vehicle (Tandem frames in, NED/FRD on the wire)."""
+    p = frames.position_ned_m(position_m)
+    v = frames.velocity_ned_m_s(velocity_m_s)
+    q = frames.quaternion_ned_frd(quaternion)
+    w = frames.angular_velocity_frd_rad_s(angular_velocity_rad_s)
+    return mavlink2.MAVLink_odometry_message(
+        int(round(t_source_s * 1e6)), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED,
+        float(p[0]), float(p[1]), float(p[2]), [float(c) for c in q],
+        float(v[0]), float(v[1]), float(v[2]), float(w[0]), float(w[1]), float(w[2]),
+        _NAN21, _NAN21, 0, mavlink2.MAV_ESTIMATOR_TYPE_MOCAP, 100)
+
+
+def leader_state_from_message(msg, source_id: int) -> LeaderState:
+    """The LeaderState an ODOMETRY describes; frames.FrameError (a ValueError) for a message in
+    other frames or with non-finite fields — refused, never guessed."""
+    if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED or msg.child_frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+        raise frames.FrameError(f"ODOMETRY in frames {msg.frame_id}/{msg.child_frame_id}: "
+                                "a leader state must be LOCAL_NED/LOCAL_NED")
+    return LeaderState(
+        t_source_s=msg.time_usec * 1e-6,
+        position_m=frames.position_from_ned_m([msg.x, msg.y, msg.z]),
+        velocity_m_s=frames.velocity_from_ned_m_s([msg.vx, msg.vy, msg.vz]),
+        acceleration_m_s2=None,
+        quaternion=frames.quaternion_from_ned_frd(list(msg.q)),
+        angular_velocity_rad_s=frames.angular_velocity_from_frd_rad_s([msg.rollspeed, msg.pitchspeed,
+                                                                      msg.yawspeed]),
+        source_id=int(source_id),
+    )
+
+
+__all__ = ["leader_state_message", "leader_state_from_message"]
