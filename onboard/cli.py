@@ -20,7 +20,8 @@ from onboard.model.airframe import DEFAULT_AIRFRAME, load_airframe
 
 def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: str, gains: str,
                rate_hz: float = 50.0, imu_period_ms: int = 10, log_path: str | None = None,
-               mocap_object: str | None = None, auto_start: bool = True, controller_options: dict | None = None):
+               mocap_object: str | None = None, auto_start: bool = True, controller_options: dict | None = None,
+               team=None, follower=None):
     """Everything one vehicle flies with; shared by the process and the in-process runner.
 
     `controller_options` replace fields of the gain record (e.g. {"iterations": 5} for iLQR)."""
@@ -36,7 +37,8 @@ def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: 
     settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands,
                               auto_start=auto_start)
     return OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
-                       descent_controller=descent, log_path=log_path, mocap_object=mocap_object)
+                       descent_controller=descent, log_path=log_path, mocap_object=mocap_object,
+                       team=team, follower=follower)
 
 
 def descent_gains(controller_name: str, gains: str) -> str:

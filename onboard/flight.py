@@ -59,6 +59,7 @@ class Mode(enum.Enum):
     FLYING = "flying"                   # a named path (onboard.guidance.paths)
     MISSION = "mission"
     OFFBOARD = "offboard"
+    FOLLOWING = "following"             # a follower of a formation: the tracked leader's offset set-point
     HOLDING = "holding"
     RETURNING = "returning"
     LANDING = "landing"
@@ -67,10 +68,10 @@ class Mode(enum.Enum):
     LANDED = "landed"                   # down after a flight, motors stopped or stopping
 
 
-AIRBORNE_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOLDING,
+AIRBORNE_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.FOLLOWING, Mode.HOLDING,
                   Mode.RETURNING, Mode.LANDING, Mode.MOCAP_LOST_DESCENT)
 # modes in which the position controller flies a reference
-GUIDED_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOLDING,
+GUIDED_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.FOLLOWING, Mode.HOLDING,
                 Mode.RETURNING, Mode.LANDING)
 DISARMED_MODES = (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED)
 
@@ -195,10 +196,14 @@ def _with_yaw(ref: Reference, yaw_rad: float, yaw_rate_rad_s: float = 0.0) -> Re
 
 class FlightCore:
     def __init__(self, airframe: Airframe, controller, path, estimator: StateEstimator,
-                 settings: FlightSettings = FlightSettings(), descent_controller=None):
+                 settings: FlightSettings = FlightSettings(), descent_controller=None, team=None,
+                 follower=None):
         """`descent_controller` is an attitude law used level-only in the mocap-loss descent
         (its thrust is replaced by the climb-rate loop) and for offboard attitude
-        set-points; without one the torque is zero."""
+        set-points; without one the torque is zero. `team` (onboard.guidance.follower.Team):
+        the other vehicles heard; every reference flown is kept clear of them. `follower`
+        (FollowerGuidance): this vehicle follows a leader — a scenario run flies FOLLOWING
+        instead of its path."""
         self.airframe = airframe
         self.controller = controller
         self.descent_controller = descent_controller
@@ -240,6 +245,9 @@ class FlightCore:
         self._settling = False                  # HOLDING at the end of a ground path: land there
         self.pending_gains = False              # new gains wait for the next arming
         self._blend_from = None                 # (previous controller, switch time): bumpless blend
+        self.team = team
+        self.follower = follower
+        self._rejoin_follow = False             # HOLDING because the leader fell silent: follow again when back
         self.last_command: Command | None = None
         self.last_reference: Reference | None = None
         self.last_state: VehicleState | None = None
@@ -523,7 +531,11 @@ class FlightCore:
         after, self._after_start = self._after_start, None
         self.controller.reset()
         if after == "path":
-            if self.settings.auto_start:
+            if self.settings.auto_start and self.follower is not None:
+                self.path_t0_s = t_s
+                self._set_mode(t_s, Mode.FOLLOWING, "info",
+                               f"motors running: following vehicle {self.follower.leader_id}")
+            elif self.settings.auto_start:
                 self.path_t0_s = t_s
                 self._transit = False
                 self._set_mode(t_s, Mode.FLYING, "info", f"motors running: flying path {self.path.name!r}")
@@ -543,6 +555,9 @@ class FlightCore:
             return self._fly(t_s, state)
         if m is Mode.OFFBOARD:
             return self._fly_offboard(t_s, state)
+        if m is Mode.FOLLOWING or (m is Mode.HOLDING and self._rejoin_follow
+                                   and not self.follower.leader_lost(t_s)):
+            return self._follow(t_s, state)
         if m is Mode.HOLDING:
             if self._move is not None:               # a reposition on its way
                 ref = self._move.reference(t_s)
@@ -574,7 +589,26 @@ class FlightCore:
                 return [Action("motors", start=False)]
         return [self._control(state, ref)]
 
+    def _follow(self, t_s: float, state: VehicleState) -> list[Action]:
+        """FOLLOWING: the leader's offset set-point; a silent leader → HOLDING, and back to
+        FOLLOWING as soon as its state arrives again (the tracker's timeout, both ways)."""
+        f = self.follower
+        ref = f.reference(t_s)
+        if ref is None:
+            age = f.leader.age_s(t_s)
+            self._start_hold(t_s, f"leader {f.leader_id} lost ({age:.2f} s without its state): holding"
+                             if math.isfinite(age) else f"no state from leader {f.leader_id} yet: holding",
+                             "warning" if math.isfinite(age) else "info")
+            self._rejoin_follow = True
+            return self._guided(t_s)
+        if self.mode is not Mode.FOLLOWING:
+            self._rejoin_follow = False
+            self._set_mode(t_s, Mode.FOLLOWING, "info", f"leader {f.leader_id} back: rejoining the formation")
+        return [self._control(state, ref)]
+
     def _control(self, state: VehicleState, ref: Reference) -> Action:
+        if self.team is not None:
+            ref = self.team.guard_reference(ref, state.position_m, state.t_s)
         cmd = self.controller.compute(state, ref)
         if self._blend_from is not None:
             old, t0 = self._blend_from
@@ -911,6 +945,8 @@ class FlightCore:
             if text:
                 self.events.append(Event(t_s, severity, text))
             return
+        if self._rejoin_follow and mode is not Mode.FOLLOWING:
+            self._rejoin_follow = False          # a pilot's command ends the wait for the leader
         self.mode = mode
         self._t_mode = t_s
         if mode is not Mode.HOLDING:

@@ -33,13 +33,13 @@ class OnboardNode:
                  flight_settings: FlightSettings = FlightSettings(),
                  estimator_settings: EstimatorSettings | None = None,
                  descent_controller=None, mocap_object: str | None = None,
-                 log_path: str | None = None):
+                 log_path: str | None = None, team=None, follower=None):
         self.vehicle_id = vehicle_id
         self.airframe = airframe
         self.mocap_object = mocap_object or mocap_object_name(vehicle_id)
         self.estimator = StateEstimator(estimator_settings or EstimatorSettings(gravity_m_s2=airframe.gravity_m_s2))
         self.core = FlightCore(airframe, controller, path, self.estimator, flight_settings,
-                               descent_controller=descent_controller)
+                               descent_controller=descent_controller, team=team, follower=follower)
         self.parser = hl.FrameParser("downlink")
         self.control_rate_hz = flight_settings.control_rate_hz
         self.frames_sent = 0

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -53,6 +54,12 @@ def results_table(result_json: dict) -> str:
             c = v["control_step_ms"]
             lines.append(f"control step compute time: median {c['median']:.2f} ms, p99 {c['p99']:.2f} ms, "
                          f"max {c['max']:.2f} ms over {c['steps']} steps")
+        if "formation" in v:
+            f = v["formation"]
+            lines.append(f"formation ({v['role']}): distance error after capture RMSE "
+                         f"{_fmt(f['distance_rmse_after_capture_m'])} m, max {_fmt(f['distance_max_error_after_capture_m'])} m; "
+                         f"position RMSE {_fmt(f['position_rmse_after_capture_m'])} m; captured at "
+                         f"{_fmt(f['capture_time_s'])} s; leader timeouts {f['leader_timeouts']}")
         for rec in v.get("disturbance_recovery", []):
             lines.append(f"push {rec['magnitude_n']:+.1f} N along {rec['axis']} at {rec['start_s']:.2f} s: "
                          f"peak error {rec['peak_error_m']:.3f} m, back within 0.05 m after "
@@ -85,7 +92,15 @@ def cmd_fly(args) -> int:
         scenario = scenario.with_iterations(args.iterations)
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: --iterations: {exc}") from None
+    from sim_vehicle.impairment import impairment_from_args
+    try:
+        scenario = dataclasses.replace(scenario, mavlink_link=impairment_from_args(args, base=scenario.mavlink_link))
+    except ValueError as exc:
+        raise SystemExit(f"sim_vehicle fly: {exc}") from None
     show = not args.quiet and sys.stderr.isatty()
+    if args.processes and scenario.formation is not None:
+        raise SystemExit(f"sim_vehicle fly: {scenario.name}: formation flights with --processes are not built yet "
+                         "(fly it in-process)")
     if args.processes:
         from sim_vehicle.processes import fly_processes
         update, close = _progress_bar(scenario.duration_s + 5, f"{scenario.name} (processes, wall s)", show)
@@ -97,7 +112,11 @@ def cmd_fly(args) -> int:
     else:
         update, close = _progress_bar(scenario.duration_s, f"{scenario.name} (sim s)", show)
         try:
-            result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update)
+            if scenario.formation is not None:
+                from sim_vehicle.team import fly_team_in_process
+                result = fly_team_in_process(scenario, args.condition, seed=args.seed, progress=update)
+            else:
+                result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update)
         finally:
             close()
     data = result.to_json()
@@ -254,6 +273,8 @@ def main(argv=None) -> int:
     fly.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     fly.add_argument("--iterations", type=_iterations, default=None, metavar="N",
                      help="iLQR iterations per control step (the thesis flies 1 and 5)")
+    from sim_vehicle.impairment import add_impairment_arguments
+    add_impairment_arguments(fly)      # --link-delay-ms ... : the MAVLink links between the vehicles
     fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")
     fly.add_argument("--capture", action="store_true", help="--processes: record the serial link at both ends")
     fly.add_argument("--quiet", action="store_true", help="no progress bar")

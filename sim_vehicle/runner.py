@@ -27,7 +27,7 @@ from sim_vehicle.scenario import Scenario
 from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
 
 START_TIMEOUT_S = 10.0     # the onboard node must be flying its path by then
-RECORDED_MODES = (Mode.FLYING, Mode.HOLDING)
+RECORDED_MODES = (Mode.FLYING, Mode.FOLLOWING, Mode.HOLDING)
 
 
 class FlightError(RuntimeError):
@@ -42,6 +42,8 @@ class VehicleResult:
     events: list
     path_t0_s: float
     deadline_misses: int = 0
+    role: str | None = None                  # "leader" / "follower" in a formation
+    formation: dict | None = None            # a follower's formation figures (sim_vehicle/team.py)
     control_step_ms: dict | None = None      # --processes: compute time per control step (onboard summary)
 
 
@@ -74,8 +76,10 @@ class FlightResult:
         cond = sc.condition(self.condition)
         for v in self.vehicles:
             spec = next(s for s in sc.vehicles if s.id == v.vehicle_id)
-            entry = {"role": "single" if len(self.vehicles) == 1 else "vehicle",
+            entry = {"role": v.role or ("single" if len(self.vehicles) == 1 else "vehicle"),
                      "controller": spec.controller, "gains": spec.gains}
+            if v.formation is not None:
+                entry["formation"] = v.formation
             entry.update(metrics.summary(v.record, sc.capture_s, yaw=metrics.is_euler_form(spec.controller)))
             entry["link"] = {k: v.link[k] for k in ("frames_sent", "frames_bad", "command_timeouts")}
             entry["caught_s"] = metrics.caught_time_s(v.record, sc.kind)
@@ -113,17 +117,16 @@ class VehicleSim:
     something to do; `step(t)` does everything due at t. A team flight interleaves several.
     """
 
-    def __init__(self, scenario: Scenario, cond, spec, seed: int | None, path_name: str | None = None,
-                 flight_settings=None):
+    def __init__(self, scenario: Scenario, cond, spec, seed: int | None, team=None, follower=None):
         self.scenario, self.spec = scenario, spec
         setup = vehicle_setup(scenario, cond, spec)
         sd = seeds(scenario, spec.id, seed)
         self.vehicle = make_vehicle(setup, sd["firmware"])
         self.vicon = make_vicon(scenario, spec, sd["vicon"])
         self.link = LinkPair(link_params(scenario), seed=sd["link"])
-        self.node = build_node(spec.id, spec.airframe_path, path_name or scenario.path, spec.controller, spec.gains,
+        self.node = build_node(spec.id, spec.airframe_path, scenario.path, spec.controller, spec.gains,
                                rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms,
-                               controller_options=scenario.options_for(spec))
+                               controller_options=scenario.options_for(spec), team=team, follower=follower)
         self.core = self.node.core
         self.period = 1.0 / scenario.control_rate_hz
         self.builder = FlightRecordBuilder()

@@ -68,6 +68,31 @@ STANDARD_CONDITIONS = {
 
 
 @dataclasses.dataclass(frozen=True)
+class FollowerSpec:
+    """One follower's formation: whom it follows and its (d, ρ, σ) to it (thesis 4.2.1)."""
+    follows: int
+    distance_m: float
+    incidence_rad: float
+    bearing_rad: float
+
+
+@dataclasses.dataclass(frozen=True)
+class FormationSpec:
+    """[formation]: the leader, the team's shape and every follower's geometry; the tracker's
+    timeout and the separation guard's distance (docs/formation.md)."""
+    leader: int
+    shape: str                               # "star" or "chain"
+    frame: str                               # "heading" or "attitude" (formation.FormationGeometry)
+    timeout_s: float
+    min_separation_m: float
+    followers: dict                          # vehicle id -> FollowerSpec
+
+
+FORMATION_SHAPES = ("star", "chain")
+FORMATION_FRAMES = ("heading", "attitude")
+
+
+@dataclasses.dataclass(frozen=True)
 class VehicleSpec:
     id: int
     airframe_path: Path
@@ -124,6 +149,8 @@ class Scenario:
     mocap: MocapSettings
     link: LinkSettings
     iterations: int | None = None             # iLQR iterations per control step ([controller] iterations)
+    formation: FormationSpec | None = None    # [formation]: a leader–follower team
+    mavlink_link: object = None               # [mavlink_link]: sim_vehicle.impairment.Impairment between vehicles
 
     @property
     def controller_options(self) -> dict:
@@ -203,6 +230,7 @@ def _read_vehicle(cfg: ConfigReader, index: int, controller: str, gains: str, op
     norm = sum(v * v for v in q) ** 0.5
     if abs(norm - 1.0) > 1e-6:
         raise cfg.error("quaternion", f"must be a unit quaternion (norm {norm:.6f})")
+    cfg.raw("formation", None)                # read by _read_formation
     spec = VehicleSpec(
         id=cfg.integer("id", index + 1, min=1, max=254),
         airframe_path=airframe_path,
@@ -245,6 +273,11 @@ def load_scenario(name_or_path: str) -> Scenario:
     ids = [v.id for v in vehicles]
     if len(set(ids)) != len(ids):
         raise cfg.error("vehicles", f"vehicle ids must be unique (got {ids})")
+
+    formation = _read_formation(cfg, vehicles) if cfg.has("formation") else None
+    from sim_vehicle.impairment import Impairment, impairment_from_config
+    mavlink_link = (impairment_from_config(cfg.table("mavlink_link")) if cfg.has("mavlink_link")
+                    else Impairment.none())
 
     conditions = dict(STANDARD_CONDITIONS)
     cond_cfg = cfg.table("conditions", required=False)
@@ -310,9 +343,52 @@ def load_scenario(name_or_path: str) -> Scenario:
         mocap=mocap,
         link=link,
         iterations=iterations,
+        formation=formation,
+        mavlink_link=mavlink_link,
     )
     cfg.reject_unknown()
     return scenario
+
+
+def _read_formation(cfg: ConfigReader, vehicles) -> FormationSpec:
+    """[formation] plus each follower's optional `formation = {distance_m, incidence_deg,
+    bearing_deg}` in its [[vehicles]] entry (defaults: the [formation] table's)."""
+    import math
+
+    from onboard.guidance.formation import chain_and_star
+    f = cfg.table("formation")
+    ids = [v.id for v in vehicles]
+    leader = f.integer("leader", ids[0], min=1, max=254)
+    if leader not in ids:
+        raise f.error("leader", f"no vehicle with id {leader} (ids: {ids})")
+    if len(ids) < 2:
+        raise cfg.error("vehicles", "a formation needs a leader and at least one follower")
+    shape = f.string("shape", "star", choices=list(FORMATION_SHAPES))
+    frame = f.string("frame", "heading", choices=list(FORMATION_FRAMES))
+    d = f.number("distance_m", 2.0, min=0.0)
+    rho = f.number("incidence_deg", 0.0, min=-90.0, max=90.0)
+    sigma = f.number("bearing_deg", 0.0, min=-180.0, max=180.0)
+    timeout = f.number("timeout_s", 1.0, min=0.05, strict_min=True, max=60.0)
+    sep = f.number("min_separation_m", 0.8, min=0.0)
+    f.reject_unknown()
+    followers_ids = [i for i in ids if i != leader]
+    follows = chain_and_star(followers_ids, shape, leader_id=leader)
+    followers = {}
+    for i, v in zip(ids, cfg.tables("vehicles")):
+        if i == leader:
+            if v.has("formation"):
+                raise v.error("formation", "the leader flies the path; only followers have a formation")
+            continue
+        g = v.table("formation", required=False)
+        followers[i] = FollowerSpec(
+            follows=int(follows[i]),
+            distance_m=g.number("distance_m", d, min=0.0),
+            incidence_rad=math.radians(g.number("incidence_deg", rho, min=-90.0, max=90.0)),
+            bearing_rad=math.radians(g.number("bearing_deg", sigma, min=-180.0, max=180.0)),
+        )
+        g.reject_unknown()
+    return FormationSpec(leader=leader, shape=shape, frame=frame, timeout_s=timeout,
+                         min_separation_m=sep, followers=followers)
 
 
 def _build_controller(name: str, gains: str, options: dict):

@@ -19,7 +19,7 @@ from sim_vehicle.scenario import (SCENARIO_DIR, STANDARD_CONDITIONS, ImuSettings
 
 SHIPPED = ["exp-circle", "exp-hover", "exp-spiral", "exp-square",
            "hinf-euler-attitude", "hinf-euler-path1", "hinf-euler-path2",
-           "hinf-quat-attitude", "hinf-quat-path1", "hinf-quat-path2",
+           "hinf-quat-attitude", "hinf-quat-formation1", "hinf-quat-path1", "hinf-quat-path2",
            "ibs-euler-path1", "ibs-euler-path2", "ibs-quat-path1", "ibs-quat-path2",
            "ilqr-attitude", "ilqr-path1", "ilqr-path2", "lqr-attitude", "lqr-path1", "lqr-path2",
            "pd2-quat-attitude", "sitl"]

@@ -1,0 +1,148 @@
+"""In-process formation flights: a leader and its followers, each vehicle its own plant,
+firmware, serial link, Vicon and onboard node (runner.VehicleSim), talking MAVLink.
+
+Every vehicle broadcasts its estimate as MAVLink ODOMETRY (onboard/links/mavlink/leader_link.py)
+at each control tick: real bytes packed by pymavlink, carried to every other vehicle through
+an ``ImpairedChannel`` per direction (the scenario's [mavlink_link]: delay, jitter, loss,
+bursts, rate), parsed by pymavlink at the far end and handed to that vehicle's ``Team``. The
+leader flies the scenario's path; each follower flies FOLLOWING (onboard/flight.py) behind the
+vehicle its [formation] says. One event loop on the simulated clock services whichever
+vehicle or channel is due next, so the team is deterministic for a seed.
+
+Formation figures (docs/formation.md), per follower, from the *truth* of both vehicles — not
+from what the follower believed: the desired position p_Fd = p_L − R_L d u of the leader's
+true state, the distance error | ‖p_F − p_L‖ − d |, their RMSE and maximum after the
+capture time, the capture time (first ‖p_Fd − p_F‖ < 0.05 m) and the leader timeouts the
+follower's tracker counted.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from onboard.guidance.follower import FollowerGuidance, Team, TrackerSettings
+from onboard.guidance.formation import FormationGeometry
+from onboard.links.mavlink.frames import FrameError
+from onboard.links.mavlink.leader_link import leader_state_from_message, leader_state_message
+from sim_vehicle.impairment import ImpairedChannel
+from sim_vehicle.metrics import CAUGHT_POSITION_M, FlightRecord
+from sim_vehicle.runner import FlightError, FlightResult, VehicleSim
+from sim_vehicle.scenario import Scenario
+
+
+def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
+                        progress=None, leader_cut_s: tuple[float, float] | None = None) -> FlightResult:
+    """Fly every vehicle of a [formation] scenario; `progress(t_s)` is called ~1/s.
+    `leader_cut_s` = (start, end): the leader's outgoing links carry nothing in that window of
+    simulated time (a radio cut: the followers' timeout and rejoin)."""
+    form = scenario.formation
+    if form is None:
+        raise FlightError(f"{scenario.name}: no [formation] table: fly it with fly_in_process")
+    cond = scenario.condition(condition)
+    settings = TrackerSettings(timeout_s=form.timeout_s)
+    sims: dict[int, VehicleSim] = {}
+    teams: dict[int, Team] = {}
+    for spec in scenario.vehicles:
+        team = Team(spec.id, settings, form.min_separation_m)
+        follower = None
+        if spec.id in form.followers:
+            f = form.followers[spec.id]
+            follower = FollowerGuidance(team, f.follows, FormationGeometry(f.distance_m, f.incidence_rad,
+                                                                           f.bearing_rad, form.frame))
+        teams[spec.id] = team
+        sims[spec.id] = VehicleSim(scenario, cond, spec, seed, team=team, follower=follower)
+    base = np.random.SeedSequence([scenario.seed if seed is None else seed, 4242])
+    channels = {}
+    for a in sims:
+        for b in sims:
+            if a != b:
+                channels[(a, b)] = ImpairedChannel(scenario.mavlink_link,
+                                                   seed=int(base.spawn(1)[0].generate_state(1)[0]))
+    packers = {vid: mavlink2.MAVLink(None, srcSystem=vid, srcComponent=1) for vid in sims}
+    parsers = {key: mavlink2.MAVLink(None) for key in channels}
+    bad = {vid: 0 for vid in sims}
+
+    t = 0.0
+    next_progress = 1.0
+    wall0 = time.perf_counter()
+    while any(t < s.t_end for s in sims.values()):
+        t_next = min(min(s.next_event_s() for s in sims.values()),
+                     min((c.next_due_s() for c in channels.values()), default=math.inf))
+        t = max(t, t_next)
+        for vid, sim in sims.items():
+            if sim.next_event_s() <= t:
+                sim.step(t)
+                if sim.ticked and sim.core.last_state is not None:
+                    st = sim.core.last_state
+                    wire = leader_state_message(st.t_s, st.position_m, st.velocity_m_s, st.quaternion,
+                                                st.angular_velocity_rad_s).pack(packers[vid])
+                    cut = (leader_cut_s is not None and vid == form.leader
+                           and leader_cut_s[0] <= t < leader_cut_s[1])
+                    for (a, b), ch in channels.items():
+                        if a == vid and not cut:
+                            ch.send(t, wire)
+        for (a, b), ch in channels.items():
+            if ch.next_due_s() <= t:
+                for datagram in ch.deliver(t):
+                    for msg in parsers[(a, b)].parse_buffer(datagram) or []:
+                        if msg.get_type() != "ODOMETRY":
+                            continue
+                        try:
+                            teams[b].receive(leader_state_from_message(msg, msg.get_srcSystem()), t)
+                        except FrameError:
+                            bad[b] += 1
+        if progress is not None and t >= next_progress:
+            progress(t)
+            next_progress += 1.0
+    wall = time.perf_counter() - wall0
+
+    results = {vid: sim.result() for vid, sim in sims.items()}
+    for vid, res in results.items():
+        res.role = "leader" if vid == form.leader else "follower"
+        if vid in form.followers:
+            f = form.followers[vid]
+            geometry = FormationGeometry(f.distance_m, f.incidence_rad, f.bearing_rad, form.frame)
+            res.formation = formation_figures(res.record, res.path_t0_s, results[f.follows].record,
+                                              results[f.follows].path_t0_s, geometry, scenario.capture_s)
+            res.formation["leader_timeouts"] = int(teams[vid].tracker(f.follows).timeouts)
+            res.formation["leader_states_rejected"] = int(
+                sum(getattr(teams[vid].tracker(f.follows), k) for k in
+                    ("rejected_stale", "rejected_out_of_order", "rejected_invalid")) + bad[vid])
+            res.formation["separation_guard_steps"] = int(teams[vid].guard_limited)
+    ordered = [results[v.id] for v in scenario.vehicles]
+    return FlightResult(scenario, condition, ordered, wall, "in-process")
+
+
+def formation_figures(follower: FlightRecord, follower_t0_s: float, leader: FlightRecord, leader_t0_s: float,
+                      geometry: FormationGeometry, capture_s: float) -> dict:
+    """The follower's formation errors from both vehicles' truth (module docstring)."""
+    t_abs = follower.t_s + follower_t0_s
+    lt = leader.t_s + leader_t0_s
+    inside = (t_abs >= lt[0]) & (t_abs <= lt[-1])
+    t_abs, pf = t_abs[inside], follower.truth[inside, 0:3]
+    t_rel = follower.t_s[inside]
+    pl = np.column_stack([np.interp(t_abs, lt, leader.truth[:, i]) for i in range(3)])
+    ql = np.column_stack([np.interp(t_abs, lt, leader.truth[:, 6 + i]) for i in range(4)])
+    ql /= np.linalg.norm(ql, axis=1, keepdims=True)
+    pfd = np.array([geometry.desired_position(p, q) for p, q in zip(pl, ql)])
+    pos_err = np.linalg.norm(pfd - pf, axis=1)
+    dist_err = np.abs(np.linalg.norm(pf - pl, axis=1) - geometry.distance_m)
+    after = t_rel >= capture_s
+    caught = np.nonzero(pos_err < CAUGHT_POSITION_M)[0]
+
+    def rmse(x):
+        return float(np.sqrt(np.mean(x ** 2))) if x.size else float("nan")
+    return {
+        "distance_rmse_after_capture_m": rmse(dist_err[after]),
+        "distance_max_error_after_capture_m": float(dist_err[after].max()) if after.any() else float("nan"),
+        "position_rmse_after_capture_m": rmse(pos_err[after]),
+        "capture_time_s": float(t_rel[caught[0]]) if caught.size else None,
+        "min_distance_to_leader_m": float(np.linalg.norm(pf - pl, axis=1).min()) if len(pf) else float("nan"),
+    }
+
+
+__all__ = ["fly_team_in_process", "formation_figures"]

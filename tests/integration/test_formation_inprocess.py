@@ -1,0 +1,80 @@
+"""Leader–follower formation flights in process (sim_vehicle/team.py): two simulated
+Hummingbirds, each with its own plant, firmware, serial link, Vicon and onboard node, the
+leader's state travelling to the follower as real MAVLink ODOMETRY bytes through an impaired
+channel on the simulated clock."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from sim_vehicle.impairment import Impairment
+from sim_vehicle.scenario import SCENARIO_DIR, load_scenario
+from sim_vehicle.team import fly_team_in_process
+
+SCENARIO = "hinf-quat-formation1"
+
+
+def _follower(result):
+    v = result.to_json()["vehicles"]
+    assert v["1"]["role"] == "leader" and v["2"]["role"] == "follower"
+    return v["2"]
+
+
+def test_the_follower_keeps_its_distance_within_five_centimetres():
+    v = _follower(fly_team_in_process(load_scenario(SCENARIO), "nominal"))
+    f = v["formation"]
+    print(f)
+    assert f["distance_rmse_after_capture_m"] <= 0.05          # the thesis' experiments: < 5 cm
+    assert f["capture_time_s"] is not None and f["capture_time_s"] <= 5.0
+    assert f["leader_timeouts"] == 0 and f["leader_states_rejected"] == 0
+    assert v["link"]["frames_bad"] == 0
+
+
+def test_with_15_percent_loss_and_100_ms_delay_the_distance_holds_within_ten_centimetres():
+    sc = dataclasses.replace(load_scenario(SCENARIO), mavlink_link=Impairment(loss=0.15, delay_ms=100.0))
+    f = _follower(fly_team_in_process(sc, "nominal"))["formation"]
+    print(f)
+    assert f["distance_rmse_after_capture_m"] <= 0.10
+    assert f["leader_timeouts"] == 0
+
+
+def test_leader_link_cut_holds_after_the_timeout_never_before_and_rejoins():
+    sc = load_scenario(SCENARIO)
+    timeout = sc.formation.timeout_s
+    cut = (12.0, 15.0)
+    result = fly_team_in_process(sc, "nominal", leader_cut_s=cut)
+    events = result.vehicles[1].events
+    lost = [e.t_s for e in events if "leader 1 lost" in e.text]
+    back = [e.t_s for e in events if "back: rejoining" in e.text and e.t_s > cut[0]]
+    assert len(lost) == 1 and len(back) == 1, [e.text for e in events]
+    period = 1.0 / sc.control_rate_hz
+    last_sample = (round(cut[0] / period) - 1) * period       # the leader's last tick before the cut, as the loop computes it
+    assert timeout - 1e-9 <= lost[0] - last_sample <= timeout + period + 1e-9   # never before, at most one period after
+    assert cut[1] <= back[0] <= cut[1] + period + 1e-9      # the first sample after the cut
+    assert _follower(result)["formation"]["leader_timeouts"] == 1
+
+
+def test_a_follower_commanded_onto_the_leader_stays_clear(tmp_path):
+    text = (SCENARIO_DIR / f"{SCENARIO}.toml").read_text().replace("distance_m = 2.0", "distance_m = 0.0")
+    path = Path(tmp_path) / "onto-the-leader.toml"
+    path.write_text(text)
+    sc = load_scenario(str(path))
+    f = _follower(fly_team_in_process(sc, "nominal"))["formation"]
+    print(f)
+    assert f["separation_guard_steps"] > 0
+    assert f["min_distance_to_leader_m"] >= sc.formation.min_separation_m * 0.97   # set-points ≥ 0.8 m; the vehicle a hair inside at most
+
+
+def test_a_formation_scenario_is_refused_in_the_single_vehicle_runner_and_its_file_checked(tmp_path):
+    from onboard.config import ConfigError
+    from sim_vehicle.runner import FlightError, fly_in_process
+    with pytest.raises(FlightError):
+        fly_in_process(load_scenario(SCENARIO))
+    text = (SCENARIO_DIR / f"{SCENARIO}.toml").read_text().replace("leader = 1", "leader = 7")
+    path = Path(tmp_path) / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="formation.leader"):
+        load_scenario(str(path))
