@@ -47,6 +47,10 @@ class Condition:
     torque_units: str = "rad/s2"
     mass_factor: float = 1.0
     inertia_factor: float = 1.0
+    vehicles: tuple[int, ...] = ()           # the vehicles it acts on; () = every vehicle
+
+    def acts_on(self, vehicle_id: int) -> bool:
+        return not self.vehicles or vehicle_id in self.vehicles
 
 
 # The thesis' conditions that mean the same in every scenario (Sections 3.3, 3.5, 5.3).
@@ -64,6 +68,9 @@ STANDARD_CONDITIONS = {
     # Section 5.3.1.2: the quaternion IBS runs "recover no more than ±15%".
     "plus15": Condition("plus15", "+15% mass and inertia in the plant", mass_factor=1.15, inertia_factor=1.15),
     "minus15": Condition("minus15", "-15% mass and inertia in the plant", mass_factor=0.85, inertia_factor=0.85),
+    # Sections 4.4 and 4.7: the formation runs' ±20 %.
+    "plus20": Condition("plus20", "+20% mass and inertia in the plant", mass_factor=1.2, inertia_factor=1.2),
+    "minus20": Condition("minus20", "-20% mass and inertia in the plant", mass_factor=0.8, inertia_factor=0.8),
 }
 
 
@@ -216,6 +223,7 @@ def _read_condition(name: str, cfg: ConfigReader) -> Condition:
         torque_units=cfg.string("torque_units", "rad/s2", choices=list(TORQUE_UNITS)),
         mass_factor=cfg.number("mass_factor", 1.0, min=0.0, strict_min=True),
         inertia_factor=cfg.number("inertia_factor", 1.0, min=0.0, strict_min=True),
+        vehicles=tuple(int(v) for v in cfg.raw("vehicles", [])),
     )
     cfg.reject_unknown()
     return cond
@@ -283,6 +291,9 @@ def load_scenario(name_or_path: str) -> Scenario:
     cond_cfg = cfg.table("conditions", required=False)
     for name in list(cond_cfg.data):
         conditions[name] = _read_condition(name, cond_cfg.table(name))
+        unknown = sorted(set(conditions[name].vehicles) - set(ids))
+        if unknown:
+            raise cond_cfg.table(name).error("vehicles", f"no vehicle with id {unknown} (ids: {ids})")
 
     sensors = cfg.table("sensors", required=False)
     imu_cfg = sensors.table("imu", required=False)

@@ -44,6 +44,8 @@ def disturbances_for(condition: Condition, airframe_truth: Airframe) -> Disturba
 
 
 def vehicle_setup(scenario: Scenario, condition: Condition, spec: VehicleSpec) -> VehicleSetup:
+    if not condition.acts_on(spec.id):
+        condition = Condition("nominal")        # e.g. leader-disturbed: the followers fly undisturbed
     nominal = load_airframe(spec.airframe_path)
     # Parameter uncertainty lives in the truth only; the firmware and the controller keep
     # the nominal model (Section 3.3: "±30% model parameter uncertainties").

@@ -33,6 +33,19 @@ def test_the_follower_keeps_its_distance_within_five_centimetres():
     assert v["link"]["frames_bad"] == 0
 
 
+FORMATION_SCENARIOS = [f"{law}-formation{n}" for law in ("hinf-quat", "hinf-euler", "ibs-quat", "ibs-euler",
+                                                             "ilqr", "lqr") for n in (1, 2)]
+
+
+@pytest.mark.parametrize("name", FORMATION_SCENARIOS)
+def test_every_formation_scenario_flies_in_the_nominal_condition(name):
+    result = fly_team_in_process(load_scenario(name), "nominal")
+    f = _follower(result)["formation"]
+    assert f["distance_rmse_after_capture_m"] <= 0.05 and f["capture_time_s"] is not None
+    leader = result.to_json()["vehicles"]["1"]["rmse_after_capture"]
+    assert max(leader["x_m"], leader["y_m"], leader["z_m"]) < 0.02
+
+
 def test_with_15_percent_loss_and_100_ms_delay_the_distance_holds_within_ten_centimetres():
     sc = dataclasses.replace(load_scenario(SCENARIO), mavlink_link=Impairment(loss=0.15, delay_ms=100.0))
     f = _follower(fly_team_in_process(sc, "nominal"))["formation"]
