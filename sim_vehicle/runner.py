@@ -83,7 +83,7 @@ class FlightResult:
             entry.update(metrics.summary(v.record, sc.capture_s, yaw=metrics.is_euler_form(spec.controller)))
             entry["link"] = {k: v.link[k] for k in ("frames_sent", "frames_bad", "command_timeouts")}
             entry["caught_s"] = metrics.caught_time_s(v.record, sc.kind)
-            if cond.force_pulses and sc.kind == "path":
+            if cond.force_pulses and sc.kind == "path" and cond.acts_on(v.vehicle_id):
                 # Pulses are timed on the plant's clock; the record on the path's.
                 pulses = [dataclasses.replace(p, start_s=p.start_s - v.path_t0_s) for p in cond.force_pulses]
                 entry["disturbance_recovery"] = metrics.disturbance_recovery(v.record, pulses)
