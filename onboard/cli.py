@@ -98,6 +98,9 @@ def main(argv=None) -> int:
                     help="be a MAVLink autopilot on this link (repeatable): udp:HOST:PORT[/LOCAL_PORT], "
                          "udpin:HOST:PORT or serial:DEVICE:BAUD; the vehicle then waits on the ground for "
                          "a pilot instead of flying --path at once")
+    ap.add_argument("--team", action="append", default=[], metavar="URL",
+                    help="with --mavlink: a MAVLink link to the other vehicles of a team (repeatable; this "
+                         "vehicle's ODOMETRY every control step; theirs feed the formation and the separation guard)")
     ap.add_argument("--origin", default=None, metavar="LAT,LON,ALT",
                     help="geodetic origin of the mocap world (deg, deg, m AMSL; default PX4's SITL home "
                          "47.397742,8.545594,488)")
@@ -133,6 +136,8 @@ def main(argv=None) -> int:
             autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param)
         elif args.param:
             ap.error("--param needs --mavlink (the parameters are the autopilot's)")
+        if args.team and not args.mavlink:
+            ap.error("--team needs --mavlink (the team speaks MAVLink)")
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 2
@@ -141,7 +146,8 @@ def main(argv=None) -> int:
     try:
         return run(node, args.vehicle, args.mocap, duration_s=args.duration_s, capture=args.capture, summary=args.summary,
                    log=lambda s: print(s, file=sys.stderr, flush=True), autopilot=autopilot,
-                   mavlink_urls=tuple(args.mavlink), tlog=args.tlog, time_scale=args.time_scale)
+                   mavlink_urls=tuple(args.mavlink), tlog=args.tlog, time_scale=args.time_scale,
+                   team_urls=tuple(args.team))
     except (TransportError, OSError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 1

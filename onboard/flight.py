@@ -336,6 +336,21 @@ class FlightCore:
             return
         self._start_hold(t_s, reason or "holding position", severity)
 
+    def follow(self, t_s: float, follower) -> None:
+        """FOLLOWING behind `follower.leader_id` (a FollowerGuidance; PX4 AUTO.FOLLOW_TARGET).
+        From the air only, and only while the leader's state arrives; a leader that falls silent
+        later makes it hold and rejoin (the tracker's timeout)."""
+        if self.mode not in (Mode.HOLDING, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.FOLLOWING):
+            raise FlightCommandError(f"follow refused: {'take off first' if self.mode not in AIRBORNE_MODES else 'not now (' + self.mode.value + ')'}")
+        if follower.leader_lost(t_s):
+            age = follower.leader.age_s(t_s)
+            raise FlightCommandError(f"follow refused: no state from vehicle {follower.leader_id}"
+                                     + (f" for {age:.1f} s" if math.isfinite(age) else ""), temporary=True)
+        self.follower = follower
+        self._rejoin_follow = False
+        self._move = None
+        self._set_mode(t_s, Mode.FOLLOWING, "info", f"following vehicle {follower.leader_id}")
+
     def land(self, t_s: float, reason: str | None = None, severity: str = "info") -> None:
         if self.mode in (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED, Mode.LANDING):
             return

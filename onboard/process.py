@@ -57,13 +57,14 @@ STALL_S = 0.05      # a wake-up this late is a stall of the host, not jitter
 def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
         capture: str | None = None, summary: str | None = None, log=print,
         autopilot=None, mavlink_urls: tuple[str, ...] = (), tlog: str | None = None,
-        time_scale: float = 1.0) -> int:
+        time_scale: float = 1.0, team_urls: tuple[str, ...] = ()) -> int:
     """Run the loop until SIGTERM/SIGINT (or `duration_s` of path time).
 
     `autopilot` (a MavlinkAutopilot) speaks on every `mavlink_urls` link
     (onboard/links/mavlink/endpoints.py); `tlog` records both directions of all of them.
     `time_scale`: the control clock runs this many times faster than the wall clock — the
     SITL's `--speedup`; failsafes on ground-station heartbeats stay on the wall clock.
+    `team_urls`: MAVLink links to the other vehicles of a team (ODOMETRY every control step).
     """
     node.warm_up()
     link = open_transport(vehicle_url)
@@ -79,10 +80,11 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         from onboard.links.mavlink.endpoints import open_endpoint
         from onboard.links.mavlink.tlog import TlogWriter
         tlog_writer = TlogWriter(tlog) if tlog else None
-        for i, url in enumerate(mavlink_urls):
+        autopilot.time_scale = time_scale
+        for i, url in enumerate(tuple(mavlink_urls) + tuple(team_urls)):
             ep = open_endpoint(url, i, sysid=autopilot.sysid, compid=autopilot.compid, tlog=tlog_writer)
             endpoints[i] = ep
-            autopilot.add_link(i)
+            autopilot.add_link(i, team=i >= len(mavlink_urls))
             sel.register(ep.fileno(), selectors.EVENT_READ, i)
             log(f"onboard[{node.vehicle_id}] MAVLink link {i}: {url}")
 

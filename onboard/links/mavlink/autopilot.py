@@ -37,6 +37,7 @@ from onboard.links.mavlink.frames import FrameError, GeodeticOrigin
 from onboard.links.mavlink.missions import MissionService
 from onboard.links.mavlink.offboard import SetpointError, decode_setpoint
 from onboard.config import ConfigError
+from onboard.links.mavlink.leader_link import leader_state_from_message, leader_state_message
 from onboard.links.mavlink.params import FLIGHT_CONTROLLERS, ParamService, ParamTable, tandem_parameters
 from onboard.links.mavlink.px4_modes import ModeError, PX4Mode
 from onboard.model import quaternion as quat
@@ -53,6 +54,12 @@ DEFAULT_ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
 RATES_HZ = dict(TANDEM_DEFAULT_RATES_HZ)
 RATES_HZ[ID["MISSION_CURRENT"]] = 1.0
 RATES_HZ[ID_POSITION_TARGET] = 10.0               # what the vehicle aims for: `gcs log plot`
+ID_ODOMETRY = M.MAVLINK_MSG_ID_ODOMETRY
+# This vehicle's state for the others of a team (leader_link.py): every control step on a team
+# link, 10 Hz on the others (enough for `gcs formation status`, and what a relaying ground
+# station forwards when it relays at that rate; SET_MESSAGE_INTERVAL changes it).
+RATES_HZ[ID_ODOMETRY] = 10.0
+TEAM_ODOMETRY_HZ = 50.0
 
 PX4_MODE_OF = {
     Mode.WAITING: PX4Mode.AUTO_LOITER, Mode.ON_GROUND: PX4Mode.AUTO_LOITER,
@@ -131,6 +138,9 @@ class MavlinkAutopilot:
         self._gcs_stage = 0                      # 0 fine, 1 held, 2 landing (ground-station loss)
         self.setpoints_refused = 0
         self.messages_in = 0
+        self.team_states_bad = 0
+        self.time_scale = 1.0                    # control clock / wall clock (the SITL's --speedup)
+        self._wall_now = 0.0
         self._register_commands()
         self._next_controller = None             # built by the TDM_CTRL check, installed on change
         self.params.add_check(self._check_param)
@@ -138,8 +148,12 @@ class MavlinkAutopilot:
         self._apply_settings()
 
     # -- links ------------------------------------------------------------------------------
-    def add_link(self, link_id: int) -> None:
-        self.links[link_id] = _Link(StreamScheduler(RATES_HZ, extra_supported=()))
+    def add_link(self, link_id: int, team: bool = False) -> None:
+        """A link to serve; `team`: a vehicle-to-vehicle link (ODOMETRY every control step)."""
+        rates = dict(RATES_HZ)
+        if team:
+            rates[ID_ODOMETRY] = TEAM_ODOMETRY_HZ
+        self.links[link_id] = _Link(StreamScheduler(rates, extra_supported=()))
 
     # -- input ------------------------------------------------------------------------------
     def handle(self, msg, link_id: int, t_s: float, wall_s: float) -> list:
@@ -172,6 +186,9 @@ class MavlinkAutopilot:
                 return out
             if kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"):
                 return here(self._on_setpoint(msg, t_s))
+            if kind == "ODOMETRY":
+                self._on_odometry(msg, t_s, wall_s)
+                return []
             if kind == "SET_MODE":
                 if msg.target_system != self.sysid:
                     return []
@@ -197,6 +214,7 @@ class MavlinkAutopilot:
     def tick(self, t_s: float, wall_s: float) -> list:
         core = self.core
         out: list = []
+        self._wall_now = wall_s
         self._gcs_failsafe(t_s, wall_s)
         self._follow_home(t_s)
         for ev in core.events[self._n_events:]:
@@ -262,6 +280,8 @@ class MavlinkAutopilot:
             return tb.home_position(t_s) if self._home_set else None
         if state is None:
             return None
+        if msg_id == ID_ODOMETRY:
+            return self._odometry(state, t_s)
         if msg_id == ID["ATTITUDE"]:
             return tb.attitude(state, t_s)
         if msg_id == ID["ATTITUDE_QUATERNION"]:
@@ -438,6 +458,8 @@ class MavlinkAutopilot:
                 self._start_mission(t_s, self.missions.current)
             elif mode is PX4Mode.OFFBOARD:
                 core.start_offboard(t_s)
+            elif mode is PX4Mode.AUTO_FOLLOW_TARGET:
+                core.follow(t_s, self._follower_guidance())
             else:
                 return _denied(f"{mode.name_px4} needs a pilot's sticks; Tandem has none")
         except FlightCommandError as exc:
@@ -594,6 +616,48 @@ class MavlinkAutopilot:
                   if name in self.params}
         self.core.settings = dataclasses.replace(self.core.settings, **values)
 
+    # -- formation --------------------------------------------------------------------------------
+    def _team(self):
+        """The other vehicles heard (ODOMETRY on any link), created with the TDM_FOL_TO_S and
+        TDM_SEP_MIN parameters; the flight core guards every reference against them."""
+        from onboard.guidance.follower import Team, TrackerSettings
+        if self.core.team is None:
+            self.core.team = Team(self.sysid, TrackerSettings(timeout_s=float(self.params.get("TDM_FOL_TO_S"))),
+                                  float(self.params.get("TDM_SEP_MIN")))
+        return self.core.team
+
+    def _follower_guidance(self):
+        from onboard.guidance.follower import FollowerGuidance
+        from onboard.guidance.formation import FormationGeometry
+        leader = int(self.params.get("TDM_FOL_LEAD"))
+        if leader == 0:
+            raise FlightCommandError("follow refused: no leader (set TDM_FOL_LEAD)")
+        geometry = FormationGeometry(float(self.params.get("TDM_FOL_D")), math.radians(self.params.get("TDM_FOL_RHO")),
+                                     math.radians(self.params.get("TDM_FOL_SIG")))
+        return FollowerGuidance(self._team(), leader, geometry)
+
+    def _on_odometry(self, msg, t_s: float, wall_s: float) -> None:
+        """Another vehicle's state: stamped with its wall clock (leader_link.py), aged on ours and
+        placed on our control clock (which runs time_scale times the wall clock)."""
+        if msg.get_srcSystem() == self.sysid:
+            return
+        try:
+            state = leader_state_from_message(msg, msg.get_srcSystem())
+        except ValueError:
+            self.team_states_bad += 1
+            return
+        age_wall = wall_s - state.t_source_s
+        state = dataclasses.replace(state, t_source_s=t_s - age_wall * self.time_scale)
+        self._team().receive(state, t_s)
+
+    def _odometry(self, state, t_s: float):
+        """This vehicle's state for the others, stamped with the wall clock of the estimate."""
+        if state is None:
+            return None
+        wall = self._wall_now - (t_s - state.t_s) / self.time_scale
+        return leader_state_message(wall, state.position_m, state.velocity_m_s, state.quaternion,
+                                    state.angular_velocity_rad_s)
+
     def _check_param(self, table, name: str, value) -> str | None:
         """State-dependent refusals: a controller switch the flight core would not take now."""
         if name != "TDM_CTRL":
@@ -614,6 +678,14 @@ class MavlinkAutopilot:
         return None
 
     def _on_param(self, name: str, old, new) -> None:
+        if name in ("TDM_FOL_TO_S", "TDM_SEP_MIN") and self.core.team is not None:
+            from onboard.guidance.follower import TrackerSettings
+            from onboard.guidance.leader_state import SeparationGuard
+            team = self.core.team
+            team.settings = TrackerSettings(timeout_s=float(self.params.get("TDM_FOL_TO_S")))
+            for tr in team.trackers.values():
+                tr.timeout_s = team.settings.timeout_s
+            team.guard = SeparationGuard(float(self.params.get("TDM_SEP_MIN")))
         if name == "TDM_CTRL" and self._next_controller is not None:
             ctrl, self._next_controller = self._next_controller, None
             self.core.switch_controller(ctrl, allow_in_air=self.params.get("TDM_CTRL_AIRSW") == 1)

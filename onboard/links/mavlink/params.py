@@ -577,6 +577,13 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
                   "or in the air when TDM_CTRL_AIRSW allows and the switch is bumpless"),
         ParamSpec("TDM_CTRL_AIRSW", INT32, 0, 0, 1, "",
                   "1: allow a bumpless controller switch in the air (0: on the floor only)"),
+        ParamSpec("TDM_FOL_LEAD", INT32, 0, 0, 254, "",
+                  "formation: system id of the vehicle to follow (0: none); AUTO.FOLLOW_TARGET follows it"),
+        ParamSpec("TDM_FOL_D", REAL32, 2.0, 0.0, 20.0, "m", "formation: distance d to the leader"),
+        ParamSpec("TDM_FOL_RHO", REAL32, 0.0, -90.0, 90.0, "deg", "formation: incidence angle rho"),
+        ParamSpec("TDM_FOL_SIG", REAL32, 0.0, -180.0, 180.0, "deg", "formation: bearing angle sigma"),
+        ParamSpec("TDM_FOL_TO_S", REAL32, 1.0, 0.1, 10.0, "s", "formation: leader silence before Hold"),
+        ParamSpec("TDM_SEP_MIN", REAL32, 0.8, 0.0, 5.0, "m", "separation guard: minimum distance to any vehicle heard"),
         ParamSpec("HINF_KQ_XY", REAL32, float(g.k_q[0]), 1e-4, 5.0, "N.m", "k_q roll/pitch"),
         ParamSpec("HINF_KQ_Z", REAL32, float(g.k_q[2]), 1e-4, 5.0, "N.m", "k_q yaw"),
         ParamSpec("HINF_KW_XY", REAL32, float(g.k_omega[0]), 1e-5, 1.0, "N.m.s/rad", "k_omega roll/pitch"),
@@ -598,6 +605,8 @@ def _tandem_check(table: ParamTable, name: str, value) -> str | None:
         t[name] = value
         if t["COM_DL_LOSS_T"] >= 0 and t["TDM_DL_LAND_T"] >= 0 and t["TDM_DL_LAND_T"] <= t["COM_DL_LOSS_T"]:
             return "need TDM_DL_LAND_T > COM_DL_LOSS_T"
+    if name == "TDM_FOL_LEAD" and value != 0 and value == table.get("MAV_SYS_ID"):
+        return "a vehicle cannot follow itself"
     if name == "MAV_SYS_ID" and value == 245:
         return "245 is MAVSDK's own default system id"
     if name in ("HINF_KP_Z", "HINF_KV_Z", "HINF_KI_Z"):

@@ -1,0 +1,133 @@
+"""Formation over MAVLink, the vehicle side (autopilot + flight core) on the in-process simulator:
+the leader's ODOMETRY in, AUTO.FOLLOW_TARGET, the timeout both ways, refusals, the separation
+guard, and the vehicle's own ODOMETRY out. The leader here is a second MAVLink system (id 2)
+whose ODOMETRY the test packs with pymavlink, as another vehicle's process would."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from onboard.flight import Mode
+from onboard.links.mavlink.leader_link import leader_state_message
+from onboard.links.mavlink.params import decode_int32, encode_int32
+from tests.support.inprocess_autopilot import Sim
+
+LEADER = 2
+ACCEPTED, DENIED, TEMP = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_TEMPORARILY_REJECTED
+FOLLOW = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 8)
+FOLLOW_TARGET_MODE = (8 << 24) | (4 << 16)
+
+
+class Leader:
+    """A hovering (or moving) leader that sends its ODOMETRY every control period."""
+
+    def __init__(self, sim: Sim, position_m):
+        self.sim = sim
+        self.position_m = np.asarray(position_m, float)
+        self.mav = M.MAVLink(None, srcSystem=LEADER, srcComponent=1)
+        self.parser = M.MAVLink(None)
+        self.silent = False
+
+    def fly(self, seconds: float, until=None) -> bool:
+        for _ in range(int(round(seconds / 0.02))):
+            if not self.silent:
+                msg = leader_state_message(self.sim.t, self.position_m, [0, 0, 0], [1, 0, 0, 0], [0, 0, 0])
+                for m in self.parser.parse_buffer(msg.pack(self.mav)) or []:
+                    self.sim.ap.handle(m, 0, self.sim.t, self.sim.t)
+            self.sim.run(0.02)
+            if until is not None and until(self.sim):
+                return True
+        return until is None
+
+
+def set_param(sim: Sim, name: str, value):
+    spec = sim.ap.params.spec(name)
+    if spec.type == "INT32":
+        out = sim.send(M.MAVLink_param_set_message(sim.ap.sysid, 1, name.encode(), encode_int32(value),
+                                                   M.MAV_PARAM_TYPE_INT32))
+        got = decode_int32([m for m in out if m.get_type() == "PARAM_VALUE"][0].param_value)
+    else:
+        out = sim.send(M.MAVLink_param_set_message(sim.ap.sysid, 1, name.encode(), float(value),
+                                                   M.MAV_PARAM_TYPE_REAL32))
+        got = [m for m in out if m.get_type() == "PARAM_VALUE"][0].param_value
+    assert math.isclose(got, value, rel_tol=1e-6), (name, got)
+
+
+def formation(sim: Sim, d=2.0, rho=0.0, sigma=0.0):
+    set_param(sim, "TDM_FOL_LEAD", LEADER)
+    set_param(sim, "TDM_FOL_D", d)
+    set_param(sim, "TDM_FOL_RHO", rho)
+    set_param(sim, "TDM_FOL_SIG", sigma)
+
+
+def test_follow_target_flies_to_the_offset_and_shows_as_px4_follow_target():
+    sim = Sim()
+    sim.fly_to_hold()
+    formation(sim, d=2.0, sigma=0.0)                  # behind the leader (its heading: yaw 0 = x)
+    leader = Leader(sim, [2.0, 1.0, 1.5])
+    leader.fly(0.2)
+    assert sim.ack(M.MAV_CMD_DO_SET_MODE, *FOLLOW)[0] == ACCEPTED
+    assert sim.core.mode is Mode.FOLLOWING
+    leader.fly(8.0)
+    assert np.linalg.norm(sim.position_m - [0.0, 1.0, 1.5]) < 0.1, sim.position_m
+    hb = sim.next_msg("HEARTBEAT")
+    assert hb.custom_mode == FOLLOW_TARGET_MODE
+    # the vehicle's own ODOMETRY went out too (10 Hz on this link), in NED
+    odo = [m for _, m in sim.received if m.get_type() == "ODOMETRY"]
+    assert len(odo) > 50
+    assert (odo[-1].x, odo[-1].y, odo[-1].z) == pytest.approx(
+        (sim.position_m[0], -sim.position_m[1], -sim.position_m[2]), abs=0.05)
+
+
+def test_leader_timeout_holds_never_before_and_rejoins():
+    sim = Sim()
+    sim.fly_to_hold()
+    formation(sim)
+    leader = Leader(sim, [2.0, 0.0, 1.5])
+    leader.fly(0.2)
+    assert sim.ack(M.MAV_CMD_DO_SET_MODE, *FOLLOW)[0] == ACCEPTED
+    leader.fly(3.0)
+    timeout = sim.ap.params.get("TDM_FOL_TO_S")
+    t_last = sim.t - 0.02                               # the last sample's time stamp
+    leader.silent = True
+    assert leader.fly(3.0, until=lambda s: s.core.mode is Mode.HOLDING)
+    held = sim.t
+    assert timeout - 1e-6 <= held - t_last <= timeout + 0.02 + 0.002 + 1e-6    # + one control period (+ a sim step)
+    assert any("leader 2 lost" in t for t in sim.texts())
+    leader.silent = False
+    t_back = sim.t
+    assert leader.fly(1.0, until=lambda s: s.core.mode is Mode.FOLLOWING)
+    assert sim.t - t_back <= 0.02 + 0.02 + 1e-6
+    assert any("back: rejoining" in t for t in sim.texts())
+
+
+def test_follow_refusals_say_why_and_change_nothing():
+    sim = Sim()
+    sim.run(1.0)
+    formation(sim)
+    result, text = sim.ack(M.MAV_CMD_DO_SET_MODE, *FOLLOW)
+    assert result == DENIED and "take off first" in text
+    sim.fly_to_hold()
+    result, text = sim.ack(M.MAV_CMD_DO_SET_MODE, *FOLLOW)
+    assert result == TEMP and "no state from vehicle 2" in text and sim.core.mode is Mode.HOLDING
+    set_param(sim, "TDM_FOL_LEAD", 0)
+    result, text = sim.ack(M.MAV_CMD_DO_SET_MODE, *FOLLOW)
+    assert result == DENIED and "no leader" in text
+    out = sim.send(M.MAVLink_param_set_message(sim.ap.sysid, 1, b"TDM_FOL_LEAD", encode_int32(1),
+                                               M.MAV_PARAM_TYPE_INT32))
+    assert [m.text for m in out if m.get_type() == "STATUSTEXT"][0].endswith("cannot follow itself")
+
+
+def test_the_separation_guard_keeps_the_hold_point_clear_of_another_vehicle():
+    sim = Sim()
+    sim.fly_to_hold()
+    hold = sim.position_m.copy()
+    other = Leader(sim, hold + [0.3, 0.0, 0.0])         # another vehicle parked 0.3 m from our hold point
+    other.fly(3.0)
+    ref = sim.core.last_reference.position_m
+    assert np.linalg.norm(ref - other.position_m) >= sim.ap.params.get("TDM_SEP_MIN") - 1e-6
+    assert np.linalg.norm(sim.position_m - other.position_m) > 0.7
