@@ -70,6 +70,7 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
     # The HINF_* defaults come from the flying family when it is an H∞ quaternion one.
     params = tandem_parameters(gains if gains in FAMILIES and gains != "attitude" else "path1")
     params.set("TDM_PATH", list(PATHS).index(path_name))
+    params.set("MAV_SYS_ID", sysid)                 # before the overrides: their checks may use it
     if node.core.controller.name in FLIGHT_CONTROLLERS:
         params.set("TDM_CTRL", FLIGHT_CONTROLLERS.index(node.core.controller.name))
     for item in param_overrides:
@@ -99,7 +100,7 @@ def main(argv=None) -> int:
                          "udpin:HOST:PORT or serial:DEVICE:BAUD; the vehicle then waits on the ground for "
                          "a pilot instead of flying --path at once")
     ap.add_argument("--team", action="append", default=[], metavar="URL",
-                    help="with --mavlink: a MAVLink link to the other vehicles of a team (repeatable; this "
+                    help="a MAVLink link to the other vehicles of a team (repeatable; this "
                          "vehicle's ODOMETRY every control step; theirs feed the formation and the separation guard)")
     ap.add_argument("--origin", default=None, metavar="LAT,LON,ALT",
                     help="geodetic origin of the mocap world (deg, deg, m AMSL; default PX4's SITL home "
@@ -132,12 +133,13 @@ def main(argv=None) -> int:
                           rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
                           mocap_object=args.mocap_object, auto_start=not args.mavlink,
                           controller_options={} if args.iterations is None else {"iterations": args.iterations})
-        if args.mavlink:
+        if args.mavlink or args.team:
             autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param)
+            if not args.mavlink and autopilot.params.get("TDM_FOL_LEAD"):
+                # a scenario run of a follower (no pilot): it follows from the start (FOLLOWING)
+                node.core.follower = autopilot.follower_guidance()
         elif args.param:
-            ap.error("--param needs --mavlink (the parameters are the autopilot's)")
-        if args.team and not args.mavlink:
-            ap.error("--team needs --mavlink (the team speaks MAVLink)")
+            ap.error("--param needs --mavlink or --team (the parameters are the autopilot's)")
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 2

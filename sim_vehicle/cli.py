@@ -5,7 +5,7 @@
                       [--vehicle-id ID] [--position-m=X,Y,Z] [--speedup K]
     sim_vehicle run -n N [--scenario NAME] [--condition C] [--speedup K] [--work-dir DIR]
     sim_vehicle list
-    sim_vehicle reproduce [--chapter 3|5|6|all] [--table T ...] --out DIR [--json FILE] [--jobs N] [--quiet]
+    sim_vehicle reproduce [--chapter 3|4|5|6|all] [--table T ...] [--scenario NAME ...] --out DIR [--json FILE]
 """
 
 from __future__ import annotations
@@ -98,15 +98,16 @@ def cmd_fly(args) -> int:
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: {exc}") from None
     show = not args.quiet and sys.stderr.isatty()
-    if args.processes and scenario.formation is not None:
-        raise SystemExit(f"sim_vehicle fly: {scenario.name}: formation flights with --processes are not built yet "
-                         "(fly it in-process)")
     if args.processes:
-        from sim_vehicle.processes import fly_processes
+        from sim_vehicle.processes import fly_processes, fly_team_processes
         update, close = _progress_bar(scenario.duration_s + 5, f"{scenario.name} (processes, wall s)", show)
         try:
-            result = fly_processes(scenario, args.condition, seed=args.seed, progress=update,
-                                   work_dir=args.work_dir, capture=args.capture)
+            if scenario.formation is not None:
+                result = fly_team_processes(scenario, args.condition, seed=args.seed, progress=update,
+                                            work_dir=args.work_dir)
+            else:
+                result = fly_processes(scenario, args.condition, seed=args.seed, progress=update,
+                                       work_dir=args.work_dir, capture=args.capture)
         finally:
             close()
     else:
@@ -236,23 +237,27 @@ def cmd_list(args) -> int:
 def cmd_reproduce(args) -> int:
     import shlex
 
-    from sim_vehicle.reproduce import reproduce, select_tables
-    tables = select_tables(args.chapter, args.table)
-    if not tables:
-        raise SystemExit(f"sim_vehicle reproduce: no table of chapter {args.chapter} among {', '.join(args.table)}")
+    from sim_vehicle.reproduce import reproduce, select_formation, select_tables
+    tables = select_tables(args.chapter, args.table, args.scenario)
+    formation = select_formation(args.chapter, args.scenario, args.table)
+    if not tables and not formation:
+        named = ", ".join((args.table or []) + (args.scenario or []))
+        raise SystemExit(f"sim_vehicle reproduce: no table or formation scenario of chapter {args.chapter} among {named}")
     # The report's "How to rerun" gives the command that makes this very report.
     words = ["sim_vehicle", "reproduce"]
     if args.chapter != "all":
         words += ["--chapter", args.chapter]
     for t in args.table or []:
         words += ["--table", t]
+    for sc in args.scenario or []:
+        words += ["--scenario", sc]
     words += ["--out", args.out] + (["--json", args.json] if args.json else [])
     command = shlex.join(words)
     data = reproduce(tables, args.out, args.json, jobs=args.jobs,
-                     progress=not args.quiet and sys.stderr.isatty(), command=command)
+                     progress=not args.quiet and sys.stderr.isatty(), command=command, formation=formation)
     runs = data["runs"].values()
     bad = sum(r["status"] != "ok" for r in runs)
-    print(f"{args.out}/report.md: tables {', '.join(tables)}; {len(runs)} flights, {bad} failed or not available; "
+    print(f"{args.out}/report.md: tables {', '.join(tables) or 'none'}; formation scenarios {len(formation)}; {len(runs)} flights, {bad} failed or not available; "
           f"{len(data['flagged'])} cells outside [0.5, 2] x thesis; {data['meta']['wall_s']:.1f} s")
     if args.json:
         print(f"json: {args.json}")
@@ -329,10 +334,14 @@ def main(argv=None) -> int:
 
     import os
 
-    from sim_vehicle.thesis_tables import TABLES
-    rep = sub.add_parser("reproduce", help="fly every flight behind the thesis' tables 3.2-6.2 and write "
-                                           "a thesis-vs-Tandem report (report.md, figures, JSON)")
-    rep.add_argument("--chapter", choices=["3", "5", "6", "all"], default="all", help="tables of this chapter")
+    from sim_vehicle.thesis_tables import FORMATION, TABLES
+    rep = sub.add_parser("reproduce", help="fly every flight behind the thesis' tables 3.2-6.2 and its formation "
+                                           "figures and write a thesis-vs-Tandem report (report.md, figures, JSON)")
+    rep.add_argument("--chapter", choices=["3", "4", "5", "6", "all"], default="all",
+                     help="tables and formation results of this chapter (4: formation only)")
+    formation_names = [sc for f in FORMATION.values() for sc in f.scenario_names]
+    rep.add_argument("--scenario", action="append", default=None, choices=formation_names, metavar="NAME",
+                     help="only this formation scenario (repeatable; alone: no table): " + ", ".join(formation_names))
     rep.add_argument("--table", action="append", default=None, choices=list(TABLES), metavar="T",
                      help=f"only this table (repeatable): {', '.join(TABLES)}")
     rep.add_argument("--out", required=True, metavar="DIR", help="report.md and the figures go here")

@@ -11,6 +11,7 @@ wall clock.
 from __future__ import annotations
 
 import json
+import math
 import socket
 import subprocess
 import sys
@@ -30,7 +31,7 @@ from sim_vehicle.scenario import Scenario
 from sim_vehicle.supervisor import StartupError, read_endpoints, stop_process
 
 STARTUP_TIMEOUT_S = 60.0
-FLYING_MODES = ("flying", "holding")
+FLYING_MODES = ("flying", "following", "holding")
 
 
 def free_udp_port() -> int:
@@ -116,14 +117,19 @@ def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int |
             _stop(onboard_p)
         _stop(serve_p)
     wall = time.perf_counter() - wall0
-    result = _assemble(scenario, condition, truth_log, flight_log, vehicle_summary, onboard_summary, wall)
+    result = FlightResult(scenario, condition, [assemble_vehicle(scenario, spec, truth_log, flight_log,
+                                                                  vehicle_summary, onboard_summary)],
+                          wall, "processes")
     if tmp is not None:
         tmp.cleanup()
     return result
 
 
-def _assemble(scenario: Scenario, condition: str, truth_log: Path, flight_log: Path,
-              vehicle_summary: Path, onboard_summary: Path, wall: float) -> FlightResult:
+def assemble_vehicle(scenario: Scenario, spec, truth_log: Path, flight_log: Path,
+                     vehicle_summary: Path, onboard_summary: Path, follower: bool = False) -> VehicleResult:
+    """One vehicle's FlightRecord from its truth log (sim_vehicle serve) and flight log
+    (onboard), joined on the wall clock both processes stamp. A `follower`'s reference is the
+    one it flew (its flight log's), not the scenario's path."""
     truth = read_csv_log(truth_log)
     flight = read_csv_log(flight_log)
     onboard = json.loads(onboard_summary.read_text())
@@ -149,7 +155,9 @@ def _assemble(scenario: Scenario, condition: str, truth_log: Path, flight_log: P
         if i < 0 or modes[i] not in FLYING_MODES:
             continue
         ref = path.reference(min(tp, path.duration_s))
-        builder.append(tp, x, reference_position(scenario, ref), reference_quaternion(scenario, ref), flight["thrust_n"][i],
+        ref_p = (np.array([flight["ref_x_m"][i], flight["ref_y_m"][i], flight["ref_z_m"][i]]) if follower
+                 else reference_position(scenario, ref))
+        builder.append(tp, x, ref_p, reference_quaternion(scenario, ref), flight["thrust_n"][i],
                        [flight["tau_x_nm"][i], flight["tau_y_nm"][i], flight["tau_z_nm"][i]])
     if len(builder) == 0:
         raise FlightError("no overlapping samples between the vehicle and onboard logs")
@@ -160,7 +168,106 @@ def _assemble(scenario: Scenario, condition: str, truth_log: Path, flight_log: P
     # The plant's clock started at the first uplink byte; the path's a little later.
     path_t0_plant = float(onboard.get("path_t0_s") or 0.0) - float(onboard.get("first_uplink_s") or 0.0)
     events = [Event(**e) for e in onboard.get("events", [])]
-    result = VehicleResult(scenario.vehicles[0].id, builder.build(), link, events, path_t0_plant,
-                           deadline_misses=int(onboard.get("deadline_misses", 0)),
-                           control_step_ms=onboard.get("control_step_ms"))
-    return FlightResult(scenario, condition, [result], wall, "processes")
+    return VehicleResult(spec.id, builder.build(), link, events, path_t0_plant,
+                         deadline_misses=int(onboard.get("deadline_misses", 0)),
+                         control_step_ms=onboard.get("control_step_ms"))
+
+
+def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
+                       work_dir: str | Path | None = None, progress=None) -> FlightResult:
+    """A [formation] team with real processes, in real time: per vehicle one `sim_vehicle serve`
+    and one `onboard`, the onboard processes talking MAVLink ODOMETRY over loopback UDP through
+    a TeamHub (the team's radio, impaired as the scenario's [mavlink_link] says). Followers
+    fly FOLLOWING from the start (their TDM_FOL_* parameters); the leader its path."""
+    from sim_vehicle.team import add_formation_figures
+    from sim_vehicle.team_hub import TeamHub
+
+    form = scenario.formation
+    if form is None:
+        raise FlightError(f"{scenario.name}: no [formation] table: fly it with fly_processes")
+    scenario.condition(condition)
+    tmp = None
+    if work_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="tandem-team-")
+        work_dir = tmp.name
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    python = sys.executable
+    hub = TeamHub(impairment=scenario.mavlink_link, seed=scenario.seed if seed is None else seed).start()
+    procs: dict[int, tuple] = {}
+    files = {}
+    wall0 = time.perf_counter()
+    try:
+        serves = {}
+        for spec in scenario.vehicles:
+            port = free_udp_port()
+            f = {k: work / f"{k}{spec.id}.{ext}" for k, ext in (("truth", "csv"), ("onboard", "csv"),
+                                                                 ("vehicle", "json"), ("summary", "json"))}
+            for p in f.values():
+                p.unlink(missing_ok=True)
+            files[spec.id] = f
+            cmd = [python, "-m", "sim_vehicle.cli", "serve", str(scenario.file), "--condition", condition,
+                   "--vehicle-id", str(spec.id), "--mocap-port", str(port), "--truth-log", str(f["truth"]),
+                   "--summary", str(f["vehicle"])]
+            if seed is not None:
+                cmd += ["--seed", str(seed)]
+            serves[spec.id] = (subprocess.Popen(cmd, stdout=subprocess.PIPE,
+                                                stderr=open(work / f"serve{spec.id}.err", "wb")), port)
+        for spec in scenario.vehicles:
+            serve_p, port = serves[spec.id]
+            endpoints = _read_endpoints(serve_p, STARTUP_TIMEOUT_S)
+            f = files[spec.id]
+            cmd = [python, "-m", "onboard.cli", "--vehicle", endpoints["LINK"], "--mocap", f"udp:127.0.0.1:{port}",
+                   "--id", str(spec.id), "--airframe", str(spec.airframe_path), "--path", scenario.path,
+                   "--controller", spec.controller, "--gains", spec.gains,
+                   "--rate-hz", str(scenario.control_rate_hz), "--imu-period-ms", str(scenario.imu.period_ms),
+                   "--duration-s", str(scenario.duration_s), "--log", str(f["onboard"]), "--summary", str(f["summary"]),
+                   "--team", f"udp:{hub.address[0]}:{hub.address[1]}/{free_udp_port()}",
+                   "--param", f"TDM_FOL_TO_S={form.timeout_s}", "--param", f"TDM_SEP_MIN={form.min_separation_m}",
+                   # the SITL host stalls now and then (docs/results.md): the hardware timeouts get room
+                   "--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5"]
+            if spec.id in form.followers:
+                fs = form.followers[spec.id]
+                cmd += ["--param", f"TDM_FOL_LEAD={fs.follows}", "--param", f"TDM_FOL_D={fs.distance_m}",
+                        "--param", f"TDM_FOL_RHO={math.degrees(fs.incidence_rad)}",
+                        "--param", f"TDM_FOL_SIG={math.degrees(fs.bearing_rad)}"]
+            for name, value in scenario.options_for(spec).items():
+                cmd += [f"--{name}", str(value)]
+            procs[spec.id] = (serve_p, subprocess.Popen(cmd, stderr=open(work / f"onboard{spec.id}.err", "wb")))
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S + scenario.duration_s
+        next_progress = time.monotonic() + 1.0
+        while any(o.poll() is None for _, o in procs.values()):
+            for vid, (serve_p, onboard_p) in procs.items():
+                if files[vid]["summary"].exists():
+                    _stop(serve_p)
+                elif serve_p.poll() is not None:
+                    raise FlightError(f"sim_vehicle serve of vehicle {vid} died with {serve_p.returncode} "
+                                      f"({(work / f'serve{vid}.err').read_text()[-2000:]})")
+            if time.monotonic() > deadline:
+                raise FlightError(f"the onboard processes did not finish within {deadline:g} s")
+            time.sleep(0.02)
+            if progress is not None and time.monotonic() >= next_progress:
+                progress(time.perf_counter() - wall0)
+                next_progress += 1.0
+        for vid, (_, onboard_p) in procs.items():
+            if onboard_p.returncode != 0:
+                raise FlightError(f"onboard of vehicle {vid} exited with {onboard_p.returncode}: "
+                                  f"{(work / f'onboard{vid}.err').read_text()[-2000:]}")
+    finally:
+        for serve_p, onboard_p in procs.values():
+            _stop(onboard_p)
+            _stop(serve_p)
+        hub.stop()
+    wall = time.perf_counter() - wall0
+    results = {}
+    for spec in scenario.vehicles:
+        f = files[spec.id]
+        results[spec.id] = assemble_vehicle(scenario, spec, f["truth"], f["onboard"], f["vehicle"], f["summary"],
+                                            follower=spec.id in form.followers)
+    summaries = {vid: json.loads(files[vid]["summary"].read_text()) for vid in results}
+    add_formation_figures(scenario, results, leader_timeouts={
+        vid: sum(1 for e in summaries[vid].get("events", []) if "lost (" in e["text"]) for vid in form.followers})
+    result = FlightResult(scenario, condition, [results[v.id] for v in scenario.vehicles], wall, "processes")
+    if tmp is not None:
+        tmp.cleanup()
+    return result

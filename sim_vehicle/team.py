@@ -101,6 +101,21 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
     wall = time.perf_counter() - wall0
 
     results = {vid: sim.result() for vid, sim in sims.items()}
+    extra = {}
+    for vid, f in form.followers.items():
+        tr = teams[vid].tracker(f.follows)
+        extra[vid] = {"leader_states_rejected": int(tr.rejected_stale + tr.rejected_out_of_order
+                                                    + tr.rejected_invalid + bad[vid]),
+                      "separation_guard_steps": int(teams[vid].guard_limited)}
+    add_formation_figures(scenario, results, {vid: teams[vid].tracker(f.follows).timeouts
+                                              for vid, f in form.followers.items()}, extra)
+    ordered = [results[v.id] for v in scenario.vehicles]
+    return FlightResult(scenario, condition, ordered, wall, "in-process")
+
+
+def add_formation_figures(scenario: Scenario, results: dict, leader_timeouts: dict, extra: dict | None = None) -> None:
+    """Set every VehicleResult's role and each follower's formation figures (in place)."""
+    form = scenario.formation
     for vid, res in results.items():
         res.role = "leader" if vid == form.leader else "follower"
         if vid in form.followers:
@@ -108,13 +123,8 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
             geometry = FormationGeometry(f.distance_m, f.incidence_rad, f.bearing_rad, form.frame)
             res.formation = formation_figures(res.record, res.path_t0_s, results[f.follows].record,
                                               results[f.follows].path_t0_s, geometry, scenario.capture_s)
-            res.formation["leader_timeouts"] = int(teams[vid].tracker(f.follows).timeouts)
-            res.formation["leader_states_rejected"] = int(
-                sum(getattr(teams[vid].tracker(f.follows), k) for k in
-                    ("rejected_stale", "rejected_out_of_order", "rejected_invalid")) + bad[vid])
-            res.formation["separation_guard_steps"] = int(teams[vid].guard_limited)
-    ordered = [results[v.id] for v in scenario.vehicles]
-    return FlightResult(scenario, condition, ordered, wall, "in-process")
+            res.formation["leader_timeouts"] = int(leader_timeouts.get(vid, 0))
+            res.formation.update((extra or {}).get(vid, {}))
 
 
 def formation_figures(follower: FlightRecord, follower_t0_s: float, leader: FlightRecord, leader_t0_s: float,
@@ -145,4 +155,4 @@ def formation_figures(follower: FlightRecord, follower_t0_s: float, leader: Flig
     }
 
 
-__all__ = ["fly_team_in_process", "formation_figures"]
+__all__ = ["fly_team_in_process", "formation_figures", "add_formation_figures"]

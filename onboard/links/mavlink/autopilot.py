@@ -626,6 +626,10 @@ class MavlinkAutopilot:
                                   float(self.params.get("TDM_SEP_MIN")))
         return self.core.team
 
+    def follower_guidance(self):
+        """The FollowerGuidance of the TDM_FOL_* parameters (FlightCommandError without a leader)."""
+        return self._follower_guidance()
+
     def _follower_guidance(self):
         from onboard.guidance.follower import FollowerGuidance
         from onboard.guidance.formation import FormationGeometry
