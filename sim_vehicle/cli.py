@@ -161,8 +161,13 @@ def cmd_run(args) -> int:
     ports = PortPlan(mocap=args.mocap_base_port, mavlink=args.mavlink_base_port,
                      mavlink_local=args.mavlink_local_base_port, gcs=args.gcs_port,
                      gcs_local=args.gcs_local_base_port)
+    from sim_vehicle.impairment import impairment_from_args
+    try:
+        impairment = impairment_from_args(args, base=scenario.mavlink_link)
+    except ValueError as exc:
+        raise SystemExit(f"sim_vehicle run: {exc}") from None
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
-                        work_dir=args.work_dir, ports=ports, params=tuple(args.param))
+                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment)
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -327,6 +332,7 @@ def main(argv=None) -> int:
                      help="... from onboard's local port P+i (default 18570)")
     run.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                      help="a MAVLink parameter for every vehicle's autopilot at boot (repeatable)")
+    add_impairment_arguments(run)      # the team radio between the vehicles (N > 1)
     run.set_defaults(func=cmd_run)
 
     lst = sub.add_parser("list", help="list the scenarios and their conditions")

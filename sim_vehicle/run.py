@@ -93,7 +93,7 @@ def serve_command(scenario: Scenario, condition: str, v: VehiclePlan, speedup: f
 
 
 def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: float, work: Path,
-                    params: tuple[str, ...] = ()) -> list[str]:
+                    params: tuple[str, ...] = (), team: str | None = None) -> list[str]:
     spec = next((s for s in scenario.vehicles if s.id == v.sysid), scenario.vehicles[0])
     cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:{HOST}:{v.mocap_port}",
            "--id", str(v.sysid), "--gains", spec.gains, "--path", scenario.path,
@@ -105,6 +105,8 @@ def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: floa
            "--rate-hz", f"{scenario.control_rate_hz:g}", "--imu-period-ms", str(scenario.imu.period_ms)]
     for name, value in scenario.options_for(spec).items():
         cmd += [f"--{name}", str(value)]
+    if team is not None:
+        cmd += ["--team", team]
     for p in params:
         cmd += ["--param", p]
     return cmd
@@ -124,6 +126,12 @@ def _busy_ports(ports: list[int]) -> list[int]:
             except OSError:
                 busy.append(port)
     return busy
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((HOST, 0))
+        return s.getsockname()[1]
 
 
 def _has_open(pid: int, path: str) -> bool | None:
@@ -171,9 +179,12 @@ def _say(text: str) -> None:
 
 def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", speedup: float = 1.0,
                  work_dir: str | Path | None = None, ports: PortPlan = PortPlan(), out=None,
-                 params: tuple[str, ...] = ()) -> int:
+                 params: tuple[str, ...] = (), impairment=None) -> int:
     """Start N vehicles, print their endpoints and READY, supervise until a signal; the
-    exit status (0 after a signal, 1 when a child died, 2 when nothing could start)."""
+    exit status (0 after a signal, 1 when a child died, 2 when nothing could start).
+    With N > 1 the vehicles share a team radio (a TeamHub on a free loopback port, each
+    onboard's `--team` link; `impairment` applies to it) so that they hear each other's
+    ODOMETRY: formations and the separation guard."""
     out = out or (lambda s: print(s, flush=True))
     scenario.condition(condition)
     plans = plan_vehicles(scenario, n, ports)
@@ -193,6 +204,10 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     sup = Supervisor(work)
     status = 0
+    hub = None
+    if n > 1:
+        from sim_vehicle.team_hub import TeamHub
+        hub = TeamHub(HOST, 0, impairment=impairment).start()
     try:
         try:
             serves = [sup.start(f"serve{v.sysid}", serve_command(scenario, condition, v, speedup, work),
@@ -205,7 +220,9 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
                     raise StartupError(f"{child.name} (pid {child.pid}) reported no LINK")
                 links[v.sysid] = endpoints["LINK"]
             onboards = [sup.start(f"onboard{v.sysid}",
-                                  onboard_command(scenario, v, links[v.sysid], speedup, work, params),
+                                  onboard_command(scenario, v, links[v.sysid], speedup, work, params,
+                                                  team=None if hub is None else
+                                                  f"udp:{HOST}:{hub.address[1]}/{_free_port()}"),
                                   tier=1)
                         for v in plans]
             ptys = {f"onboard{v.sysid}": links[v.sysid].split(":")[1] for v in plans
@@ -217,6 +234,8 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
             return status
         for v in plans:
             out(vehicle_line(v, links[v.sysid], work))
+        if hub is not None:
+            out(f"TEAM udp:{HOST}:{hub.address[1]}")
         out("READY")
         _say(f"{n} vehicle(s) up at {speedup:g}x, logs in {work}; Ctrl-C to stop")
         while True:
@@ -235,6 +254,8 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
         # No second signal may cut the stop short; it takes at most the grace period.
         for s in old:
             signal.signal(s, signal.SIG_IGN)
+        if hub is not None:
+            hub.stop()
         try:
             running = sup.running()
             sup.stop_all()
