@@ -2,6 +2,7 @@
 of one scenario in one figure (Figures 3.2, 3.4–3.5, 5.4, 6.1–6.3 ...).
 
 Path scenarios: the 3-D path beside x, y, z vs time, the desired path in black.
+Formation: the team's 3-D paths, and the leader–follower distance vs time (one panel per path).
 Attitude scenarios: q0..q3 vs time, the desired attitude in black. matplotlib Agg.
 """
 
@@ -75,6 +76,59 @@ def write_group_figure(path: str | Path, title: str, kind: str, series: list[tup
             ax.grid(alpha=0.3)
         axes[0].set_title(f"{title}: positions")
         axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def write_team_figure(path: str | Path, title: str, series: list[tuple[str, object, object]]) -> Path:
+    """The team's 3-D paths (Figures 4.2, 5.14, 6.8 ...): `series` = (label, leader record, follower
+    record) per condition, one colour per condition, the leader thick, the follower thin, the
+    leader's desired path in black."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(9, 7))
+    ax = fig.add_subplot(projection="3d")
+    ref = series[0][1]
+    ax.plot(*ref.ref_position_m.T, "k-", lw=1.0, label="leader desired")
+    span = float(np.nanmax(np.abs(ref.ref_position_m))) + 4.0
+    for j, (label, leader, follower) in enumerate(series):
+        st = _style(j)
+        ax.plot(*_bounded(leader.truth[:, 0:3], span).T, label=f"{label}: leader", **st)
+        ax.plot(*_bounded(follower.truth[:, 0:3], span).T, label=f"{label}: follower",
+                **dict(st, lw=0.8, alpha=0.75))
+        ax.scatter(*follower.truth[0, 0:3], color=st["color"], marker="o", s=12)
+        ax.scatter(*leader.truth[0, 0:3], color=st["color"], marker="^", s=16)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title(f"{title}: leader (thick) and follower (thin); start ▲ leader, ● follower")
+    ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def write_distance_figure(path: str | Path, title: str,
+                          panels: list[tuple[str, float | None, list[tuple[str, np.ndarray, np.ndarray]]]]) -> Path:
+    """The leader–follower distance vs time (Figures 4.8, 5.20, 6.14): one panel per path, every
+    condition in it; `panels` = (panel title, desired d, [(label, t_s, distance_m)])."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 3.2 * len(panels)), squeeze=False)
+    for ax, (name, desired, curves) in zip(axes[:, 0], panels):
+        if desired is not None:
+            ax.axhline(desired, color="k", lw=1.0, label=f"desired d = {desired:g} m")
+        for j, (label, t, d) in enumerate(curves):
+            top = 3.0 * (desired or float(np.nanmax(d)) or 1.0)
+            ax.plot(t, _bounded(d, top), label=label, **_style(j))
+        ax.set_ylabel("‖p_F − p_L‖ (m)")
+        ax.set_title(f"{title}: {name}")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    axes[-1, 0].set_xlabel("t (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -1,12 +1,20 @@
 """`sim_vehicle reproduce`: fly every flight behind the thesis' tables and compare.
 
-    sim_vehicle reproduce [--chapter 3|5|6|all] [--table T ...] --out DIR [--json FILE] [--jobs N] [--quiet]
+    sim_vehicle reproduce [--chapter 3|4|5|6|all] [--table T ...] [--scenario NAME ...] --out DIR
+                          [--json FILE] [--jobs N] [--quiet]
 
 For each table of `sim_vehicle.thesis_tables.TABLES` the rows name a scenario, a condition
 and (iLQR) an iteration count; every distinct flight is flown once, in-process, in a pool
 of worker processes, and `DIR/report.md` puts the thesis' value, Tandem's whole-run value,
 their ratio and Tandem's after-capture value side by side, with one figure per scenario
 and a section, computed from the numbers, on where Tandem does not reproduce the thesis.
+
+The formation results (Chapter 4, Sections 5.3.1.3, 5.3.2.2, 6.5.3; `thesis_tables.FORMATION`)
+have no table in the thesis: every formation scenario is flown as a leader–follower team
+(`team.fly_team_in_process`) under the conditions its section uses, and the report gives, per
+family, the follower's distance and position errors after capture, its capture time and
+leader timeouts and the leader's own position RMSE, the team's 3-D paths and the
+leader–follower distance vs time (as Figures 4.8, 5.20, 6.14), and the sections' claims.
 
 A scenario that does not exist yet is "not available", one that fails to fly is "failed"
 with its reason: both are reported, neither stops the report.
@@ -26,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_vehicle.thesis_tables import TABLES, TableSpec
+from sim_vehicle.thesis_tables import FORMATION, TABLES, FormationFamily, TableSpec
 
 CHAPTERS = {"3": ("3.2", "3.3", "3.4", "3.5"), "5": ("5.1", "5.2", "5.3"), "6": ("6.1", "6.2")}
 BAND = (0.5, 2.0)                 # a ratio Tandem/thesis outside this is flagged
@@ -34,6 +42,9 @@ UNSTABLE_FINAL_ATTITUDE = 0.01    # the capture threshold of metrics.CAUGHT_ATTI
 UNSTABLE_GROWTH = 2.0             # last quarter's peak |q̃| over the third quarter's
 SLIGHT = 0.8                      # "improves slightly": geometric-mean ratio in [SLIGHT, 1)
 CAUGHT_LIMIT_S = 3.0
+# "Maintained the distance with very small errors in all circumstances" (4.4): the follower's
+# maximum distance error after capture below the thesis' own number for its experiments, 5 cm (4.8).
+FORMATION_SMALL_M = 0.05
 # Section 5.3.1.1 says PD² "is unstable" with disturbances but prints no row: fly them too.
 PD2_DISTURBED = (("pd2-quat-attitude", "d1"), ("pd2-quat-attitude", "d2"))
 
@@ -52,8 +63,12 @@ class RunKey:
         return base if self.iterations is None else f"{base}/iterations={self.iterations}"
 
 
-def select_tables(chapter: str = "all", tables: list[str] | None = None) -> list[str]:
-    """The table ids to report, in the thesis' order; `tables` restricts the chapter's."""
+def select_tables(chapter: str = "all", tables: list[str] | None = None,
+                  scenarios: list[str] | None = None) -> list[str]:
+    """The table ids to report, in the thesis' order; `tables` restricts the chapter's. Only
+    formation `scenarios` named and no table: none."""
+    if scenarios and not tables:
+        return []
     chosen = [t for c in ("3", "5", "6") if chapter in ("all", c) for t in CHAPTERS[c]]
     if tables:
         unknown = sorted(set(tables) - set(TABLES))
@@ -61,6 +76,34 @@ def select_tables(chapter: str = "all", tables: list[str] | None = None) -> list
             raise ValueError(f"unknown table(s) {', '.join(unknown)} (known: {', '.join(TABLES)})")
         chosen = [t for t in chosen if t in tables]
     return chosen
+
+
+def select_formation(chapter: str = "all", scenarios: list[str] | None = None,
+                     tables: list[str] | None = None,
+                     families: dict[str, FormationFamily] = FORMATION) -> list[str]:
+    """The formation scenarios to fly, in the thesis' order: the chapter's families (Chapter 4
+    H∞, 5 IBS, 6 iLQR/LQR); `scenarios` restricts them. Only tables named and no scenario: none."""
+    known = [s for f in families.values() for s in f.scenario_names]
+    if scenarios:
+        unknown = sorted(set(scenarios) - set(known))
+        if unknown:
+            raise ValueError(f"unknown formation scenario(s) {', '.join(unknown)} (known: {', '.join(known)})")
+    elif tables:
+        return []
+    chosen = [s for f in families.values() if chapter in ("all", f.chapter) for s in f.scenario_names]
+    return [s for s in chosen if not scenarios or s in scenarios]
+
+
+def plan_formation_runs(scenarios: list[str], families: dict[str, FormationFamily] = FORMATION) -> list[RunKey]:
+    """Every (scenario, condition, iterations) the families' rows fly among `scenarios`."""
+    runs: dict[str, RunKey] = {}
+    for fam in families.values():
+        for row in fam.rows:
+            for _path, scenario in row.scenarios:
+                if scenario in scenarios:
+                    key = RunKey(scenario, row.condition, row.iterations)
+                    runs.setdefault(key.id, key)
+    return list(runs.values())
 
 
 def plan_runs(table_ids: list[str], specs: dict[str, TableSpec] = TABLES) -> list[RunKey]:
@@ -135,6 +178,8 @@ def fly_one(key: RunKey) -> dict:
                     raise RuntimeError("sim_vehicle.scenario.Scenario has no `iterations` field: "
                                        f"cannot fly iLQR({key.iterations})") from None
         scenario.condition(key.condition)
+        if getattr(scenario, "formation", None) is not None:
+            return fly_team(scenario, key)
         result = fly_in_process(scenario, key.condition)
         data = result.to_json()
         record = result.vehicles[0].record
@@ -163,6 +208,49 @@ def fly_one(key: RunKey) -> dict:
     except Exception as exc:  # noqa: BLE001 - every failure is reported with its reason
         return {"status": FAILED, "reason": f"{type(exc).__name__}: {exc}",
                 "summary": {"wall_s": time.perf_counter() - t0}, "record": None}
+
+
+def leader_follower_distance(follower, follower_t0_s: float, leader, leader_t0_s: float):
+    """(t_s of the follower's record, ‖p_F − p_L‖) from both vehicles' truth, where they overlap."""
+    t_abs = follower.t_s + follower_t0_s
+    lt = leader.t_s + leader_t0_s
+    inside = (t_abs >= lt[0]) & (t_abs <= lt[-1])
+    pl = np.column_stack([np.interp(t_abs[inside], lt, leader.truth[:, i]) for i in range(3)])
+    return follower.t_s[inside], np.linalg.norm(follower.truth[inside, 0:3] - pl, axis=1)
+
+
+def fly_team(scenario, key: RunKey) -> dict:
+    """A [formation] scenario: the whole team in process; the (first) follower's formation figures
+    and the leader's own tracking. Raises on failure (fly_one reports it)."""
+    from sim_vehicle.team import fly_team_in_process
+    result = fly_team_in_process(scenario, key.condition)
+    data = result.to_json()
+    form = scenario.formation
+    by_id = {str(k): v for k, v in data["vehicles"].items()}
+    results = {str(spec.id): res for spec, res in zip(scenario.vehicles, result.vehicles)}
+    leader_id = str(form.leader)
+    fid = str(next(iter(form.followers)))
+    f_spec = form.followers[next(iter(form.followers))]
+    leader, follower = by_id[leader_id], by_id[fid]
+    la = leader["rmse_after_capture"]
+    lw = leader["rmse"]
+    t, dist = leader_follower_distance(results[fid].record, results[fid].path_t0_s,
+                                       results[leader_id].record, results[leader_id].path_t0_s)
+    summary = {
+        "kind": "formation", "controller": data["controller"], "capture_s": scenario.capture_s,
+        "duration_s": scenario.duration_s, "caught_s": data["caught_s"], "wall_s": data["wall_s"],
+        "leader": leader_id, "follower": fid, "distance_m": f_spec.distance_m,
+        "incidence_rad": f_spec.incidence_rad, "bearing_rad": f_spec.bearing_rad,
+        "formation": dict(follower.get("formation") or {}),
+        "leader_position_rmse_after_capture_m": _finite(math.sqrt(sum(la[k] ** 2 for k in ("x_m", "y_m", "z_m")))),
+        "leader_position_rmse_m": _finite(math.sqrt(sum(lw[k] ** 2 for k in ("x_m", "y_m", "z_m")))),
+        "leader_caught_s": leader.get("caught_s"),
+        "follower_position_rmse_after_capture_m_per_axis": {k: follower["rmse_after_capture"][k]
+                                                            for k in ("x_m", "y_m", "z_m")},
+        "events": {leader_id: leader.get("events", []), fid: follower.get("events", [])},
+    }
+    series = {"leader": results[leader_id].record, "follower": results[fid].record, "t_s": t, "distance_m": dist}
+    return {"status": OK, "summary": summary, "record": results[leader_id].record, "series": series}
 
 
 def _available(key: RunKey) -> tuple[bool, str, float]:
@@ -257,6 +345,49 @@ def build_tables(table_ids: list[str], outcomes: dict[str, dict],
             table[row.label] = cells
         data[tid] = table
     return data
+
+
+FORMATION_FIGURES = ("distance_rmse_after_capture_m", "distance_max_error_after_capture_m",
+                     "position_rmse_after_capture_m", "capture_time_s", "leader_timeouts",
+                     "min_distance_to_leader_m")
+
+
+def formation_condition_key(condition: str, iterations: int | None) -> str:
+    """data["formation"][scenario][this]: the condition, with the iLQR iterations if any."""
+    return condition if iterations is None else f"{condition}/iterations={iterations}"
+
+
+def build_formation(scenarios: list[str], outcomes: dict[str, dict],
+                    families: dict[str, FormationFamily] = FORMATION) -> dict:
+    """data["formation"][scenario][condition] = {the follower figures, leader_position_rmse_after_capture_m,
+    family, row, path, status, ...} (condition "nominal/iterations=5" for iLQR's iterations)."""
+    out: dict[str, dict] = {}
+    for fam in families.values():
+        for row in fam.rows:
+            for path, scenario in row.scenarios:
+                if scenario not in scenarios:
+                    continue
+                key = RunKey(scenario, row.condition, row.iterations)
+                o = outcomes[key.id]
+                entry = {k: None for k in FORMATION_FIGURES}
+                entry["leader_position_rmse_after_capture_m"] = None
+                if o["status"] == OK:
+                    s = o["summary"]
+                    for k in FORMATION_FIGURES:
+                        v = s["formation"].get(k)
+                        entry[k] = v if isinstance(v, int) and not isinstance(v, bool) else _finite(v)
+                    entry["leader_position_rmse_after_capture_m"] = s["leader_position_rmse_after_capture_m"]
+                    entry["leader_position_rmse_m"] = s["leader_position_rmse_m"]
+                    entry["leader_timeouts"] = s["formation"].get("leader_timeouts")
+                    entry["desired_distance_m"] = s["distance_m"]
+                    entry["capture_s"] = s["capture_s"]
+                entry.update({"family": fam.id, "section": fam.section, "row": row.label, "path": path,
+                              "condition": row.condition, "iterations": row.iterations, "run": key.id,
+                              "status": o["status"]})
+                if o["status"] != OK:
+                    entry["reason"] = o["reason"]
+                out.setdefault(scenario, {})[formation_condition_key(row.condition, row.iterations)] = entry
+    return out
 
 
 def runs_json(outcomes: dict[str, dict]) -> dict:
@@ -479,8 +610,110 @@ def claim_ilqr5_slightly_better(data: dict) -> dict:
             "detail": detail}
 
 
+def _formation_entries(data: dict, family: str, field: str) -> tuple[dict, list[str]]:
+    """{(path, row label): entry} of a family, and what is missing for `field`."""
+    fam = FORMATION[family]
+    form = data.get("formation", {})
+    got, miss = {}, []
+    for row in fam.rows:
+        for path, scenario in row.scenarios:
+            e = form.get(scenario, {}).get(formation_condition_key(row.condition, row.iterations))
+            if e is None:
+                miss.append(f"{scenario} not in this report")
+            elif e["status"] != OK:
+                miss.append(f"{e['run']}: {e['status']} — {(e.get('reason') or '')[:120]}")
+            elif e.get(field) is None and field != "capture_time_s":
+                miss.append(f"{e['run']}: no {field}")
+            else:
+                got[(path, row.label)] = e
+    return got, sorted(set(miss))
+
+
+def _claim_small_distance(data: dict, family: str, claim: str, ref: str) -> dict:
+    field = "distance_max_error_after_capture_m"
+    got, missing = _formation_entries(data, family, field)
+    if missing:
+        return _na(claim, ref, missing, thesis="stated")
+    big = [f"{p} {r} {_g(e[field])} m" for (p, r), e in got.items() if not e[field] < FORMATION_SMALL_M]
+    worst = max(got.items(), key=lambda kv: kv[1][field])
+    detail = (f"small = max | ‖p_F − p_L‖ − d | after capture below {FORMATION_SMALL_M * 100:g} cm (the thesis' "
+              f"experimental bound, 4.8) in every run; {len(got) - len(big)} of {len(got)} runs; largest "
+              f"{worst[0][0]} {worst[0][1]} {_g(worst[1][field])} m")
+    if big:
+        detail += f". Not small: {'; '.join(big)}"
+    return {"claim": claim, "ref": ref, "status": _verdict(not big), "thesis": "stated", "detail": detail}
+
+
+def claim_formation_small_hinf_quat(data: dict) -> dict:
+    return _claim_small_distance(data, "hinf-quat-formation",
+                                 "the follower maintains the distance with small errors in all circumstances "
+                                 "(H∞, 4.4)", "Section 4.4, Figures 4.2–4.10")
+
+
+def claim_formation_small_hinf_euler(data: dict) -> dict:
+    return _claim_small_distance(data, "hinf-euler-formation",
+                                 "the follower maintains the distance with small errors in all circumstances "
+                                 "(H∞ Euler, 4.7)", "Section 4.7, Figures 4.11–4.19")
+
+
+def claim_ibs_formation_worse(data: dict) -> dict:
+    claim, ref = ("IBS formation errors are higher than H∞'s (5.3.1.3)",
+                  "Sections 5.3.1.3, 5.3.2.2 vs 4.4, 4.7 (Figures 5.20, 5.35 vs 4.8, 4.17)")
+    field = "distance_rmse_after_capture_m"
+    pairs = (("ibs-quat-formation", "hinf-quat-formation"), ("ibs-euler-formation", "hinf-euler-formation"))
+    wins, total, notes, missing = 0, 0, [], []
+    for ibs, hinf in pairs:
+        a, ma = _formation_entries(data, ibs, field)
+        b, mb = _formation_entries(data, hinf, field)
+        missing += ma + mb
+        rows_b = {r.condition: r.label for r in FORMATION[hinf].rows}
+        for (path, label), ea in a.items():
+            eb = b.get((path, rows_b.get(ea["condition"])))
+            if eb is None:
+                continue
+            total += 1
+            if ea[field] > eb[field]:
+                wins += 1
+            else:
+                notes.append(f"{ibs} {path} {ea['condition']} {_g(ea[field])} vs {_g(eb[field])} m")
+    if missing:
+        return _na(claim, ref, missing, thesis="stated")
+    detail = (f"higher = distance RMSE after capture of the IBS follower above the H∞ follower's on the same path "
+              f"and condition: {wins} of {total} runs (quaternion and Euler)")
+    if notes:
+        detail += f". Not higher: {'; '.join(notes)}"
+    return {"claim": claim, "ref": ref, "status": _verdict(total > 0 and wins == total), "thesis": "stated",
+            "detail": detail}
+
+
+def claim_ilqr_formation_better(data: dict) -> dict:
+    claim, ref = "iLQR maintains the distance better and faster than LQR (6.5.3)", "Section 6.5.3, Figure 6.14"
+    field = "distance_rmse_after_capture_m"
+    got, missing = _formation_entries(data, "ilqr-lqr-formation", field)
+    if missing:
+        return _na(claim, ref, missing, thesis="stated")
+
+    def cap(e):
+        v = e["capture_time_s"]
+        return math.inf if v is None else v
+    ok, parts = True, []
+    for path in FORMATION["ilqr-lqr-formation"].paths:
+        lqr = got[(path, "LQR")]
+        for r in ("iLQR(1)", "iLQR(5)"):
+            e = got[(path, r)]
+            better, faster = e[field] < lqr[field], cap(e) <= cap(lqr)
+            ok &= better and faster
+            parts.append(f"{path} {r} {_g(e[field])} m, captured {_g(e['capture_time_s'])} s vs LQR "
+                         f"{_g(lqr[field])} m, {_g(lqr['capture_time_s'])} s"
+                         + ("" if better else " (not better)") + ("" if faster else " (not faster)"))
+    return {"claim": claim, "ref": ref, "status": _verdict(ok), "thesis": "stated",
+            "detail": "better = lower distance RMSE after capture; faster = capture time (first ‖p_Fd − p_F‖ "
+                      "< 0.05 m) no later, never = ∞: " + "; ".join(parts)}
+
+
 CLAIMS = (claim_hinf_beats_pd2, claim_pd2_unstable, claim_hinf_caught, claim_ibs_worse_than_hinf,
-          claim_ilqr_beats_lqr, claim_ilqr5_slightly_better)
+          claim_ilqr_beats_lqr, claim_ilqr5_slightly_better, claim_formation_small_hinf_quat,
+          claim_formation_small_hinf_euler, claim_ibs_formation_worse, claim_ilqr_formation_better)
 
 
 def evaluate_claims(data: dict) -> list[dict]:
@@ -538,8 +771,109 @@ def _row_source(spec: TableSpec, row, data_row: dict) -> str:
     return text
 
 
+FORMATION_CHAPTER_TITLES = {"4": "Chapter 4: H∞ team formation (Sections 4.4, 4.7)",
+                            "5": "Chapter 5: IBS team formation (Sections 5.3.1.3, 5.3.2.2)",
+                            "6": "Chapter 6: iLQR and LQR team formation (Section 6.5.3)"}
+
+
+def formation_figure_groups(scenarios: list[str], families: dict[str, FormationFamily] = FORMATION) -> list[dict]:
+    """Per family: a 3-D team figure per path slot (all rows in it; iLQR and LQR share theirs) and one
+    distance figure with a panel per path."""
+    groups = []
+    for fam in families.values():
+        panels = []
+        for path in fam.paths:
+            runs = [(row.label, RunKey(row.scenario_for(path), row.condition, row.iterations))
+                    for row in fam.rows if row.scenario_for(path) in scenarios]
+            if not runs:
+                continue
+            name = "+".join(dict.fromkeys(k.scenario for _, k in runs))
+            groups.append({"kind": "team", "name": name, "family": fam.id, "path": path, "runs": runs})
+            panels.append((path, runs))
+        if panels:
+            groups.append({"kind": "distance", "name": f"{fam.id}-distance", "family": fam.id, "panels": panels})
+    return groups
+
+
+def _write_formation_figures(out: Path, scenarios: list[str], outcomes: dict[str, dict]) -> list[dict]:
+    from sim_vehicle.report_plots import write_distance_figure, write_team_figure
+    figures = []
+    for g in formation_figure_groups(scenarios):
+        fn = f"{g['name']}.png"
+        try:
+            if g["kind"] == "team":
+                series = [(label, outcomes[k.id]["series"]["leader"], outcomes[k.id]["series"]["follower"])
+                          for label, k in g["runs"] if outcomes[k.id]["status"] == OK]
+                if not series:
+                    continue
+                write_team_figure(out / fn, f"{g['name']} ({g['path']})", series)
+            else:
+                panels = []
+                for path, runs in g["panels"]:
+                    ok = [(label, outcomes[k.id]) for label, k in runs if outcomes[k.id]["status"] == OK]
+                    if ok:
+                        panels.append((path, ok[0][1]["summary"]["distance_m"],
+                                       [(label, o["series"]["t_s"], o["series"]["distance_m"]) for label, o in ok]))
+                if not panels:
+                    continue
+                write_distance_figure(out / fn, FORMATION[g["family"]].title, panels)
+        except Exception as exc:  # noqa: BLE001 - a figure must not cost the report
+            print(f"sim_vehicle reproduce: figure {fn} failed: {exc}", file=sys.stderr)
+            continue
+        figures.append({"name": g["name"], "file": fn, "tables": [], "family": g["family"], "kind": g["kind"]})
+    return figures
+
+
+def _formation_md(data: dict, scenarios: list[str], figures: list[dict]) -> list[str]:
+    form = data.get("formation", {})
+    L: list[str] = []
+    chapters = [c for c in FORMATION_CHAPTER_TITLES
+                if any(s in scenarios for f in FORMATION.values() if f.chapter == c for s in f.scenario_names)]
+    for ch in chapters:
+        L += [f"## {FORMATION_CHAPTER_TITLES[ch]}", "",
+              "The thesis prints no formation table, only figures and qualitative claims (tested under *The "
+              "thesis' rankings and claims* below). Per run, from the truth of both vehicles, over t ≥ capture_s "
+              "(5 s): the follower's distance error | ‖p_F − p_L‖ − d | (RMSE and maximum), its position error "
+              "‖p_Fd − p_F‖ (RMSE; p_Fd from the leader's true state through the geometry), its capture time "
+              "(first ‖p_Fd − p_F‖ < 0.05 m, s from its start), the leader timeouts its tracker counted, and the "
+              "leader's own position RMSE against its path (√(x² + y² + z²) of the per-axis RMSE). All in m.", ""]
+        for fam in FORMATION.values():
+            if fam.chapter != ch or not any(s in scenarios for s in fam.scenario_names):
+                continue
+            L += [f"### Section {fam.section}: {fam.title} ({fam.figures})", "",
+                  "| path | run | distance RMSE | distance max | position RMSE | capture s | leader timeouts | "
+                  "leader position RMSE | flown as |", "|---|---|---|---|---|---|---|---|---|"]
+            for path in fam.paths:
+                for row in fam.rows:
+                    sc = row.scenario_for(path)
+                    if sc not in scenarios:
+                        continue
+                    e = form[sc][formation_condition_key(row.condition, row.iterations)]
+                    it = f", iterations={row.iterations}" if row.iterations is not None else ""
+                    src = f"`{sc}` / `{row.condition}`{it}"
+                    if e["status"] != OK:
+                        src += f"; {e['status']} — {(e.get('reason') or '')[:160]}".replace("|", "\\|")
+                        cells = ["failed" if e["status"] == FAILED else "n/a"] * 6
+                    else:
+                        lt = e["leader_timeouts"]
+                        cells = [_num(e["distance_rmse_after_capture_m"]), _num(e["distance_max_error_after_capture_m"]),
+                                 _num(e["position_rmse_after_capture_m"]),
+                                 "never" if e["capture_time_s"] is None else f"{e['capture_time_s']:.2f}",
+                                 "—" if lt is None else str(lt), _num(e["leader_position_rmse_after_capture_m"])]
+                    L.append("| " + " | ".join([path, row.label] + cells + [src]) + " |")
+            mine = [f for f in figures if f.get("family") == fam.id]
+            L.append("")
+            if mine:
+                L += ["Figures: " + ", ".join(f"[{f['name']}]({f['file']})" for f in mine), ""]
+        if ch == "4":
+            L += ["Section 4.8 (experiments, Figures 4.20–4.23: square, helical and eight-shaped team flights, "
+                  "\"less than 5 centimetres\"): not flown by this report (no family in thesis_tables.FORMATION for them yet).", ""]
+    return L
+
+
 def write_report(out_dir: Path, table_ids: list[str], data: dict, claims: list[dict], figures: list[dict],
-                 command: str, wall_s: float, jobs: int, specs: dict[str, TableSpec] = TABLES) -> Path:
+                 command: str, wall_s: float, jobs: int, specs: dict[str, TableSpec] = TABLES,
+                 formation: list[str] | None = None) -> Path:
     runs = data["runs"]
     n_ok = sum(r["status"] == OK for r in runs.values())
     n_failed = sum(r["status"] == FAILED for r in runs.values())
@@ -548,7 +882,8 @@ def write_report(out_dir: Path, table_ids: list[str], data: dict, claims: list[d
          "",
          f"Generated {datetime.datetime.now().isoformat(timespec='seconds')} by `{command}`: "
          f"{len(runs)} flights ({n_ok} flown, {n_failed} failed, {n_missing} not available) in "
-         f"{wall_s:.1f} s of wall time with {jobs} worker process(es). Tables: {', '.join(table_ids)}.",
+         f"{wall_s:.1f} s of wall time with {jobs} worker process(es). Tables: {', '.join(table_ids) or 'none'}."
+         + (f" Formation scenarios: {', '.join(formation)}." if formation else ""),
          "",
          "## How to read it",
          "",
@@ -575,7 +910,11 @@ def write_report(out_dir: Path, table_ids: list[str], data: dict, claims: list[d
     L.append("")
     L.append("The same numbers are machine-readable with `--json FILE`: "
              "`data[table][row][column] = {thesis, tandem, ratio, tandem_after_capture, ratio_after_capture, "
-             "scenario, condition, iterations, run, status}`, plus `runs`, `claims`, `flagged` and `meta`.")
+             "scenario, condition, iterations, run, status}`, plus `runs`, `claims`, `flagged` and `meta`; "
+             "the formation runs under `formation[scenario][condition]` (condition `nominal/iterations=N` for "
+             "iLQR) = {distance_rmse_after_capture_m, distance_max_error_after_capture_m, "
+             "position_rmse_after_capture_m, capture_time_s, leader_timeouts, min_distance_to_leader_m, "
+             "leader_position_rmse_after_capture_m, ...}.")
     L.append("")
 
     for tid in table_ids:
@@ -593,6 +932,8 @@ def write_report(out_dir: Path, table_ids: list[str], data: dict, claims: list[d
         if mine:
             L.append("Figures: " + ", ".join(f"[{f['name']}]({f['file']})" for f in mine))
             L.append("")
+    if formation:
+        L += _formation_md(data, formation, figures)
     flagged, zeros = data["flagged"], data["zero_thesis"]
     L += ["## Where Tandem does not reproduce the thesis", "",
           f"### Cells with Tandem/thesis outside [{BAND[0]}, {BAND[1]}]", ""]
@@ -638,7 +979,8 @@ def write_report(out_dir: Path, table_ids: list[str], data: dict, claims: list[d
                  f"{_num(r.get('wall_s'))} |")
     L += ["", "## How to rerun", "", "```", command, "```", "",
           "Every flight is deterministic for its scenario's seed; `--jobs N` sets the worker processes "
-          "(default: one per CPU), `--table T` (repeatable) or `--chapter 3|5|6` restricts the tables.", ""]
+          "(default: one per CPU), `--table T` (repeatable) or `--chapter 3|4|5|6` restricts the tables, "
+          "`--scenario NAME` (repeatable) the formation scenarios (either alone: only what it names).", ""]
     path = out_dir / "report.md"
     path.write_text("\n".join(L))
     return path
@@ -657,15 +999,20 @@ def _clean(obj):
 
 def reproduce(table_ids: list[str], out_dir: str | Path, json_path: str | Path | None = None, jobs: int = 1,
               progress: bool = False, command: str = "sim_vehicle reproduce",
-              specs: dict[str, TableSpec] = TABLES) -> dict:
-    """Fly, compare, plot and write DIR/report.md (and the JSON); returns the JSON's data."""
+              specs: dict[str, TableSpec] = TABLES, formation: list[str] | None = None) -> dict:
+    """Fly, compare, plot and write DIR/report.md (and the JSON); returns the JSON's data.
+    `formation`: the formation scenarios to fly as teams too (select_formation), none by default."""
     wall0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    formation = list(formation or [])
     runs = plan_runs(table_ids, specs)
+    runs += [k for k in plan_formation_runs(formation) if k.id not in {r.id for r in runs}]
     outcomes = fly_all(runs, jobs=jobs, progress=progress)
     data = build_tables(table_ids, outcomes, specs)
     data["runs"] = runs_json(outcomes)
+    if formation:
+        data["formation"] = build_formation(formation, outcomes)
 
     from sim_vehicle.report_plots import write_group_figure
     figures: list[dict] = []
@@ -681,18 +1028,21 @@ def reproduce(table_ids: list[str], out_dir: str | Path, json_path: str | Path |
             print(f"sim_vehicle reproduce: figure {fn} failed: {exc}", file=sys.stderr)
             continue
         figures.append({"name": g["name"], "file": fn, "tables": g["tables"]})
+    if formation:
+        figures += _write_formation_figures(out, formation, outcomes)
 
     data["flagged"], data["zero_thesis"] = flagged_cells(data)
     claims = evaluate_claims(data)
     data["claims"] = claims
     wall = time.perf_counter() - wall0
-    data["meta"] = {"command": command, "tables": table_ids, "wall_s": wall, "jobs": jobs, "band": list(BAND),
+    data["meta"] = {"command": command, "tables": table_ids, "formation": formation, "wall_s": wall, "jobs": jobs, "band": list(BAND),
                     "generated": datetime.datetime.now().isoformat(timespec="seconds"),
                     "figures": [f["file"] for f in figures],
                     "tandem": "whole-run RMSE (Table 3.4: whole-run max |error| from the record)",
                     "tandem_after_capture": "the same over t >= the scenario's capture_s",
-                    "units": "as printed: m, quaternion components, ψ in degrees"}
-    write_report(out, table_ids, data, claims, figures, command, wall, jobs, specs)
+                    "units": "as printed: m, quaternion components, ψ in degrees",
+                    "formation_small_m": FORMATION_SMALL_M}
+    write_report(out, table_ids, data, claims, figures, command, wall, jobs, specs, formation)
     if json_path:
         jp = Path(json_path)
         jp.parent.mkdir(parents=True, exist_ok=True)

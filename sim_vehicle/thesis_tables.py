@@ -227,3 +227,71 @@ def thesis_values(scenario: str, condition: str, iterations: int | None = None) 
             if col.path == path and value is not None:
                 out[spec.metric][col.key] = value / col.scale
     return out
+
+
+# ---------------------------------------------------------------- formation (Chapters 4, 5, 6)
+# The thesis prints no formation table: its formation results are figures (3-D team paths,
+# quaternions or yaw, the leader–follower distance) and qualitative claims. `FORMATION` says
+# which scenarios, conditions and iLQR iteration counts fly each formation figure family.
+
+
+@dataclasses.dataclass(frozen=True)
+class FormationRow:
+    label: str                                 # "H∞ + d", "iLQR(5)", ...
+    condition: str
+    scenarios: tuple[tuple[str, str], ...]     # (path, scenario name)
+    iterations: int | None = None
+
+    def scenario_for(self, path: str) -> str:
+        return dict(self.scenarios)[path]
+
+
+@dataclasses.dataclass(frozen=True)
+class FormationFamily:
+    id: str                    # "hinf-quat-formation"
+    chapter: str               # "4", "5", "6"
+    section: str               # "4.4"
+    title: str
+    figures: str               # the thesis' figures this family reproduces
+    rows: tuple[FormationRow, ...]
+
+    @property
+    def paths(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(p for r in self.rows for p, _ in r.scenarios))
+
+    @property
+    def scenario_names(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(s for r in self.rows for _, s in r.scenarios))
+
+
+def _team_pair(prefix: str) -> tuple[tuple[str, str], ...]:
+    return (("Path 1", f"{prefix}-formation1"), ("Path 2", f"{prefix}-formation2"))
+
+
+def _team_rows(name: str, pct: int, prefix: str) -> tuple[FormationRow, ...]:
+    """Nominal, both disturbed, ±pct % (Sections 4.4: ±20 %, 4.7: ±30 %), the leader only disturbed."""
+    s = _team_pair(prefix)
+    return (FormationRow(name, "nominal", s), FormationRow(f"{name} + d", "disturbed", s),
+            FormationRow(f"{name} + {pct}%", f"plus{pct}", s), FormationRow(f"{name} − {pct}%", f"minus{pct}", s),
+            FormationRow(f"{name} + d (leader only)", "leader-disturbed", s))
+
+
+FORMATION: dict[str, FormationFamily] = {f.id: f for f in (
+    FormationFamily("hinf-quat-formation", "4", "4.4", "Leader–follower formation under H∞, quaternion "
+                    "representation", "Figures 4.2–4.10", _team_rows("H∞", 20, "hinf-quat")),
+    # Section 4.7 flies "+30% / −30% model parameter uncertainty" (Section 4.4 flies ±20 %).
+    FormationFamily("hinf-euler-formation", "4", "4.7", "Leader–follower formation under H∞, Euler angles "
+                    "representation", "Figures 4.11–4.19", _team_rows("H∞", 30, "hinf-euler")),
+    # 5.3.1.3: the same circumstances as Section 4.4 (disturbance, parameter uncertainty, leader only).
+    FormationFamily("ibs-quat-formation", "5", "5.3.1.3", "Leader–follower formation under IBS, quaternion "
+                    "representation", "Figures 5.14–5.22", _team_rows("IBS", 20, "ibs-quat")),
+    # 5.3.2.2: "four different circumstances described in Section 4.7", Figure 5.36 the leader only.
+    FormationFamily("ibs-euler-formation", "5", "5.3.2.2", "Leader–follower formation under IBS, Euler angles "
+                    "representation", "Figures 5.29–5.36", _team_rows("IBS", 30, "ibs-euler")),
+    # 6.5.3: nominal only; iLQR with 1 and 5 iterations as in Tables 6.1, 6.2.
+    FormationFamily("ilqr-lqr-formation", "6", "6.5.3", "Leader–follower formation under iLQR and LQR",
+                    "Figures 6.8–6.14",
+                    (FormationRow("iLQR(1)", "nominal", _team_pair("ilqr"), 1),
+                     FormationRow("iLQR(5)", "nominal", _team_pair("ilqr"), 5),
+                     FormationRow("LQR", "nominal", _team_pair("lqr")))),
+)}

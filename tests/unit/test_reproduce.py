@@ -217,3 +217,106 @@ def test_reproduce_table_3_2_subprocess(tmp_path):
     assert "sim_vehicle reproduce --table 3.2 --out" in report
     # Claims needing tables this run did not fly say so rather than guess.
     assert all(c["status"] == "not available" for c in data["claims"] if "PD²" in c["claim"])
+
+
+# ---------------------------------------------------------------- formation (Chapters 4, 5, 6)
+
+def test_formation_selection_and_plan():
+    from sim_vehicle.thesis_tables import FORMATION
+    four = rp.select_formation("4")
+    assert four == ["hinf-quat-formation1", "hinf-quat-formation2", "hinf-euler-formation1", "hinf-euler-formation2"]
+    assert rp.select_tables("4") == []                                   # Chapter 4 prints no table
+    assert rp.select_formation("3") == [] and rp.select_formation("6") == ["ilqr-formation1", "ilqr-formation2",
+                                                                           "lqr-formation1", "lqr-formation2"]
+    assert rp.select_formation("all", tables=["3.2"]) == []              # --table alone: no formation
+    assert rp.select_tables("all", None, ["lqr-formation1"]) == []       # --scenario alone: no table
+    assert rp.select_formation("all", ["lqr-formation1"]) == ["lqr-formation1"]
+    with pytest.raises(ValueError, match="unknown formation scenario"):
+        rp.select_formation("all", ["hinf-quat-path1"])
+    runs = rp.plan_formation_runs(rp.select_formation("all"))
+    assert len(runs) == 46 and len({k.id for k in runs}) == 46
+    ids = {k.id for k in runs}
+    assert {"hinf-quat-formation1/plus20", "hinf-euler-formation2/minus30", "ibs-quat-formation2/leader-disturbed",
+            "ilqr-formation1/nominal/iterations=5", "lqr-formation2/nominal"} <= ids
+    assert "hinf-quat-formation1/plus30" not in ids                      # 4.4 flies ±20 %, 4.7 ±30 %
+    assert FORMATION["ilqr-lqr-formation"].paths == ("Path 1", "Path 2")
+
+
+def _formation_outcome(dist_rmse: float, dist_max: float | None = None, capture: float | None = 1.0) -> dict:
+    f = {"distance_rmse_after_capture_m": dist_rmse,
+         "distance_max_error_after_capture_m": 3 * dist_rmse if dist_max is None else dist_max,
+         "position_rmse_after_capture_m": 1.5 * dist_rmse, "capture_time_s": capture, "leader_timeouts": 0,
+         "min_distance_to_leader_m": 1.9}
+    s = {"kind": "formation", "formation": f, "leader_position_rmse_after_capture_m": 0.002,
+         "leader_position_rmse_m": 0.05, "distance_m": 2.0, "capture_s": 5.0, "caught_s": 0.5, "duration_s": 40.0,
+         "wall_s": 2.5}
+    return {"status": rp.OK, "summary": s, "record": None}
+
+
+def _formation_data(values: dict[str, tuple] | None = None, scenarios=None, default=(0.005,)) -> dict:
+    """data["formation"] as reproduce() builds it; values[run id] = _formation_outcome's arguments."""
+    values = values or {}
+    scenarios = rp.select_formation("all") if scenarios is None else scenarios
+    outcomes = {k.id: _formation_outcome(*values.get(k.id, default)) for k in rp.plan_formation_runs(scenarios)}
+    return {"formation": rp.build_formation(scenarios, outcomes), "runs": rp.runs_json(outcomes)}
+
+
+def test_formation_json_keyed_by_scenario_and_condition():
+    data = _formation_data({"ilqr-formation1/nominal/iterations=5": (0.002,)})
+    e = data["formation"]["hinf-quat-formation1"]["leader-disturbed"]
+    assert e["distance_rmse_after_capture_m"] == 0.005 and e["leader_position_rmse_after_capture_m"] == 0.002
+    assert (e["row"], e["path"], e["section"], e["status"]) == ("H∞ + d (leader only)", "Path 1", "4.4", "ok")
+    assert set(data["formation"]["hinf-euler-formation2"]) == {"nominal", "disturbed", "plus30", "minus30",
+                                                               "leader-disturbed"}
+    it = data["formation"]["ilqr-formation1"]
+    assert set(it) == {"nominal/iterations=1", "nominal/iterations=5"}
+    assert it["nominal/iterations=5"]["distance_rmse_after_capture_m"] == 0.002
+    assert it["nominal/iterations=5"]["iterations"] == 5 and it["nominal/iterations=5"]["condition"] == "nominal"
+
+
+def test_formation_claims_hold_fail_and_not_available():
+    small = "the follower maintains the distance with small errors in all circumstances (H∞, 4.4)"
+    assert _claim(_formation_data(), small)["status"] == "holds"
+    big = _claim(_formation_data({"hinf-quat-formation2/disturbed": (0.01, 0.08)}), small)
+    assert big["status"] == "does not hold" and "Path 2 H∞ + d 0.08 m" in big["detail"] and "5 cm" in big["detail"]
+    assert _claim(_formation_data(scenarios=["hinf-quat-formation1"]), small)["status"] == "not available"
+    assert _claim({}, small)["status"] == "not available"
+
+    ibs = {k.id: (0.05,) for k in rp.plan_formation_runs(["ibs-quat-formation1", "ibs-quat-formation2",
+                                                          "ibs-euler-formation1", "ibs-euler-formation2"])}
+    assert _claim(_formation_data(ibs), "IBS formation errors")["status"] == "holds"
+    c = _claim(_formation_data(ibs | {"ibs-euler-formation1/plus30": (0.001,)}), "IBS formation errors")
+    assert c["status"] == "does not hold" and "19 of 20" in c["detail"]
+    assert _claim(_formation_data(), "IBS formation errors")["status"] == "does not hold"      # equal: not higher
+
+    lqr = {"lqr-formation1/nominal": (0.02, None, 2.0), "lqr-formation2/nominal": (0.02, None, 2.0)}
+    assert _claim(_formation_data(lqr), "iLQR maintains the distance")["status"] == "holds"
+    slow = lqr | {"ilqr-formation2/nominal/iterations=1": (0.005, None, None)}             # never captured
+    c = _claim(_formation_data(slow), "iLQR maintains the distance")
+    assert c["status"] == "does not hold" and "(not faster)" in c["detail"]
+    worse = _claim(_formation_data({"lqr-formation1/nominal": (0.001,)}), "iLQR maintains the distance")
+    assert worse["status"] == "does not hold" and "(not better)" in worse["detail"]
+
+
+def test_reproduce_one_formation_scenario_subprocess(tmp_path):
+    out = tmp_path / "rep"
+    proc = subprocess.run([sys.executable, "-m", "sim_vehicle.cli", "reproduce", "--scenario", "lqr-formation1",
+                           "--out", str(out), "--json", str(out / "r.json"), "--quiet", "--jobs", "1"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "r.json").read_text())
+    assert list(data["runs"]) == ["lqr-formation1/nominal"] and data["runs"]["lqr-formation1/nominal"]["status"] == "ok"
+    assert not any(t in data for t in TABLES)                            # --scenario alone: no table
+    e = data["formation"]["lqr-formation1"]["nominal"]
+    assert e["status"] == "ok" and e["row"] == "LQR" and e["desired_distance_m"] == 2.0
+    assert 0 < e["distance_rmse_after_capture_m"] <= e["distance_max_error_after_capture_m"] < 1.0
+    assert e["position_rmse_after_capture_m"] > 0 and e["leader_timeouts"] == 0
+    assert 0 < e["leader_position_rmse_after_capture_m"] < 1.0
+    report = (out / "report.md").read_text()
+    assert "## Chapter 6: iLQR and LQR team formation" in report and "### Section 6.5.3" in report
+    assert "| Path 1 | LQR |" in report and "`lqr-formation1` / `nominal`" in report
+    assert (out / "lqr-formation1.png").stat().st_size > 10_000
+    assert (out / "ilqr-lqr-formation-distance.png").stat().st_size > 10_000
+    assert "sim_vehicle reproduce --scenario lqr-formation1 --out" in report
+    c = next(c for c in data["claims"] if c["claim"].startswith("iLQR maintains the distance"))
+    assert c["status"] == "not available" and "ilqr-formation1 not in this report" in c["detail"]
