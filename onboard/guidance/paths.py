@@ -544,3 +544,54 @@ def make_path(name: str, **kwargs) -> Path:
 
 __all__ = ["Path", "PATHS", "make_path", "PathSingularityWarning", "PathSingularityError",
            "Path1", "Path2", "Path2Printed", "AttitudeHold", "SegmentTrajectory", "SpeedProfile"]
+
+
+# --------------------------------------------------------------------------------------
+# Leader trajectories of the formation experiments (Section 4.8)
+# --------------------------------------------------------------------------------------
+# Appended after the registry on purpose: PATHS gains them at its end, so no existing
+# path index (the MAVLink contract) moves.
+
+def _formation_start(name: str, description: str) -> SegmentTrajectory:
+    """Both vehicles take off to 0.5 m, where "the formation controllers started" (4.8)."""
+    return (SegmentTrajectory(name, [0, 0, 0], description=description)
+            .hold(1.0, "on the floor").take_off(0.5).hold(3.0, "hover"))   # the formation starts here
+
+
+def exp_formation_square() -> SegmentTrajectory:
+    """Section 4.8, test 1 (the leader): take off to 0.5 m, climb to 1.5 m, 1 m forward
+    along x, a 2 m square, land. The square is exp-square's (centred on the origin, sides
+    x, y = ±1, counter-clockwise from the middle of its +x side, stopping at each corner)."""
+    tr = _formation_start("exp-formation-square", "formation test 1: 0.5 m, climb to 1.5 m, 1 m along x, 2 m square, land")
+    tr.line_to([0, 0, 1.5], "climb to 1.5 m", tr.v_vert).hold(2.0, "hover at 1.5 m")
+    tr.line_to([1, 0, 1.5], "1 m along x").hold(2.0)
+    for corner in ([1, 1, 1.5], [-1, 1, 1.5], [-1, -1, 1.5], [1, -1, 1.5], [1, 0, 1.5]):
+        tr.line_to(corner, "square side").hold(1.0, "corner")
+    return tr.hold(1.0).land().hold(2.0, "landed")
+
+
+def exp_formation_helix(turns: float = 2.0) -> SegmentTrajectory:
+    """Section 4.8, test 2 (the leader): take off to 0.5 m, a helix 1.5 m high on a 2 m
+    diameter circle (exp-spiral's: centred on the origin, two counter-clockwise turns from
+    0.5 m to 2.0 m), 1 m towards the origin, land."""
+    tr = _formation_start("exp-formation-helix", "formation test 2: 0.5 m, helix 1.5 m up on a 2 m circle, 1 m to the origin, land")
+    return (tr.line_to([1, 0, 0.5], "onto the circle").hold(2.0)
+            .helix((0.0, 0.0), 2.0 * math.pi * turns, 1.5, "helix").hold(2.0)
+            .line_to([0, 0, 2.0], "1 m towards the origin").hold(2.0).land().hold(2.0, "landed"))
+
+
+def exp_formation_eight(radius_m: float = 1.0) -> SegmentTrajectory:
+    """Section 4.8, test 3 (the leader): take off to 0.5 m, a figure eight at that height,
+    land. The thesis gives no size or height: two 1 m radius lobes (the 2 m circle of the
+    other tests) touching at the take-off point, centred on (±1, 0); the +x lobe
+    counter-clockwise, then the −x lobe clockwise, each from rest to rest (a stop at the
+    crossing: the lobes' curvature changes sign there)."""
+    r = float(radius_m)
+    tr = _formation_start("exp-formation-eight", "formation test 3: 0.5 m, a figure eight of two 1 m lobes at 0.5 m, land")
+    return (tr.helix((r, 0.0), 2.0 * math.pi, 0.0, "eight: +x lobe").hold(1.0, "crossing")
+            .helix((-r, 0.0), -2.0 * math.pi, 0.0, "eight: -x lobe").hold(2.0).land().hold(2.0, "landed"))
+
+
+PATHS["exp-formation-square"] = exp_formation_square
+PATHS["exp-formation-helix"] = exp_formation_helix
+PATHS["exp-formation-eight"] = exp_formation_eight

@@ -100,7 +100,8 @@ def test_formation_paths_are_the_printed_formulas():
 
 @pytest.mark.parametrize("name", ["path1", "path2", "euler-path1", "euler-path2", "formation-path1",
                                   "formation-path2", "exp-hover", "exp-square",
-                                  "exp-circle", "exp-spiral", "attitude"])
+                                  "exp-circle", "exp-spiral", "attitude", "exp-formation-square",
+                                  "exp-formation-helix", "exp-formation-eight"])
 def test_derivatives_match_finite_differences(name):
     p = make_path(name)
     ts, P, V, A, J = sample(p, 0.0, p.duration_s)
@@ -173,7 +174,9 @@ def test_repaired_path2_continuity_shape_and_bounds():
     np.testing.assert_allclose(p.reference(5.0).position_m, make_path("path2-printed").reference(5.0).position_m)
 
 
-@pytest.mark.parametrize("name,hover_z", [("exp-hover", 1.5), ("exp-square", 1.5), ("exp-circle", 1.5), ("exp-spiral", 0.5)])
+@pytest.mark.parametrize("name,hover_z", [("exp-hover", 1.5), ("exp-square", 1.5), ("exp-circle", 1.5), ("exp-spiral", 0.5),
+                                         ("exp-formation-square", 0.5), ("exp-formation-helix", 0.5),
+                                         ("exp-formation-eight", 0.5)])
 def test_experiment_trajectories_are_smooth_and_land_on_the_floor(name, hover_z):
     p = make_path(name)
     ts, P, V, A, J = sample(p, 0.0, p.duration_s + 1.0)
@@ -258,3 +261,67 @@ def test_attitude_path_holds_the_requested_attitude():
     assert abs(p.initial_quaternion[0]) < 0.99          # it starts away from the held attitude
     with pytest.raises(ValueError):
         make_path("attitude", hold_quaternion=(1, 1, 0, 0))
+
+
+# --- the leader trajectories of the formation experiments (Section 4.8) ---------------------
+
+def _segment(p, label):
+    """(start, end) time of the first segment labelled `label`."""
+    for seg, t0 in zip(p.segments, [0.0] + p.boundaries_s):
+        if seg.label == label:
+            return t0, t0 + seg.duration_s
+    raise AssertionError(f"{p.name}: no segment {label!r}")
+
+
+@pytest.mark.parametrize("name", ["exp-formation-square", "exp-formation-helix", "exp-formation-eight"])
+def test_formation_experiments_take_off_to_half_a_metre_first_and_are_appended(name):
+    names = list(PATHS)
+    assert names.index(name) > names.index("formation-path2")        # appended: no older index moved
+    assert names[:12] == ["path1", "path2", "path2-printed", "attitude", "exp-hover", "exp-square", "exp-circle",
+                          "exp-spiral", "euler-path1", "euler-path2", "formation-path1", "formation-path2"]
+    p = make_path(name)
+    t0, t1 = _segment(p, "hover")
+    for t in np.linspace(t0, t1, 7):
+        np.testing.assert_allclose(p.reference(t).position_m, [0, 0, 0.5], atol=1e-12)
+    assert p.reference(0.5).position_m[2] == 0.0
+
+
+def test_exp_formation_square_climbs_to_1_5m_moves_1m_along_x_and_flies_the_2m_square():
+    p = make_path("exp-formation-square")
+    _, t1 = _segment(p, "climb to 1.5 m")
+    np.testing.assert_allclose(p.reference(t1).position_m, [0, 0, 1.5], atol=1e-12)
+    _, t1 = _segment(p, "1 m along x")
+    np.testing.assert_allclose(p.reference(t1).position_m, [1, 0, 1.5], atol=1e-12)
+    ts, P, *_ = sample(p, t1, _segment(p, "landing")[0], dt=0.01)
+    assert P[:, 0].max() == pytest.approx(1.0) and P[:, 0].min() == pytest.approx(-1.0)
+    assert P[:, 1].max() == pytest.approx(1.0) and P[:, 1].min() == pytest.approx(-1.0)
+    np.testing.assert_allclose(P[:, 2], 1.5, atol=1e-12)
+    on_side = np.isclose(np.abs(P[:, 0]), 1.0, atol=1e-9) | np.isclose(np.abs(P[:, 1]), 1.0, atol=1e-9)
+    assert on_side.all()                                   # always on the square's outline
+
+
+def test_exp_formation_helix_rises_1_5m_on_a_2m_circle_then_1m_to_the_origin():
+    p = make_path("exp-formation-helix")
+    t0, t1 = _segment(p, "helix")
+    ts, P, *_ = sample(p, t0, t1, dt=0.01)
+    np.testing.assert_allclose(np.hypot(P[:, 0], P[:, 1]), 1.0, atol=1e-9)     # 2 m diameter
+    assert P[0, 2] == pytest.approx(0.5) and P[-1, 2] == pytest.approx(2.0)     # 1.5 m high
+    assert np.all(np.diff(P[:, 2]) >= -1e-12)
+    _, t2 = _segment(p, "1 m towards the origin")
+    np.testing.assert_allclose(p.reference(t2).position_m, [0, 0, 2.0], atol=1e-12)
+    assert np.linalg.norm(p.reference(t2).position_m - P[-1]) == pytest.approx(1.0)
+
+
+def test_exp_formation_eight_is_two_1m_lobes_flown_in_opposite_senses():
+    p = make_path("exp-formation-eight")
+    for label, cx, sense in (("eight: +x lobe", 1.0, 1.0), ("eight: -x lobe", -1.0, -1.0)):
+        t0, t1 = _segment(p, label)
+        ts, P, V, *_ = sample(p, t0, t1, dt=0.01)
+        np.testing.assert_allclose(np.hypot(P[:, 0] - cx, P[:, 1]), 1.0, atol=1e-9)
+        np.testing.assert_allclose(P[:, 2], 0.5, atol=1e-12)
+        np.testing.assert_allclose(P[0], [0, 0, 0.5], atol=1e-12)
+        np.testing.assert_allclose(P[-1], [0, 0, 0.5], atol=1e-9)              # both lobes through the crossing
+        lz = (P[:, 0] - cx) * V[:, 1] - P[:, 1] * V[:, 0]                      # angular momentum about the lobe centre
+        assert np.all(sense * lz >= -1e-12) and (sense * lz).max() > 0.4         # +x counter-clockwise, −x clockwise
+    ts, P, *_ = sample(p, 0.0, p.duration_s, dt=0.01)
+    assert P[:, 0].min() == pytest.approx(-2.0, abs=1e-6) and P[:, 0].max() == pytest.approx(2.0, abs=1e-6)

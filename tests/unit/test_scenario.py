@@ -17,15 +17,16 @@ from sim_vehicle.scenario import (SCENARIO_DIR, STANDARD_CONDITIONS, ImuSettings
                                   MocapSettings, available_scenarios, load_scenario,
                                   resolve_scenario_path)
 
-SHIPPED = ["exp-circle", "exp-hover", "exp-spiral", "exp-square",
-           "hinf-euler-attitude", "hinf-euler-formation1", "hinf-euler-formation2", "hinf-euler-path1",
-           "hinf-euler-path2", "hinf-quat-attitude", "hinf-quat-formation1", "hinf-quat-formation2",
-           "hinf-quat-path1", "hinf-quat-path2", "ibs-euler-formation1", "ibs-euler-formation2",
-           "ibs-euler-path1", "ibs-euler-path2", "ibs-quat-formation1", "ibs-quat-formation2",
-           "ibs-quat-path1", "ibs-quat-path2", "ilqr-attitude", "ilqr-formation1",
-           "ilqr-formation2", "ilqr-path1", "ilqr-path2", "lqr-attitude",
-           "lqr-formation1", "lqr-formation2", "lqr-path1", "lqr-path2",
-           "pd2-quat-attitude", "sitl"]
+SHIPPED = ["exp-circle", "exp-formation-eight", "exp-formation-helix", "exp-formation-helix-chain",
+           "exp-formation-helix-team", "exp-formation-square", "exp-hover", "exp-spiral",
+           "exp-square", "hinf-euler-attitude", "hinf-euler-formation1", "hinf-euler-formation2",
+           "hinf-euler-path1", "hinf-euler-path2", "hinf-quat-attitude", "hinf-quat-formation1",
+           "hinf-quat-formation2", "hinf-quat-path1", "hinf-quat-path2", "ibs-euler-formation1",
+           "ibs-euler-formation2", "ibs-euler-path1", "ibs-euler-path2", "ibs-quat-formation1",
+           "ibs-quat-formation2", "ibs-quat-path1", "ibs-quat-path2", "ilqr-attitude",
+           "ilqr-formation1", "ilqr-formation2", "ilqr-path1", "ilqr-path2",
+           "lqr-attitude", "lqr-formation1", "lqr-formation2", "lqr-path1",
+           "lqr-path2", "pd2-quat-attitude", "sitl"]
 
 BASE = """\
 name = "t"

@@ -543,7 +543,7 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
     bounds — the table's cross check adds Routh–Hurwitz for the z loop.
     ``TDM_PATH`` is an index into ``onboard.guidance.paths.PATHS`` in its insertion order
     (0 path1, 1 path2, 2 path2-printed, 3 attitude, 4 exp-hover, 5 exp-square,
-    6 exp-circle, 7 exp-spiral, 8 euler-path1, 9 euler-path2, 10 formation-path1, 11 formation-path2). ``TDM_CTRL`` is an index into
+    6 exp-circle, 7 exp-spiral, 8 euler-path1, 9 euler-path2, 10 formation-path1, 11 formation-path2, 12 exp-formation-square, 13 exp-formation-helix, 14 exp-formation-eight). ``TDM_CTRL`` is an index into
     ``FLIGHT_CONTROLLERS``.
     """
     from onboard.control.hinf_quat import load_gains

@@ -1,0 +1,132 @@
+"""The formation experiments of thesis Section 4.8 (a leader and one follower, both starting
+on the floor) and five-vehicle teams on the helix (star and chain), flown in process
+(sim_vehicle/team.py): every vehicle its own plant, firmware, link, Vicon and onboard node.
+
+Each scenario is flown once per module (the fixture caches it): the team flights take ~15 s."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+
+import numpy as np
+import pytest
+
+from sim_vehicle.scenario import load_scenario
+from sim_vehicle.team import fly_team_in_process
+
+EXPERIMENTS = ["exp-formation-square", "exp-formation-helix", "exp-formation-eight"]
+TEAMS = ["exp-formation-helix-team", "exp-formation-helix-chain"]
+
+
+@functools.lru_cache(maxsize=None)
+def flown(name: str, condition: str = "nominal"):
+    return fly_team_in_process(load_scenario(name), condition)
+
+
+def min_pairwise_distance_m(result, dt_s: float = 0.01) -> float:
+    """Smallest distance between any two vehicles over the whole flight, from their truth,
+    on a common absolute-time grid (each record interpolated; a pair only where both recorded)."""
+    tracks = []
+    for v in result.vehicles:
+        t = v.record.t_s + v.path_t0_s
+        tracks.append((t, v.record.truth[:, 0:3]))
+    best = np.inf
+    for (ta, pa), (tb, pb) in itertools.combinations(tracks, 2):
+        lo, hi = max(ta[0], tb[0]), min(ta[-1], tb[-1])
+        grid = np.linspace(lo, hi, max(int(round((hi - lo) / dt_s)) + 1, 2))
+        a = np.column_stack([np.interp(grid, ta, pa[:, i]) for i in range(3)])
+        b = np.column_stack([np.interp(grid, tb, pb[:, i]) for i in range(3)])
+        best = min(best, float(np.linalg.norm(a - b, axis=1).min()))
+    return best
+
+
+def test_the_pairwise_distance_helper_interpolates_on_absolute_time():
+    class R:                                   # two records with different clocks
+        def __init__(self, t, truth):
+            self.t_s, self.truth = t, truth
+
+    class V:
+        def __init__(self, t0, t, truth):
+            self.path_t0_s, self.record = t0, R(t, truth)
+
+    class Res:
+        pass
+    t = np.linspace(0.0, 10.0, 101)
+    a = np.zeros((101, 13)); a[:, 0] = t           # x = t
+    b = np.zeros((101, 13)); b[:, 0] = 5.0; b[:, 1] = 1.0   # still at (5, 1)
+    res = Res()
+    res.vehicles = [V(0.0, t, a), V(2.0, t, b)]  # b's clock runs 2 s later: overlap 2..10
+    assert min_pairwise_distance_m(res) == pytest.approx(1.0, abs=1e-6)
+    res.vehicles = [V(6.0, t, a), V(0.0, t, b)]  # overlap 6..10 s: a's x runs 0..4, closest at the end
+    assert min_pairwise_distance_m(res) == pytest.approx(np.hypot(1.0, 1.0), abs=1e-6)
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_each_experiment_keeps_the_distance_within_five_centimetres_and_captures_within_5_s(name):
+    result = flown(name)
+    js = result.to_json()["vehicles"]
+    assert js["1"]["role"] == "leader" and js["2"]["role"] == "follower"
+    f = js["2"]["formation"]
+    print(name, f)
+    assert f["distance_rmse_after_capture_m"] <= 0.05          # the thesis' experiments: < 5 cm
+    assert f["capture_time_s"] is not None and f["capture_time_s"] <= 5.0
+    assert f["separation_guard_steps"] == 0
+    # (leader_states_rejected is not 0: after the leader lands its motors stop and it keeps
+    # sending its last state, 3 s x 50 Hz = 150 repeats, refused as out of order)
+    leader = js["1"]["rmse_after_capture"]
+    assert max(leader["x_m"], leader["y_m"], leader["z_m"]) < 0.02
+    # both started on the floor and the leader lands back on it
+    for v in result.vehicles:
+        assert v.record.truth[0, 2] < 0.05
+    assert result.vehicles[0].record.truth[-1, 2] < 0.05
+
+
+def test_the_square_follower_waits_on_the_floor_while_its_set_point_is_below_it():
+    """ρ = π/12 puts p_Fd 0.518 m under the leader: with the leader on the floor or hovering at
+    0.5 m the follower stays on the floor, and it lifts off once the leader climbs."""
+    result = flown("exp-formation-square")
+    L, F = result.vehicles
+    tl, tf = L.record.t_s + L.path_t0_s, F.record.t_s + F.path_t0_s
+    zl = np.interp(tf, tl, L.record.truth[:, 2])
+    zf = F.record.truth[:, 2]
+    low = zl < 0.45
+    assert low.any() and zf[low].max() < 0.02
+    high = (zl > 1.45) & (F.record.t_s > 15.0)
+    assert high.any() and np.abs(zf[high] - (zl[high] - 2.0 * np.sin(np.pi / 12))).max() < 0.05
+
+
+@pytest.mark.parametrize("name", TEAMS)
+def test_five_vehicle_teams_keep_their_separation(name):
+    result = flown(name)
+    sc = result.scenario
+    assert len(result.vehicles) == 5
+    d = min_pairwise_distance_m(result)
+    print(name, "min pairwise distance", d)
+    assert d >= sc.formation.min_separation_m * 0.97
+
+
+CHAIN_XFAIL = pytest.mark.xfail(strict=True, reason=(
+    "known: along the chain the distance error grows link by link (string instability); measured "
+    "distance RMSE after capture 0.014, 0.019, 0.037, 0.151 m for followers 2..5 (bound 0.05)"))
+
+
+@pytest.mark.parametrize("name", ["exp-formation-helix-team",
+                                  pytest.param("exp-formation-helix-chain", marks=CHAIN_XFAIL)])
+def test_every_follower_of_the_five_vehicle_teams_keeps_its_distance(name):
+    rmse = _team_rmse(name)
+    assert len(rmse) == 4
+    assert max(rmse.values()) <= 0.05
+
+
+def test_the_first_three_followers_of_the_chain_keep_their_distance_and_the_error_grows_along_it():
+    rmse = _team_rmse("exp-formation-helix-chain")
+    assert max(rmse["2"], rmse["3"], rmse["4"]) <= 0.05
+    assert rmse["2"] < rmse["3"] < rmse["4"] < rmse["5"]
+
+
+def _team_rmse(name):
+    js = flown(name).to_json()["vehicles"]
+    rmse = {vid: v["formation"]["distance_rmse_after_capture_m"] for vid, v in js.items() if v["role"] == "follower"}
+    print(name, rmse)
+    return rmse
