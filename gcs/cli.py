@@ -131,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("name", metavar="NAME")
     ps.add_argument("value", metavar="VALUE")
 
+    _formation_parser(sub)
+
     lg = sub.add_parser("log", help="telemetry logs (.tlog)")
     lsub = lg.add_subparsers(dest="log_command", metavar="ACTION", required=True)
     lr = lsub.add_parser("record", help="every packet of the links into a .tlog")
@@ -143,6 +145,98 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("file", metavar="FILE.tlog")
     lp.add_argument("--out", required=True, metavar="DIR")
     return p
+
+
+def _angle(text: str) -> float:
+    from gcs.formation import parse_angle_deg
+    try:
+        return parse_angle_deg(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e))
+
+
+def _distance(text: str) -> float:
+    from gcs.formation import parse_distance_m
+    try:
+        return parse_distance_m(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e))
+
+
+def _sysids(text: str) -> list[int]:
+    from gcs.formation import parse_sysid_list
+    try:
+        return parse_sysid_list(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e))
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}")
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
+    return v
+
+
+# options whose value may start with '-' (argparse would take "-15deg" for an option)
+_SIGNED_OPTIONS = ("--rho", "--sigma")
+
+
+def _join_signed_values(argv: list[str]) -> list[str]:
+    """``--sigma -15deg`` → ``--sigma=-15deg`` (argparse only accepts plain negative numbers)."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _SIGNED_OPTIONS and i + 1 < len(argv) and argv[i + 1][:2] not in ("--",) \
+                and argv[i + 1].startswith("-") and len(argv[i + 1]) > 1 \
+                and (argv[i + 1][1].isdigit() or argv[i + 1][1] == "."):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def _formation_parser(sub) -> None:
+    fm = sub.add_parser("formation", help="leader-follower formation: start / status / stop / relay",
+                        description="Leader-follower formation (docs/formation.md). Angles take a "
+                                    "deg or rad suffix; a bare number is degrees.")
+    fsub = fm.add_subparsers(dest="formation_command", metavar="ACTION", required=True)
+    st = fsub.add_parser("start", help="set TDM_FOL_* on the followers and switch them to "
+                                       "AUTO.FOLLOW_TARGET")
+    st.add_argument("--leader", type=_sysid, required=True, metavar="N", help="the leader's system id")
+    st.add_argument("--followers", type=_sysids, required=True, metavar="N,..",
+                    help="followers' system ids, in chain order")
+    st.add_argument("--d", type=_distance, required=True, metavar="M",
+                    help="distance d to the vehicle followed, metres (TDM_FOL_D)")
+    st.add_argument("--rho", type=_angle, default=0.0, metavar="ANGLE",
+                    help="incidence rho, > 0 below the leader (TDM_FOL_RHO; default 0)")
+    st.add_argument("--sigma", type=_angle, default=0.0, metavar="ANGLE",
+                    help="bearing sigma: 0 behind, -90deg left, 180deg ahead (TDM_FOL_SIG; default 0)")
+    st.add_argument("--shape", choices=("star", "chain"), default="star",
+                    help="star: all follow the leader (default); chain: each follows the previous")
+    st.add_argument("--timeout-s", dest="leader_timeout_s", type=_positive, default=1.0, metavar="S",
+                    help="leader silence before the follower holds (TDM_FOL_TO_S; default 1)")
+    st.add_argument("--separation-m", type=_non_negative, default=0.8, metavar="M",
+                    help="minimum distance to any vehicle (TDM_SEP_MIN; default 0.8)")
+    ss = fsub.add_parser("status", help="desired and measured d / rho / sigma per follower")
+    ss.add_argument("--followers", type=_sysids, metavar="N,..",
+                    help="default: every vehicle whose TDM_FOL_LEAD is not 0")
+    ss.add_argument("--watch", action="store_true", help="redraw every second until Ctrl-C")
+    sp = fsub.add_parser("stop", help="AUTO.LOITER and TDM_FOL_LEAD 0 to the followers")
+    sp.add_argument("--followers", type=_sysids, metavar="N,..",
+                    help="default: every vehicle whose TDM_FOL_LEAD is not 0")
+    rl = fsub.add_parser("relay", help="forward the leader's ODOMETRY to every other vehicle "
+                                       "until Ctrl-C")
+    rl.add_argument("--leader", type=_sysids, required=True, metavar="N[,..]",
+                    help="vehicle(s) whose ODOMETRY to forward (a chain: every vehicle followed)")
+    rl.add_argument("--rate-hz", type=_positive, default=50.0, metavar="HZ",
+                    help="ODOMETRY rate asked of the leader and forwarded at most (default 50)")
+    rl.add_argument("--duration-s", type=_positive, metavar="S", help="stop after S s")
 
 
 # --------------------------------------------------------------------------------------
@@ -542,6 +636,12 @@ def _cmd_log_record(args, team) -> int:
     return EXIT_OK
 
 
+def _cmd_formation(args, team) -> int:
+    from gcs import formation
+    return {"start": formation.cmd_start, "status": formation.cmd_status,
+            "stop": formation.cmd_stop, "relay": formation.cmd_relay}[args.formation_command](args, team)
+
+
 _LINK_COMMANDS = {
     "status": _cmd_status,
     "watch": _cmd_watch,
@@ -553,12 +653,31 @@ _LINK_COMMANDS = {
     "fly": _cmd_fly,
     "mission": _cmd_mission,
     "params": _cmd_params,
+    "formation": _cmd_formation,
 }
 
 
 def _validate(args) -> None:
     """Checks made before any link is opened (GcsError USAGE → exit 2, nothing sent)."""
-    if args.command == "fly":
+    if args.command == "formation":
+        from gcs.formation import formation_plan
+        if args.formation_command == "start":
+            args.formation_plan = formation_plan(
+                args.leader, args.followers, shape=args.shape, distance_m=args.d,
+                incidence_deg=args.rho, bearing_deg=args.sigma,
+                timeout_s=args.leader_timeout_s, separation_m=args.separation_m)
+        elif args.formation_command == "relay":
+            ids = args.leader
+            dupes = sorted({i for i in ids if ids.count(i) > 1})
+            if dupes:
+                raise GcsError(f"duplicate leaders: {', '.join(map(str, dupes))}", code="USAGE")
+            args.relay_leaders = ids
+        elif args.followers is not None:
+            ids = args.followers
+            dupes = sorted({i for i in ids if ids.count(i) > 1})
+            if dupes:
+                raise GcsError(f"duplicate followers: {', '.join(map(str, dupes))}", code="USAGE")
+    elif args.command == "fly":
         args.path_index = _path_index(args.path)
     elif args.command == "mission" and args.mission_command == "upload":
         from gcs.mission_file import load_mission
@@ -572,7 +691,7 @@ def _validate(args) -> None:
 def main(argv=None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(_join_signed_values(list(sys.argv[1:] if argv is None else argv)))
     except SystemExit as e:                 # argparse: 0 for --help, 2 for errors
         return int(e.code or 0)
     if args.command is None:

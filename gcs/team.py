@@ -316,6 +316,22 @@ class Team:
         self.packets_sent += 1
         self._notify(buf)
 
+    def forward(self, msg, vehicle: VehicleLink) -> None:
+        """Relay a received message to ``vehicle`` byte for byte (its sender's system and
+        component ids, sequence number and CRC unchanged, as a MAVLink router does), on the
+        link and address ``vehicle`` was last heard on (``gcs formation relay``)."""
+        route = vehicle.route
+        if route is None:
+            raise GcsError("vehicle has no route yet", sysid=vehicle.sysid)
+        link_index, address = route
+        link = self._links[link_index] if link_index < len(self._links) else None
+        if link is None:
+            raise GcsError("link closed")
+        buf = bytes(msg.get_msgbuf())
+        link.send_bytes(buf, address)
+        self.packets_sent += 1
+        self._notify(buf)
+
     def send_heartbeat(self) -> None:
         msg = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_GCS,
                                                  mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,

@@ -289,6 +289,17 @@ class VehicleLink:
             if sub in self._subs:
                 self._subs.remove(sub)
 
+    @property
+    def route(self):
+        """(link index, address) this vehicle was last heard on (None before any message)."""
+        return self._route
+
+    def message_age_s(self, kind: str) -> float | None:
+        """Seconds since the latest ``kind`` from component 1 arrived (wall clock), or None."""
+        m = self.message(kind)
+        t = getattr(m, "_timestamp", None) if m is not None else None
+        return None if t is None else max(0.0, time.time() - t)
+
     def send(self, msg) -> None:
         """Send a pymavlink message object to this vehicle."""
         if self._route is None:
