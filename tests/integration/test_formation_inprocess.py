@@ -91,3 +91,30 @@ def test_a_formation_scenario_is_refused_in_the_single_vehicle_runner_and_its_fi
     path.write_text(text)
     with pytest.raises(ConfigError, match="formation.leader"):
         load_scenario(str(path))
+
+
+@pytest.mark.processes
+def test_the_formation_over_real_processes(tmp_path):
+    """Two `sim_vehicle serve` and two `onboard` processes, the leader's ODOMETRY through the
+    TeamHub over loopback UDP; 15 s of hinf-quat-formation1 in real time. A flight spoiled by
+    the host's stalls (docs/results.md) is flown again, up to three times, each printed."""
+    import re
+
+    from sim_vehicle.processes import fly_team_processes
+    text = (SCENARIO_DIR / f"{SCENARIO}.toml").read_text()
+    path = Path(tmp_path) / "formation-short.toml"
+    path.write_text(re.sub(r"^duration_s = .*$", "duration_s = 15.0", text, flags=re.M))
+    sc = load_scenario(str(path))
+    for attempt in range(1, 4):
+        result = fly_team_processes(sc, "nominal", work_dir=Path(tmp_path) / f"run{attempt}")
+        v = result.to_json()["vehicles"]
+        f = v["2"]["formation"]
+        print(f"attempt {attempt}: distance RMSE after capture {f['distance_rmse_after_capture_m']:.4f} m, "
+              f"max {f['distance_max_error_after_capture_m']:.3f} m, capture {f['capture_time_s']}, "
+              f"deadline misses {v['1']['deadline_misses']}/{v['2']['deadline_misses']}")
+        assert v["1"]["role"] == "leader" and v["2"]["role"] == "follower" and result.mode == "processes"
+        assert v["2"]["link"]["frames_bad"] == 0
+        if f["distance_rmse_after_capture_m"] <= 0.05 and f["capture_time_s"] is not None \
+                and f["capture_time_s"] <= 5.0:
+            return
+    pytest.fail(f"distance RMSE {f['distance_rmse_after_capture_m']:.4f} m in all three attempts")
