@@ -234,10 +234,9 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
             return status
         for v in plans:
             out(vehicle_line(v, links[v.sysid], work))
-        if hub is not None:
-            out(f"TEAM udp:{HOST}:{hub.address[1]}")
         out("READY")
-        _say(f"{n} vehicle(s) up at {speedup:g}x, logs in {work}; Ctrl-C to stop")
+        _say(f"{n} vehicle(s) up at {speedup:g}x, logs in {work}; Ctrl-C to stop"
+             + ("" if hub is None else f"; team radio udp:{HOST}:{hub.address[1]}"))
         while True:
             sup.pump(0.2)
             dead = sup.exited()
