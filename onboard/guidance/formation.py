@@ -32,24 +32,14 @@ import numpy as np
 
 from onboard.control.types import Reference
 from onboard.guidance.leader_state import LeaderState
+from onboard.model.quaternion import from_euler, rotation_matrix, skew
 
 FRAMES = ("heading", "attitude")
-_EZ = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])   # S(e_z) of (B.6)
+_EZ = skew(np.array([0.0, 0.0, 1.0]))   # S(e_z) of (B.6)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """S(v) of (B.6): S(v) w = v × w."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def rotation_matrix(q: np.ndarray) -> np.ndarray:
-    """R_q of (B.12), body → world (numpy twin of onboard.model.quaternion.rotation_matrix)."""
-    q0, q1, q2, q3 = (float(x) for x in q)
-    return np.array([
-        [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2.0 * (q1 * q2 - q0 * q3), 2.0 * (q1 * q3 + q0 * q2)],
-        [2.0 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2.0 * (q2 * q3 - q0 * q1)],
-        [2.0 * (q1 * q3 - q0 * q2), 2.0 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3],
-    ])
+def _skew(v) -> np.ndarray:
+    return skew(np.asarray(v, dtype=np.float64))
 
 
 def _rz(yaw_rad: float) -> np.ndarray:
@@ -58,8 +48,8 @@ def _rz(yaw_rad: float) -> np.ndarray:
 
 
 def heading_quaternion(yaw_rad: float) -> np.ndarray:
-    """Level attitude with yaw ψ: [cos ψ/2, 0, 0, sin ψ/2] (= from_euler(0, 0, ψ), B.13)."""
-    return np.array([math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad)])
+    """Level attitude with yaw ψ (from_euler(0, 0, ψ), B.13)."""
+    return from_euler(0.0, 0.0, float(yaw_rad))
 
 
 def yaw_and_rates(q: np.ndarray, omega_body_rad_s: np.ndarray,
@@ -69,7 +59,7 @@ def yaw_and_rates(q: np.ndarray, omega_body_rad_s: np.ndarray,
     From Ṙ = R S(ω), R̈ = R (S(ω)² + S(ω̇)) (B.10): with a = R11, b = R21, n = a² + b²,
     ψ̇ = (a ḃ − b ȧ)/n and ψ̈ = (a b̈ − b ä)/n − ψ̇ ṅ/n. Singular only at pitch ±90°.
     """
-    r = rotation_matrix(q)
+    r = rotation_matrix(np.asarray(q, dtype=np.float64))
     s = _skew(np.asarray(omega_body_rad_s, float))
     sd = _skew(np.zeros(3) if omega_dot_body_rad_s2 is None else np.asarray(omega_dot_body_rad_s2, float))
     rd = r @ s
@@ -114,7 +104,7 @@ class FormationGeometry:
 
     def rotation(self, leader_quaternion: np.ndarray) -> np.ndarray:
         """The leader frame → world rotation the offset turns with (Rz(ψ_L) or R_Lq)."""
-        r = rotation_matrix(leader_quaternion)
+        r = rotation_matrix(np.asarray(leader_quaternion, dtype=np.float64))
         if self.frame == "attitude":
             return r
         return _rz(math.atan2(r[1, 0], r[0, 0]))
@@ -149,7 +139,7 @@ def follower_reference(leader: LeaderState, geometry: FormationGeometry, t_s: fl
         rddd = (3.0 * yaw_rate * yaw_acc * s @ s + yaw_rate ** 3 * s @ s @ s) @ r
     else:
         # R = R_Lq: Ṙ = R S(ω), R̈ = R (S² + Ṡ), R⃛ = R (S³ + 2 S Ṡ + Ṡ S) (ω̈ = 0), from (B.10)
-        r = rotation_matrix(q)
+        r = rotation_matrix(np.asarray(q, dtype=np.float64))
         s, sd = _skew(w), _skew(wd)
         rd = r @ s
         rdd = r @ (s @ s + sd)

@@ -27,18 +27,10 @@ from typing import Hashable, Mapping
 
 import numpy as np
 
+from onboard.model.quaternion import multiply
+
 _UNIT_Q_TOL = 1e-3     # MAVLink carries float32 quaternions: |‖q‖ − 1| ~ 1e-7; 1e-3 means "not a quaternion"
 _PUSH_MARGIN_M = 1e-9  # push just past the sphere so round-off never leaves a set-point at r − 1e-16
-
-
-def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a ⊗ b (B.5), numpy version of onboard.model.quaternion.multiply."""
-    return np.array([
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ])
 
 
 def propagate_quaternion(q: np.ndarray, omega_body_rad_s: np.ndarray, dt_s: float) -> np.ndarray:
@@ -49,7 +41,7 @@ def propagate_quaternion(q: np.ndarray, omega_body_rad_s: np.ndarray, dt_s: floa
     if n < 1e-12:
         return np.asarray(q, float).copy()
     dq = np.concatenate(([math.cos(half)], math.sin(half) * w / n))
-    out = _quat_multiply(np.asarray(q, float), dq)
+    out = multiply(np.asarray(q, dtype=np.float64), dq)
     return out / np.linalg.norm(out)
 
 

@@ -26,12 +26,6 @@ def leader(q=(1.0, 0.0, 0.0, 0.0), p=P_L, v=(0.0, 0.0, 0.0), a=None, w=(0.0, 0.0
                        angular_acceleration_rad_s2=None if wd is None else np.array(wd, float))
 
 
-def test_rotation_matrix_is_the_b12_one():
-    for q in (Q_YAW90, Q_PITCH30, quat.from_euler(0.3, -0.2, 1.1)):
-        np.testing.assert_allclose(rotation_matrix(q), quat.rotation_matrix(np.asarray(q)), atol=1e-15)
-    np.testing.assert_allclose(heading_quaternion(0.7), quat.from_euler(0.0, 0.0, 0.7), atol=1e-15)
-
-
 @pytest.mark.parametrize("frame", ["heading", "attitude"])
 @pytest.mark.parametrize("q, expected", [
     ((1.0, 0.0, 0.0, 0.0), [-1.0, 2.0, 3.0]),    # yaw 0: forward is +x, behind is x − 2
