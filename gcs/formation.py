@@ -214,14 +214,14 @@ class VehicleState:
 def vehicle_state(vehicle) -> VehicleState | None:
     """A vehicle's latest position and yaw: its ODOMETRY (LOCAL_NED), else LOCAL_POSITION_NED
     and ATTITUDE; None when it sent neither."""
-    from onboard.guidance.formation import rotation_matrix
     from onboard.links.mavlink import frames
+    from onboard.links.mavlink.leader_link import leader_state_from_message
+    from onboard.model.quaternion import to_euler
     odo = vehicle.message("ODOMETRY")
-    if odo is not None and odo.frame_id == 1:           # MAV_FRAME_LOCAL_NED
+    if odo is not None:
         try:
-            p = frames.position_from_ned_m([odo.x, odo.y, odo.z])
-            r = rotation_matrix(frames.quaternion_from_ned_frd(list(odo.q)))
-            return VehicleState(p, math.atan2(r[1, 0], r[0, 0]), vehicle.message_age_s("ODOMETRY"),
+            s = leader_state_from_message(odo, odo.get_srcSystem())    # the vehicles' own decoder
+            return VehicleState(s.position_m, float(to_euler(s.quaternion)[2]), vehicle.message_age_s("ODOMETRY"),
                                 "ODOMETRY")
         except ValueError:
             pass
