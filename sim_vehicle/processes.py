@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import subprocess
 import sys
 import tempfile
@@ -28,16 +27,10 @@ from sim_vehicle.metrics import FlightRecordBuilder
 from sim_vehicle.runner import (FlightError, FlightResult, VehicleResult, reference_position,
                                  reference_quaternion)
 from sim_vehicle.scenario import Scenario
-from sim_vehicle.supervisor import StartupError, read_endpoints, stop_process
+from sim_vehicle.supervisor import StartupError, free_udp_port, read_endpoints, stop_process
 
 STARTUP_TIMEOUT_S = 60.0
 FLYING_MODES = ("flying", "following", "holding")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _read_endpoints(proc: subprocess.Popen, timeout_s: float) -> dict[str, str]:

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from sim_vehicle.scenario import Scenario
-from sim_vehicle.supervisor import StartupError, Supervisor, describe_returncode, read_endpoints
+from sim_vehicle.supervisor import StartupError, Supervisor, describe_returncode, free_udp_port, read_endpoints
 
 SPACING_M = 2.0                      # vehicle i at y = -SPACING_M * i (east of vehicle 0)
 SERVE_STARTUP_TIMEOUT_S = 60.0
@@ -128,12 +128,6 @@ def _busy_ports(ports: list[int]) -> list[int]:
     return busy
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
-
-
 def _has_open(pid: int, path: str) -> bool | None:
     """Whether process `pid` holds `path` open (None where /proc cannot tell)."""
     fd_dir = f"/proc/{pid}/fd"
@@ -222,7 +216,7 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
             onboards = [sup.start(f"onboard{v.sysid}",
                                   onboard_command(scenario, v, links[v.sysid], speedup, work, params,
                                                   team=None if hub is None else
-                                                  f"udp:{HOST}:{hub.address[1]}/{_free_port()}"),
+                                                  f"udp:{HOST}:{hub.address[1]}/{free_udp_port(HOST)}"),
                                   tier=1)
                         for v in plans]
             ptys = {f"onboard{v.sysid}": links[v.sysid].split(":")[1] for v in plans

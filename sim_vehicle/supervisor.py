@@ -25,6 +25,7 @@ import dataclasses
 import os
 import select
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -84,6 +85,13 @@ def describe_returncode(rc: int | None) -> str:
             name = f"signal {-rc}"
         return f"exit code {rc} (killed by {name})"
     return f"exit code {rc}"
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port on `host` the OS says is free now (bound and released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
 
 
 def stop_process(proc: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> None:
