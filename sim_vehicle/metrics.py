@@ -115,8 +115,8 @@ def is_euler_form(controller: str) -> bool:
 
 
 def _yaw(q: np.ndarray) -> np.ndarray:
-    """Z-Y-X yaw of each row of an (N, 4) scalar-first quaternion array."""
-    return np.arctan2(2.0 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1.0 - 2.0 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+    """Z-Y-X yaw (quaternion.to_euler) of each row of an (N, 4) scalar-first quaternion array."""
+    return np.array([quat.to_euler(np.ascontiguousarray(row))[2] for row in q])
 
 
 def yaw_error_rad(record: FlightRecord) -> np.ndarray:
@@ -129,7 +129,7 @@ def attitude_error_norm(record: FlightRecord) -> np.ndarray:
                      for qd, q in zip(record.ref_quaternion, record.truth[:, 6:10])])
 
 
-def _rmse(values: np.ndarray) -> float:
+def rmse(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(values ** 2))) if values.size else float("nan")
 
 
@@ -153,8 +153,8 @@ def summary(record: FlightRecord, capture_s: float, yaw: bool = False) -> dict:
         keys = ERROR_KEYS + ("yaw_rad",)
     after = record.t_s >= capture_s
     return {
-        "rmse": {k: _rmse(e[k]) for k in keys},
-        "rmse_after_capture": {k: _rmse(e[k][after]) for k in keys},
+        "rmse": {k: rmse(e[k]) for k in keys},
+        "rmse_after_capture": {k: rmse(e[k][after]) for k in keys},
         "max_abs_error_after_capture": {k: float(np.max(np.abs(e[k][after]))) if after.any() else float("nan")
                                         for k in keys},
     }

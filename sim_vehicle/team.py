@@ -29,6 +29,7 @@ from onboard.guidance.formation import FormationGeometry
 from onboard.links.mavlink.frames import FrameError
 from onboard.links.mavlink.leader_link import leader_state_from_message, leader_state_message
 from sim_vehicle.impairment import ImpairedChannel
+from sim_vehicle import metrics
 from sim_vehicle.metrics import CAUGHT_POSITION_M, FlightRecord
 from sim_vehicle.runner import FlightError, FlightResult, VehicleSim
 from sim_vehicle.scenario import Scenario
@@ -143,9 +144,7 @@ def formation_figures(follower: FlightRecord, follower_t0_s: float, leader: Flig
     dist_err = np.abs(np.linalg.norm(pf - pl, axis=1) - geometry.distance_m)
     after = t_rel >= capture_s
     caught = np.nonzero(pos_err < CAUGHT_POSITION_M)[0]
-
-    def rmse(x):
-        return float(np.sqrt(np.mean(x ** 2))) if x.size else float("nan")
+    rmse = metrics.rmse
     return {
         "distance_rmse_after_capture_m": rmse(dist_err[after]),
         "distance_max_error_after_capture_m": float(dist_err[after].max()) if after.any() else float("nan"),
