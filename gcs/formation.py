@@ -135,8 +135,8 @@ def formation_plan(leader: int, followers: Sequence[int], *, shape: str = "star"
         bearing_deg = wrap_deg(bearing_deg)
     if not (math.isfinite(timeout_s) and timeout_s > 0):
         raise GcsError(f"--timeout-s must be positive, got {timeout_s}", code="USAGE")
-    if not (math.isfinite(separation_m) and separation_m >= 0):
-        raise GcsError(f"--separation-m must be >= 0, got {separation_m}", code="USAGE")
+    if not (math.isfinite(separation_m) and 0.1 <= separation_m <= 5.0):
+        raise GcsError(f"--separation-m must be 0.1..5 m (TDM_SEP_MIN), got {separation_m}", code="USAGE")
     if separation_m >= distance_m:
         raise GcsError(f"--separation-m {separation_m:g} m is not below --d {distance_m:g} m: "
                        "the separation guard would keep every follower from its place",

@@ -380,7 +380,7 @@ def _read_formation(cfg: ConfigReader, vehicles) -> FormationSpec:
     rho = f.number("incidence_deg", 0.0, min=-90.0, max=90.0)
     sigma = f.number("bearing_deg", 0.0, min=-180.0, max=180.0)
     timeout = f.number("timeout_s", 1.0, min=0.05, strict_min=True, max=60.0)
-    sep = f.number("min_separation_m", 0.8, min=0.0)
+    sep = f.number("min_separation_m", 0.8, min=0.1, max=5.0)     # TDM_SEP_MIN's range
     f.reject_unknown()
     followers_ids = [i for i in ids if i != leader]
     follows = chain_and_star(followers_ids, shape, leader_id=leader)

@@ -38,6 +38,13 @@ class Team:
         self.trackers: dict[int, LeaderTracker] = {}
         self.guard_limited = 0                  # control steps in which the guard moved the set-point
 
+    def configure(self, timeout_s: float, min_separation_m: float) -> None:
+        """New leader timeout (for the trackers that exist and those to come) and guard distance."""
+        self.settings = dataclasses.replace(self.settings, timeout_s=float(timeout_s))
+        for tr in self.trackers.values():
+            tr.timeout_s = self.settings.timeout_s
+        self.guard = SeparationGuard(min_separation_m)
+
     def tracker(self, vehicle_id: int) -> LeaderTracker:
         if vehicle_id not in self.trackers:
             s = self.settings

@@ -131,3 +131,14 @@ def test_the_separation_guard_keeps_the_hold_point_clear_of_another_vehicle():
     ref = sim.core.last_reference.position_m
     assert np.linalg.norm(ref - other.position_m) >= sim.ap.params.get("TDM_SEP_MIN") - 1e-6
     assert np.linalg.norm(sim.position_m - other.position_m) > 0.7
+
+
+def test_timeout_and_separation_parameters_reach_a_team_already_heard():
+    sim = Sim()
+    sim.fly_to_hold()
+    Leader(sim, [2.0, 0.0, 1.5]).fly(0.2)
+    team = sim.core.team
+    set_param(sim, "TDM_FOL_TO_S", 0.4)
+    set_param(sim, "TDM_SEP_MIN", 1.2)
+    assert team.tracker(LEADER).timeout_s == pytest.approx(0.4) and team.tracker(7).timeout_s == pytest.approx(0.4)
+    assert team.guard.min_separation_m == pytest.approx(1.2)

@@ -683,13 +683,7 @@ class MavlinkAutopilot:
 
     def _on_param(self, name: str, old, new) -> None:
         if name in ("TDM_FOL_TO_S", "TDM_SEP_MIN") and self.core.team is not None:
-            from onboard.guidance.follower import TrackerSettings
-            from onboard.guidance.leader_state import SeparationGuard
-            team = self.core.team
-            team.settings = TrackerSettings(timeout_s=float(self.params.get("TDM_FOL_TO_S")))
-            for tr in team.trackers.values():
-                tr.timeout_s = team.settings.timeout_s
-            team.guard = SeparationGuard(float(self.params.get("TDM_SEP_MIN")))
+            self.core.team.configure(self.params.get("TDM_FOL_TO_S"), self.params.get("TDM_SEP_MIN"))
         if name == "TDM_CTRL" and self._next_controller is not None:
             ctrl, self._next_controller = self._next_controller, None
             self.core.switch_controller(ctrl, allow_in_air=self.params.get("TDM_CTRL_AIRSW") == 1)

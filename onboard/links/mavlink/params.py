@@ -583,7 +583,7 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
         ParamSpec("TDM_FOL_RHO", REAL32, 0.0, -90.0, 90.0, "deg", "formation: incidence angle rho"),
         ParamSpec("TDM_FOL_SIG", REAL32, 0.0, -180.0, 180.0, "deg", "formation: bearing angle sigma"),
         ParamSpec("TDM_FOL_TO_S", REAL32, 1.0, 0.1, 10.0, "s", "formation: leader silence before Hold"),
-        ParamSpec("TDM_SEP_MIN", REAL32, 0.8, 0.0, 5.0, "m", "separation guard: minimum distance to any vehicle heard"),
+        ParamSpec("TDM_SEP_MIN", REAL32, 0.8, 0.1, 5.0, "m", "separation guard: minimum distance to any vehicle heard"),
         ParamSpec("HINF_KQ_XY", REAL32, float(g.k_q[0]), 1e-4, 5.0, "N.m", "k_q roll/pitch"),
         ParamSpec("HINF_KQ_Z", REAL32, float(g.k_q[2]), 1e-4, 5.0, "N.m", "k_q yaw"),
         ParamSpec("HINF_KW_XY", REAL32, float(g.k_omega[0]), 1e-5, 1.0, "N.m.s/rad", "k_omega roll/pitch"),
