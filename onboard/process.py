@@ -195,6 +195,7 @@ def write_summary(node: OnboardNode, path: str, **extra) -> None:
     data = {"vehicle_id": node.vehicle_id, "mode": core.mode.value, "path_t0_s": core.path_t0_s,
             "link": node.link_stats(), "deadline_misses": node.deadline_misses,
             "mocap_frames": node.estimator.mocap_frames, "mocap_frames_bad": node.mocap_frames_bad,
+            "leader_timeouts": core.follower.leader.timeouts if core.follower is not None else 0,
             "events": [{"t_s": e.t_s, "severity": e.severity, "text": e.text} for e in core.events]}
     data.update(extra)
     tmp = f"{path}.tmp"

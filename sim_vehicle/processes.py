@@ -45,73 +45,102 @@ def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
     stop_process(proc, timeout_s)
 
 
+def _files(work: Path, suffix: str = "") -> dict[str, Path]:
+    """A vehicle's logs in `work`; stale ones removed (a kept work dir must not end the next
+    flight early)."""
+    f = {"truth": work / f"truth{suffix}.csv", "onboard": work / f"onboard{suffix}.csv",
+         "vehicle": work / f"vehicle{suffix}.json", "summary": work / f"onboard{suffix}.json",
+         "serve_err": work / f"serve{suffix}.err", "onboard_err": work / f"onboard{suffix}.err"}
+    for key in ("truth", "onboard", "vehicle", "summary"):
+        f[key].unlink(missing_ok=True)
+    return f
+
+
+def _start_serve(scenario: Scenario, condition: str, port: int, f: dict, *, vehicle_id: int | None = None,
+                 seed: int | None = None, capture: Path | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "sim_vehicle.cli", "serve", str(scenario.file), "--condition", condition,
+           "--mocap-port", str(port), "--truth-log", str(f["truth"]), "--summary", str(f["vehicle"])]
+    if vehicle_id is not None:
+        cmd += ["--vehicle-id", str(vehicle_id)]
+    if seed is not None:
+        cmd += ["--seed", str(seed)]
+    if capture is not None:
+        cmd += ["--capture", str(capture)]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=open(f["serve_err"], "wb"))
+
+
+def _start_onboard(scenario: Scenario, spec, link: str, port: int, f: dict, extra=()) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:127.0.0.1:{port}",
+           "--id", str(spec.id), "--airframe", str(spec.airframe_path), "--path", scenario.path,
+           "--controller", spec.controller, "--gains", spec.gains,
+           "--rate-hz", str(scenario.control_rate_hz), "--imu-period-ms", str(scenario.imu.period_ms),
+           "--duration-s", str(scenario.duration_s), "--log", str(f["onboard"]), "--summary", str(f["summary"])]
+    for name, value in scenario.options_for(spec).items():
+        cmd += [f"--{name}", str(value)]
+    return subprocess.Popen(cmd + list(extra), stderr=open(f["onboard_err"], "wb"))
+
+
+def _wait_for_flights(procs: dict, files: dict, timeout_s: float, wall0: float, progress=None) -> None:
+    """Until every onboard has exited; each vehicle is stopped as soon as its onboard wrote its
+    summary — before the HLP's 300 ms command timeout can count the onboard process's shutdown
+    as a lost link. FlightError when a vehicle dies first, the time runs out or an onboard fails."""
+    deadline = time.monotonic() + timeout_s
+    next_progress = time.monotonic() + 1.0
+    while any(o.poll() is None for _, o in procs.values()):
+        for vid, (serve_p, _) in procs.items():
+            if files[vid]["summary"].exists():
+                _stop(serve_p)
+            elif serve_p.poll() is not None:
+                raise FlightError(f"sim_vehicle serve of vehicle {vid} died with {serve_p.returncode} "
+                                  f"({files[vid]['serve_err'].read_text()[-2000:]})")
+        if time.monotonic() > deadline:
+            raise FlightError(f"the onboard processes did not finish within {timeout_s:g} s")
+        time.sleep(0.02)
+        if progress is not None and time.monotonic() >= next_progress:
+            progress(time.perf_counter() - wall0)
+            next_progress += 1.0
+    for vid, (_, onboard_p) in procs.items():
+        if onboard_p.returncode != 0:
+            raise FlightError(f"onboard of vehicle {vid} exited with {onboard_p.returncode}: "
+                              f"{files[vid]['onboard_err'].read_text()[-2000:]}")
+
+
+def _work_dir(work_dir, prefix: str):
+    """(work dir, the TemporaryDirectory to clean up or None)."""
+    tmp = None
+    if work_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix=prefix)
+        work_dir = tmp.name
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    return work, tmp
+
+
 def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
                   work_dir: str | Path | None = None, progress=None, capture: bool = False) -> FlightResult:
     if len(scenario.vehicles) != 1:
         raise FlightError(f"{scenario.name}: fly --processes takes one vehicle (got {len(scenario.vehicles)})")
     spec = scenario.vehicles[0]
     scenario.condition(condition)          # refuse an unknown condition before starting anything
-    tmp = None
-    if work_dir is None:
-        tmp = tempfile.TemporaryDirectory(prefix="tandem-fly-")
-        work_dir = tmp.name
-    work = Path(work_dir)
-    work.mkdir(parents=True, exist_ok=True)
-    truth_log, flight_log = work / "truth.csv", work / "onboard.csv"
-    vehicle_summary, onboard_summary = work / "vehicle.json", work / "onboard.json"
-    for stale in (truth_log, flight_log, vehicle_summary, onboard_summary):
-        stale.unlink(missing_ok=True)          # a kept work dir must not end the next flight early
+    work, tmp = _work_dir(work_dir, "tandem-fly-")
+    f = _files(work)
     port = free_udp_port()
-    python = sys.executable
-    serve_cmd = [python, "-m", "sim_vehicle.cli", "serve", str(scenario.file), "--condition", condition,
-                 "--mocap-port", str(port), "--truth-log", str(truth_log), "--summary", str(vehicle_summary)]
-    if seed is not None:
-        serve_cmd += ["--seed", str(seed)]
-    if capture:
-        serve_cmd += ["--capture", str(work / "vehicle.cap")]
     wall0 = time.perf_counter()
-    serve_p = subprocess.Popen(serve_cmd, stdout=subprocess.PIPE, stderr=open(work / "serve.err", "wb"))
-    onboard_p = None
+    serve_p = _start_serve(scenario, condition, port, f, seed=seed,
+                           capture=work / "vehicle.cap" if capture else None)
+    procs = {}
     try:
         endpoints = _read_endpoints(serve_p, STARTUP_TIMEOUT_S)
-        onboard_cmd = [python, "-m", "onboard.cli", "--vehicle", endpoints["LINK"],
-                       "--mocap", f"udp:127.0.0.1:{port}", "--id", str(spec.id),
-                       "--airframe", str(spec.airframe_path), "--path", scenario.path,
-                       "--controller", spec.controller, "--gains", spec.gains,
-                       "--rate-hz", str(scenario.control_rate_hz), "--imu-period-ms", str(scenario.imu.period_ms),
-                       "--duration-s", str(scenario.duration_s), "--log", str(flight_log),
-                       "--summary", str(onboard_summary)]
-        if capture:
-            onboard_cmd += ["--capture", str(work / "onboard.cap")]
-        for name, value in scenario.options_for(spec).items():
-            onboard_cmd += [f"--{name}", str(value)]
-        onboard_p = subprocess.Popen(onboard_cmd, stderr=open(work / "onboard.err", "wb"))
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S + scenario.duration_s
-        next_progress = time.monotonic() + 1.0
-        while onboard_p.poll() is None:
-            if onboard_summary.exists():
-                # The flight is over: stop the vehicle now, before the HLP's 300 ms command
-                # timeout can count the onboard process's shutdown as a lost link.
-                _stop(serve_p)
-            if time.monotonic() > deadline:
-                raise FlightError(f"onboard did not finish within {deadline:g} s")
-            if serve_p.poll() is not None and not onboard_summary.exists():
-                raise FlightError(f"sim_vehicle serve died with {serve_p.returncode} "
-                                  f"({(work / 'serve.err').read_text()[-2000:]})")
-            time.sleep(0.02)
-            if progress is not None and time.monotonic() >= next_progress:
-                progress(time.perf_counter() - wall0)
-                next_progress += 1.0
-        if onboard_p.returncode != 0:
-            raise FlightError(f"onboard exited with {onboard_p.returncode}: "
-                              f"{(work / 'onboard.err').read_text()[-2000:]}")
+        procs[spec.id] = (serve_p, _start_onboard(scenario, spec, endpoints["LINK"], port, f,
+                                                  ["--capture", str(work / "onboard.cap")] if capture else ()))
+        _wait_for_flights(procs, {spec.id: f}, STARTUP_TIMEOUT_S + scenario.duration_s, wall0, progress)
     finally:
-        if onboard_p is not None:
+        for _, onboard_p in procs.values():
             _stop(onboard_p)
         _stop(serve_p)
     wall = time.perf_counter() - wall0
-    result = FlightResult(scenario, condition, [assemble_vehicle(scenario, spec, truth_log, flight_log,
-                                                                  vehicle_summary, onboard_summary)],
+    result = FlightResult(scenario, condition, [assemble_vehicle(scenario, spec, f["truth"], f["onboard"],
+                                                                  f["vehicle"], f["summary"])],
                           wall, "processes")
     if tmp is not None:
         tmp.cleanup()
@@ -179,76 +208,35 @@ def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: 
     if form is None:
         raise FlightError(f"{scenario.name}: no [formation] table: fly it with fly_processes")
     scenario.condition(condition)
-    tmp = None
-    if work_dir is None:
-        tmp = tempfile.TemporaryDirectory(prefix="tandem-team-")
-        work_dir = tmp.name
-    work = Path(work_dir)
-    work.mkdir(parents=True, exist_ok=True)
-    python = sys.executable
+    work, tmp = _work_dir(work_dir, "tandem-team-")
     hub = TeamHub(impairment=scenario.mavlink_link, seed=scenario.seed if seed is None else seed).start()
+    files = {spec.id: _files(work, str(spec.id)) for spec in scenario.vehicles}
+    serves: dict[int, tuple] = {}
     procs: dict[int, tuple] = {}
-    files = {}
     wall0 = time.perf_counter()
     try:
-        serves = {}
         for spec in scenario.vehicles:
             port = free_udp_port()
-            f = {k: work / f"{k}{spec.id}.{ext}" for k, ext in (("truth", "csv"), ("onboard", "csv"),
-                                                                 ("vehicle", "json"), ("summary", "json"))}
-            for p in f.values():
-                p.unlink(missing_ok=True)
-            files[spec.id] = f
-            cmd = [python, "-m", "sim_vehicle.cli", "serve", str(scenario.file), "--condition", condition,
-                   "--vehicle-id", str(spec.id), "--mocap-port", str(port), "--truth-log", str(f["truth"]),
-                   "--summary", str(f["vehicle"])]
-            if seed is not None:
-                cmd += ["--seed", str(seed)]
-            serves[spec.id] = (subprocess.Popen(cmd, stdout=subprocess.PIPE,
-                                                stderr=open(work / f"serve{spec.id}.err", "wb")), port)
+            serves[spec.id] = (_start_serve(scenario, condition, port, files[spec.id], vehicle_id=spec.id, seed=seed),
+                               port)
         for spec in scenario.vehicles:
             serve_p, port = serves[spec.id]
             endpoints = _read_endpoints(serve_p, STARTUP_TIMEOUT_S)
-            f = files[spec.id]
-            cmd = [python, "-m", "onboard.cli", "--vehicle", endpoints["LINK"], "--mocap", f"udp:127.0.0.1:{port}",
-                   "--id", str(spec.id), "--airframe", str(spec.airframe_path), "--path", scenario.path,
-                   "--controller", spec.controller, "--gains", spec.gains,
-                   "--rate-hz", str(scenario.control_rate_hz), "--imu-period-ms", str(scenario.imu.period_ms),
-                   "--duration-s", str(scenario.duration_s), "--log", str(f["onboard"]), "--summary", str(f["summary"]),
-                   "--team", f"udp:{hub.address[0]}:{hub.address[1]}/{free_udp_port()}",
-                   "--param", f"TDM_FOL_TO_S={form.timeout_s}", "--param", f"TDM_SEP_MIN={form.min_separation_m}",
-                   # the SITL host stalls now and then (docs/results.md): the hardware timeouts get room
-                   "--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5"]
+            extra = ["--team", f"udp:{hub.address[0]}:{hub.address[1]}/{free_udp_port()}",
+                     "--param", f"TDM_FOL_TO_S={form.timeout_s}", "--param", f"TDM_SEP_MIN={form.min_separation_m}",
+                     # the SITL host stalls now and then (docs/results.md): the hardware timeouts get room
+                     "--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5"]
             if spec.id in form.followers:
                 fs = form.followers[spec.id]
-                cmd += ["--param", f"TDM_FOL_LEAD={fs.follows}", "--param", f"TDM_FOL_D={fs.distance_m}",
-                        "--param", f"TDM_FOL_RHO={math.degrees(fs.incidence_rad)}",
-                        "--param", f"TDM_FOL_SIG={math.degrees(fs.bearing_rad)}"]
-            for name, value in scenario.options_for(spec).items():
-                cmd += [f"--{name}", str(value)]
-            procs[spec.id] = (serve_p, subprocess.Popen(cmd, stderr=open(work / f"onboard{spec.id}.err", "wb")))
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S + scenario.duration_s
-        next_progress = time.monotonic() + 1.0
-        while any(o.poll() is None for _, o in procs.values()):
-            for vid, (serve_p, onboard_p) in procs.items():
-                if files[vid]["summary"].exists():
-                    _stop(serve_p)
-                elif serve_p.poll() is not None:
-                    raise FlightError(f"sim_vehicle serve of vehicle {vid} died with {serve_p.returncode} "
-                                      f"({(work / f'serve{vid}.err').read_text()[-2000:]})")
-            if time.monotonic() > deadline:
-                raise FlightError(f"the onboard processes did not finish within {deadline:g} s")
-            time.sleep(0.02)
-            if progress is not None and time.monotonic() >= next_progress:
-                progress(time.perf_counter() - wall0)
-                next_progress += 1.0
-        for vid, (_, onboard_p) in procs.items():
-            if onboard_p.returncode != 0:
-                raise FlightError(f"onboard of vehicle {vid} exited with {onboard_p.returncode}: "
-                                  f"{(work / f'onboard{vid}.err').read_text()[-2000:]}")
+                extra += ["--param", f"TDM_FOL_LEAD={fs.follows}", "--param", f"TDM_FOL_D={fs.distance_m}",
+                          "--param", f"TDM_FOL_RHO={math.degrees(fs.incidence_rad)}",
+                          "--param", f"TDM_FOL_SIG={math.degrees(fs.bearing_rad)}"]
+            procs[spec.id] = (serve_p, _start_onboard(scenario, spec, endpoints["LINK"], port, files[spec.id], extra))
+        _wait_for_flights(procs, files, STARTUP_TIMEOUT_S + scenario.duration_s, wall0, progress)
     finally:
-        for serve_p, onboard_p in procs.values():
+        for _, onboard_p in procs.values():
             _stop(onboard_p)
+        for serve_p, _ in serves.values():
             _stop(serve_p)
         hub.stop()
     wall = time.perf_counter() - wall0
@@ -257,9 +245,8 @@ def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: 
         f = files[spec.id]
         results[spec.id] = assemble_vehicle(scenario, spec, f["truth"], f["onboard"], f["vehicle"], f["summary"],
                                             follower=spec.id in form.followers)
-    summaries = {vid: json.loads(files[vid]["summary"].read_text()) for vid in results}
-    add_formation_figures(scenario, results, leader_timeouts={
-        vid: sum(1 for e in summaries[vid].get("events", []) if "lost (" in e["text"]) for vid in form.followers})
+    summaries = {vid: json.loads(files[vid]["summary"].read_text()) for vid in form.followers}
+    add_formation_figures(scenario, results, {vid: summaries[vid].get("leader_timeouts", 0) for vid in summaries})
     result = FlightResult(scenario, condition, [results[v.id] for v in scenario.vehicles], wall, "processes")
     if tmp is not None:
         tmp.cleanup()
