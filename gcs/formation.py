@@ -116,6 +116,7 @@ def formation_plan(leader: int, followers: Sequence[int], *, shape: str = "star"
     star: every follower follows ``leader``; chain: follower i follows follower i−1, the first
     the leader (``chain_and_star``). Each follower gets the same d, ρ, σ — in a chain that
     is the offset to the vehicle it follows. σ outside [−180, 180] is wrapped into it.
+    ``TDM_FOL_HEAD``: the leader for every follower of a chain, 0 for a star.
     """
     from onboard.guidance.formation import chain_and_star
     followers = list(followers)
@@ -141,8 +142,13 @@ def formation_plan(leader: int, followers: Sequence[int], *, shape: str = "star"
         raise GcsError(f"--separation-m {separation_m:g} m is not below --d {distance_m:g} m: "
                        "the separation guard would keep every follower from its place",
                        code="USAGE")
+    # the head: in a chain every follower takes its feed-forward and yaw from the formation's
+    # leader (predecessor–leader following, docs/formation.md §4.1); 0 for a star (the vehicle
+    # followed is the head), set explicitly so that a previous chain's head does not linger
+    head = 0 if isinstance(shape, str) and shape == "star" else int(leader)
     return [FollowerPlan(f, int(assignment[f]), (
         ("TDM_FOL_LEAD", int(assignment[f])),
+        ("TDM_FOL_HEAD", head),
         ("TDM_FOL_D", float(distance_m)),
         ("TDM_FOL_RHO", float(incidence_deg)),
         ("TDM_FOL_SIG", float(bearing_deg)),

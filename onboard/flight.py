@@ -623,7 +623,7 @@ class FlightCore:
 
     def _control(self, state: VehicleState, ref: Reference) -> Action:
         if self.team is not None:
-            ref = self.team.guard_reference(ref, state.position_m, state.t_s)
+            ref = self.team.guard_reference(ref, state.position_m, state.t_s, state.velocity_m_s)
         cmd = self.controller.compute(state, ref)
         if self._blend_from is not None:
             old, t0 = self._blend_from

@@ -27,7 +27,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.guidance.follower import FollowerGuidance, Team, TrackerSettings
 from onboard.guidance.formation import FormationGeometry
 from onboard.links.mavlink.frames import FrameError
-from onboard.links.mavlink.leader_link import leader_state_from_message, leader_state_message
+from onboard.links.mavlink.leader_link import (leader_state_from_message, leader_state_message,
+                                               planned_acceleration_from_message, planned_acceleration_message)
 from sim_vehicle.impairment import ImpairedChannel
 from sim_vehicle import metrics
 from sim_vehicle.metrics import CAUGHT_POSITION_M, FlightRecord
@@ -52,8 +53,11 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
         follower = None
         if spec.id in form.followers:
             f = form.followers[spec.id]
+            # head = the formation's leader: a chain follower takes its feed-forward from it
+            # (predecessor–leader following); for a star it is the vehicle followed itself
             follower = FollowerGuidance(team, f.follows, FormationGeometry(f.distance_m, f.incidence_rad,
-                                                                           f.bearing_rad, form.frame))
+                                                                           f.bearing_rad, form.frame),
+                                        head_id=form.leader)
         teams[spec.id] = team
         sims[spec.id] = VehicleSim(scenario, cond, spec, seed, team=team, follower=follower)
     base = np.random.SeedSequence([scenario.seed if seed is None else seed, 4242])
@@ -77,10 +81,20 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
         for vid, sim in sims.items():
             if sim.next_event_s() <= t:
                 sim.step(t)
-                if sim.ticked and sim.core.last_state is not None:
-                    st = sim.core.last_state
+                # the vehicle's current estimate at every tick, as the autopilot streams it —
+                # not core.last_state, which freezes when the vehicle stops flying (a landed
+                # leader's repeats were refused as out of order and its followers timed out)
+                st = _broadcast_state(sim, t) if sim.ticked else None
+                if st is not None:
                     wire = leader_state_message(st.t_s, st.position_m, st.velocity_m_s, st.quaternion,
                                                 st.angular_velocity_rad_s).pack(packers[vid])
+                    ref = _flown_reference(sim, t)
+                    if ref is not None:
+                        # the acceleration this vehicle means to have (its reference's feed-forward),
+                        # as the autopilot streams POSITION_TARGET_LOCAL_NED; same datagram
+                        wire += planned_acceleration_message(int(round(t * 1000.0)), ref.position_m,
+                                                             ref.velocity_m_s, ref.acceleration_m_s2,
+                                                             ref.yaw_rad, ref.yaw_rate_rad_s).pack(packers[vid])
                     cut = (leader_cut_s is not None and vid == form.leader
                            and leader_cut_s[0] <= t < leader_cut_s[1])
                     for (a, b), ch in channels.items():
@@ -90,6 +104,11 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
             if ch.next_due_s() <= t:
                 for datagram in ch.deliver(t):
                     for msg in parsers[(a, b)].parse_buffer(datagram) or []:
+                        if msg.get_type() == "POSITION_TARGET_LOCAL_NED":
+                            acc = planned_acceleration_from_message(msg)
+                            if acc is not None:
+                                teams[b].receive_planned_acceleration(msg.get_srcSystem(), acc, t)
+                            continue
                         if msg.get_type() != "ODOMETRY":
                             continue
                         try:
@@ -114,6 +133,26 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
     return FlightResult(scenario, condition, ordered, wall, "in-process")
 
 
+def _flown_reference(sim: VehicleSim, t_s: float):
+    """The reference the core flew in this tick (after the separation guard), else None."""
+    core = sim.core
+    if core.last_state is None or abs(core.last_state.t_s - t_s) > 1e-9 or core.last_reference is None:
+        return None
+    return core.last_reference
+
+
+def _broadcast_state(sim: VehicleSim, t_s: float):
+    """The state a vehicle broadcasts at a control tick: the estimate the core flew with in
+    that tick, or — on the floor, landed — the estimator's current one."""
+    core = sim.core
+    st = core.last_state
+    if st is not None and abs(st.t_s - t_s) <= 1e-9:
+        return st
+    if core.estimator.initialised:
+        return core.estimator.estimate(t_s)
+    return st
+
+
 def add_formation_figures(scenario: Scenario, results: dict, leader_timeouts: dict, extra: dict | None = None) -> None:
     """Set every VehicleResult's role and each follower's formation figures (in place)."""
     form = scenario.formation
@@ -125,7 +164,35 @@ def add_formation_figures(scenario: Scenario, results: dict, leader_timeouts: di
             res.formation = formation_figures(res.record, res.path_t0_s, results[f.follows].record,
                                               results[f.follows].path_t0_s, geometry, scenario.capture_s)
             res.formation["leader_timeouts"] = int(leader_timeouts.get(vid, 0))
+            res.formation["min_separation_m"] = min_separation_m(res.record, res.path_t0_s,
+                                                                 [(o.record, o.path_t0_s) for ov, o in results.items()
+                                                                  if ov != vid])
             res.formation.update((extra or {}).get(vid, {}))
+
+
+TAKEOFF_HEIGHT_M = 0.05    # "after take-off": the vehicle 5 cm above where its record starts
+
+
+def min_separation_m(own: FlightRecord, own_t0_s: float, others: list, takeoff_height_m: float = TAKEOFF_HEIGHT_M) -> float:
+    """Smallest truth distance from this vehicle to ANY other vehicle, from its take-off (first
+    sample `takeoff_height_m` above its first recorded height) to the end of its record; each
+    other vehicle's truth interpolated onto this one's absolute time, only where both recorded.
+    inf with no other vehicle or no overlap; NaN if this vehicle never took off."""
+    z = own.truth[:, 2]
+    up = np.nonzero(z > z[0] + takeoff_height_m)[0]
+    if up.size == 0:
+        return float("nan")
+    t_abs = own.t_s[up[0]:] + own_t0_s
+    p = own.truth[up[0]:, 0:3]
+    best = math.inf
+    for rec, t0 in others:
+        ot = rec.t_s + t0
+        inside = (t_abs >= ot[0]) & (t_abs <= ot[-1])
+        if not inside.any():
+            continue
+        q = np.column_stack([np.interp(t_abs[inside], ot, rec.truth[:, i]) for i in range(3)])
+        best = min(best, float(np.linalg.norm(p[inside] - q, axis=1).min()))
+    return best
 
 
 def formation_figures(follower: FlightRecord, follower_t0_s: float, leader: FlightRecord, leader_t0_s: float,
@@ -154,4 +221,4 @@ def formation_figures(follower: FlightRecord, follower_t0_s: float, leader: Flig
     }
 
 
-__all__ = ["fly_team_in_process", "formation_figures", "add_formation_figures"]
+__all__ = ["fly_team_in_process", "formation_figures", "add_formation_figures", "min_separation_m"]

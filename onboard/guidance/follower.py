@@ -5,7 +5,9 @@
   "whatever the set-points say" — applied by the flight core to every reference it flies.
 * ``FollowerGuidance``: the follower's reference, the tracked leader through the formation
   geometry (thesis 4.2.1), or None once the leader has timed out (the core then holds and
-  rejoins when it returns).
+  rejoins when it returns). In a chain (``head_id`` given, not the vehicle followed) the
+  spacing is kept from the predecessor and the feed-forward and yaw come from the head
+  (predecessor–leader following, docs/formation.md §4.1).
 
 Pure: every time is passed in.
 """
@@ -17,8 +19,16 @@ import dataclasses
 import numpy as np
 
 from onboard.control.types import Reference
-from onboard.guidance.formation import FormationGeometry, follower_reference
-from onboard.guidance.leader_state import LeaderState, LeaderTracker, SeparationGuard
+from onboard.guidance.formation import FormationGeometry, follower_reference, predecessor_leader_reference
+from onboard.guidance.leader_state import ACCEL_FILTER_TAU_S, LeaderState, LeaderTracker, SeparationGuard
+
+# The separation guard's allowance (docs/formation.md §3.1): the set-point is kept
+# r + GUARD_MARGIN_M + v_c²/(2 GUARD_BRAKE_ACCEL_M_S2) from every other vehicle. 0.15 m covers
+# the followers' largest position errors in the disturbed and ±30 % conditions once the
+# feed-forward is filtered (0.1–0.15 m peaks); 2.5 m/s² is half the tracker's acceleration
+# bound, what the vehicle can surely spend on braking while also holding its height.
+GUARD_MARGIN_M = 0.15
+GUARD_BRAKE_ACCEL_M_S2 = 2.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,15 +36,19 @@ class TrackerSettings:
     timeout_s: float = 1.0          # leader silence before the follower holds (the issue's default)
     max_age_s: float = 0.5          # a sample older than this on arrival is stale
     max_accel_m_s2: float = 5.0     # bound of the extrapolation's acceleration
+    accel_filter_tau_s: float = ACCEL_FILTER_TAU_S   # low-pass of the differenced velocity (0: raw)
 
 
 class Team:
     """The other vehicles as this one hears them, and the separation guard against them."""
 
-    def __init__(self, own_id: int, settings: TrackerSettings = TrackerSettings(), min_separation_m: float = 0.8):
+    def __init__(self, own_id: int, settings: TrackerSettings = TrackerSettings(), min_separation_m: float = 0.8,
+                 guard_margin_m: float = GUARD_MARGIN_M, guard_brake_accel_m_s2: float = GUARD_BRAKE_ACCEL_M_S2):
         self.own_id = int(own_id)
         self.settings = settings
-        self.guard = SeparationGuard(min_separation_m)
+        self.guard_margin_m = float(guard_margin_m)
+        self.guard_brake_accel_m_s2 = float(guard_brake_accel_m_s2)
+        self.guard = self._make_guard(min_separation_m)
         self.trackers: dict[int, LeaderTracker] = {}
         self.guard_limited = 0                  # control steps in which the guard moved the set-point
 
@@ -43,13 +57,18 @@ class Team:
         self.settings = dataclasses.replace(self.settings, timeout_s=float(timeout_s))
         for tr in self.trackers.values():
             tr.timeout_s = self.settings.timeout_s
-        self.guard = SeparationGuard(min_separation_m)
+        self.guard = self._make_guard(min_separation_m)
+
+    def _make_guard(self, min_separation_m: float) -> SeparationGuard:
+        return SeparationGuard(min_separation_m, margin_m=self.guard_margin_m,
+                               brake_accel_m_s2=self.guard_brake_accel_m_s2)
 
     def tracker(self, vehicle_id: int) -> LeaderTracker:
         if vehicle_id not in self.trackers:
             s = self.settings
             self.trackers[vehicle_id] = LeaderTracker(timeout_s=s.timeout_s, max_age_s=s.max_age_s,
-                                                      max_accel_m_s2=s.max_accel_m_s2)
+                                                      max_accel_m_s2=s.max_accel_m_s2,
+                                                      accel_filter_tau_s=s.accel_filter_tau_s)
         return self.trackers[vehicle_id]
 
     def receive(self, state: LeaderState, t_rx_s: float) -> bool:
@@ -58,23 +77,37 @@ class Team:
             return False
         return self.tracker(state.source_id).receive(state, t_rx_s)
 
-    def positions(self, t_s: float) -> dict[int, np.ndarray]:
-        """Where every vehicle still heard is now (extrapolated); the silent ones are left out."""
+    def receive_planned_acceleration(self, source_id: int, acceleration_m_s2, t_rx_s: float) -> bool:
+        """Another vehicle's planned (feed-forward) acceleration (its POSITION_TARGET_LOCAL_NED)."""
+        if int(source_id) == self.own_id:
+            return False
+        return self.tracker(int(source_id)).receive_planned_acceleration(acceleration_m_s2, t_rx_s)
+
+    def states(self, t_s: float) -> dict[int, LeaderState]:
+        """Every vehicle still heard, extrapolated to t_s; the silent ones are left out."""
         out = {}
         for vid, tr in self.trackers.items():
             if not tr.timed_out(t_s):
                 est = tr.estimate(t_s)
                 if est is not None:
-                    out[vid] = est.position_m
+                    out[vid] = est
         return out
 
-    def guard_reference(self, ref: Reference, own_position_m: np.ndarray, t_s: float) -> Reference:
-        """`ref` with its position moved clear of every other vehicle; when moved, its
-        feed-forward is dropped too (it would carry the vehicle on into the keep-out sphere)."""
-        others = self.positions(t_s)
-        if not others:
+    def positions(self, t_s: float) -> dict[int, np.ndarray]:
+        """Where every vehicle still heard is now (extrapolated); the silent ones are left out."""
+        return {vid: st.position_m for vid, st in self.states(t_s).items()}
+
+    def guard_reference(self, ref: Reference, own_position_m: np.ndarray, t_s: float,
+                        own_velocity_m_s: np.ndarray | None = None) -> Reference:
+        """`ref` with its position moved clear of every other vehicle (r + margin, plus the
+        braking distance of the closing speed when `own_velocity_m_s` is given); when moved,
+        its feed-forward is dropped too (it would carry the vehicle on into the keep-out sphere)."""
+        states = self.states(t_s)
+        if not states:
             return ref
-        sp, limited = self.guard.apply(own_position_m, ref.position_m, others)
+        others = {vid: st.position_m for vid, st in states.items()}
+        velocities = {vid: st.velocity_m_s for vid, st in states.items()}
+        sp, limited = self.guard.apply(own_position_m, ref.position_m, others, own_velocity_m_s, velocities)
         if not limited:
             return ref
         self.guard_limited += 1
@@ -83,26 +116,46 @@ class Team:
 
 
 class FollowerGuidance:
-    """The follower's set-point: the tracked leader (4.2.1) through `geometry`."""
+    """The follower's set-point: the tracked leader (4.2.1) through `geometry`.
 
-    def __init__(self, team: Team, leader_id: int, geometry: FormationGeometry):
+    ``head_id``: the formation's leader (the head of a chain). None or the vehicle followed:
+    the plain formula (star). Otherwise predecessor–leader following: the offset from
+    ``leader_id`` (the predecessor), the feed-forward and yaw from the head, and the plain
+    formula on the predecessor alone while the head is not heard (``head_used`` says which).
+    """
+
+    def __init__(self, team: Team, leader_id: int, geometry: FormationGeometry, head_id: int | None = None):
         self.team = team
         self.leader_id = int(leader_id)
         self.geometry = geometry
+        self.head_id = self.leader_id if head_id is None or int(head_id) == 0 else int(head_id)
+        self.head_used = False          # the last reference took its feed-forward from the head
 
     @property
     def leader(self) -> LeaderTracker:
         return self.team.tracker(self.leader_id)
 
+    @property
+    def head(self) -> LeaderTracker:
+        return self.team.tracker(self.head_id)
+
     def leader_lost(self, t_s: float) -> bool:
         return self.leader.timed_out(t_s)
 
     def reference(self, t_s: float) -> Reference | None:
-        """p_Fd and its feed-forward, the leader's yaw; None while the leader is lost."""
+        """p_Fd and its feed-forward, the leader's (head's) yaw; None while the leader is lost."""
+        self.head_used = False
         if self.leader_lost(t_s):
             return None
         est = self.leader.estimate(t_s)
-        return None if est is None else follower_reference(est, self.geometry, t_s)
+        if est is None:
+            return None
+        if self.head_id != self.leader_id and not self.head.timed_out(t_s):
+            head = self.head.estimate(t_s)
+            if head is not None:
+                self.head_used = True
+                return predecessor_leader_reference(est, head, self.geometry, t_s)
+        return follower_reference(est, self.geometry, t_s)
 
 
-__all__ = ["TrackerSettings", "Team", "FollowerGuidance"]
+__all__ = ["TrackerSettings", "Team", "FollowerGuidance", "GUARD_MARGIN_M", "GUARD_BRAKE_ACCEL_M_S2"]

@@ -122,15 +122,43 @@ def follower_reference(leader: LeaderState, geometry: FormationGeometry, t_s: fl
     the jerk's rotational part assumes ψ⃛ = 0 (heading) or ω̈ = 0 (attitude), which the
     link does not carry.
     """
+    return _rigid_reference(leader, geometry.frame, geometry.offset_leader_m, t_s)
+
+
+def predecessor_leader_reference(predecessor: LeaderState, head: LeaderState, geometry: FormationGeometry,
+                                 t_s: float) -> Reference:
+    """Predecessor–leader following (docs/formation.md §4.1): the spacing from the predecessor,
+    the motion of the formation's head.
+
+    Position: p_Fd = p_P − R_H d u, the geometry's offset from the vehicle followed (its
+    *measured* position), turned by the head's frame R_H. Everything else is the motion of
+    the point p_Fd rigidly attached to the head: with r = p_Fd − p_H = −R_H u',
+    u' = R_Hᵀ (p_H − p_Fd), the same formulas as ``follower_reference`` with u' in place of
+    d u — v = v_H − Ṙ_H u' (= v_H + ω_H × r in the heading frame, ω_H = ψ̇_H e_z), a = a_H − R̈_H u',
+    j = j_H − R⃛_H u', and the head's yaw and yaw rate. A chain follower that took its
+    feed-forward from its predecessor would be fed the predecessor's *measured* motion, its
+    tracking error included, and the error would grow link by link (string instability);
+    the head's motion carries no follower's error. With the head as predecessor u' = d u
+    and this is exactly ``follower_reference``.
+    """
+    r_h = geometry.rotation(head.quaternion)
+    p_fd = np.asarray(predecessor.position_m, float) - r_h @ geometry.offset_leader_m
+    u_head = r_h.T @ (np.asarray(head.position_m, float) - p_fd)
+    ref = _rigid_reference(head, geometry.frame, u_head, t_s)
+    return dataclasses.replace(ref, position_m=p_fd)
+
+
+def _rigid_reference(leader: LeaderState, frame: str, u: np.ndarray, t_s: float) -> Reference:
+    """The motion of the point p_L − R u fixed in the leader's frame (R per ``frame``)."""
     q = np.asarray(leader.quaternion, float)
     q = q / np.linalg.norm(q)
     w = np.asarray(leader.angular_velocity_rad_s, float)
     wd = np.zeros(3) if leader.angular_acceleration_rad_s2 is None else np.asarray(leader.angular_acceleration_rad_s2, float)
     a_l = np.zeros(3) if leader.acceleration_m_s2 is None else np.asarray(leader.acceleration_m_s2, float)
     j_l = np.zeros(3) if leader.jerk_m_s3 is None else np.asarray(leader.jerk_m_s3, float)
-    u = geometry.offset_leader_m
+    u = np.asarray(u, float)
     yaw, yaw_rate, yaw_acc = yaw_and_rates(q, w, wd)
-    if geometry.frame == "heading":
+    if frame == "heading":
         # R = Rz(ψ): Ṙ = ψ̇ S(e_z) R, R̈ = (ψ̈ S + ψ̇² S²) R, R⃛ = (3ψ̇ψ̈ S² + ψ̇³ S³) R (ψ⃛ = 0)
         r = _rz(yaw)
         s = _EZ

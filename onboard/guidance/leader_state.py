@@ -31,6 +31,14 @@ from onboard.model.quaternion import multiply
 
 _UNIT_Q_TOL = 1e-3     # MAVLink carries float32 quaternions: |‖q‖ − 1| ~ 1e-7; 1e-3 means "not a quaternion"
 _PUSH_MARGIN_M = 1e-9  # push just past the sphere so round-off never leaves a set-point at r − 1e-16
+# Time constant of the low-pass on the leader's finite-differenced velocity (docs/formation.md
+# §2.1): cut-off 1/(2πτ) ≈ 0.8 Hz, well above the formation paths' manoeuvres (the helix turns at
+# 0.05 Hz) and well below the 50 Hz sample rate where the difference's noise lives; lag ≈ τ + Δt/2.
+ACCEL_FILTER_TAU_S = 0.2
+# A planned acceleration (the source's feed-forward, receive_planned_acceleration) is used for this
+# long after its arrival: ten 50 Hz periods, so that a few lost messages do not switch the
+# feed-forward to the (noisier, lagging) estimate and back.
+PLANNED_ACCEL_TIMEOUT_S = 0.2
 
 
 def propagate_quaternion(q: np.ndarray, omega_body_rad_s: np.ndarray, dt_s: float) -> np.ndarray:
@@ -43,6 +51,14 @@ def propagate_quaternion(q: np.ndarray, omega_body_rad_s: np.ndarray, dt_s: floa
     dq = np.concatenate(([math.cos(half)], math.sin(half) * w / n))
     out = multiply(np.asarray(q, dtype=np.float64), dq)
     return out / np.linalg.norm(out)
+
+
+def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance from `point` to the segment a–b."""
+    ab = b - a
+    den = float(np.dot(ab, ab))
+    k = 0.0 if den < 1e-18 else min(max(float(np.dot(point - a, ab)) / den, 0.0), 1.0)
+    return float(np.linalg.norm(point - (a + k * ab)))
 
 
 def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -97,10 +113,14 @@ class LeaderTracker:
     """
 
     def __init__(self, timeout_s: float = 1.0, max_age_s: float = 0.5, max_accel_m_s2: float = 5.0,
-                 clock_offset_s: float = 0.0, propagate_attitude: bool = True):
+                 clock_offset_s: float = 0.0, propagate_attitude: bool = True,
+                 accel_filter_tau_s: float = ACCEL_FILTER_TAU_S):
         for name, v in (("timeout_s", timeout_s), ("max_age_s", max_age_s), ("max_accel_m_s2", max_accel_m_s2)):
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if not (math.isfinite(accel_filter_tau_s) and accel_filter_tau_s >= 0.0):
+            raise ValueError(f"accel_filter_tau_s must be finite and >= 0, got {accel_filter_tau_s!r}")
+        self.accel_filter_tau_s = float(accel_filter_tau_s)
         if not math.isfinite(clock_offset_s):
             raise ValueError(f"clock_offset_s must be finite, got {clock_offset_s!r}")
         self.timeout_s = float(timeout_s)
@@ -116,6 +136,10 @@ class LeaderTracker:
         self.rejoins = 0           # transitions timed out → fresh (a sample came back)
         self._newest: LeaderState | None = None
         self._accel: np.ndarray = np.zeros(3)   # clamped acceleration used for the newest sample
+        self._accel_filtered: np.ndarray | None = None   # low-pass state (None: not started)
+        self._planned: tuple[np.ndarray, float] | None = None   # (source's planned acceleration, t_rx)
+        self.planned_accepted = 0
+        self.planned_rejected = 0
         self._was_timed_out = False
 
     # -- bookkeeping -----------------------------------------------------------------
@@ -159,15 +183,32 @@ class LeaderTracker:
             quaternion=q / np.linalg.norm(q),
             angular_velocity_rad_s=np.array(sample.angular_velocity_rad_s, float))
         if clean.acceleration_m_s2 is not None:
-            accel = clean.acceleration_m_s2
+            accel = clean.acceleration_m_s2            # the source's own: used as it is
+            self._accel_filtered = None
         elif self._newest is not None and t_src - self._newest.t_source_s <= self.timeout_s:
-            # finite difference of the last two accepted velocities; across a timeout gap it
-            # would average over a manoeuvre the follower never saw, so use 0 there.
-            accel = (clean.velocity_m_s - self._newest.velocity_m_s) / (t_src - self._newest.t_source_s)
+            dt = t_src - self._newest.t_source_s
+            # finite difference of the last two accepted velocities, clamped first so that one
+            # bad velocity sample cannot dominate the filter ...
+            raw = _clamp_norm((clean.velocity_m_s - self._newest.velocity_m_s) / dt, self.max_accel_m_s2)
+            # ... then a first-order low-pass, exact for any sample interval (losses):
+            # a_f ← a_f + (1 − e^(−Δt/τ)) (a_raw − a_f). A raw difference of 50 Hz velocities
+            # multiplies the estimator's velocity noise by √2/Δt ≈ 70; fed forward it excited the
+            # follower's attitude loop (−30 % inertia diverged) and was re-differenced along a
+            # chain. τ = 0 is the raw difference. The first difference after a start or a gap
+            # initialises the filter (a constant acceleration is then exact at once).
+            if self._accel_filtered is None or self.accel_filter_tau_s == 0.0:
+                self._accel_filtered = raw
+            else:
+                alpha = 1.0 - math.exp(-dt / self.accel_filter_tau_s)
+                self._accel_filtered = self._accel_filtered + alpha * (raw - self._accel_filtered)
+            accel = self._accel_filtered
         else:
+            # the first sample, or across a timeout gap: a difference would average over a
+            # manoeuvre the follower never saw, so use 0 and restart the filter
             accel = np.zeros(3)
-        # a single bad velocity sample (or a violent manoeuvre) must not fling the set-point:
-        # the Hummingbird cannot follow more than a few m/s² anyway.
+            self._accel_filtered = None
+        # a violent manoeuvre must not fling the set-point: the Hummingbird cannot follow more
+        # than a few m/s² anyway.
         self._accel = _clamp_norm(accel, self.max_accel_m_s2)
         if self._was_timed_out:
             self.rejoins += 1
@@ -175,6 +216,34 @@ class LeaderTracker:
         self._newest = clean
         self.accepted += 1
         return True
+
+    def receive_planned_acceleration(self, acceleration_m_s2, t_rx_s: float) -> bool:
+        """The source's own planned (feed-forward) acceleration, world frame, arriving at t_rx_s.
+
+        A vehicle that flies a reference knows the acceleration it means to have exactly and
+        without noise (docs/formation.md §2.1); while one arrived within
+        ``PLANNED_ACCEL_TIMEOUT_S`` it replaces the differenced estimate in ``estimate``.
+        Not finite or wrong shape: refused (False)."""
+        try:
+            a = np.array(acceleration_m_s2, float)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape != (3,) or not np.all(np.isfinite(a)) or not math.isfinite(t_rx_s):
+            self.planned_rejected += 1
+            return False
+        self._planned = (_clamp_norm(a, self.max_accel_m_s2), float(t_rx_s))
+        self.planned_accepted += 1
+        return True
+
+    def acceleration_m_s2(self, t_s: float) -> np.ndarray:
+        """The acceleration ``estimate`` uses at t_s: the source's planned one while it is fresh
+        (received at most PLANNED_ACCEL_TIMEOUT_S ago), else the filtered difference."""
+        if self._planned is not None and 0.0 <= t_s - self._planned[1] <= PLANNED_ACCEL_TIMEOUT_S:
+            return self._planned[0].copy()
+        return self._accel.copy()
+
+    def using_planned_acceleration(self, t_s: float) -> bool:
+        return self._planned is not None and 0.0 <= t_s - self._planned[1] <= PLANNED_ACCEL_TIMEOUT_S
 
     def age_s(self, t_s: float) -> float:
         """Receiver time since the newest accepted sample was taken (inf before any)."""
@@ -200,7 +269,7 @@ class LeaderTracker:
         if s is None:
             return None
         dt = min(max(t_s - self._rx_time(s.t_source_s), 0.0), self.timeout_s)
-        a = self._accel
+        a = self.acceleration_m_s2(t_s)
         q = propagate_quaternion(s.quaternion, s.angular_velocity_rad_s, dt) if self.propagate_attitude \
             else s.quaternion.copy()
         return LeaderState(
@@ -214,7 +283,7 @@ class LeaderTracker:
 
 
 class SeparationGuard:
-    """Keeps a set-point at least ``min_separation_m`` from every other vehicle.
+    """Keeps a set-point clear of every other vehicle: at least ``min_separation_m``, plus a margin.
 
     Whatever guidance asks for, the set-point is pushed radially out of each other
     vehicle's keep-out sphere (centre: that vehicle's current position), repeatedly over all
@@ -222,31 +291,86 @@ class SeparationGuard:
     vehicle is pushed back toward the own vehicle along the line own → other (so the own
     vehicle stops short instead of flying through the other), or straight up when own and
     other coincide. If the pushes do not settle (a set-point wedged between tightly packed
-    vehicles) the set-point is lifted to min_separation_m above the highest other vehicle,
+    vehicles) the set-point is lifted above the highest other vehicle by its sphere's radius,
     which is clear of every sphere by construction.
+
+    The sphere's radius for the *set-point* is r + ``margin_m`` + v_c²/(2 ``brake_accel_m_s2``)
+    (docs/formation.md §3.1): the vehicle is never exactly on its set-point, so keeping only the
+    set-point at r lets tracking errors eat into r (a chain under pushes came to 0.67 m of
+    0.8). ``margin_m`` is the allowance for tracking error; v_c is the speed at which the own
+    vehicle closes on the other (given both velocities; 0 when opening or not given), and the
+    second term the distance it needs to stop from it. Both default to 0 (the plain guard).
     """
 
-    def __init__(self, min_separation_m: float = 0.8, max_iterations: int = 50):
+    def __init__(self, min_separation_m: float = 0.8, max_iterations: int = 50, margin_m: float = 0.0,
+                 brake_accel_m_s2: float = math.inf, max_brake_distance_m: float = 1.0):
         if not (math.isfinite(min_separation_m) and min_separation_m > 0.0):
             raise ValueError(f"min_separation_m must be finite and > 0, got {min_separation_m!r}")
+        if not (math.isfinite(margin_m) and margin_m >= 0.0):
+            raise ValueError(f"margin_m must be finite and >= 0, got {margin_m!r}")
+        if not (brake_accel_m_s2 > 0.0):
+            raise ValueError(f"brake_accel_m_s2 must be > 0 (inf: no braking term), got {brake_accel_m_s2!r}")
+        if not (math.isfinite(max_brake_distance_m) and max_brake_distance_m >= 0.0):
+            raise ValueError(f"max_brake_distance_m must be finite and >= 0, got {max_brake_distance_m!r}")
         self.min_separation_m = float(min_separation_m)
         self.max_iterations = int(max_iterations)
+        self.margin_m = float(margin_m)
+        self.brake_accel_m_s2 = float(brake_accel_m_s2)
+        self.max_brake_distance_m = float(max_brake_distance_m)
 
-    def _clear(self, s: np.ndarray, others: list[np.ndarray]) -> bool:
-        return all(np.linalg.norm(s - o) >= self.min_separation_m for o in others)
+    def radius_m(self, own_position_m, other_position_m, own_velocity_m_s=None, other_velocity_m_s=None) -> float:
+        """Keep-out radius for the set-point around one other vehicle: r + margin + braking distance.
 
-    def apply(self, own_position_m, setpoint_m, others: Mapping[Hashable, np.ndarray]) -> tuple[np.ndarray, bool]:
-        """Return (safe set-point, limited) where limited says the set-point was changed."""
+        v_c = −(v_own − v_other)·n̂, n̂ the unit vector other → own (> 0: closing); the braking
+        distance v_c²/(2 a_b) is capped at ``max_brake_distance_m`` so that one bad velocity
+        sample cannot push the set-point far away.
+        """
+        r = self.min_separation_m + self.margin_m
+        if own_velocity_m_s is None or other_velocity_m_s is None or not math.isfinite(self.brake_accel_m_s2):
+            return r
+        rel = np.asarray(own_position_m, float) - np.asarray(other_position_m, float)
+        n = float(np.linalg.norm(rel))
+        if n < 1e-9:
+            return r
+        closing = -float(np.dot(np.asarray(own_velocity_m_s, float) - np.asarray(other_velocity_m_s, float), rel)) / n
+        if closing <= 0.0:
+            return r
+        return r + min(closing * closing / (2.0 * self.brake_accel_m_s2), self.max_brake_distance_m)
+
+    @staticmethod
+    def _clear(s: np.ndarray, others: list[np.ndarray], radii: list[float]) -> bool:
+        return all(np.linalg.norm(s - o) >= r for o, r in zip(others, radii))
+
+    def apply(self, own_position_m, setpoint_m, others: Mapping[Hashable, np.ndarray],
+              own_velocity_m_s=None, others_velocity_m_s: Mapping[Hashable, np.ndarray] | None = None
+              ) -> tuple[np.ndarray, bool]:
+        """Return (safe set-point, limited) where limited says the set-point was changed.
+
+        Without velocities (or with the default brake_accel_m_s2 = inf) the radius is
+        r + margin_m for every vehicle."""
         own = np.asarray(own_position_m, float)
         s = np.array(setpoint_m, float)
-        pos = [np.asarray(p, float) for p in others.values()]
-        r = self.min_separation_m
-        push = r + _PUSH_MARGIN_M
+        keys = list(others.keys())
+        pos = [np.asarray(others[k], float) for k in keys]
+        vel = others_velocity_m_s or {}
+        radii = [self.radius_m(own, p, own_velocity_m_s, vel.get(k)) for k, p in zip(keys, pos)]
         limited = False
+        # The own vehicle already inside a sphere, its set-point beyond the other vehicle (the
+        # straight way there passes through the sphere: a set-point that swung round, a
+        # swap of places): a clear set-point alone would lead it past the other. Stop it on its
+        # own side instead, on the sphere, until the way is clear (the closing speed has made
+        # the sphere larger, so this starts while there is room to brake).
+        for o, r in zip(pos, radii):
+            away = own - o
+            n_away = float(np.linalg.norm(away))
+            # ... only when the way leads further in than the vehicle already is (leaving is free)
+            if 1e-9 < n_away < r and _segment_distance(o, own, s) < n_away - 1e-9:
+                s = o + (r + _PUSH_MARGIN_M) * away / n_away
+                limited = True
         for _ in range(self.max_iterations):
-            if self._clear(s, pos):
+            if self._clear(s, pos, radii):
                 return s, limited
-            for o in pos:
+            for o, r in zip(pos, radii):
                 d = s - o
                 n = float(np.linalg.norm(d))
                 if n >= r:
@@ -257,10 +381,10 @@ class SeparationGuard:
                     back = own - o
                     nb = float(np.linalg.norm(back))
                     direction = back / nb if nb > 1e-9 else np.array([0.0, 0.0, 1.0])
-                s = o + push * direction
+                s = o + (r + _PUSH_MARGIN_M) * direction
                 limited = True
-        if not self._clear(s, pos):
-            s[2] = max(o[2] for o in pos) + push
+        if not self._clear(s, pos, radii):
+            s[2] = max(o[2] + r for o, r in zip(pos, radii)) + _PUSH_MARGIN_M
             limited = True
         return s, limited
 

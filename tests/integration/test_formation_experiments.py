@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -41,6 +42,26 @@ def min_pairwise_distance_m(result, dt_s: float = 0.01) -> float:
     return best
 
 
+def test_the_team_wide_min_separation_starts_at_take_off_and_covers_every_other_vehicle():
+    from sim_vehicle.team import min_separation_m
+
+    class R:
+        def __init__(self, t, truth):
+            self.t_s, self.truth = t, truth
+    t = np.linspace(0.0, 10.0, 1001)
+    own = np.zeros((1001, 13)); own[:, 2] = np.where(t < 2.0, 0.0, 1.0)     # on the floor until 2 s
+    near = np.zeros((1001, 13)); near[:, 0] = 0.3                           # 0.3 m away on the floor ...
+    near[:, 2] = np.where(t < 2.0, 0.0, 1.0); near[t >= 2.0, 0] = 1.5       # ... 1.5 m once airborne
+    far = np.zeros((1001, 13)); far[:, 0] = 11.0 - t; far[:, 2] = 1.0       # closes to 1.0 m at t = 10
+    # the nearest of every other vehicle, the floor time (0.3 m) not counted
+    assert min_separation_m(R(t, own), 0.0, [(R(t, near), 0.0), (R(t, far), 0.0)]) == pytest.approx(1.0, abs=1e-6)
+    assert min_separation_m(R(t, own), 0.0, [(R(t, near), 0.0)]) == pytest.approx(1.5, abs=1e-9)
+    # own clock 5 s earlier: airborne over absolute 0..5 s only, where far is at x = 11 − t ≥ 6 m
+    assert min_separation_m(R(t, own), -5.0, [(R(t, far), 0.0)]) == pytest.approx(6.0, abs=1e-6)
+    flat = np.zeros((1001, 13))
+    assert math.isnan(min_separation_m(R(t, flat), 0.0, [(R(t, far), 0.0)]))
+
+
 def test_the_pairwise_distance_helper_interpolates_on_absolute_time():
     class R:                                   # two records with different clocks
         def __init__(self, t, truth):
@@ -72,8 +93,9 @@ def test_each_experiment_keeps_the_distance_within_five_centimetres_and_captures
     assert f["distance_rmse_after_capture_m"] <= 0.05          # the thesis' experiments: < 5 cm
     assert f["capture_time_s"] is not None and f["capture_time_s"] <= 5.0
     assert f["separation_guard_steps"] == 0
-    # (leader_states_rejected is not 0: after the leader lands its motors stop and it keeps
-    # sending its last state, 3 s x 50 Hz = 150 repeats, refused as out of order)
+    # (after the leader lands it keeps broadcasting its current estimate, so its followers
+    # count no timeout at the end of the flight)
+    assert f["leader_timeouts"] == 0
     leader = js["1"]["rmse_after_capture"]
     assert max(leader["x_m"], leader["y_m"], leader["z_m"]) < 0.02
     # both started on the floor and the leader lands back on it
@@ -102,27 +124,31 @@ def test_five_vehicle_teams_keep_their_separation(name):
     sc = result.scenario
     assert len(result.vehicles) == 5
     d = min_pairwise_distance_m(result)
-    print(name, "min pairwise distance", d)
-    assert d >= sc.formation.min_separation_m * 0.97
+    js = result.to_json()["vehicles"]
+    team_wide = min(v["formation"]["min_separation_m"] for v in js.values() if v["role"] == "follower")
+    print(name, "min pairwise distance", d, "team-wide min separation after take-off", team_wide)
+    # the figure of add_formation_figures covers every pair (each follower against every other
+    # vehicle, the leader included) from take-off on, so it is never below the whole-flight minimum
+    assert team_wide >= d - 1e-9
+    assert d >= sc.formation.min_separation_m and team_wide >= sc.formation.min_separation_m
 
 
-CHAIN_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "known: along the chain the distance error grows link by link (string instability); measured "
-    "distance RMSE after capture 0.014, 0.019, 0.037, 0.151 m for followers 2..5 (bound 0.05)"))
+def test_every_follower_of_the_five_vehicle_teams_keeps_its_distance():
+    for name in TEAMS:
+        rmse = _team_rmse(name)
+        assert len(rmse) == 4
+        assert max(rmse.values()) <= 0.05
 
 
-@pytest.mark.parametrize("name", ["exp-formation-helix-team",
-                                  pytest.param("exp-formation-helix-chain", marks=CHAIN_XFAIL)])
-def test_every_follower_of_the_five_vehicle_teams_keeps_its_distance(name):
-    rmse = _team_rmse(name)
-    assert len(rmse) == 4
-    assert max(rmse.values()) <= 0.05
-
-
-def test_the_first_three_followers_of_the_chain_keep_their_distance_and_the_error_grows_along_it():
+def test_the_chain_does_not_amplify_the_error_along_it():
+    """Predecessor–leader following (docs/formation.md §4.1): the error must not grow link by
+    link — with each follower fed its predecessor's measured motion it did (0.014, 0.019, 0.037,
+    0.151 m along the chain)."""
     rmse = _team_rmse("exp-formation-helix-chain")
-    assert max(rmse["2"], rmse["3"], rmse["4"]) <= 0.05
-    assert rmse["2"] < rmse["3"] < rmse["4"] < rmse["5"]
+    assert max(rmse.values()) <= 0.05
+    assert rmse["5"] <= 2.0 * rmse["2"] and rmse["4"] <= 2.0 * rmse["2"]
+    js = flown("exp-formation-helix-chain").to_json()["vehicles"]
+    assert all(v["formation"]["leader_timeouts"] == 0 for v in js.values() if v["role"] == "follower")
 
 
 def _team_rmse(name):

@@ -78,7 +78,9 @@ def test_a_follower_commanded_onto_the_leader_stays_clear(tmp_path):
     f = _follower(fly_team_in_process(sc, "nominal"))["formation"]
     print(f)
     assert f["separation_guard_steps"] > 0
-    assert f["min_distance_to_leader_m"] >= sc.formation.min_separation_m * 0.97   # set-points ≥ 0.8 m; the vehicle a hair inside at most
+    # from truth: the guard keeps the set-point r + margin away, so the vehicle itself stays ≥ r
+    assert f["min_distance_to_leader_m"] >= sc.formation.min_separation_m
+    assert f["min_separation_m"] >= sc.formation.min_separation_m
 
 
 def test_a_formation_scenario_is_refused_in_the_single_vehicle_runner_and_its_file_checked(tmp_path):

@@ -142,3 +142,33 @@ def test_timeout_and_separation_parameters_reach_a_team_already_heard():
     set_param(sim, "TDM_SEP_MIN", 1.2)
     assert team.tracker(LEADER).timeout_s == pytest.approx(0.4) and team.tracker(7).timeout_s == pytest.approx(0.4)
     assert team.guard.min_separation_m == pytest.approx(1.2)
+
+
+def test_the_head_parameter_makes_a_predecessor_leader_follower_and_refuses_the_own_id():
+    sim = Sim()
+    formation(sim, d=1.5, sigma=180.0)
+    assert sim.ap.follower_guidance().head_id == LEADER          # TDM_FOL_HEAD 0: the vehicle followed
+    set_param(sim, "TDM_FOL_HEAD", 7)
+    g = sim.ap.follower_guidance()
+    assert g.leader_id == LEADER and g.head_id == 7
+    out = sim.send(M.MAVLink_param_set_message(sim.ap.sysid, 1, b"TDM_FOL_HEAD", encode_int32(sim.ap.sysid),
+                                               M.MAV_PARAM_TYPE_INT32))
+    assert [m.text for m in out if m.get_type() == "STATUSTEXT"][0].endswith("cannot follow itself")
+
+
+def test_another_vehicles_position_target_is_its_planned_acceleration_for_the_feed_forward():
+    from onboard.links.mavlink.leader_link import planned_acceleration_message
+    sim = Sim()
+    sim.fly_to_hold()
+    leader = Leader(sim, [2.0, 0.0, 1.5])
+    leader.fly(0.2)
+    msg = planned_acceleration_message(100, [2.0, 0.0, 1.5], [0, 0, 0], [0.5, -0.25, 1.0], 0.0, 0.0)
+    for m in leader.parser.parse_buffer(msg.pack(leader.mav)) or []:
+        sim.ap.handle(m, 0, sim.t, sim.t)
+    tr = sim.core.team.tracker(LEADER)
+    assert tr.using_planned_acceleration(sim.t)
+    np.testing.assert_allclose(tr.estimate(sim.t).acceleration_m_s2, [0.5, -0.25, 1.0], atol=1e-5)   # float32 on the wire
+    # and the vehicle streams its own reference on a team link
+    from onboard.links.mavlink.autopilot import ID_POSITION_TARGET
+    sim.ap.add_link(5, team=True)
+    assert sim.ap.links[5].scheduler.interval_s(ID_POSITION_TARGET) == pytest.approx(0.02)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from onboard.guidance.formation import (FormationGeometry, chain_and_star, follower_reference, heading_quaternion,
-                                        rotation_matrix, validate_assignment, yaw_and_rates)
+                                        predecessor_leader_reference, rotation_matrix, validate_assignment,
+                                        yaw_and_rates)
 from onboard.guidance.leader_state import LeaderState, propagate_quaternion
 from onboard.model import quaternion as quat
 
@@ -216,3 +217,82 @@ def test_angular_acceleration_feeds_forward(frame):
     np.testing.assert_allclose(ref.acceleration_m_s2, [0.0, -2.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(ref.velocity_m_s, [0.0, 0.0, 0.0], atol=1e-12)
     assert yaw_and_rates(np.array([1.0, 0, 0, 0]), np.zeros(3), np.array([0.0, 0.0, 1.0]))[2] == pytest.approx(1.0)
+
+
+# -- predecessor–leader following (docs/formation.md §4.1) -----------------------------------------
+
+def _fields(ref):
+    return [ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2, ref.jerk_m_s3, [ref.yaw_rad, ref.yaw_rate_rad_s],
+            ref.quaternion, ref.angular_velocity_rad_s]
+
+
+@pytest.mark.parametrize("frame", ["heading", "attitude"])
+def test_with_the_head_as_predecessor_it_is_exactly_the_star_formula(frame):
+    q = quat.from_euler(0.1, -0.2, 0.7)
+    lead = leader(q=q, v=(0.5, -0.2, 0.1), a=(0.3, 0.1, -0.2), w=(0.1, -0.3, 0.4), wd=(0.2, 0.0, -0.1), j=(1, 2, 3))
+    g = FormationGeometry(2.0, math.radians(10), math.radians(-60), frame)
+    star = follower_reference(lead, g, 1.0)
+    plf = predecessor_leader_reference(lead, lead, g, 1.0)
+    for a, b in zip(_fields(star), _fields(plf)):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+def test_a_chain_follower_keeps_its_spacing_from_the_predecessor_and_moves_with_the_head():
+    # head at the origin, yaw 0, turning at ψ̇ = 0.5 rad/s, flying 1 m/s along x; predecessor at
+    # (1.5, 0.1, 0) with a wild velocity and acceleration that must not reach the feed-forward
+    head = leader(p=(0, 0, 0), v=(1.0, 0, 0), a=(0, 0, 0), w=(0, 0, 0.5))
+    pred = leader(p=(1.5, 0.1, 0.0), v=(9.0, -9.0, 9.0), a=(5.0, 5.0, 5.0), w=(0, 0, -3.0))
+    g = FormationGeometry(1.5, 0.0, math.pi)           # σ = 180°: 1.5 m ahead of the one followed
+    ref = predecessor_leader_reference(pred, head, g, 2.0)
+    np.testing.assert_allclose(ref.position_m, [3.0, 0.1, 0.0], atol=1e-12)     # p_P + 1.5 e_x
+    # rigid motion about the head, r = p_Fd − p_H = (3.0, 0.1, 0): v = v_H + ω × r, a = ω × (ω × r)
+    np.testing.assert_allclose(ref.velocity_m_s, [1.0 - 0.5 * 0.1, 0.5 * 3.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(ref.acceleration_m_s2, [-0.25 * 3.0, -0.25 * 0.1, 0.0], atol=1e-12)
+    np.testing.assert_allclose(ref.jerk_m_s3, [0.125 * 0.1, -0.125 * 3.0, 0.0], atol=1e-12)   # ω × (ω × (ω × r))
+    assert ref.yaw_rad == pytest.approx(0.0) and ref.yaw_rate_rad_s == pytest.approx(0.5)
+    # the offset turns with the head's heading, not the predecessor's
+    head90 = leader(q=Q_YAW90, p=(0, 0, 0))
+    pred_other_yaw = leader(q=Q_YAW180, p=(0.0, 1.5, 0.0))
+    ref = predecessor_leader_reference(pred_other_yaw, head90, g, 0.0)
+    np.testing.assert_allclose(ref.position_m, [0.0, 3.0, 0.0], atol=1e-12)
+    assert ref.yaw_rad == pytest.approx(math.pi / 2)
+
+
+def _tracked_team(states):
+    from onboard.guidance.follower import Team
+    team = Team(9)
+    for vid, (p, v, w) in states.items():
+        st = leader(p=p, v=v, w=w)
+        st.source_id = vid
+        team.receive(st, 0.0)
+    return team
+
+
+def test_follower_guidance_uses_the_head_when_heard_and_falls_back_to_the_predecessor():
+    from onboard.guidance.follower import FollowerGuidance
+    g = FormationGeometry(1.5, 0.0, math.pi)
+    team = _tracked_team({1: ((0, 0, 0), (1.0, 0, 0), (0, 0, 0.5)), 2: ((1.5, 0.1, 0), (2.0, 0, 0), (0, 0, 0))})
+    plf = FollowerGuidance(team, 2, g, head_id=1)
+    ref = plf.reference(0.0)
+    assert plf.head_used
+    np.testing.assert_allclose(ref.velocity_m_s, [0.95, 1.5, 0.0], atol=1e-9)      # the head's motion
+    np.testing.assert_allclose(ref.position_m, [3.0, 0.1, 0.0], atol=1e-9)
+    star = FollowerGuidance(team, 2, g)                                            # head_id None: as before
+    assert star.head_id == 2
+    np.testing.assert_allclose(star.reference(0.0).velocity_m_s, [2.0, 0, 0], atol=1e-9)
+    assert not star.head_used
+    assert FollowerGuidance(team, 2, g, head_id=0).head_id == 2                   # TDM_FOL_HEAD 0
+    # the head not heard: the predecessor alone
+    team2 = _tracked_team({2: ((1.5, 0.1, 0), (2.0, 0, 0), (0, 0, 0))})
+    lone = FollowerGuidance(team2, 2, g, head_id=1)
+    np.testing.assert_allclose(lone.reference(0.0).velocity_m_s, [2.0, 0, 0], atol=1e-9)
+    assert not lone.head_used
+    # the head silent past its timeout: back to the predecessor; the predecessor silent: None
+    team.tracker(2).receive(dataclasses_replace(team.tracker(2).newest, t_source_s=2.0), 2.0)
+    assert plf.reference(2.0) is not None and not plf.head_used
+    assert plf.reference(4.0) is None
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+    return dataclasses.replace(obj, **kw)

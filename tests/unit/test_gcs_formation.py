@@ -121,7 +121,7 @@ def test_star_plan_every_follower_follows_the_leader_with_the_same_offset():
     plans = formation_plan(1, [2, 3], shape="star", distance_m=2.0, incidence_deg=0.0,
                            bearing_deg=-15.0, timeout_s=1.0, separation_m=0.8)
     assert [(p.sysid, p.target) for p in plans] == [(2, 1), (3, 1)]
-    assert plans[0].params == (("TDM_FOL_LEAD", 1), ("TDM_FOL_D", 2.0), ("TDM_FOL_RHO", 0.0),
+    assert plans[0].params == (("TDM_FOL_LEAD", 1), ("TDM_FOL_HEAD", 0), ("TDM_FOL_D", 2.0), ("TDM_FOL_RHO", 0.0),
                                ("TDM_FOL_SIG", -15.0), ("TDM_FOL_TO_S", 1.0), ("TDM_SEP_MIN", 0.8))
     assert isinstance(plans[0].params[0][1], int)
 
@@ -130,6 +130,8 @@ def test_chain_plan_each_follows_the_previous_one():
     plans = formation_plan(5, [3, 2, 9], shape="chain", distance_m=1.5, separation_m=0.5)
     assert [(p.sysid, p.target) for p in plans] == [(3, 5), (2, 3), (9, 2)]
     assert [dict(p.params)["TDM_FOL_LEAD"] for p in plans] == [5, 3, 2]
+    # predecessor–leader following: every follower of the chain takes its feed-forward from the head
+    assert [dict(p.params)["TDM_FOL_HEAD"] for p in plans] == [5, 5, 5]
 
 
 def test_bearing_outside_plus_minus_180_is_wrapped():

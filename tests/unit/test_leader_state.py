@@ -98,7 +98,7 @@ def test_extrapolation_with_clamped_acceleration():
 
 
 def test_acceleration_estimated_from_velocities():
-    tr = LeaderTracker(max_accel_m_s2=5.0)
+    tr = LeaderTracker(max_accel_m_s2=5.0, accel_filter_tau_s=0.0)     # τ = 0: the raw difference
     tr.receive(sample(0.0, p=(0, 0, 0), v=(0, 0, 0)), 0.0)
     np.testing.assert_allclose(tr.estimate(0.1).position_m, [0, 0, 0])   # one sample: a = 0
     tr.receive(sample(0.1, p=(0.01, 0, 0), v=(0.2, 0, 0)), 0.1)           # a = 0.2/0.1 = 2 m/s²
@@ -203,3 +203,143 @@ def test_min_distance():
     assert SeparationGuard.min_distance({"a": [0, 0, 0]}) == math.inf
     with pytest.raises(ValueError, match="min_separation_m"):
         SeparationGuard(0.0)
+
+
+# -- the filtered acceleration estimate (docs/formation.md §2.1) ----------------------------------
+
+def test_the_differenced_acceleration_is_low_passed_with_the_stated_time_constant():
+    tau = 0.2
+    tr = LeaderTracker(max_accel_m_s2=5.0, accel_filter_tau_s=tau)
+    assert LeaderTracker().accel_filter_tau_s == pytest.approx(0.2)          # the default
+    tr.receive(sample(0.00, v=(0.00, 0, 0)), 0.00)
+    tr.receive(sample(0.02, v=(0.02, 0, 0)), 0.02)      # raw 1 m/s²: the first difference initialises
+    np.testing.assert_allclose(tr.estimate(0.02).acceleration_m_s2, [1.0, 0, 0], atol=1e-12)
+    tr.receive(sample(0.04, v=(0.02, 0, 0)), 0.04)      # raw 0: a_f = 1 + (1 − e^(−0.1))(0 − 1) = e^(−0.1)
+    np.testing.assert_allclose(tr.estimate(0.04).acceleration_m_s2, [math.exp(-0.1), 0, 0], atol=1e-12)
+    tr.receive(sample(0.08, v=(0.02, 0, 0)), 0.08)      # a lost sample: Δt = 0.04, α = 1 − e^(−0.2)
+    np.testing.assert_allclose(tr.estimate(0.08).acceleration_m_s2, [math.exp(-0.3), 0, 0], atol=1e-12)
+    # the extrapolation uses the filtered value: p + vΔt + ½aΔt²
+    e = tr.estimate(0.18)
+    np.testing.assert_allclose(e.position_m, [1 + 0.02 * 0.1 + 0.5 * math.exp(-0.3) * 0.01, 2, 3], atol=1e-12)
+
+
+def test_a_single_wild_velocity_is_clamped_before_it_enters_the_filter():
+    tr = LeaderTracker(max_accel_m_s2=5.0, accel_filter_tau_s=0.2)
+    tr.receive(sample(0.00, v=(0, 0, 0)), 0.00)
+    tr.receive(sample(0.02, v=(0, 0, 0)), 0.02)         # a_f = 0
+    tr.receive(sample(0.04, v=(10.0, 0, 0)), 0.04)      # raw 500 m/s² → 5 before filtering
+    np.testing.assert_allclose(tr.estimate(0.04).acceleration_m_s2, [5.0 * (1 - math.exp(-0.1)), 0, 0], atol=1e-12)
+
+
+def test_noise_is_attenuated_and_a_constant_acceleration_is_kept():
+    rng = np.random.default_rng(1)
+    raw, filt = LeaderTracker(accel_filter_tau_s=0.0, max_accel_m_s2=100.0), LeaderTracker(max_accel_m_s2=100.0)
+    err_raw, err_filt = [], []
+    for k in range(300):
+        t = 0.02 * k
+        v = (1.0 * t + rng.normal(0.0, 0.01), 0.0, 0.0)   # a = 1 m/s², 1 cm/s velocity noise
+        for tr in (raw, filt):
+            tr.receive(sample(t, v=v), t)
+        if k > 50:
+            err_raw.append(raw.estimate(t).acceleration_m_s2[0] - 1.0)
+            err_filt.append(filt.estimate(t).acceleration_m_s2[0] - 1.0)
+    assert abs(np.mean(err_filt)) < 0.05                 # unbiased for a constant acceleration
+    assert np.std(err_filt) < 0.25 * np.std(err_raw)      # √(Δt/2τ) ≈ 0.22 of the raw noise
+
+
+def test_a_timeout_gap_restarts_the_filter():
+    tr = LeaderTracker(timeout_s=0.5, accel_filter_tau_s=0.2)
+    tr.receive(sample(0.00, v=(0, 0, 0)), 0.00)
+    tr.receive(sample(0.02, v=(0.04, 0, 0)), 0.02)      # 2 m/s²
+    tr.receive(sample(1.02, v=(3.0, 0, 0)), 1.02)       # after a 1 s gap: 0, not a difference across it
+    np.testing.assert_allclose(tr.estimate(1.02).acceleration_m_s2, [0, 0, 0], atol=1e-12)
+    tr.receive(sample(1.04, v=(3.02, 0, 0)), 1.04)      # the next difference initialises afresh: 1 m/s²
+    np.testing.assert_allclose(tr.estimate(1.04).acceleration_m_s2, [1.0, 0, 0], atol=1e-9)
+    with pytest.raises(ValueError, match="accel_filter_tau_s"):
+        LeaderTracker(accel_filter_tau_s=-0.1)
+
+
+def test_the_sources_planned_acceleration_replaces_the_estimate_while_fresh():
+    tr = LeaderTracker(max_accel_m_s2=5.0, accel_filter_tau_s=0.0)
+    tr.receive(sample(0.00, v=(0, 0, 0)), 0.00)
+    tr.receive(sample(0.02, v=(0.04, 0, 0)), 0.02)      # differenced: 2 m/s² in x
+    assert tr.receive_planned_acceleration([0.0, 0.5, 0.0], 0.02)
+    assert tr.using_planned_acceleration(0.02)
+    np.testing.assert_allclose(tr.estimate(0.10).acceleration_m_s2, [0, 0.5, 0], atol=1e-12)
+    np.testing.assert_allclose(tr.estimate(0.22).acceleration_m_s2, [0, 0.5, 0], atol=1e-12)   # 0.2 s: still
+    np.testing.assert_allclose(tr.estimate(0.2201).acceleration_m_s2, [2.0, 0, 0], atol=1e-12)  # stale: the estimate
+    assert not tr.using_planned_acceleration(0.2201)
+    assert tr.receive_planned_acceleration([30.0, 40.0, 0.0], 0.3)           # clamped to the bound
+    np.testing.assert_allclose(tr.acceleration_m_s2(0.3), [3.0, 4.0, 0.0], atol=1e-12)
+    assert not tr.receive_planned_acceleration([math.nan, 0, 0], 0.3)
+    assert not tr.receive_planned_acceleration([1.0, 2.0], 0.3)
+    assert tr.planned_rejected == 2 and tr.planned_accepted == 2
+
+
+# -- the guard's margin and braking distance (docs/formation.md §3.1) -------------------------------
+
+def test_the_margin_widens_the_keep_out_sphere_for_the_set_point():
+    g = SeparationGuard(0.8, margin_m=0.15)
+    s, limited = g.apply([5, 0, 0], [0.9, 0.0, 0.0], {"leader": np.zeros(3)})       # inside r + margin
+    np.testing.assert_allclose(s, [0.95, 0.0, 0.0], atol=1e-8)
+    assert limited
+    s, limited = g.apply([5, 0, 0], [1.0, 0.0, 0.0], {"leader": np.zeros(3)})       # clear: unchanged
+    np.testing.assert_array_equal(s, [1.0, 0.0, 0.0])
+    assert not limited
+    # commanded onto the leader: stops r + margin short, on its own side
+    s, _ = g.apply([3.0, 0.0, 1.0], [0.0, 0.0, 1.0], {"leader": np.array([0.0, 0.0, 1.0])})
+    np.testing.assert_allclose(s, [0.95, 0.0, 1.0], atol=1e-8)
+    with pytest.raises(ValueError, match="margin_m"):
+        SeparationGuard(0.8, margin_m=-0.1)
+
+
+def test_closing_speed_adds_its_braking_distance_and_opening_adds_nothing():
+    g = SeparationGuard(0.8, margin_m=0.15, brake_accel_m_s2=2.5, max_brake_distance_m=1.0)
+    other = {"o": np.zeros(3)}
+    # own at x = 2 flying at −1 m/s towards a hovering vehicle: 1²/(2·2.5) = 0.2 m more
+    assert g.radius_m([2, 0, 0], [0, 0, 0], [-1, 0, 0], [0, 0, 0]) == pytest.approx(1.15)
+    s, limited = g.apply([2, 0, 0], [1.1, 0, 0], other, [-1, 0, 0], {"o": np.zeros(3)})
+    np.testing.assert_allclose(s, [1.15, 0, 0], atol=1e-8)
+    assert limited
+    # the other closing on us counts the same; moving apart or sideways does not
+    assert g.radius_m([2, 0, 0], [0, 0, 0], [0, 0, 0], [1, 0, 0]) == pytest.approx(1.15)
+    assert g.radius_m([2, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0]) == pytest.approx(0.95)
+    assert g.radius_m([2, 0, 0], [0, 0, 0], [0, 3, 0], [0, 0, 0]) == pytest.approx(0.95)
+    # capped: a bad velocity cannot send the set-point away
+    assert g.radius_m([2, 0, 0], [0, 0, 0], [-50, 0, 0], [0, 0, 0]) == pytest.approx(1.95)
+    # without velocities: r + margin
+    s, limited = g.apply([2, 0, 0], [1.1, 0, 0], other)
+    np.testing.assert_array_equal(s, [1.1, 0, 0])
+    assert not limited
+
+
+def test_the_team_guard_uses_the_margin_and_drops_the_feed_forward_only_when_it_moves():
+    from onboard.control.types import Reference
+    from onboard.guidance.follower import GUARD_MARGIN_M, Team
+    team = Team(1, min_separation_m=0.8)
+    team.receive(sample(0.0, p=(0.0, 0.0, 1.0), v=(0, 0, 0)), 0.0)
+    ref = Reference(t_s=0.0, position_m=np.array([0.9, 0.0, 1.0]), velocity_m_s=np.array([0.3, 0.0, 0.0]))
+    out = team.guard_reference(ref, np.array([3.0, 0.0, 1.0]), 0.0, np.zeros(3))
+    assert np.linalg.norm(out.position_m - [0, 0, 1]) == pytest.approx(0.8 + GUARD_MARGIN_M, abs=1e-8)
+    np.testing.assert_array_equal(out.velocity_m_s, np.zeros(3))
+    far = Reference(t_s=0.0, position_m=np.array([1.5, 0.0, 1.0]), velocity_m_s=np.array([0.3, 0.0, 0.0]))
+    assert team.guard_reference(far, np.array([3.0, 0.0, 1.0]), 0.0, np.zeros(3)) is far
+    team.configure(1.0, 1.0)                                  # a new distance keeps the margin
+    assert team.guard.margin_m == pytest.approx(GUARD_MARGIN_M) and team.guard.min_separation_m == 1.0
+
+
+def test_a_vehicle_inside_the_sphere_is_stopped_on_its_side_when_its_set_point_lies_past_the_other():
+    g = SeparationGuard(0.8, margin_m=0.15)
+    other = {"o": np.zeros(3)}
+    # own at 0.9 m (inside r + margin), set-point 2 m beyond the other: stop on the own side
+    s, limited = g.apply([0.9, 0, 0], [-2.0, 0, 0], other)
+    np.testing.assert_allclose(s, [0.95, 0, 0], atol=1e-8)
+    assert limited
+    # the same set-point with the own vehicle outside the sphere: only the sphere check (clear)
+    s, limited = g.apply([3.0, 0, 0], [-2.0, 0, 0], other)
+    np.testing.assert_array_equal(s, [-2.0, 0, 0])
+    assert not limited
+    # inside, but the way to the set-point leads away from the other: unchanged
+    s, limited = g.apply([0.9, 0, 0], [2.0, 0.5, 0], other)
+    np.testing.assert_array_equal(s, [2.0, 0.5, 0])
+    assert not limited

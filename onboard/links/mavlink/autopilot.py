@@ -37,7 +37,8 @@ from onboard.links.mavlink.frames import FrameError, GeodeticOrigin
 from onboard.links.mavlink.missions import MissionService
 from onboard.links.mavlink.offboard import SetpointError, decode_setpoint
 from onboard.config import ConfigError
-from onboard.links.mavlink.leader_link import leader_state_from_message, leader_state_message
+from onboard.links.mavlink.leader_link import (leader_state_from_message, leader_state_message,
+                                               planned_acceleration_from_message)
 from onboard.links.mavlink.params import FLIGHT_CONTROLLERS, ParamService, ParamTable, tandem_parameters
 from onboard.links.mavlink.px4_modes import ModeError, PX4Mode
 from onboard.model import quaternion as quat
@@ -153,6 +154,9 @@ class MavlinkAutopilot:
         rates = dict(RATES_HZ)
         if team:
             rates[ID_ODOMETRY] = TEAM_ODOMETRY_HZ
+            # the reference flown, for its planned acceleration: the others' feed-forward
+            # (docs/formation.md §2.1)
+            rates[ID_POSITION_TARGET] = TEAM_ODOMETRY_HZ
         self.links[link_id] = _Link(StreamScheduler(rates, extra_supported=()))
 
     # -- input ------------------------------------------------------------------------------
@@ -188,6 +192,9 @@ class MavlinkAutopilot:
                 return here(self._on_setpoint(msg, t_s))
             if kind == "ODOMETRY":
                 self._on_odometry(msg, t_s, wall_s)
+                return []
+            if kind == "POSITION_TARGET_LOCAL_NED":
+                self._on_position_target(msg, t_s)
                 return []
             if kind == "SET_MODE":
                 if msg.target_system != self.sysid:
@@ -281,7 +288,11 @@ class MavlinkAutopilot:
         if state is None:
             return None
         if msg_id == ID_ODOMETRY:
-            return self._odometry(state, t_s)
+            # the current estimate, not core.last_state: that freezes once the vehicle stops
+            # flying (landed), and its repeats would be refused as out of order, the followers
+            # timing out on a leader that is still there
+            fresh = self.core.estimator.estimate(t_s) if self.core.estimator.initialised else None
+            return self._odometry(fresh if fresh is not None else state, t_s)
         if msg_id == ID["ATTITUDE"]:
             return tb.attitude(state, t_s)
         if msg_id == ID["ATTITUDE_QUATERNION"]:
@@ -303,7 +314,7 @@ class MavlinkAutopilot:
     def _position_target(self, t_s: float):
         ref = self.core.last_reference
         if ref is None or self.core.mode not in (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD,
-                                                 Mode.HOLDING, Mode.RETURNING, Mode.LANDING):
+                                                 Mode.HOLDING, Mode.RETURNING, Mode.LANDING, Mode.FOLLOWING):
             return None
         x, y, z = frames.position_ned_m(ref.position_m)
         vx, vy, vz = frames.velocity_ned_m_s(ref.velocity_m_s)
@@ -638,7 +649,8 @@ class MavlinkAutopilot:
             raise FlightCommandError("follow refused: no leader (set TDM_FOL_LEAD)")
         geometry = FormationGeometry(float(self.params.get("TDM_FOL_D")), math.radians(self.params.get("TDM_FOL_RHO")),
                                      math.radians(self.params.get("TDM_FOL_SIG")))
-        return FollowerGuidance(self._team(), leader, geometry)
+        head = int(self.params.get("TDM_FOL_HEAD"))     # 0: the vehicle followed (star)
+        return FollowerGuidance(self._team(), leader, geometry, head_id=head or None)
 
     def _on_odometry(self, msg, t_s: float, wall_s: float) -> None:
         """Another vehicle's state: stamped with its wall clock (leader_link.py), aged on ours and
@@ -653,6 +665,17 @@ class MavlinkAutopilot:
         age_wall = wall_s - state.t_source_s
         state = dataclasses.replace(state, t_source_s=t_s - age_wall * self.time_scale)
         self._team().receive(state, t_s)
+
+    def _on_position_target(self, msg, t_s: float) -> None:
+        """Another vehicle's reference: its planned acceleration is the feed-forward a follower
+        uses instead of differencing that vehicle's velocities (docs/formation.md §2.1)."""
+        if msg.get_srcSystem() == self.sysid:
+            return
+        acc = planned_acceleration_from_message(msg)
+        if acc is None:
+            self.team_states_bad += 1
+            return
+        self._team().receive_planned_acceleration(msg.get_srcSystem(), acc, t_s)
 
     def _odometry(self, state, t_s: float):
         """This vehicle's state for the others, stamped with the wall clock of the estimate."""

@@ -13,8 +13,12 @@ a timestamp the spec allows to be Unix time:
   receiver needs no attitude to use it; rollspeed/pitchspeed/yawspeed are FRD body rates;
 * covariances unknown (first element NaN, as the spec says), ``estimator_type`` MOCAP.
 
-No acceleration travels: the follower's tracker estimates it from successive velocities
-(onboard/guidance/leader_state.py).
+ODOMETRY has no acceleration. Next to it every vehicle that flies a reference sends the
+acceleration it *means* to have — its reference's feed-forward — as POSITION_TARGET_LOCAL_NED
+(#85, "the current commanded vehicle position, velocity and acceleration", afx/afy/afz in NED):
+``planned_acceleration_message`` / ``planned_acceleration_from_message``. The follower feeds that
+forward (docs/formation.md §2.1); without it the tracker falls back to a low-passed difference of
+successive velocities (onboard/guidance/leader_state.py).
 """
 
 from __future__ import annotations
@@ -61,4 +65,32 @@ def leader_state_from_message(msg, source_id: int) -> LeaderState:
     )
 
 
-__all__ = ["leader_state_message", "leader_state_from_message"]
+# POSITION_TARGET_TYPEMASK bits that say the acceleration fields are to be ignored (AX, AY, AZ)
+# or hold a force (FORCE_SET): either way they are not an acceleration to feed forward.
+_ACCEL_IGNORED = 64 | 128 | 256 | 512
+
+
+def planned_acceleration_message(time_boot_ms: int, position_m, velocity_m_s, acceleration_m_s2, yaw_rad: float,
+                                 yaw_rate_rad_s: float) -> mavlink2.MAVLink_position_target_local_ned_message:
+    """POSITION_TARGET_LOCAL_NED of the reference a vehicle is flying (Tandem frames in, NED out)."""
+    x, y, z = frames.position_ned_m(position_m)
+    vx, vy, vz = frames.velocity_ned_m_s(velocity_m_s)
+    ax, ay, az = frames.acceleration_ned_m_s2(acceleration_m_s2)
+    return mavlink2.MAVLink_position_target_local_ned_message(
+        int(time_boot_ms), mavlink2.MAV_FRAME_LOCAL_NED, 0, float(x), float(y), float(z), float(vx), float(vy),
+        float(vz), float(ax), float(ay), float(az), frames.yaw_ned_rad(yaw_rad), frames.yaw_rate_ned_rad_s(yaw_rate_rad_s))
+
+
+def planned_acceleration_from_message(msg):
+    """The world-frame (z up) planned acceleration of a POSITION_TARGET_LOCAL_NED, or None when the
+    message does not carry one (other frame, acceleration bits masked, non-finite)."""
+    if msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED or int(msg.type_mask) & _ACCEL_IGNORED:
+        return None
+    a = [msg.afx, msg.afy, msg.afz]
+    if not all(math.isfinite(float(c)) for c in a):
+        return None
+    return frames.acceleration_from_ned_m_s2(a)
+
+
+__all__ = ["leader_state_message", "leader_state_from_message", "planned_acceleration_message",
+           "planned_acceleration_from_message"]

@@ -579,6 +579,9 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
                   "1: allow a bumpless controller switch in the air (0: on the floor only)"),
         ParamSpec("TDM_FOL_LEAD", INT32, 0, 0, 254, "",
                   "formation: system id of the vehicle to follow (0: none); AUTO.FOLLOW_TARGET follows it"),
+        ParamSpec("TDM_FOL_HEAD", INT32, 0, 0, 254, "",
+                  "formation: system id of the formation's head (0: the vehicle followed); a chain follower "
+                  "keeps its offset from TDM_FOL_LEAD and takes feed-forward and yaw from the head"),
         ParamSpec("TDM_FOL_D", REAL32, 2.0, 0.0, 20.0, "m", "formation: distance d to the leader"),
         ParamSpec("TDM_FOL_RHO", REAL32, 0.0, -90.0, 90.0, "deg", "formation: incidence angle rho"),
         ParamSpec("TDM_FOL_SIG", REAL32, 0.0, -180.0, 180.0, "deg", "formation: bearing angle sigma"),
@@ -605,7 +608,7 @@ def _tandem_check(table: ParamTable, name: str, value) -> str | None:
         t[name] = value
         if t["COM_DL_LOSS_T"] >= 0 and t["TDM_DL_LAND_T"] >= 0 and t["TDM_DL_LAND_T"] <= t["COM_DL_LOSS_T"]:
             return "need TDM_DL_LAND_T > COM_DL_LOSS_T"
-    if name == "TDM_FOL_LEAD" and value != 0 and value == table.get("MAV_SYS_ID"):
+    if name in ("TDM_FOL_LEAD", "TDM_FOL_HEAD") and value != 0 and value == table.get("MAV_SYS_ID"):
         return "a vehicle cannot follow itself"
     if name == "MAV_SYS_ID" and value == 245:
         return "245 is MAVSDK's own default system id"
