@@ -85,8 +85,11 @@ def _vec3(v, what: str) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (3,):
         raise FrameError(f"{what}: expected 3 components, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise FrameError(f"{what}: non-finite component in {a.tolist()}")
+    # math.isfinite on three floats: np.all(np.isfinite(a)) costs ~5x more, and every
+    # ODOMETRY of a team passes four vectors through here (200 messages/s per follower)
+    x, y, z = a.tolist()
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise FrameError(f"{what}: non-finite component in {[x, y, z]}")
     return a
 
 
