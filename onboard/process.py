@@ -54,6 +54,17 @@ class MocapSocket:
 STALL_S = 0.05      # a wake-up this late is a stall of the host, not jitter
 
 
+def current_cpu() -> int:
+    """The CPU this process last ran on (field 39 of /proc/self/stat), −1 where unknown.
+    Read only at a missed deadline: with it a late tick can be set beside what that CPU did
+    meanwhile (sim_vehicle/stall_probe.py)."""
+    try:
+        with open("/proc/self/stat", "rb") as fh:
+            return int(fh.read().rsplit(b")", 1)[1].split()[36])
+    except (OSError, IndexError, ValueError):
+        return -1
+
+
 def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
         capture: str | None = None, summary: str | None = None, log=print,
         autopilot=None, mavlink_urls: tuple[str, ...] = (), tlog: str | None = None,
@@ -110,6 +121,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     next_tick = t0
     n_events = 0
     late_ticks = 0
+    late_s: list[tuple] = []    # (due, ran, cpu) of each missed deadline: CLOCK_MONOTONIC s, the CPU it woke on
     first_uplink = None
 
     def service(timeout_s: float) -> None:
@@ -142,6 +154,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                     now = time.monotonic()
                 if now - next_tick > period:
                     late_ticks += 1           # a missed control deadline: counted, reported
+                    late_s.append((next_tick, now, current_cpu()))
                     next_tick = now
                 t = (now - t0) * scale
                 c0 = time.perf_counter()
@@ -166,7 +179,8 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
             if autopilot is not None:        # MAVLink counters: rx_packets, rx_bad, rx_unknown, ...
                 extra["mavlink"] = {"links": {str(i): {"url": ep.url, **ep.stats} for i, ep in endpoints.items()},
                                     "messages_in": autopilot.messages_in}
-            write_summary(node, summary, first_uplink_s=first_uplink, control_step_ms=step_stats_ms(step_s), **extra)
+            write_summary(node, summary, first_uplink_s=first_uplink, control_step_ms=step_stats_ms(step_s),
+                          control_period_s=period, late_ticks_s=late_s, **extra)
         node.close()
         for ep in endpoints.values():
             ep.close()

@@ -19,6 +19,13 @@ import sys
 from onboard.config import ConfigError
 
 
+def _host_stall_note(v: dict) -> str:
+    n = v.get("deadline_misses_host_stall")
+    if n is None or not v.get("deadline_misses"):
+        return ""
+    return f" ({n} while the CPU stood still — host stalls, {v['deadline_misses'] - n} others)"
+
+
 def _fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "—"
@@ -49,7 +56,7 @@ def results_table(result_json: dict) -> str:
         link = v["link"]
         lines.append(f"link: {link['frames_sent']} frames sent, {link['frames_bad']} bad, "
                      f"{link['command_timeouts']} command timeouts; missed control deadlines: "
-                     f"{v.get('deadline_misses', 0)}")
+                     f"{v.get('deadline_misses', 0)}" + _host_stall_note(v))
         if "control_step_ms" in v and v["control_step_ms"].get("steps"):
             c = v["control_step_ms"]
             lines.append(f"control step compute time: median {c['median']:.2f} ms, p99 {c['p99']:.2f} ms, "
@@ -64,6 +71,12 @@ def results_table(result_json: dict) -> str:
             lines.append(f"push {rec['magnitude_n']:+.1f} N along {rec['axis']} at {rec['start_s']:.2f} s: "
                          f"peak error {rec['peak_error_m']:.3f} m, back within 0.05 m after "
                          f"{_fmt(rec['recovery_s'])} s")
+    hs = result_json.get("host_stalls")
+    if hs is not None:
+        cpus = ", ".join(f"CPU {c} {f['count']} ({f['stalled_s']:.2f} s, max {f['max_ms']:.0f} ms)"
+                         for c, f in hs["cpus"].items())
+        lines.append(f"host stalls over {hs['probed_s']:.0f} s (stall probe, {hs['probe_priority']}): {cpus}; "
+                     f"whole machine {hs['machine']['count']} ({hs['machine']['stalled_s']:.2f} s)")
     if thesis["rmse"]:
         lines.append("thesis: the published figure for the same scenario and condition; ratio = Tandem / thesis. "
                      "See docs/results.md for how the two differ.")

@@ -27,6 +27,7 @@ from sim_vehicle.metrics import FlightRecordBuilder
 from sim_vehicle.runner import (FlightError, FlightResult, VehicleResult, reference_position,
                                  reference_quaternion)
 from sim_vehicle.scenario import Scenario
+from sim_vehicle.stall_probe import StallProbe
 from sim_vehicle.supervisor import StartupError, free_udp_port, read_endpoints, stop_process
 
 STARTUP_TIMEOUT_S = 60.0
@@ -69,12 +70,16 @@ def _start_serve(scenario: Scenario, condition: str, port: int, f: dict, *, vehi
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=open(f["serve_err"], "wb"))
 
 
-def _start_onboard(scenario: Scenario, spec, link: str, port: int, f: dict, extra=()) -> subprocess.Popen:
+def _start_onboard(scenario: Scenario, spec, link: str, port: int, f: dict, extra=(), *,
+                   until_stopped: bool = False) -> subprocess.Popen:
+    """`until_stopped`: no --duration-s; the process flies on until it is sent SIGTERM."""
     cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:127.0.0.1:{port}",
            "--id", str(spec.id), "--airframe", str(spec.airframe_path), "--path", scenario.path,
            "--controller", spec.controller, "--gains", spec.gains,
            "--rate-hz", str(scenario.control_rate_hz), "--imu-period-ms", str(scenario.imu.period_ms),
-           "--duration-s", str(scenario.duration_s), "--log", str(f["onboard"]), "--summary", str(f["summary"])]
+           "--log", str(f["onboard"]), "--summary", str(f["summary"])]
+    if not until_stopped:
+        cmd += ["--duration-s", str(scenario.duration_s)]
     for name, value in scenario.options_for(spec).items():
         cmd += [f"--{name}", str(value)]
     return subprocess.Popen(cmd + list(extra), stderr=open(f["onboard_err"], "wb"))
@@ -125,6 +130,7 @@ def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int |
     work, tmp = _work_dir(work_dir, "tandem-fly-")
     f = _files(work)
     port = free_udp_port()
+    probe = StallProbe(work / "stall_probe.json").start()
     wall0 = time.perf_counter()
     serve_p = _start_serve(scenario, condition, port, f, seed=seed,
                            capture=work / "vehicle.cap" if capture else None)
@@ -138,10 +144,12 @@ def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int |
         for _, onboard_p in procs.values():
             _stop(onboard_p)
         _stop(serve_p)
+        probe_data = probe.stop()
     wall = time.perf_counter() - wall0
     result = FlightResult(scenario, condition, [assemble_vehicle(scenario, spec, f["truth"], f["onboard"],
                                                                   f["vehicle"], f["summary"])],
                           wall, "processes")
+    result.attribute_deadline_misses(probe_data)
     if tmp is not None:
         tmp.cleanup()
     return result
@@ -190,9 +198,9 @@ def assemble_vehicle(scenario: Scenario, spec, truth_log: Path, flight_log: Path
     # The plant's clock started at the first uplink byte; the path's a little later.
     path_t0_plant = float(onboard.get("path_t0_s") or 0.0) - float(onboard.get("first_uplink_s") or 0.0)
     events = [Event(**e) for e in onboard.get("events", [])]
-    return VehicleResult(spec.id, builder.build(), link, events, path_t0_plant,
+    return VehicleResult(spec.id, builder.build(), link, events, path_t0_plant, path_t0_wall_s=t0_wall,
                          deadline_misses=int(onboard.get("deadline_misses", 0)),
-                         control_step_ms=onboard.get("control_step_ms"))
+                         control_step_ms=onboard.get("control_step_ms"), late_ticks_s=onboard.get("late_ticks_s"))
 
 
 def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
@@ -213,6 +221,7 @@ def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: 
     files = {spec.id: _files(work, str(spec.id)) for spec in scenario.vehicles}
     serves: dict[int, tuple] = {}
     procs: dict[int, tuple] = {}
+    probe = StallProbe(work / "stall_probe.json").start()
     wall0 = time.perf_counter()
     try:
         for spec in scenario.vehicles:
@@ -228,17 +237,28 @@ def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: 
                      "--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5"]
             if spec.id in form.followers:
                 fs = form.followers[spec.id]
-                extra += ["--param", f"TDM_FOL_LEAD={fs.follows}", "--param", f"TDM_FOL_D={fs.distance_m}",
+                extra += ["--param", f"TDM_FOL_LEAD={fs.follows}", "--param", f"TDM_FOL_HEAD={form.leader}",
+                          "--param", f"TDM_FOL_D={fs.distance_m}",
                           "--param", f"TDM_FOL_RHO={math.degrees(fs.incidence_rad)}",
                           "--param", f"TDM_FOL_SIG={math.degrees(fs.bearing_rad)}"]
-            procs[spec.id] = (serve_p, _start_onboard(scenario, spec, endpoints["LINK"], port, files[spec.id], extra))
-        _wait_for_flights(procs, files, STARTUP_TIMEOUT_S + scenario.duration_s, wall0, progress)
+            # The leader flies until its followers are done: one that stopped at the end of its
+            # path (which started a little before theirs) would leave them a second without
+            # its state, and a leader timeout in every follower's figures.
+            procs[spec.id] = (serve_p, _start_onboard(scenario, spec, endpoints["LINK"], port, files[spec.id], extra,
+                                                      until_stopped=spec.id == form.leader))
+        followers = {vid: p for vid, p in procs.items() if vid != form.leader}
+        _wait_for_flights(followers, files, STARTUP_TIMEOUT_S + scenario.duration_s, wall0, progress)
+        leader_serve, leader_onboard = procs[form.leader]
+        _stop(leader_onboard)              # SIGTERM: it writes its summary and exits 0
+        _stop(leader_serve)
+        _wait_for_flights({form.leader: procs[form.leader]}, files, 0.0, wall0)   # checks its exit status
     finally:
         for _, onboard_p in procs.values():
             _stop(onboard_p)
         for serve_p, _ in serves.values():
             _stop(serve_p)
         hub.stop()
+        probe_data = probe.stop()
     wall = time.perf_counter() - wall0
     results = {}
     for spec in scenario.vehicles:
@@ -248,6 +268,7 @@ def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: 
     summaries = {vid: json.loads(files[vid]["summary"].read_text()) for vid in form.followers}
     add_formation_figures(scenario, results, {vid: summaries[vid].get("leader_timeouts", 0) for vid in summaries})
     result = FlightResult(scenario, condition, [results[v.id] for v in scenario.vehicles], wall, "processes")
+    result.attribute_deadline_misses(probe_data)
     if tmp is not None:
         tmp.cleanup()
     return result

@@ -45,6 +45,16 @@ class VehicleResult:
     role: str | None = None                  # "leader" / "follower" in a formation
     formation: dict | None = None            # a follower's formation figures (sim_vehicle/team.py)
     control_step_ms: dict | None = None      # --processes: compute time per control step (onboard summary)
+    late_ticks_s: list | None = None         # --processes: (due, ran, cpu) of each missed deadline
+    deadline_misses_host_stall: int | None = None   # of those, how many a stall of the host accounts for
+    path_t0_wall_s: float | None = None      # --processes: the path's t = 0 on the wall clock
+
+    @property
+    def shared_t0_s(self) -> float:
+        """The path's t = 0 on a clock every vehicle of the flight shares, to set records side by
+        side: the simulated clock in process; with processes the wall clock (path_t0_s is on
+        each vehicle's own plant clock there, which starts at its first uplink byte)."""
+        return self.path_t0_s if self.path_t0_wall_s is None else self.path_t0_wall_s
 
 
 @dataclasses.dataclass
@@ -54,6 +64,18 @@ class FlightResult:
     vehicles: list[VehicleResult]
     wall_s: float
     mode: str                # "in-process" or "processes"
+    host_stalls: dict | None = None          # --processes: the stall probe's summary (sim_vehicle/stall_probe.py)
+
+    def attribute_deadline_misses(self, probe: dict | None) -> None:
+        """Set each vehicle's deadline_misses_host_stall and host_stalls from the probe's JSON."""
+        from sim_vehicle import stall_probe
+        self.host_stalls = stall_probe.summary(probe)
+        if probe is None:
+            return
+        period_s = 1.0 / self.scenario.control_rate_hz
+        for v in self.vehicles:
+            if v.late_ticks_s is not None:
+                v.deadline_misses_host_stall = stall_probe.explained_by_stalls(v.late_ticks_s, probe, period_s)
 
     def to_json(self) -> dict:
         sc = self.scenario
@@ -88,10 +110,14 @@ class FlightResult:
                 pulses = [dataclasses.replace(p, start_s=p.start_s - v.path_t0_s) for p in cond.force_pulses]
                 entry["disturbance_recovery"] = metrics.disturbance_recovery(v.record, pulses)
             entry["deadline_misses"] = v.deadline_misses
+            if v.deadline_misses_host_stall is not None:
+                entry["deadline_misses_host_stall"] = v.deadline_misses_host_stall
             if v.control_step_ms is not None:
                 entry["control_step_ms"] = v.control_step_ms
             entry["events"] = [f"{e.t_s:.3f} {e.severity}: {e.text}" for e in v.events]
             out["vehicles"][str(v.vehicle_id)] = entry
+        if self.host_stalls is not None:
+            out["host_stalls"] = self.host_stalls
         return out
 
 

@@ -161,11 +161,11 @@ def add_formation_figures(scenario: Scenario, results: dict, leader_timeouts: di
         if vid in form.followers:
             f = form.followers[vid]
             geometry = FormationGeometry(f.distance_m, f.incidence_rad, f.bearing_rad, form.frame)
-            res.formation = formation_figures(res.record, res.path_t0_s, results[f.follows].record,
-                                              results[f.follows].path_t0_s, geometry, scenario.capture_s)
+            res.formation = formation_figures(res.record, res.shared_t0_s, results[f.follows].record,
+                                              results[f.follows].shared_t0_s, geometry, scenario.capture_s)
             res.formation["leader_timeouts"] = int(leader_timeouts.get(vid, 0))
-            res.formation["min_separation_m"] = min_separation_m(res.record, res.path_t0_s,
-                                                                 [(o.record, o.path_t0_s) for ov, o in results.items()
+            res.formation["min_separation_m"] = min_separation_m(res.record, res.shared_t0_s,
+                                                                 [(o.record, o.shared_t0_s) for ov, o in results.items()
                                                                   if ov != vid])
             res.formation.update((extra or {}).get(vid, {}))
 

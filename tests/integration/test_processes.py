@@ -3,6 +3,7 @@ a Vicon UDP stream, `onboard` opening that pty with pyserial. Real time, so kept
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import select
@@ -85,6 +86,11 @@ def test_processes_flight_tracks_path1_like_in_process(tmp_path):
         v = result["vehicles"]["1"]
         assert result["run"] == "processes"
         _check_link_and_captures(v, work, scenario.duration_s)
+        # every missed deadline is listed with its times, and set beside the stall probe's record
+        late = json.loads((work / "onboard.json").read_text())["late_ticks_s"]
+        assert len(late) == v["deadline_misses"] and all(ran - due > 0.02 for due, ran, _ in late)
+        assert result["host_stalls"]["probed_s"] >= scenario.duration_s
+        assert 0 <= v["deadline_misses_host_stall"] <= v["deadline_misses"]
         misses = _tracking_misses(result, v, ref)
         print(f"attempt {attempt + 1}: " + ", ".join(
             f"{k} {v['rmse'][k]:.4f} (in-process {ref['rmse'][k]:.4f}), after capture "
