@@ -250,6 +250,9 @@ class FlightCore:
         self._rejoin_follow = False             # HOLDING because the leader fell silent: follow again when back
         self.last_command: Command | None = None
         self.last_reference: Reference | None = None
+        # the reference guidance planned in the last control step, before the separation guard
+        # and the avoidance (§3.2): the source of the broadcast planned acceleration
+        self.planned_reference: Reference | None = None
         self.last_state: VehicleState | None = None
 
     # -- inputs from the link layer ----------------------------------------------------
@@ -622,8 +625,16 @@ class FlightCore:
         return [self._control(state, ref)]
 
     def _control(self, state: VehicleState, ref: Reference) -> Action:
+        # What the vehicle broadcasts as its plan (its POSITION_TARGET_LOCAL_NED, the others'
+        # feed-forward a_L) is guidance's reference BEFORE the separation guard and the
+        # avoidance: one vehicle's evasive manoeuvre fed forward into another's reference
+        # cancelled that one's own avoidance (docs/formation.md §3.2).
+        self.planned_reference = ref
         if self.team is not None:
-            ref = self.team.guard_reference(ref, state.position_m, state.t_s, state.velocity_m_s)
+            # A follower yields (the avoidance on its actual state); the head — a vehicle that
+            # follows nobody — has right of way and keeps only the set-point guard (§3.2).
+            ref = self.team.guard_reference(ref, state.position_m, state.t_s, state.velocity_m_s,
+                                            yielding=self.follower is not None)
         cmd = self.controller.compute(state, ref)
         if self._blend_from is not None:
             old, t0 = self._blend_from
@@ -719,6 +730,7 @@ class FlightCore:
             thrust = float(np.clip(sp.thrust if sp.thrust is not None else 0.0, 0.0, 1.0)) * self.airframe.max_thrust_n
             cmd = Command(thrust_n=thrust, torque_body_nm=torque)
             self.last_state, self.last_reference, self.last_command = state, ref, cmd
+            self.planned_reference = ref
             self._offboard_ref = None
             return [Action("control", command=cmd)]
         prev = self._offboard_ref
@@ -927,6 +939,7 @@ class FlightCore:
                   if self.descent_controller is not None else np.zeros(3))
         cmd = Command(thrust_n=float(np.clip(thrust, 0.0, a.max_thrust_n)), torque_body_nm=torque)
         self.last_state, self.last_reference, self.last_command = state, ref, cmd
+        self.planned_reference = ref
         return [Action("control", command=cmd)]
 
     # -- helpers -------------------------------------------------------------------------

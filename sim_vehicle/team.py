@@ -134,11 +134,13 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
 
 
 def _flown_reference(sim: VehicleSim, t_s: float):
-    """The reference the core flew in this tick (after the separation guard), else None."""
+    """The reference guidance planned in this tick, else None: the core's `planned_reference`,
+    BEFORE the separation guard and the avoidance (docs/formation.md §3.2) — the autopilot's
+    POSITION_TARGET_LOCAL_NED takes the same, so both paths broadcast the same plan."""
     core = sim.core
-    if core.last_state is None or abs(core.last_state.t_s - t_s) > 1e-9 or core.last_reference is None:
+    if core.last_state is None or abs(core.last_state.t_s - t_s) > 1e-9 or core.planned_reference is None:
         return None
-    return core.last_reference
+    return core.planned_reference
 
 
 def _broadcast_state(sim: VehicleSim, t_s: float):

@@ -20,7 +20,7 @@ import numpy as np
 
 from onboard.control.types import Reference
 from onboard.guidance.formation import FormationGeometry, follower_reference, predecessor_leader_reference
-from onboard.guidance.leader_state import ACCEL_FILTER_TAU_S, LeaderState, LeaderTracker, SeparationGuard
+from onboard.guidance.leader_state import ACCEL_FILTER_TAU_S, LeaderState, LeaderTracker, SeparationGuard, _clamp_norm
 
 # The separation guard's allowance (docs/formation.md §3.1): the set-point is kept
 # r + GUARD_MARGIN_M + v_c²/(2 GUARD_BRAKE_ACCEL_M_S2) from every other vehicle. 0.15 m covers
@@ -29,6 +29,13 @@ from onboard.guidance.leader_state import ACCEL_FILTER_TAU_S, LeaderState, Leade
 # bound, what the vehicle can surely spend on braking while also holding its height.
 GUARD_MARGIN_M = 0.15
 GUARD_BRAKE_ACCEL_M_S2 = 2.5
+# The avoidance on the actual state (docs/formation.md §3.2), for a vehicle that yields: its
+# weight fades in over the first AVOID_RAMP_M inside the braking radius and is held until the
+# vehicle is AVOID_HYSTERESIS_M further out (no on/off chatter); the acceleration it adds is
+# bounded by AVOID_MAX_ACCEL_M_S2, the trackers' acceleration bound, what the Hummingbird flies.
+AVOID_RAMP_M = 0.2
+AVOID_HYSTERESIS_M = 0.1
+AVOID_MAX_ACCEL_M_S2 = 5.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +58,9 @@ class Team:
         self.guard = self._make_guard(min_separation_m)
         self.trackers: dict[int, LeaderTracker] = {}
         self.guard_limited = 0                  # control steps in which the guard moved the set-point
+        self.avoidance_steps = 0                # control steps flown with the avoidance term (§3.2)
+        # per other vehicle, the avoidance weight of the last step (its hysteresis, §3.2)
+        self.avoidance_weight: dict[int, float] = {}
 
     def configure(self, timeout_s: float, min_separation_m: float) -> None:
         """New leader timeout (for the trackers that exist and those to come) and guard distance."""
@@ -98,16 +108,60 @@ class Team:
         return {vid: st.position_m for vid, st in self.states(t_s).items()}
 
     def guard_reference(self, ref: Reference, own_position_m: np.ndarray, t_s: float,
-                        own_velocity_m_s: np.ndarray | None = None) -> Reference:
-        """`ref` with its position moved clear of every other vehicle (r + margin, plus the
-        braking distance of the closing speed when `own_velocity_m_s` is given); when moved,
-        its feed-forward is dropped too (it would carry the vehicle on into the keep-out sphere)."""
+                        own_velocity_m_s: np.ndarray | None = None, yielding: bool = False) -> Reference:
+        """`ref` kept clear of every other vehicle (docs/formation.md §3, §3.2).
+
+        The set-point guard, always: the position moved r + margin (plus, for a yielding vehicle,
+        the braking distance of the closing speed) clear of every other vehicle; when moved,
+        the feed-forward is dropped too (it would carry the vehicle on into the keep-out sphere).
+
+        `yielding` (a follower; the head has right of way, §3.2): also the avoidance on the
+        ACTUAL state — closing on a vehicle it cannot stop short of, the reference keeps its
+        set-point but loses the velocity that closes on that vehicle and gets a braking
+        acceleration away from it, faded in and held with hysteresis (`avoidance_weight`).
+        A reference nothing acts on is returned as it is (the same object)."""
         states = self.states(t_s)
+        for vid in list(self.avoidance_weight):
+            if vid not in states:
+                del self.avoidance_weight[vid]      # silent: nothing to avoid, restart its hysteresis
         if not states:
             return ref
         others = {vid: st.position_m for vid, st in states.items()}
         velocities = {vid: st.velocity_m_s for vid, st in states.items()}
-        sp, limited = self.guard.apply(own_position_m, ref.position_m, others, own_velocity_m_s, velocities)
+        avoid = np.zeros(3)
+        vel = None
+        if yielding and own_velocity_m_s is not None:
+            for vid in states:
+                w = self.guard.avoidance_weight(own_position_m, own_velocity_m_s, others[vid], velocities[vid],
+                                                self.avoidance_weight.get(vid, 0.0), AVOID_RAMP_M, AVOID_HYSTERESIS_M)
+                if w <= 0.0:
+                    self.avoidance_weight.pop(vid, None)
+                    continue
+                self.avoidance_weight[vid] = w
+                a, u, other_speed_m_s = self.guard.avoidance_terms(own_position_m, own_velocity_m_s, others[vid],
+                                                                   velocities[vid], w, AVOID_MAX_ACCEL_M_S2)
+                avoid = avoid + a
+                if vel is None:
+                    vel = np.array(ref.velocity_m_s, float)
+                # the reference must not carry the vehicle onto the other one: its velocity along
+                # n̂ is raised (by the weight's share) to the other vehicle's, never lowered
+                excess_m_s = other_speed_m_s - float(np.dot(vel, u))
+                if excess_m_s > 0.0:
+                    vel = vel + w * excess_m_s * u
+        else:
+            self.avoidance_weight.clear()
+        # The head (right of way) keeps the plain r + margin: a braking radius there made it
+        # back away from a follower closing on it, and the follower, whose reference is the
+        # head's position, chased it (§3.2).
+        sp, limited = self.guard.apply(own_position_m, ref.position_m, others,
+                                       own_velocity_m_s if yielding else None, velocities)
+        if vel is not None:
+            self.avoidance_steps += 1
+            if limited:
+                self.guard_limited += 1
+            return dataclasses.replace(ref, position_m=sp, velocity_m_s=vel,
+                                       acceleration_m_s2=np.asarray(ref.acceleration_m_s2, float)
+                                       + _clamp_norm(avoid, AVOID_MAX_ACCEL_M_S2))
         if not limited:
             return ref
         self.guard_limited += 1
@@ -158,4 +212,5 @@ class FollowerGuidance:
         return follower_reference(est, self.geometry, t_s)
 
 
-__all__ = ["TrackerSettings", "Team", "FollowerGuidance", "GUARD_MARGIN_M", "GUARD_BRAKE_ACCEL_M_S2"]
+__all__ = ["TrackerSettings", "Team", "FollowerGuidance", "GUARD_MARGIN_M", "GUARD_BRAKE_ACCEL_M_S2",
+           "AVOID_RAMP_M", "AVOID_HYSTERESIS_M", "AVOID_MAX_ACCEL_M_S2"]

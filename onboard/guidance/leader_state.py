@@ -388,6 +388,55 @@ class SeparationGuard:
             limited = True
         return s, limited
 
+    def avoidance_weight(self, own_position_m, own_velocity_m_s, other_position_m, other_velocity_m_s,
+                         previous_weight: float = 0.0, ramp_m: float = 0.2, hysteresis_m: float = 0.1) -> float:
+        """How much the avoidance on the actual state (docs/formation.md §3.2) acts against one
+        other vehicle, 0..1, given the weight of the previous step.
+
+        With n the distance and R = ``radius_m`` (r + margin + the braking distance of the
+        closing speed), the vehicle can no longer stop outside r + margin once n < R: the weight
+        rises over the first ``ramp_m`` inside R, w_on = clip((R − n)/ramp, 0, 1) — a continuous
+        function of the state, so the term fades in instead of switching on. Once acting, it
+        is held until the vehicle is ``hysteresis_m`` further out, w_hold = clip((R + h − n)/ramp,
+        0, 1): w = max(w_on, min(w_prev, w_hold)). Without the band, braking shrinks v_c, hence R,
+        hence the weight, and the vehicle closes again — the on/off chatter that threw the iLQR
+        follower off (§3.2). Coincident vehicles (no direction): 0, the set-point guard lifts."""
+        own = np.asarray(own_position_m, float)
+        n = float(np.linalg.norm(own - np.asarray(other_position_m, float)))
+        if n < 1e-9:
+            return 0.0
+        radius = self.radius_m(own, other_position_m, own_velocity_m_s, other_velocity_m_s)
+        ramp = max(float(ramp_m), 1e-9)
+        w_on = min(max((radius - n) / ramp, 0.0), 1.0)
+        w_hold = min(max((radius + float(hysteresis_m) - n) / ramp, 0.0), 1.0)
+        return max(w_on, min(float(previous_weight), w_hold))
+
+    def avoidance_terms(self, own_position_m, own_velocity_m_s, other_position_m, other_velocity_m_s,
+                        weight: float, max_accel_m_s2: float = 5.0) -> tuple[np.ndarray, np.ndarray, float]:
+        """(acceleration_m_s2, n̂, v_other·n̂) of the avoidance against one other vehicle at `weight`.
+
+        n̂ is the unit vector other → own and v_c = −(v_own − v_other)·n̂ the closing speed. The
+        acceleration is w · min(v_c²/(2 (n − r)), a_max) along n̂: the constant deceleration that
+        ends the closing exactly at r (n − r floored at 5 cm: inside r, as hard as allowed),
+        bounded by what the vehicle can fly. Opening or sideways (v_c ≤ 0): no acceleration —
+        leaving is free. The caller also keeps the reference velocity from closing faster than
+        the other vehicle moves along n̂ (it returns v_other·n̂ for that). An acceleration, not a
+        moved set-point, because a receding-horizon law flies a feed-forward at once while a
+        position error builds only as the vehicle goes on."""
+        own = np.asarray(own_position_m, float)
+        rel = own - np.asarray(other_position_m, float)
+        n = float(np.linalg.norm(rel))
+        if n < 1e-9 or weight <= 0.0:
+            return np.zeros(3), np.zeros(3), 0.0
+        u = rel / n
+        v_o = np.asarray(other_velocity_m_s, float)
+        closing_m_s = -float(np.dot(np.asarray(own_velocity_m_s, float) - v_o, u))
+        accel = np.zeros(3)
+        if closing_m_s > 0.0:
+            room_m = max(n - self.min_separation_m, 0.05)
+            accel = float(weight) * min(closing_m_s * closing_m_s / (2.0 * room_m), float(max_accel_m_s2)) * u
+        return accel, u, float(np.dot(v_o, u))
+
     @staticmethod
     def min_distance(positions: Mapping[Hashable, np.ndarray]) -> float:
         """Smallest pairwise distance between the vehicles (inf for fewer than two)."""

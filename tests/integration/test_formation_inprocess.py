@@ -83,6 +83,16 @@ def test_a_follower_commanded_onto_the_leader_stays_clear(tmp_path):
     assert f["min_separation_m"] >= sc.formation.min_separation_m
 
 
+def test_the_ilqr_follower_of_a_pushed_leader_yields_and_stays_clear():
+    """docs/formation.md §3.2: the iLQR follower overshoots its (clear) set-point after the
+    leader's pushes; the avoidance on its actual state keeps it ≥ r (was 0.575 m)."""
+    sc = load_scenario("ilqr-formation1")
+    f = _follower(fly_team_in_process(sc, "leader-disturbed"))["formation"]
+    print(f)
+    assert f["min_separation_m"] >= sc.formation.min_separation_m
+    assert f["distance_rmse_after_capture_m"] <= 0.3
+
+
 def test_a_formation_scenario_is_refused_in_the_single_vehicle_runner_and_its_file_checked(tmp_path):
     from onboard.config import ConfigError
     from sim_vehicle.runner import FlightError, fly_in_process

@@ -31,11 +31,12 @@ class Leader:
         self.mav = M.MAVLink(None, srcSystem=LEADER, srcComponent=1)
         self.parser = M.MAVLink(None)
         self.silent = False
+        self.velocity_m_s = np.zeros(3)
 
     def fly(self, seconds: float, until=None) -> bool:
         for _ in range(int(round(seconds / 0.02))):
             if not self.silent:
-                msg = leader_state_message(self.sim.t, self.position_m, [0, 0, 0], [1, 0, 0, 0], [0, 0, 0])
+                msg = leader_state_message(self.sim.t, self.position_m, self.velocity_m_s, [1, 0, 0, 0], [0, 0, 0])
                 for m in self.parser.parse_buffer(msg.pack(self.mav)) or []:
                     self.sim.ap.handle(m, 0, self.sim.t, self.sim.t)
             self.sim.run(0.02)
@@ -172,3 +173,36 @@ def test_another_vehicles_position_target_is_its_planned_acceleration_for_the_fe
     from onboard.links.mavlink.autopilot import ID_POSITION_TARGET
     sim.ap.add_link(5, team=True)
     assert sim.ap.links[5].scheduler.interval_s(ID_POSITION_TARGET) == pytest.approx(0.02)
+
+
+def test_the_broadcast_plan_excludes_the_avoidance_of_a_yielding_follower():
+    """docs/formation.md §3.2: POSITION_TARGET_LOCAL_NED (the others' feed-forward) is guidance's
+    plan BEFORE the guard and the avoidance; the reference flown carries the braking term."""
+    from onboard.links.mavlink import frames
+    sim = Sim()
+    sim.fly_to_hold()
+    formation(sim, d=2.0, sigma=0.0)
+    leader = Leader(sim, [2.0, 0.0, 1.5])
+    leader.fly(0.2)
+    assert sim.ack(M.MAV_CMD_DO_SET_MODE, *FOLLOW)[0] == ACCEPTED
+    leader.fly(6.0)
+    # the leader is suddenly 1 m away and closing at 2 m/s: R = 0.95 + min(2²/5, 1) = 1.75 m, weight 1,
+    # braking min(2²/(2·0.2), 5) = 5 m/s² away from it (−x); the follower's set-point stays 2 m behind it
+    leader.position_m = sim.position_m + [1.0, 0.0, 0.0]
+    leader.velocity_m_s = np.array([-2.0, 0.0, 0.0])
+    leader.fly(0.04)
+    core = sim.core
+    assert core.mode is Mode.FOLLOWING and core.team.avoidance_steps > 0
+    flown, planned = core.last_reference, core.planned_reference
+    assert flown.acceleration_m_s2[0] - planned.acceleration_m_s2[0] < -3.0     # the braking term, away
+    msg = sim.ap._position_target(sim.t)
+    np.testing.assert_allclose([msg.afx, msg.afy, msg.afz], frames.acceleration_ned_m_s2(planned.acceleration_m_s2),
+                               atol=1e-5)
+    # and the in-process team runner broadcasts from the same place
+    from sim_vehicle.team import _flown_reference
+
+    class _S:
+        pass
+    s = _S()
+    s.core = core
+    assert _flown_reference(s, core.last_state.t_s) is planned

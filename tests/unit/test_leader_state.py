@@ -343,3 +343,109 @@ def test_a_vehicle_inside_the_sphere_is_stopped_on_its_side_when_its_set_point_l
     s, limited = g.apply([0.9, 0, 0], [2.0, 0.5, 0], other)
     np.testing.assert_array_equal(s, [2.0, 0.5, 0])
     assert not limited
+
+
+
+# -- the avoidance on the actual state, right of way (docs/formation.md §3.2) ---------------------
+
+def _avoid_team():
+    from onboard.guidance.follower import Team
+    team = Team(1, min_separation_m=0.8)                     # r 0.8, margin 0.15, a_b 2.5 m/s²
+    team.receive(sample(0.0, p=(0.0, 0.0, 1.0), v=(0, 0, 0)), 0.0)   # another vehicle hovering at the origin
+    return team
+
+
+def _far_ref(v=(-0.5, 0.0, 0.0)):
+    from onboard.control.types import Reference
+    # the set-point is 3 m out, well clear: only the vehicle's own state can bring the avoidance in
+    return Reference(t_s=0.0, position_m=np.array([3.0, 0.0, 1.0]), velocity_m_s=np.array(v, float),
+                     acceleration_m_s2=np.array([0.1, 0.2, 0.3]))
+
+
+def test_a_yielding_vehicle_approaching_at_speed_gets_a_braking_term_of_the_expected_size():
+    team = _avoid_team()
+    ref = _far_ref()
+    # own at 1.0 m closing at 1 m/s: R = 0.95 + 1²/(2·2.5) = 1.15, weight (1.15 − 1.0)/0.2 = 0.75;
+    # deceleration that stops at r: 1²/(2·(1.0 − 0.8)) = 2.5 m/s², ×0.75 = 1.875 m/s² along +x (away)
+    out = team.guard_reference(ref, np.array([1.0, 0.0, 1.0]), 0.0, np.array([-1.0, 0.0, 0.0]), yielding=True)
+    np.testing.assert_allclose(out.acceleration_m_s2, [0.1 + 1.875, 0.2, 0.3], atol=1e-12)
+    # the reference velocity closed at 0.5 m/s on a hovering vehicle: 0.75 of it removed
+    np.testing.assert_allclose(out.velocity_m_s, [-0.5 + 0.75 * 0.5, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(out.position_m, ref.position_m)        # the set-point is kept
+    assert team.avoidance_weight == {"leader": pytest.approx(0.75)} and team.avoidance_steps == 1
+    # faster and closer: capped at AVOID_MAX_ACCEL_M_S2
+    from onboard.guidance.follower import AVOID_MAX_ACCEL_M_S2
+    out = _avoid_team().guard_reference(ref, np.array([0.9, 0.0, 1.0]), 0.0, np.array([-3.0, 0.0, 0.0]), yielding=True)
+    np.testing.assert_allclose(out.acceleration_m_s2, [0.1 + AVOID_MAX_ACCEL_M_S2, 0.2, 0.3], atol=1e-12)
+    # the other vehicle closing on a hovering own vehicle counts the same (relative velocity)
+    team = _avoid_team()
+    team.receive(sample(0.02, p=(0.0, 0.0, 1.0), v=(1.0, 0, 0)), 0.02)
+    out = team.guard_reference(_far_ref((0.0, 0.0, 0.0)), np.array([1.02, 0.0, 1.0]), 0.02, np.zeros(3), yielding=True)
+    # at 0.02 s it is extrapolated to x = 0 (+ v·0 s): n = 1.02, R = 1.15, w = 0.65; 1/(2·0.22)·0.65
+    assert out.acceleration_m_s2[0] == pytest.approx(0.1 + 0.65 / 0.44)
+    np.testing.assert_allclose(out.velocity_m_s, [0.65 * 1.0, 0, 0], atol=1e-12)  # not slower than the other along n̂
+
+
+def test_an_opening_or_clear_vehicle_and_its_reference_are_untouched_bit_for_bit():
+    team = _avoid_team()
+    ref = _far_ref()
+    # opening at 1 m/s from 1.0 m (outside r + margin): nothing, the very same object
+    assert team.guard_reference(ref, np.array([1.0, 0.0, 1.0]), 0.0, np.array([1.0, 0.0, 0.0]), yielding=True) is ref
+    # clear: 3 m out closing at 1 m/s (R = 1.15)
+    assert team.guard_reference(ref, np.array([3.0, 0.0, 1.0]), 0.0, np.array([-1.0, 0.0, 0.0]), yielding=True) is ref
+    # sideways at 1 m/s: no closing speed, R = 0.95 < 1.0
+    assert team.guard_reference(ref, np.array([1.0, 0.0, 1.0]), 0.0, np.array([0.0, 1.0, 0.0]), yielding=True) is ref
+    assert team.avoidance_steps == 0 and team.avoidance_weight == {}
+
+
+def test_the_head_never_yields_and_keeps_the_plain_set_point_guard():
+    from onboard.control.types import Reference
+    team = _avoid_team()
+    ref = _far_ref()
+    # the approach that gives a yielding vehicle a braking term leaves the head's reference alone
+    assert team.guard_reference(ref, np.array([1.0, 0.0, 1.0]), 0.0, np.array([-1.0, 0.0, 0.0])) is ref
+    assert team.guard_reference(ref, np.array([1.0, 0.0, 1.0]), 0.0, np.array([-1.0, 0.0, 0.0]),
+                                yielding=False) is ref
+    assert team.avoidance_steps == 0
+    # its set-point guard is r + margin (0.95) without the braking distance: 1.1 m stays ...
+    near = Reference(t_s=0.0, position_m=np.array([1.1, 0.0, 1.0]))
+    assert team.guard_reference(near, np.array([2.0, 0.0, 1.0]), 0.0, np.array([-1.0, 0.0, 0.0])) is near
+    # ... whereas a yielding vehicle's set-point is kept 0.95 + 0.2 = 1.15 m away
+    out = team.guard_reference(near, np.array([2.0, 0.0, 1.0]), 0.0, np.array([-1.0, 0.0, 0.0]), yielding=True)
+    assert out.position_m[0] == pytest.approx(1.15, abs=1e-8)
+    # and a set-point onto the other vehicle is still refused for the head
+    onto = Reference(t_s=0.0, position_m=np.array([0.0, 0.0, 1.0]))
+    out = team.guard_reference(onto, np.array([3.0, 0.0, 1.0]), 0.0, np.zeros(3))
+    np.testing.assert_allclose(out.position_m, [0.95, 0.0, 1.0], atol=1e-8)
+
+
+def test_hysteresis_holds_the_term_until_the_vehicle_is_clear():
+    team = _avoid_team()
+    ref = _far_ref()
+    v_own = np.array([-0.5, 0.0, 0.0])
+    # n = 1.0 closing at 0.5 m/s: R = 0.95 + 0.05 = 1.0, at the edge: a fresh team does nothing
+    fresh = _avoid_team()
+    assert fresh.guard_reference(ref, np.array([1.0, 0.0, 1.0]), 0.0, v_own, yielding=True) is ref
+    # engaged first (n = 0.98 at 1 m/s: R = 1.15, w = 0.85), the same state keeps it:
+    # w = min(0.85, (1.0 + 0.1 − 1.0)/0.2 = 0.5) = 0.5, braking 0.5·0.25/(2·0.2) = 0.3125 m/s²
+    team.guard_reference(ref, np.array([0.98, 0.0, 1.0]), 0.0, np.array([-1.0, 0.0, 0.0]), yielding=True)
+    assert team.avoidance_weight["leader"] == pytest.approx(0.85)
+    out = team.guard_reference(ref, np.array([1.0, 0.0, 1.0]), 0.0, v_own, yielding=True)
+    assert team.avoidance_weight["leader"] == pytest.approx(0.5)
+    assert out.acceleration_m_s2[0] == pytest.approx(0.1 + 0.3125)
+    # stopped at 1.0 m: R = 0.95, the band shrinks with it, w = min(0.5, (1.05 − 1.0)/0.2) = 0.25 —
+    # still held although a fresh team would not act here at all
+    out = team.guard_reference(ref, np.array([1.0, 0.0, 1.0]), 0.0, np.zeros(3), yielding=True)
+    assert team.avoidance_weight["leader"] == pytest.approx(0.25)
+    np.testing.assert_allclose(out.acceleration_m_s2, ref.acceleration_m_s2)   # no closing: no braking,
+    np.testing.assert_allclose(out.velocity_m_s, [-0.5 + 0.25 * 0.5, 0, 0])   # the closing reference still cut
+    # clear: beyond R + h = 1.05 m the weight is gone, the reference untouched
+    assert team.guard_reference(ref, np.array([1.06, 0.0, 1.0]), 0.0, np.zeros(3), yielding=True) is ref
+    assert team.avoidance_weight == {}
+
+
+def test_the_weight_is_continuous_as_the_vehicle_closes():
+    g = SeparationGuard(0.8, margin_m=0.15, brake_accel_m_s2=2.5)
+    ws = [g.avoidance_weight([x, 0, 0], [-1.0, 0, 0], [0, 0, 0], [0, 0, 0]) for x in np.linspace(1.3, 0.85, 46)]
+    assert ws[0] == 0.0 and ws[-1] == 1.0
+    assert max(np.diff(ws)) <= 0.01 / 0.2 + 1e-12 and min(np.diff(ws)) >= 0.0   # 1 cm steps: ≤ 0.05 each
