@@ -133,13 +133,15 @@ class BytePipe:
         self._line_free_s = start + n * self._period
         return n
 
-    def _take(self, t_s: float, timed: bool):
+    def _take(self, t_s: float, timed: bool, whole: bool = False):
         out = []
         horizon = t_s - self.params.latency_s
         segs = self._segments
         while segs:
             seg = segs[0]
             if seg.first_done_s + seg.next * self._period > horizon + 1e-12:
+                break
+            if whole and seg.first_done_s + (len(seg.data) - 1) * self._period > horizon + 1e-12:
                 break
             k = math.floor((horizon - seg.first_done_s) / self._period + 1e-9) + 1
             k = min(k, len(seg.data))
@@ -167,6 +169,12 @@ class BytePipe:
         """All bytes that have arrived at the far side by t_s."""
         return b"".join(self._take(t_s, False))
 
+    def read_chunks(self, t_s: float) -> bytes:
+        """Like read, but only chunks whose last byte has arrived by t_s: the bytes of a chunk
+        (one frame per write) come out together, as the receiving XBee's serial port and a
+        USB-serial adapter's latency timer hand them to the host."""
+        return b"".join(self._take(t_s, False, whole=True))
+
     def read_timed(self, t_s: float) -> list[tuple[float, bytes]]:
         """Like read, as (arrival time of the chunk's last byte, bytes) per written chunk."""
         return self._take(t_s, True)
@@ -177,6 +185,14 @@ class BytePipe:
             return None
         seg = self._segments[0]
         return seg.first_done_s + seg.next * self._period + self.params.latency_s
+
+    def next_chunk_delivery_s(self) -> float | None:
+        """Arrival time of the last byte of the oldest chunk still in the pipe (None when
+        empty): when read_chunks next has something."""
+        if not self._segments:
+            return None
+        seg = self._segments[0]
+        return seg.first_done_s + (len(seg.data) - 1) * self._period + self.params.latency_s
 
     def last_delivery_s(self) -> float | None:
         """Arrival time of the last byte in the pipe (None when empty)."""
@@ -217,7 +233,9 @@ class _RealTimeEndpoint:
         return self._clock() if now_s is None else now_s
 
     def next_due_s(self) -> float | None:
-        times = [t for t in (self.uplink.next_delivery_s(), self.downlink.next_delivery_s()) if t is not None]
+        """When a whole chunk next arrives at either end (None when both pipes are empty)."""
+        times = [t for t in (self.uplink.next_chunk_delivery_s(), self.downlink.next_chunk_delivery_s())
+                 if t is not None]
         return min(times) if times else None
 
     def send(self, data: bytes, now_s: float | None = None) -> None:
@@ -257,11 +275,14 @@ class PtyEndpoint(_RealTimeEndpoint):
             if not data:
                 break
             self.uplink.write(data, now)
-        return self.uplink.read(now)
+        return self.uplink.read_chunks(now)
 
     def flush(self, now_s: float | None = None) -> None:
-        """Write the downlink bytes that are due to the pty."""
-        due = self.downlink.read(self._now(now_s))
+        """Write the downlink frames that have fully arrived to the pty: a frame at a time,
+        not each millisecond's few bytes — the onboard process wakes once per frame instead
+        of up to 1000 times a second, and with five vehicles on two cores those wake-ups
+        (and this process's writes) were a quarter of the machine."""
+        due = self.downlink.read_chunks(self._now(now_s))
         while due:
             try:
                 n = os.write(self.master_fd, due)
@@ -314,10 +335,10 @@ class UdpEndpoint(_RealTimeEndpoint):
                 continue
             self.peer = addr
             self.uplink.write(data, now)
-        return self.uplink.read(now)
+        return self.uplink.read_chunks(now)
 
     def flush(self, now_s: float | None = None) -> None:
-        due = self.downlink.read(self._now(now_s))
+        due = self.downlink.read_chunks(self._now(now_s))      # whole frames, as the pty end
         if not due:
             return
         if self.peer is None:

@@ -152,21 +152,26 @@ def test_pty_round_trip_with_pyserial():
         ep.close()
 
 
-def test_pty_applies_the_byte_rate_in_wall_clock():
+def test_pty_applies_the_byte_rate_in_wall_clock_a_whole_frame_at_a_time():
     clock = [0.0]
     ep = PtyEndpoint(LinkParams(buffer_bytes=4096), clock=lambda: clock[0])
     try:
         port = serial.Serial(ep.slave_path, 57600, timeout=0)
-        ep.send(bytes(576))                      # 0.1 s of link time
-        clock[0] = 0.05
+        ep.send(bytes(288))                      # two frames, 0.05 s of link time each
+        ep.send(bytes(range(1, 256)) + bytes(33))
+        clock[0] = 0.0501
         ep.flush()
         time.sleep(0.05)
         first = port.read(4096)
+        clock[0] = 0.09                          # the second frame is 80 % across: held back
+        ep.flush()
+        time.sleep(0.05)
+        middle = port.read(4096)
         clock[0] = 0.2
         ep.flush()
         time.sleep(0.05)
         rest = port.read(4096)
-        assert abs(len(first) - 288) <= 1 and len(first) + len(rest) == 576
+        assert first == bytes(288) and middle == b"" and rest == bytes(range(1, 256)) + bytes(33)
         port.close()
     finally:
         ep.close()
