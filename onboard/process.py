@@ -94,18 +94,20 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         autopilot.time_scale = time_scale
         for i, url in enumerate(tuple(mavlink_urls) + tuple(team_urls)):
             ep = open_endpoint(url, i, sysid=autopilot.sysid, compid=autopilot.compid, tlog=tlog_writer)
+            ep.coalesce = i >= len(mavlink_urls)          # team links: one datagram per instant
             endpoints[i] = ep
             autopilot.add_link(i, team=i >= len(mavlink_urls))
             sel.register(ep.fileno(), selectors.EVENT_READ, i)
             log(f"onboard[{node.vehicle_id}] MAVLink link {i}: {url}")
 
     def send(pairs) -> None:
+        per_link: dict[int, list] = {}      # in order, per link: a coalescing link sends them at once
         for link_id, msg in pairs:
-            if link_id is None:
-                for ep in endpoints.values():
-                    ep.send([msg])
-            elif link_id in endpoints:
-                endpoints[link_id].send([msg])
+            for i in (endpoints if link_id is None else (link_id,)):
+                per_link.setdefault(i, []).append(msg)
+        for i, msgs in per_link.items():
+            if i in endpoints:
+                endpoints[i].send(msgs)
 
     stopping = {"flag": False}
 

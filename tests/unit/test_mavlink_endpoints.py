@@ -297,3 +297,24 @@ def test_port_taken(closing):
     closing(ep)
     with pytest.raises(EndpointError, match="bind"):
         open_endpoint(f"udpin:127.0.0.1:{ep.local_address[1]}", 1, sysid=1)
+
+
+def test_a_coalescing_endpoint_sends_a_list_as_one_datagram_of_several_frames():
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.bind(("127.0.0.1", 0))
+    raw.settimeout(1.0)
+    ep = open_endpoint(f"udp:127.0.0.1:{raw.getsockname()[1]}", 3, sysid=7)
+    try:
+        ep.coalesce = True
+        ep.send([hb(1), hb(2)])
+        data = raw.recv(65535)
+        msgs = M.MAVLink(None).parse_buffer(data)
+        assert [m.custom_mode for m in msgs] == [1, 2]                 # both frames, in order
+        assert [m.get_seq() for m in msgs] == [0, 1] and ep.stats["tx_packets"] == 2
+        ep.coalesce = False                                            # the default: a datagram each
+        ep.send([hb(3), hb(4)])
+        assert [m.custom_mode for m in M.MAVLink(None).parse_buffer(raw.recv(65535))] == [3]
+        assert [m.custom_mode for m in M.MAVLink(None).parse_buffer(raw.recv(65535))] == [4]
+    finally:
+        ep.close()
+        raw.close()

@@ -167,25 +167,36 @@ class Endpoint:
                 self.stats["remote"] = source
         return out
 
+    coalesce = False      # True: a list of messages leaves in one write (one datagram)
+
     def send(self, msgs) -> int:
-        """Pack and send one message or a list; returns the bytes handed to the OS."""
+        """Pack and send one message or a list; returns the bytes handed to the OS.
+
+        With ``coalesce`` a list goes out in one write — one UDP datagram holding several
+        MAVLink frames, which pymavlink, MAVSDK and mavlink-router all parse. The team links
+        use it: a vehicle's ODOMETRY and its POSITION_TARGET of the same instant travel
+        together, halving the datagrams the team's radio relays and the others wake for."""
         if self.closed:
             raise EndpointError(f"{self.url}: endpoint closed")
         if not isinstance(msgs, (list, tuple)):
             msgs = [msgs]
-        total = 0
+        bufs = []
         for msg in msgs:
             buf = msg.pack(self.mav)
             # MAVLink_message.pack does not advance the sequence (only MAVLink.send does).
             self.mav.seq = (self.mav.seq + 1) % 256
             self.mav.total_packets_sent += 1
             self.mav.total_bytes_sent += len(buf)
-            n = self._transmit(buf)
-            if n:
-                self.stats["tx_packets"] += 1
-                total += n
             if self.tlog is not None:
                 self.tlog.write(buf)
+            bufs.append(buf)
+        chunks = [(b"".join(bufs), len(bufs))] if self.coalesce and len(bufs) > 1 else [(b, 1) for b in bufs]
+        total = 0
+        for chunk, count in chunks:
+            n = self._transmit(chunk)
+            if n:
+                total += n
+                self.stats["tx_packets"] += count
         return total
 
     def close(self) -> None:
