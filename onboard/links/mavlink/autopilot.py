@@ -153,6 +153,12 @@ class MavlinkAutopilot:
         """A link to serve; `team`: a vehicle-to-vehicle link (ODOMETRY every control step)."""
         rates = dict(RATES_HZ)
         if team:
+            # A vehicle-to-vehicle link carries what the others use, not the ground station's
+            # telemetry: every vehicle of a team hears every other one, and the full set
+            # (~80 messages/s) from four teammates was most of a follower's parsing. The rest
+            # stays available on request (SET_MESSAGE_INTERVAL).
+            rates = {msg_id: 0.0 for msg_id in rates}
+            rates[ID["HEARTBEAT"]] = 1.0
             rates[ID_ODOMETRY] = TEAM_ODOMETRY_HZ
             # the reference flown, for its planned acceleration: the others' feed-forward
             # (docs/formation.md §2.1)
