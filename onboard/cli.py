@@ -121,12 +121,17 @@ def main(argv=None) -> int:
     ap.add_argument("--log", default=None, help="flight log CSV (estimate, reference, command)")
     ap.add_argument("--capture", default=None, help="record every link byte to this capture file")
     ap.add_argument("--summary", default=None, help="write a JSON summary (link counters, events) at exit")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="run the control loop at SCHED_FIFO priority N (1..99) once it starts, where "
+                         "the system allows it (CAP_SYS_NICE); 0 = normal scheduling (default)")
     args = ap.parse_args(argv)
 
     if not 1 <= args.id <= 254:
         ap.error("--id must be 1..254")
     if not 0.1 <= args.time_scale <= 20.0:
         ap.error("--time-scale must be 0.1..20")
+    if not 0 <= args.rt_priority <= 99:
+        ap.error("--rt-priority must be 0..99")
     autopilot = None
     try:
         node = build_node(args.id, args.airframe, args.path, args.controller, args.gains,
@@ -149,7 +154,7 @@ def main(argv=None) -> int:
         return run(node, args.vehicle, args.mocap, duration_s=args.duration_s, capture=args.capture, summary=args.summary,
                    log=lambda s: print(s, file=sys.stderr, flush=True), autopilot=autopilot,
                    mavlink_urls=tuple(args.mavlink), tlog=args.tlog, time_scale=args.time_scale,
-                   team_urls=tuple(args.team))
+                   team_urls=tuple(args.team), rt_priority=args.rt_priority)
     except (TransportError, OSError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 1

@@ -8,6 +8,7 @@ Vicon system replace the SITL by changing the two endpoint arguments only.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import selectors
@@ -54,6 +55,16 @@ class MocapSocket:
 STALL_S = 0.05      # a wake-up this late is a stall of the host, not jitter
 
 
+def scheduling() -> str:
+    """This process's scheduling class as a user reads it: "SCHED_FIFO 10" or "normal"."""
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_FIFO:
+            return f"SCHED_FIFO {os.sched_getparam(0).sched_priority}"
+    except (OSError, AttributeError):
+        pass
+    return "normal"
+
+
 def current_cpu() -> int:
     """The CPU this process last ran on (field 39 of /proc/self/stat), −1 where unknown.
     Read only at a missed deadline: with it a late tick can be set beside what that CPU did
@@ -68,7 +79,7 @@ def current_cpu() -> int:
 def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
         capture: str | None = None, summary: str | None = None, log=print,
         autopilot=None, mavlink_urls: tuple[str, ...] = (), tlog: str | None = None,
-        time_scale: float = 1.0, team_urls: tuple[str, ...] = ()) -> int:
+        time_scale: float = 1.0, team_urls: tuple[str, ...] = (), rt_priority: int = 0) -> int:
     """Run the loop until SIGTERM/SIGINT (or `duration_s` of path time).
 
     `autopilot` (a MavlinkAutopilot) speaks on every `mavlink_urls` link
@@ -76,8 +87,22 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     `time_scale`: the control clock runs this many times faster than the wall clock — the
     SITL's `--speedup`; failsafes on ground-station heartbeats stay on the wall clock.
     `team_urls`: MAVLink links to the other vehicles of a team (ODOMETRY every control step).
+    `rt_priority` > 0: the loop runs at SCHED_FIFO of that priority where allowed — asked for
+    only now, after start-up: the imports and kernel loading before it are heavy, and at
+    real-time priority they starved the simulators sharing the machine (a SITL team lost its
+    vehicle links in its first second).
     """
     node.warm_up()
+    # Everything alive now (modules, compiled kernels, pymavlink's tables, the node) lives as
+    # long as the process: moved out of the collector's reach, a full collection in flight
+    # walks only what the flight itself allocates instead of stopping the loop for tens of ms.
+    gc.collect()
+    gc.freeze()
+    if rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(rt_priority)))
+        except (PermissionError, OSError) as exc:
+            log(f"onboard[{node.vehicle_id}] --rt-priority {rt_priority} not granted ({exc}): normal scheduling")
     link = open_transport(vehicle_url)
     if capture:
         link = CaptureTransport(link, CaptureWriter(capture, metadata={"end": "onboard", "link": vehicle_url}))
@@ -86,6 +111,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     sel.register(link.fileno(), selectors.EVENT_READ, "vehicle")
     sel.register(mocap.fileno(), selectors.EVENT_READ, "mocap")
     endpoints = {}
+    team_links: list[int] = []
     tlog_writer = None
     if autopilot is not None:
         from onboard.links.mavlink.endpoints import open_endpoint
@@ -94,10 +120,17 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         autopilot.time_scale = time_scale
         for i, url in enumerate(tuple(mavlink_urls) + tuple(team_urls)):
             ep = open_endpoint(url, i, sysid=autopilot.sysid, compid=autopilot.compid, tlog=tlog_writer)
-            ep.coalesce = i >= len(mavlink_urls)          # team links: one datagram per instant
+            team = i >= len(mavlink_urls)
+            ep.coalesce = team                            # team links: one datagram per instant
             endpoints[i] = ep
-            autopilot.add_link(i, team=i >= len(mavlink_urls))
-            sel.register(ep.fileno(), selectors.EVENT_READ, i)
+            autopilot.add_link(i, team=team)
+            if team:
+                # Read at each control step, not woken for: four teammates send 200 datagrams a
+                # second, and the tracker ages each sample by its source stamp, so reading it up
+                # to a period later changes nothing it computes (its staleness bound is 0.5 s).
+                team_links.append(i)
+            else:
+                sel.register(ep.fileno(), selectors.EVENT_READ, i)
             log(f"onboard[{node.vehicle_id}] MAVLink link {i}: {url}")
 
     def send(pairs) -> None:
@@ -126,6 +159,11 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     late_s: list[tuple] = []    # (due, ran, cpu) of each missed deadline: CLOCK_MONOTONIC s, the CPU it woke on
     first_uplink = None
 
+    def read_link(i: int, wall: float) -> None:
+        t = (wall - t0) * scale
+        for msg in endpoints[i].read():
+            send(autopilot.handle(msg, i, t, wall))
+
     def service(timeout_s: float) -> None:
         for key, _ in sel.select(timeout_s):
             wall = time.monotonic()
@@ -138,8 +176,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                 for datagram in mocap.read_all():
                     node.receive_mocap(datagram, t)
             else:
-                for msg in endpoints[key.data].read():
-                    send(autopilot.handle(msg, key.data, t, wall))
+                read_link(key.data, wall)
 
     step_s: list[float] = []        # compute time of each control step (estimate, guidance, law)
     try:
@@ -158,6 +195,8 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                     late_ticks += 1           # a missed control deadline: counted, reported
                     late_s.append((next_tick, now, current_cpu()))
                     next_tick = now
+                for i in team_links:
+                    read_link(i, now)
                 t = (now - t0) * scale
                 c0 = time.perf_counter()
                 out = node.tick(t, wall_time_s=time.time())
@@ -212,6 +251,7 @@ def write_summary(node: OnboardNode, path: str, **extra) -> None:
             "link": node.link_stats(), "deadline_misses": node.deadline_misses,
             "mocap_frames": node.estimator.mocap_frames, "mocap_frames_bad": node.mocap_frames_bad,
             "leader_timeouts": core.follower.leader.timeouts if core.follower is not None else 0,
+            "scheduling": scheduling(),
             "events": [{"t_s": e.t_s, "severity": e.severity, "text": e.text} for e in core.events]}
     data.update(extra)
     tmp = f"{path}.tmp"

@@ -60,7 +60,8 @@ def results_table(result_json: dict) -> str:
         if "control_step_ms" in v and v["control_step_ms"].get("steps"):
             c = v["control_step_ms"]
             lines.append(f"control step compute time: median {c['median']:.2f} ms, p99 {c['p99']:.2f} ms, "
-                         f"max {c['max']:.2f} ms over {c['steps']} steps")
+                         f"max {c['max']:.2f} ms over {c['steps']} steps"
+                         + (f"; onboard scheduled {v['onboard_scheduling']}" if "onboard_scheduling" in v else ""))
         if "formation" in v:
             f = v["formation"]
             lines.append(f"formation ({v['role']}): distance error after capture RMSE "

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -82,7 +83,18 @@ def _start_onboard(scenario: Scenario, spec, link: str, port: int, f: dict, extr
         cmd += ["--duration-s", str(scenario.duration_s)]
     for name, value in scenario.options_for(spec).items():
         cmd += [f"--{name}", str(value)]
-    return subprocess.Popen(cmd + list(extra), stderr=open(f["onboard_err"], "wb"))
+    return subprocess.Popen(cmd + ["--rt-priority", str(ONBOARD_RT_PRIORITY)] + list(extra),
+                            stderr=open(f["onboard_err"], "wb"))
+
+
+# The onboard loops run at SCHED_FIFO 10 where allowed: below the stall probe (50), above every
+# normal process. On a vehicle the flight software has its computer to itself; here it shares
+# two cores with the simulators. Measured on the 2-core VM (five-vehicle star, 60 s): after
+# each stall of the host every process is due at once, and at normal priority the onboard
+# loops waited behind the simulators — 15–25 missed deadlines per vehicle beyond what the
+# stalls explain, formation distance RMSE 0.019–0.033 m; at SCHED_FIFO 8–13 and
+# 0.011–0.0125 m. PX4's SITL runs its modules at real-time priority where it may, too.
+ONBOARD_RT_PRIORITY = 10
 
 
 def _wait_for_flights(procs: dict, files: dict, timeout_s: float, wall0: float, progress=None) -> None:
@@ -200,7 +212,8 @@ def assemble_vehicle(scenario: Scenario, spec, truth_log: Path, flight_log: Path
     events = [Event(**e) for e in onboard.get("events", [])]
     return VehicleResult(spec.id, builder.build(), link, events, path_t0_plant, path_t0_wall_s=t0_wall,
                          deadline_misses=int(onboard.get("deadline_misses", 0)),
-                         control_step_ms=onboard.get("control_step_ms"), late_ticks_s=onboard.get("late_ticks_s"))
+                         control_step_ms=onboard.get("control_step_ms"), late_ticks_s=onboard.get("late_ticks_s"),
+                         onboard_scheduling=onboard.get("scheduling"))
 
 
 def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,

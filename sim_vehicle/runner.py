@@ -48,6 +48,7 @@ class VehicleResult:
     late_ticks_s: list | None = None         # --processes: (due, ran, cpu) of each missed deadline
     deadline_misses_host_stall: int | None = None   # of those, how many a stall of the host accounts for
     path_t0_wall_s: float | None = None      # --processes: the path's t = 0 on the wall clock
+    onboard_scheduling: str | None = None    # --processes: "SCHED_FIFO 10" or "normal"
 
     @property
     def shared_t0_s(self) -> float:
@@ -112,6 +113,8 @@ class FlightResult:
             entry["deadline_misses"] = v.deadline_misses
             if v.deadline_misses_host_stall is not None:
                 entry["deadline_misses_host_stall"] = v.deadline_misses_host_stall
+            if v.onboard_scheduling is not None:
+                entry["onboard_scheduling"] = v.onboard_scheduling
             if v.control_step_ms is not None:
                 entry["control_step_ms"] = v.control_step_ms
             entry["events"] = [f"{e.t_s:.3f} {e.severity}: {e.text}" for e in v.events]

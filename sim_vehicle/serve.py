@@ -23,6 +23,7 @@ on sim time = K·(wall time since the first uplink byte), and every sleep is sca
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
 import selectors
@@ -100,6 +101,10 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
     make_vicon(scenario, spec, sd["vicon"]).sample(0.05, spare.plant.x_view)
     vehicle = make_vehicle(setup, sd["firmware"])
     vicon = make_vicon(scenario, spec, sd["vicon"])
+    # as onboard/process.py: what lives for the whole run leaves the collector's reach, so a
+    # full collection does not hold the plant's clock for tens of ms
+    gc.collect()
+    gc.freeze()
     params = link_params(scenario)
     clock = {"t0": None}
 
