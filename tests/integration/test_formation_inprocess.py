@@ -126,7 +126,11 @@ def test_the_formation_over_real_processes(tmp_path):
               f"deadline misses {v['1']['deadline_misses']}/{v['2']['deadline_misses']}")
         assert v["1"]["role"] == "leader" and v["2"]["role"] == "follower" and result.mode == "processes"
         assert v["2"]["link"]["frames_bad"] == 0
+        assert f["min_separation_m"] >= sc.formation.min_separation_m
+        # every missed deadline was set beside the stall probe's record
+        assert all(0 <= v[i]["deadline_misses_host_stall"] <= v[i]["deadline_misses"] for i in ("1", "2"))
+        # the leader flies until its follower is done: no leader timeout at the end
         if f["distance_rmse_after_capture_m"] <= 0.05 and f["capture_time_s"] is not None \
-                and f["capture_time_s"] <= 5.0:
+                and f["capture_time_s"] <= 5.0 and f["leader_timeouts"] == 0:
             return
     pytest.fail(f"distance RMSE {f['distance_rmse_after_capture_m']:.4f} m in all three attempts")
