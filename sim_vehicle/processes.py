@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 import tempfile
@@ -92,8 +91,9 @@ def _start_onboard(scenario: Scenario, spec, link: str, port: int, f: dict, extr
 # two cores with the simulators. Measured on the 2-core VM (five-vehicle star, 60 s): after
 # each stall of the host every process is due at once, and at normal priority the onboard
 # loops waited behind the simulators — 15–25 missed deadlines per vehicle beyond what the
-# stalls explain, formation distance RMSE 0.019–0.033 m; at SCHED_FIFO 8–13 and
-# 0.011–0.0125 m. PX4's SITL runs its modules at real-time priority where it may, too.
+# stalls explain, formation distance RMSE 0.019–0.033 m; at SCHED_FIFO 1–13 and 0.011–0.014 m
+# while the host is quiet (docs/results.md). PX4's SITL runs its modules at real-time priority
+# where it may, too. The onboard asks for it itself, after start-up (onboard/process.py).
 ONBOARD_RT_PRIORITY = 10
 
 

@@ -33,8 +33,12 @@ import argparse
 import json
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
+
+from sim_vehicle.supervisor import StartupError, read_endpoints, stop_process
 
 DEFAULT_PERIOD_MS = 2.0
 DEFAULT_THRESHOLD_MS = 5.0
@@ -158,9 +162,6 @@ class StallProbe:
         self.proc = None
 
     def start(self, timeout_s: float = 10.0) -> "StallProbe":
-        import subprocess
-        import sys
-        from sim_vehicle.supervisor import StartupError, read_endpoints
         self.proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle.stall_probe", "--out", self.out_path],
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
         try:
@@ -170,7 +171,6 @@ class StallProbe:
         return self
 
     def stop(self) -> dict | None:
-        from sim_vehicle.supervisor import stop_process
         if self.proc is None:
             return None
         stop_process(self.proc)
