@@ -38,7 +38,7 @@ from onboard.links.mavlink.missions import MissionService
 from onboard.links.mavlink.offboard import SetpointError, decode_setpoint
 from onboard.config import ConfigError
 from onboard.links.mavlink.leader_link import (leader_state_from_message, leader_state_message,
-                                               planned_acceleration_from_message)
+                                               planned_acceleration_from_message, planned_acceleration_message)
 from onboard.links.mavlink.params import FLIGHT_CONTROLLERS, ParamService, ParamTable, tandem_parameters
 from onboard.links.mavlink.px4_modes import ModeError, PX4Mode
 from onboard.model import quaternion as quat
@@ -325,12 +325,8 @@ class MavlinkAutopilot:
         if ref is None or self.core.mode not in (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD,
                                                  Mode.HOLDING, Mode.RETURNING, Mode.LANDING, Mode.FOLLOWING):
             return None
-        x, y, z = frames.position_ned_m(ref.position_m)
-        vx, vy, vz = frames.velocity_ned_m_s(ref.velocity_m_s)
-        ax, ay, az = frames.acceleration_ned_m_s2(ref.acceleration_m_s2)
-        return M.MAVLink_position_target_local_ned_message(
-            self.telemetry.time_boot_ms(t_s), M.MAV_FRAME_LOCAL_NED, 0, x, y, z, vx, vy, vz, ax, ay, az,
-            frames.yaw_ned_rad(ref.yaw_rad), frames.yaw_rate_ned_rad_s(ref.yaw_rate_rad_s))
+        return planned_acceleration_message(self.telemetry.time_boot_ms(t_s), ref.position_m, ref.velocity_m_s,
+                                            ref.acceleration_m_s2, ref.yaw_rad, ref.yaw_rate_rad_s)
 
     def _follow_home(self, t_s: float) -> None:
         """Home is where the vehicle stands when it becomes ready, then where it arms."""
