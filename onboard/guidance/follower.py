@@ -103,10 +103,6 @@ class Team:
                     out[vid] = est
         return out
 
-    def positions(self, t_s: float) -> dict[int, np.ndarray]:
-        """Where every vehicle still heard is now (extrapolated); the silent ones are left out."""
-        return {vid: st.position_m for vid, st in self.states(t_s).items()}
-
     def guard_reference(self, ref: Reference, own_position_m: np.ndarray, t_s: float,
                         own_velocity_m_s: np.ndarray | None = None, yielding: bool = False) -> Reference:
         """`ref` kept clear of every other vehicle (docs/formation.md §3, §3.2).

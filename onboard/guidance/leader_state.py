@@ -436,13 +436,3 @@ class SeparationGuard:
             room_m = max(n - self.min_separation_m, 0.05)
             accel = float(weight) * min(closing_m_s * closing_m_s / (2.0 * room_m), float(max_accel_m_s2)) * u
         return accel, u, float(np.dot(v_o, u))
-
-    @staticmethod
-    def min_distance(positions: Mapping[Hashable, np.ndarray]) -> float:
-        """Smallest pairwise distance between the vehicles (inf for fewer than two)."""
-        pts = [np.asarray(p, float) for p in positions.values()]
-        best = math.inf
-        for i in range(len(pts)):
-            for j in range(i + 1, len(pts)):
-                best = min(best, float(np.linalg.norm(pts[i] - pts[j])))
-        return best

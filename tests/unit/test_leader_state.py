@@ -198,9 +198,7 @@ def test_several_vehicles():
     assert limited and min(dist(s, o) for o in ring.values()) >= 0.8
 
 
-def test_min_distance():
-    assert SeparationGuard.min_distance({"a": [0, 0, 0], "b": [3, 4, 0], "c": [0, 0, 1]}) == pytest.approx(1.0)
-    assert SeparationGuard.min_distance({"a": [0, 0, 0]}) == math.inf
+def test_a_guard_without_a_positive_distance_is_refused():
     with pytest.raises(ValueError, match="min_separation_m"):
         SeparationGuard(0.0)
 
