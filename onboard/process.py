@@ -155,7 +155,6 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     period = 1.0 / (node.control_rate_hz * scale)           # wall seconds per control period
     next_tick = t0
     n_events = 0
-    late_ticks = 0
     late_s: list[tuple] = []    # (due, ran, cpu) of each missed deadline: CLOCK_MONOTONIC s, the CPU it woke on
     first_uplink = None
 
@@ -192,8 +191,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                     service(0.0)
                     now = time.monotonic()
                 if now - next_tick > period:
-                    late_ticks += 1           # a missed control deadline: counted, reported
-                    late_s.append((next_tick, now, current_cpu()))
+                    late_s.append((next_tick, now, current_cpu()))   # a missed control deadline, reported
                     next_tick = now
                 for i in team_links:
                     read_link(i, now)
@@ -214,7 +212,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                 if duration_s is not None and node.finished(t, duration_s):
                     break
     finally:
-        node.deadline_misses = late_ticks
+        node.deadline_misses = len(late_s)
         if summary:
             extra = {}
             if autopilot is not None:        # MAVLink counters: rx_packets, rx_bad, rx_unknown, ...
@@ -230,7 +228,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         sel.close()
         link.close()
         mocap.close()
-    log(f"onboard[{node.vehicle_id}] stopped: {node.summary_line()}; missed control deadlines: {late_ticks}")
+    log(f"onboard[{node.vehicle_id}] stopped: {node.summary_line()}; missed control deadlines: {len(late_s)}")
     return 0
 
 
