@@ -3,7 +3,7 @@
     python benchmarks/formation_impairment_sweep.py [--scenario NAME] [--burst-s B] [--seeds N]
                                                     [--out DIR] [--json FILE]
 
-Flies `sim_vehicle.team.fly_team_in_process` (leader and follower, each its own plant,
+Flies `sim_vehicle.flights.team.fly_team_in_process` (leader and follower, each its own plant,
 firmware, serial link, Vicon and onboard node; the leader's ODOMETRY through an impaired
 channel) for every combination of i.i.d. loss 0, 5, 15, 30 % and one-way delay 0, 100,
 200 ms, `--seeds` times each (default 1), and prints the follower's distance error after
@@ -26,9 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from sim_vehicle.impairment import Impairment  # noqa: E402
-from sim_vehicle.scenario import load_scenario  # noqa: E402
-from sim_vehicle.team import fly_team_in_process  # noqa: E402
+from sim_vehicle.links.impairment import Impairment  # noqa: E402
+from sim_vehicle.experiments.scenario import load_scenario  # noqa: E402
+from sim_vehicle.flights.team import fly_team_in_process  # noqa: E402
 
 LOSSES = (0.0, 0.05, 0.15, 0.30)
 DELAYS_MS = (0.0, 100.0, 200.0)

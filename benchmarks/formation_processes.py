@@ -7,7 +7,7 @@ vehicle, ODOMETRY + POSITION_TARGET over loopback UDP through the team hub, the 
 beside them) `--runs` times and prints per run and follower the distance RMSE and maximum
 after capture, the capture time and leader timeouts, and per vehicle the missed control
 deadlines: all of them, those a stall of the host explains (the CPU the onboard woke on stood
-still for all but one period of the lateness, sim_vehicle/stall_probe.py) and the rest; and
+still for all but one period of the lateness, sim_vehicle/flights/stall_probe.py) and the rest; and
 the control step's p99. Defaults: the leader + follower scenarios the issue names and the
 five-vehicle star and chain.
 """
@@ -21,8 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_vehicle.processes import fly_team_processes  # noqa: E402
-from sim_vehicle.scenario import load_scenario  # noqa: E402
+from sim_vehicle.flights.processes import fly_team_processes  # noqa: E402
+from sim_vehicle.experiments.scenario import load_scenario  # noqa: E402
 
 SCENARIOS = ["hinf-quat-formation1", "exp-formation-helix", "exp-formation-helix-team", "exp-formation-helix-chain"]
 

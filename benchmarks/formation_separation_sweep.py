@@ -3,7 +3,7 @@ requirement: never closer than the scenario's min_separation_m, docs/formation.m
 
     python benchmarks/formation_separation_sweep.py [--scenarios A,B] [--conditions C,D] [--json FILE]
 
-Flies `sim_vehicle.team.fly_team_in_process` for every scenario with a [formation] table ×
+Flies `sim_vehicle.flights.team.fly_team_in_process` for every scenario with a [formation] table ×
 conditions (default nominal, disturbed, leader-disturbed, plus30, minus30) and prints, per cell,
 the smallest truth distance between any two vehicles after take-off (the smallest of the
 followers' `formation.min_separation_m`), the scenario's min_separation_m, and the distance
@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tqdm import tqdm  # noqa: E402
 
-from sim_vehicle.scenario import SCENARIO_DIR, load_scenario  # noqa: E402
-from sim_vehicle.team import fly_team_in_process  # noqa: E402
+from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario  # noqa: E402
+from sim_vehicle.flights.team import fly_team_in_process  # noqa: E402
 
 CONDITIONS = ("nominal", "disturbed", "leader-disturbed", "plus30", "minus30")
 

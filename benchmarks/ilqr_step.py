@@ -33,7 +33,7 @@ from onboard.control.types import VehicleState  # noqa: E402
 from onboard.guidance.paths import make_path  # noqa: E402
 from onboard.model.airframe import load_airframe  # noqa: E402
 from onboard.model.mixer import mix  # noqa: E402
-from sim_vehicle.plant import Plant, initial_state  # noqa: E402
+from sim_vehicle.vehicle.plant import Plant, initial_state  # noqa: E402
 
 REQUIRED_MS = 5.0
 TARGET_MEDIAN_MS = 2.0

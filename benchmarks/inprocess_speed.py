@@ -31,8 +31,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_vehicle.runner import fly_in_process  # noqa: E402
-from sim_vehicle.scenario import load_scenario  # noqa: E402
+from sim_vehicle.flights.runner import fly_in_process  # noqa: E402
+from sim_vehicle.experiments.scenario import load_scenario  # noqa: E402
 
 DEFAULT_SCENARIOS = ("hinf-quat-path1",)
 ALL_SCENARIOS = ("hinf-quat-path1", "hinf-quat-attitude", "exp-circle")

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from onboard.model.airframe import load_airframe  # noqa: E402
-from sim_vehicle.plant import Disturbances, ForcePulse, Plant, initial_state  # noqa: E402
+from sim_vehicle.vehicle.plant import Disturbances, ForcePulse, Plant, initial_state  # noqa: E402
 
 CHUNKS = (1, 10, 20)
 REQUIRED_STEPS_PER_S = 300_000

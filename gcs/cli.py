@@ -12,7 +12,6 @@ on Ctrl-C, that being their normal end).
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import math
 import pathlib
 import sys
@@ -21,11 +20,15 @@ import time
 from typing import Callable
 
 from gcs.errors import GcsError
+from gcs.output import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from gcs.output import ProgressLine as _ProgressLine
+from gcs.output import for_each as _for_each
+from gcs.output import print_results as _print_results
+from gcs.output import report_error as _report_error
 
 __all__ = ["main", "build_parser", "format_status_table"]
 
 DEFAULT_URL = "udpin:0.0.0.0:14550"
-EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 # --------------------------------------------------------------------------------------
@@ -276,82 +279,6 @@ def format_status_table(statuses) -> str:
 
 def _fmt_value(v) -> str:
     return str(v) if isinstance(v, int) else f"{v:.7g}"
-
-
-class _ProgressLine:
-    """One stderr line showing every vehicle's progress, redrawn in place."""
-
-    def __init__(self, stream=None):
-        self.stream = stream or sys.stderr
-        self.tty = getattr(self.stream, "isatty", lambda: False)()
-        self.period = 0.2 if self.tty else 2.0
-        self.parts: dict[int, str] = {}
-        self.lock = threading.Lock()
-        self.t_last = 0.0
-        self.drawn = False
-
-    def update(self, sysid: int, text: str) -> None:
-        with self.lock:
-            self.parts[sysid] = text
-            now = time.monotonic()
-            if now - self.t_last < self.period:
-                return
-            self.t_last = now
-            line = " | ".join(f"vehicle {k}: {v}" for k, v in sorted(self.parts.items()))
-            if self.tty:
-                self.stream.write("\r\x1b[K" + line)
-            else:
-                self.stream.write(line + "\n")
-            self.stream.flush()
-            self.drawn = True
-
-    def end(self) -> None:
-        with self.lock:
-            if self.drawn and self.tty:
-                self.stream.write("\n")
-                self.stream.flush()
-
-
-def _report_error(e: GcsError, sysid: int | None = None) -> str:
-    sysid = e.sysid if sysid is None else sysid
-    who = f"vehicle {sysid}: " if sysid is not None else "gcs: "
-    if e.code == "TIMEOUT":
-        return f"{who}timed out: {e.reason}"
-    if e.code in (None, "USAGE"):
-        return f"{who}error: {e.reason}"
-    return f"{who}refused ({e.code}): {e.reason}"
-
-
-def _for_each(vehicles, fn: Callable) -> dict[int, tuple[bool, object]]:
-    """Run ``fn(vehicle)`` for every vehicle in parallel → sysid → (ok, result | GcsError)."""
-    out: dict[int, tuple[bool, object]] = {}
-    if not vehicles:
-        return out
-
-    def run(v):
-        try:
-            return True, fn(v)
-        except GcsError as e:
-            return False, e if e.sysid is not None else e.for_vehicle(v.sysid)
-
-    with concurrent.futures.ThreadPoolExecutor(max_workers=len(vehicles)) as pool:
-        futures = {v.sysid: pool.submit(run, v) for v in vehicles}
-        for sysid, fut in futures.items():
-            out[sysid] = fut.result()
-    return out
-
-
-def _print_results(results, ok_text: Callable[[int, object], str | None]) -> int:
-    code = EXIT_OK
-    for sysid, (ok, value) in sorted(results.items()):
-        if ok:
-            text = ok_text(sysid, value)
-            if text:
-                print(text)
-        else:
-            print(_report_error(value, sysid), file=sys.stderr)
-            code = EXIT_FAIL
-    return code
 
 
 # --------------------------------------------------------------------------------------

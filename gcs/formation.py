@@ -25,6 +25,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from gcs import output
 from gcs.errors import GcsError
 
 __all__ = [
@@ -343,7 +344,6 @@ def _read_follow_params(v) -> tuple[int, float, float, float]:
 
 
 def cmd_start(args, team) -> int:
-    from gcs import cli
     plans = args.formation_plan
     wanted = [args.leader] + [p.sysid for p in plans]
     # every vehicle must be heard before anything is sent (heartbeats only until then)
@@ -365,8 +365,8 @@ def cmd_start(args, team) -> int:
         v.set_px4_mode(PX4_AUTO, PX4_SUB_FOLLOW_TARGET)
         return plan
 
-    results = cli._for_each([team.vehicle(p.sysid) for p in plans], start)
-    return cli._print_results(results, lambda s, p: (
+    results = output.for_each([team.vehicle(p.sysid) for p in plans], start)
+    return output.print_results(results, lambda s, p: (
         f"vehicle {s}: following {p.target} at d {args.d:g} m, rho {args.rho:g} deg, "
         f"sigma {dict(p.params)['TDM_FOL_SIG']:g} deg: accepted"))
 
@@ -374,8 +374,7 @@ def cmd_start(args, team) -> int:
 def _followers_of(team, args, vehicles) -> dict[int, tuple[int, float, float, float] | GcsError]:
     """sysid → (TDM_FOL_LEAD, D, RHO, SIG) of the followers to show / stop: --followers, or
     every heard vehicle whose TDM_FOL_LEAD ≠ 0."""
-    from gcs import cli
-    results = cli._for_each(vehicles, _read_follow_params)
+    results = output.for_each(vehicles, _read_follow_params)
     out = {}
     for sysid, (ok, value) in sorted(results.items()):
         if args.followers is not None and sysid not in args.followers:
@@ -466,7 +465,6 @@ def _watch(args, team) -> int:
 
 
 def cmd_stop(args, team) -> int:
-    from gcs import cli
     vehicles = _status_vehicles(team, args)
     if args.followers is not None:
         targets = vehicles
@@ -474,7 +472,7 @@ def cmd_stop(args, team) -> int:
         params = _followers_of(team, args, vehicles)
         failed = {s: p for s, p in params.items() if isinstance(p, GcsError)}
         for s, e in failed.items():
-            print(cli._report_error(e, s), file=sys.stderr)
+            print(output.report_error(e, s), file=sys.stderr)
         targets = [team.vehicle(s) for s in params if s not in failed]
         if not targets:
             print("no vehicle is following (TDM_FOL_LEAD is 0 on "
@@ -488,8 +486,8 @@ def cmd_stop(args, team) -> int:
         v.param_set("TDM_FOL_LEAD", 0)
         return following
 
-    results = cli._for_each(targets, stop)
-    return cli._print_results(results, lambda s, held: (
+    results = output.for_each(targets, stop)
+    return output.print_results(results, lambda s, held: (
         f"vehicle {s}: formation stopped (" + ("AUTO.LOITER, " if held else
                                                f"was not following: {team.vehicle(s).mode}, ")
         + "TDM_FOL_LEAD 0)"))
@@ -498,7 +496,6 @@ def cmd_stop(args, team) -> int:
 def cmd_relay(args, team) -> int:
     """Forward every ODOMETRY of the leader(s) to every other vehicle heard, byte for byte,
     at most ``rate_hz`` per leader, until Ctrl-C (or ``--duration-s``)."""
-    from gcs import cli
     leaders = args.relay_leaders
     team.wait_for_vehicles(leaders, timeout_s=args.timeout_s)
     try:                                   # the others: their heartbeats come within 1 s
@@ -549,7 +546,7 @@ def cmd_relay(args, team) -> int:
                for s in leaders]
     for th in threads:
         th.start()
-    line = cli._ProgressLine()
+    line = output.ProgressLine()
     t0 = time.monotonic()
 
     def summary() -> str:

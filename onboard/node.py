@@ -3,7 +3,7 @@
 Bytes from the vehicle link and datagrams from the mocap stream go in, with their arrival
 time; uplink bytes come out of `tick()`. Inside: the AscTec link codec, the estimator and
 the `FlightCore`. No sockets and no clock — the `onboard` process (onboard/process.py)
-and the in-process simulator (sim_vehicle/runner.py) supply both, so the two run exactly
+and the in-process simulator (sim_vehicle/flights/runner.py) supply both, so the two run exactly
 this code.
 """
 

@@ -14,7 +14,6 @@ import os
 import selectors
 import signal
 import socket
-import sys
 import time
 
 import numpy as np
@@ -68,7 +67,7 @@ def scheduling() -> str:
 def current_cpu() -> int:
     """The CPU this process last ran on (field 39 of /proc/self/stat), −1 where unknown.
     Read only at a missed deadline: with it a late tick can be set beside what that CPU did
-    meanwhile (sim_vehicle/stall_probe.py)."""
+    meanwhile (sim_vehicle/flights/stall_probe.py)."""
     try:
         with open("/proc/self/stat", "rb") as fh:
             return int(fh.read().rsplit(b")", 1)[1].split()[36])
@@ -258,8 +257,3 @@ def write_summary(node: OnboardNode, path: str, **extra) -> None:
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)         # readers never see half a file
-
-
-if __name__ == "__main__":  # pragma: no cover
-    from onboard.cli import main
-    sys.exit(main())

@@ -34,8 +34,8 @@ def _fmt(v) -> str:
 
 def results_table(result_json: dict) -> str:
     """A readable table of one flight, with the thesis' values where it prints them."""
-    from sim_vehicle.metrics import ERROR_KEYS
-    from sim_vehicle.thesis_tables import thesis_values
+    from sim_vehicle.experiments.metrics import ERROR_KEYS
+    from sim_vehicle.experiments.thesis_tables import thesis_values
 
     thesis = thesis_values(result_json["scenario"], result_json["condition"])
     lines = [f"{result_json['scenario']} / {result_json['condition']} / {result_json['controller']} "
@@ -97,8 +97,8 @@ def _progress_bar(total_s: float, label: str, enabled: bool):
 
 
 def cmd_fly(args) -> int:
-    from sim_vehicle.runner import fly_in_process
-    from sim_vehicle.scenario import load_scenario
+    from sim_vehicle.flights.runner import fly_in_process
+    from sim_vehicle.experiments.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     scenario.condition(args.condition)
@@ -106,14 +106,14 @@ def cmd_fly(args) -> int:
         scenario = scenario.with_iterations(args.iterations)
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: --iterations: {exc}") from None
-    from sim_vehicle.impairment import impairment_from_args
+    from sim_vehicle.links.impairment import impairment_from_args
     try:
         scenario = dataclasses.replace(scenario, mavlink_link=impairment_from_args(args, base=scenario.mavlink_link))
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: {exc}") from None
     show = not args.quiet and sys.stderr.isatty()
     if args.processes:
-        from sim_vehicle.processes import fly_processes, fly_team_processes
+        from sim_vehicle.flights.processes import fly_processes, fly_team_processes
         update, close = _progress_bar(scenario.duration_s + 5, f"{scenario.name} (processes, wall s)", show)
         try:
             if scenario.formation is not None:
@@ -128,7 +128,7 @@ def cmd_fly(args) -> int:
         update, close = _progress_bar(scenario.duration_s, f"{scenario.name} (sim s)", show)
         try:
             if scenario.formation is not None:
-                from sim_vehicle.team import fly_team_in_process
+                from sim_vehicle.flights.team import fly_team_in_process
                 result = fly_team_in_process(scenario, args.condition, seed=args.seed, progress=update)
             else:
                 result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update)
@@ -136,7 +136,7 @@ def cmd_fly(args) -> int:
             close()
     data = result.to_json()
     if args.plot:
-        from sim_vehicle.plots import write_flight_plots
+        from sim_vehicle.experiments.plots import write_flight_plots
         for v in result.vehicles:
             write_flight_plots(v.record, args.plot, f"{scenario.name} / {args.condition}")
     if args.json == "-":
@@ -155,8 +155,8 @@ def cmd_fly(args) -> int:
 
 
 def cmd_serve(args) -> int:
-    from sim_vehicle.scenario import load_scenario
-    from sim_vehicle.serve import serve
+    from sim_vehicle.experiments.scenario import load_scenario
+    from sim_vehicle.flights.serve import serve
 
     scenario = load_scenario(args.scenario)
     scenario.condition(args.condition)
@@ -167,15 +167,15 @@ def cmd_serve(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from sim_vehicle.run import PortPlan, run_vehicles
-    from sim_vehicle.scenario import load_scenario
+    from sim_vehicle.flights.run import PortPlan, run_vehicles
+    from sim_vehicle.experiments.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     scenario.condition(args.condition)
     ports = PortPlan(mocap=args.mocap_base_port, mavlink=args.mavlink_base_port,
                      mavlink_local=args.mavlink_local_base_port, gcs=args.gcs_port,
                      gcs_local=args.gcs_local_base_port)
-    from sim_vehicle.impairment import impairment_from_args
+    from sim_vehicle.links.impairment import impairment_from_args
     try:
         impairment = impairment_from_args(args, base=scenario.mavlink_link)
     except ValueError as exc:
@@ -245,7 +245,7 @@ def _jobs(text: str) -> int:
 
 
 def cmd_list(args) -> int:
-    from sim_vehicle.scenario import available_scenarios, load_scenario
+    from sim_vehicle.experiments.scenario import available_scenarios, load_scenario
     for name in available_scenarios():
         sc = load_scenario(name)
         print(f"{name:22s} {sc.description}")
@@ -256,7 +256,7 @@ def cmd_list(args) -> int:
 def cmd_reproduce(args) -> int:
     import shlex
 
-    from sim_vehicle.reproduce import reproduce, select_formation, select_tables
+    from sim_vehicle.experiments.reproduce import reproduce, select_formation, select_tables
     tables = select_tables(args.chapter, args.table, args.scenario)
     formation = select_formation(args.chapter, args.scenario, args.table)
     if not tables and not formation:
@@ -297,7 +297,7 @@ def main(argv=None) -> int:
     fly.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     fly.add_argument("--iterations", type=_iterations, default=None, metavar="N",
                      help="iLQR iterations per control step (the thesis flies 1 and 5)")
-    from sim_vehicle.impairment import add_impairment_arguments
+    from sim_vehicle.links.impairment import add_impairment_arguments
     add_impairment_arguments(fly)      # --link-delay-ms ... : the MAVLink links between the vehicles
     fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")
     fly.add_argument("--capture", action="store_true", help="--processes: record the serial link at both ends")
@@ -354,7 +354,7 @@ def main(argv=None) -> int:
 
     import os
 
-    from sim_vehicle.thesis_tables import FORMATION, TABLES
+    from sim_vehicle.experiments.thesis_tables import FORMATION, TABLES
     rep = sub.add_parser("reproduce", help="fly every flight behind the thesis' tables 3.2-6.2 and its formation "
                                            "figures and write a thesis-vs-Tandem report (report.md, figures, JSON)")
     rep.add_argument("--chapter", choices=["3", "4", "5", "6", "all"], default="all",
@@ -378,7 +378,7 @@ def main(argv=None) -> int:
         print(f"sim_vehicle: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - FlightError and friends: the reason, not a traceback
-        from sim_vehicle.runner import FlightError
+        from sim_vehicle.flights.runner import FlightError
         if isinstance(exc, FlightError):
             print(f"sim_vehicle: flight failed: {exc}", file=sys.stderr)
             return 1

@@ -1,5 +1,5 @@
 """Vicon Tracker "UDP object stream" codec (default port 51001), used by the onboard
-reader and by the SITL's emulator (sim_vehicle/vicon.py).
+reader and by the SITL's emulator (sim_vehicle/vehicle/vicon.py).
 
 Datagram layout, little-endian (public receivers: ``ViconTracker/UDPInterface.hpp`` of the
 ROS ``vicon_udp`` package, and Python readers that slice the same offsets)::

@@ -1,7 +1,7 @@
 """The quadrotor model of eq. (3.7)/(B.27) with rotors (3.52), as pure functions.
 
 python-control style: ``f(t, x, u, params) -> xdot``. The same kernels serve the truth
-plant (sim_vehicle.plant integrates them in a numba loop) and the design models
+plant (sim_vehicle.vehicle.plant integrates them in a numba loop) and the design models
 (linearisation for LQR/iLQR).
 
 State x (STATE_SIZE = 17)::

@@ -1,7 +1,7 @@
 """Every controller scenario of the thesis' comparison flies stably in the nominal condition.
 
 In-process flights on the real plant, firmware, link emulation, Vicon and estimator at
-50 Hz (sim_vehicle.runner). "Stable" here: the whole run is finite, the path is caught, and
+50 Hz (sim_vehicle.flights.runner). "Stable" here: the whole run is finite, the path is caught, and
 after the capture time the vehicle stays near the reference — position within 0.15 m RMSE
 per axis on paths, the attitude error vector within 0.05 RMSE per component on attitude
 runs. How close each gets, against the thesis' tables, is the reproduction report's business
@@ -14,8 +14,8 @@ import math
 
 import pytest
 
-from sim_vehicle.runner import fly_in_process
-from sim_vehicle.scenario import load_scenario
+from sim_vehicle.flights.runner import fly_in_process
+from sim_vehicle.experiments.scenario import load_scenario
 
 PATH_SCENARIOS = ["hinf-euler-path1", "hinf-euler-path2", "ibs-quat-path1", "ibs-quat-path2",
                   "ibs-euler-path1", "ibs-euler-path2", "ilqr-path1", "ilqr-path2", "lqr-path1", "lqr-path2"]

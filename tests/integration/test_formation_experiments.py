@@ -1,6 +1,6 @@
 """The formation experiments of thesis Section 4.8 (a leader and one follower, both starting
 on the floor) and five-vehicle teams on the helix (star and chain), flown in process
-(sim_vehicle/team.py): every vehicle its own plant, firmware, link, Vicon and onboard node.
+(sim_vehicle/flights/team.py): every vehicle its own plant, firmware, link, Vicon and onboard node.
 
 Each scenario is flown once per module (the fixture caches it): the team flights take ~15 s."""
 
@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from sim_vehicle.scenario import load_scenario
-from sim_vehicle.team import fly_team_in_process
+from sim_vehicle.experiments.scenario import load_scenario
+from sim_vehicle.flights.team import fly_team_in_process
 
 EXPERIMENTS = ["exp-formation-square", "exp-formation-helix", "exp-formation-eight"]
 TEAMS = ["exp-formation-helix-team", "exp-formation-helix-chain"]
@@ -43,7 +43,7 @@ def min_pairwise_distance_m(result, dt_s: float = 0.01) -> float:
 
 
 def test_the_team_wide_min_separation_starts_at_take_off_and_covers_every_other_vehicle():
-    from sim_vehicle.team import min_separation_m
+    from sim_vehicle.flights.team import min_separation_m
 
     class R:
         def __init__(self, t, truth):

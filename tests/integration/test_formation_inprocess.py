@@ -1,4 +1,4 @@
-"""Leader–follower formation flights in process (sim_vehicle/team.py): two simulated
+"""Leader–follower formation flights in process (sim_vehicle/flights/team.py): two simulated
 Hummingbirds, each with its own plant, firmware, serial link, Vicon and onboard node, the
 leader's state travelling to the follower as real MAVLink ODOMETRY bytes through an impaired
 channel on the simulated clock."""
@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from sim_vehicle.impairment import Impairment
-from sim_vehicle.scenario import SCENARIO_DIR, load_scenario
-from sim_vehicle.team import fly_team_in_process
+from sim_vehicle.links.impairment import Impairment
+from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
+from sim_vehicle.flights.team import fly_team_in_process
 
 SCENARIO = "hinf-quat-formation1"
 
@@ -95,7 +95,7 @@ def test_the_ilqr_follower_of_a_pushed_leader_yields_and_stays_clear():
 
 def test_a_formation_scenario_is_refused_in_the_single_vehicle_runner_and_its_file_checked(tmp_path):
     from onboard.config import ConfigError
-    from sim_vehicle.runner import FlightError, fly_in_process
+    from sim_vehicle.flights.runner import FlightError, fly_in_process
     with pytest.raises(FlightError):
         fly_in_process(load_scenario(SCENARIO))
     text = (SCENARIO_DIR / f"{SCENARIO}.toml").read_text().replace("leader = 1", "leader = 7")
@@ -112,7 +112,7 @@ def test_the_formation_over_real_processes(tmp_path):
     the host's stalls (docs/results.md) is flown again, up to three times, each printed."""
     import re
 
-    from sim_vehicle.processes import fly_team_processes
+    from sim_vehicle.flights.processes import fly_team_processes
     text = (SCENARIO_DIR / f"{SCENARIO}.toml").read_text()
     path = Path(tmp_path) / "formation-short.toml"
     path.write_text(re.sub(r"^duration_s = .*$", "duration_s = 15.0", text, flags=re.M))

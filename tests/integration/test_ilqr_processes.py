@@ -21,8 +21,8 @@ import re
 
 import pytest
 
-from sim_vehicle.processes import fly_processes
-from sim_vehicle.scenario import SCENARIO_DIR, load_scenario
+from sim_vehicle.flights.processes import fly_processes
+from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
 
 pytestmark = pytest.mark.processes
 

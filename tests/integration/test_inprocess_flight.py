@@ -12,9 +12,9 @@ import re
 import numpy as np
 import pytest
 
-from sim_vehicle import metrics
-from sim_vehicle.runner import fly_in_process
-from sim_vehicle.scenario import SCENARIO_DIR, load_scenario
+from sim_vehicle.experiments import metrics
+from sim_vehicle.flights.runner import fly_in_process
+from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
 
 VOLATILE = {"wall_s", "realtime_factor"}      # wall-clock figures differ between runs
 
@@ -163,7 +163,7 @@ def test_mocap_outage_descends_level_and_lands_with_the_reason_said(tmp_path):
     """The Vicon stream stops at 10 s of a hover: the onboard failsafe says so within the
     timeout, descends level on the barometric climb rate and stops the motors on the floor."""
     import re as _re
-    from sim_vehicle.scenario import SCENARIO_DIR, load_scenario as _load
+    from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario as _load
     text = (SCENARIO_DIR / "exp-hover.toml").read_text()
     text = _re.sub(r"^capture_s = .*$", "capture_s = 3.0\nduration_s = 30.0", text, flags=_re.M)
     text += "\n[sensors.mocap]\noutage_start_s = 10.0\n"

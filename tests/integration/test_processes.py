@@ -18,9 +18,9 @@ import pytest
 from onboard.links.asctec import protocol as hl
 from onboard.links.capture import DOWNLINK, UPLINK, read_capture
 
-from sim_vehicle.processes import _read_endpoints, free_udp_port, fly_processes
-from sim_vehicle.runner import fly_in_process
-from sim_vehicle.scenario import SCENARIO_DIR, load_scenario
+from sim_vehicle.flights.processes import _read_endpoints, free_udp_port, fly_processes
+from sim_vehicle.flights.runner import fly_in_process
+from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
 
 pytestmark = pytest.mark.processes
 

@@ -14,7 +14,7 @@ import time
 import pytest
 
 from onboard.links import vicon as vc
-from sim_vehicle.supervisor import read_endpoints, stop_process
+from sim_vehicle.flights.supervisor import read_endpoints, stop_process
 
 pytestmark = pytest.mark.processes
 

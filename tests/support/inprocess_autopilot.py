@@ -12,9 +12,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.cli import build_node
 from onboard.links.mavlink.autopilot import MavlinkAutopilot
 from onboard.links.mavlink import frames
-from sim_vehicle.link import LinkPair
-from sim_vehicle.scenario import load_scenario
-from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
+from sim_vehicle.links.serial_link import LinkPair
+from sim_vehicle.experiments.scenario import load_scenario
+from sim_vehicle.vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
 
 GCS_SYSID = 255
 

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim_vehicle.supervisor import parent_death_preexec
+from sim_vehicle.flights.supervisor import parent_death_preexec
 
 READY_TIMEOUT_S = 60.0
 # The test machines are shared 2-core VMs that deschedule a process for 200+ ms now and

@@ -199,7 +199,7 @@ def test_the_broadcast_plan_excludes_the_avoidance_of_a_yielding_follower():
     np.testing.assert_allclose([msg.afx, msg.afy, msg.afz], frames.acceleration_ned_m_s2(planned.acceleration_m_s2),
                                atol=1e-5)
     # and the in-process team runner broadcasts from the same place
-    from sim_vehicle.team import _flown_reference
+    from sim_vehicle.flights.team import _flown_reference
 
     class _S:
         pass

@@ -13,7 +13,7 @@ import pytest
 
 from onboard.links.asctec import protocol as P
 from onboard.model.airframe import RPM_TO_RAD_S, load_airframe
-from sim_vehicle.firmware import (AutopilotBoard, FirmwareSettings, HlpSettings, LlCommand, Llp,
+from sim_vehicle.vehicle.firmware import (AutopilotBoard, FirmwareSettings, HlpSettings, LlCommand, Llp,
                                   LlpMode, LlpSettings, SensorSettings)
 
 

@@ -25,7 +25,7 @@ from onboard.model import euler
 from onboard.model import quaternion as quat
 from onboard.model.airframe import load_airframe
 from onboard.model.mixer import mix
-from sim_vehicle.plant import Plant, initial_state
+from sim_vehicle.vehicle.plant import Plant, initial_state
 
 AF = load_airframe()
 MG = AF.mass_kg * AF.gravity_m_s2

@@ -1,4 +1,4 @@
-"""MAVLink link impairment model (sim_vehicle/impairment.py) on a simulated clock, seeded."""
+"""MAVLink link impairment model (sim_vehicle/links/impairment.py) on a simulated clock, seeded."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from onboard.config import ConfigError, ConfigReader
-from sim_vehicle.impairment import (ImpairedChannel, Impairment, add_impairment_arguments,
+from sim_vehicle.links.impairment import (ImpairedChannel, Impairment, add_impairment_arguments,
                                     impairment_from_args, impairment_from_config)
 
 

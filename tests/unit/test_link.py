@@ -1,4 +1,4 @@
-"""Link emulation (sim_vehicle/link.py) and the onboard transports over it."""
+"""Link emulation (sim_vehicle/links/serial_link.py) and the onboard transports over it."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import serial
 
 from onboard.links import transport as T
 from onboard.links.asctec import protocol as P
-from sim_vehicle.link import BytePipe, LinkPair, LinkParams, PtyEndpoint, UdpEndpoint
+from sim_vehicle.links.serial_link import BytePipe, LinkPair, LinkParams, PtyEndpoint, UdpEndpoint
 
 
 def test_byte_rate_1000_bytes_at_57600():

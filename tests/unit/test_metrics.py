@@ -1,4 +1,4 @@
-"""Flight metrics (sim_vehicle/metrics.py) on synthetic records with known answers."""
+"""Flight metrics (sim_vehicle/experiments/metrics.py) on synthetic records with known answers."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from sim_vehicle import metrics as M
-from sim_vehicle.metrics import FlightRecord, FlightRecordBuilder
+from sim_vehicle.experiments import metrics as M
+from sim_vehicle.experiments.metrics import FlightRecord, FlightRecordBuilder
 
 DT = 0.02
 

@@ -9,7 +9,7 @@ from onboard.model import quaternion as quat
 from onboard.model.airframe import load_airframe
 from onboard.model.mixer import (SAT_ROLL_PITCH, SAT_THRUST, SAT_YAW, Mixer, mix, mix_with_status,
                                  mixer_for, mixer_forward)
-from sim_vehicle.plant import Plant, initial_state
+from sim_vehicle.vehicle.plant import Plant, initial_state
 
 BACK, RIGHT, FRONT, LEFT = 0, 1, 2, 3      # rotors 1..4 of hummingbird.toml
 

@@ -1,4 +1,4 @@
-"""The truth plant of sim_vehicle.plant: equilibrium, free fall, disturbances, ground."""
+"""The truth plant of sim_vehicle.vehicle.plant: equilibrium, free fall, disturbances, ground."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from onboard.model import dynamics as dyn
 from onboard.model import quaternion as quat
 from onboard.model.airframe import load_airframe
-from sim_vehicle.plant import Disturbances, ForcePulse, Plant, initial_state, torque_disturbance_nm
+from sim_vehicle.vehicle.plant import Disturbances, ForcePulse, Plant, initial_state, torque_disturbance_nm
 
 
 @pytest.fixture(scope="module")
@@ -386,7 +386,7 @@ def test_plant_kernel_cache_depends_on_the_dynamics_source():
     import hashlib
     from pathlib import Path
 
-    from sim_vehicle import plant as plant_module
+    from sim_vehicle.vehicle import plant as plant_module
     cache_file = getattr(getattr(plant_module._advance, "_cache", None), "_cache_file", None)
     if cache_file is None or not hasattr(cache_file, "_source_stamp"):
         pytest.skip("this numba has no cache internals to tie")

@@ -11,9 +11,9 @@ import sys
 import numpy as np
 import pytest
 
-from sim_vehicle import reproduce as rp
-from sim_vehicle.metrics import FlightRecord
-from sim_vehicle.thesis_tables import TABLES, Row, TableSpec, thesis_values
+from sim_vehicle.experiments import reproduce as rp
+from sim_vehicle.experiments.metrics import FlightRecord
+from sim_vehicle.experiments.thesis_tables import TABLES, Row, TableSpec, thesis_values
 
 # ---------------------------------------------------------------- the thesis' numbers
 
@@ -222,7 +222,7 @@ def test_reproduce_table_3_2_subprocess(tmp_path):
 # ---------------------------------------------------------------- formation (Chapters 4, 5, 6)
 
 def test_formation_selection_and_plan():
-    from sim_vehicle.thesis_tables import FORMATION
+    from sim_vehicle.experiments.thesis_tables import FORMATION
     four = rp.select_formation("4")
     assert four == ["hinf-quat-formation1", "hinf-quat-formation2", "hinf-euler-formation1", "hinf-euler-formation2"]
     assert rp.select_tables("4") == []                                   # Chapter 4 prints no table

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 from sim_vehicle.cli import main
-from sim_vehicle.run import (PortPlan, onboard_command, plan_vehicles, serve_command, vehicle_line)
-from sim_vehicle.scenario import load_scenario
-from sim_vehicle.serve import SimClock, served_vehicle
-from sim_vehicle.supervisor import describe_returncode, parent_death_preexec, pdeathsig_available
+from sim_vehicle.flights.run import (PortPlan, onboard_command, plan_vehicles, serve_command, vehicle_line)
+from sim_vehicle.experiments.scenario import load_scenario
+from sim_vehicle.flights.serve import SimClock, served_vehicle
+from sim_vehicle.flights.supervisor import describe_returncode, parent_death_preexec, pdeathsig_available
 
 WORK = Path("/tmp/w")
 

@@ -1,4 +1,4 @@
-"""Scenario files (sim_vehicle/scenario.py, schema in configs/scenarios/README.md).
+"""Scenario files (sim_vehicle/experiments/scenario.py, schema in configs/scenarios/README.md).
 
 Every shipped scenario loads; every kind of mistake is refused with a ConfigError that
 names the file, the dotted key and the reason, before anything runs.
@@ -13,7 +13,7 @@ import pytest
 
 from onboard.config import ConfigError
 from onboard.guidance.paths import make_path
-from sim_vehicle.scenario import (SCENARIO_DIR, STANDARD_CONDITIONS, ImuSettings, LinkSettings,
+from sim_vehicle.experiments.scenario import (SCENARIO_DIR, STANDARD_CONDITIONS, ImuSettings, LinkSettings,
                                   MocapSettings, available_scenarios, load_scenario,
                                   resolve_scenario_path)
 

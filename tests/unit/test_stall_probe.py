@@ -1,4 +1,4 @@
-"""The host-stall probe's arithmetic (sim_vehicle/stall_probe.py) and the probe process itself."""
+"""The host-stall probe's arithmetic (sim_vehicle/flights/stall_probe.py) and the probe process itself."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from sim_vehicle import stall_probe as sp
+from sim_vehicle.flights import stall_probe as sp
 
 
 def test_intersect_keeps_only_what_both_lists_cover():

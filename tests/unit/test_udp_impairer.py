@@ -1,4 +1,4 @@
-"""The impairing UDP relay (sim_vehicle/udp_impairer.py) on real loopback sockets. Every
+"""The impairing UDP relay (sim_vehicle/links/udp_impairer.py) on real loopback sockets. Every
 port comes from the OS (bind port 0); every relay, socket and process is stopped/closed."""
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.links.mavlink.endpoints import open_endpoint
-from sim_vehicle.impairment import Impairment
-from sim_vehicle.udp_impairer import UdpImpairer, main, parse_hostport
+from sim_vehicle.links.impairment import Impairment
+from sim_vehicle.links.udp_impairer import UdpImpairer, main, parse_hostport
 
 M = mavlink2
 LOOP = ("127.0.0.1", 0)
@@ -186,7 +186,7 @@ def test_standalone_process_prints_port_and_counters_on_sigterm(udp):
     a, b = udp(), udp()
     fport = b.getsockname()[1]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_vehicle.udp_impairer", "--listen", "127.0.0.1:0",
+        [sys.executable, "-m", "sim_vehicle.links.udp_impairer", "--listen", "127.0.0.1:0",
          "--forward", f"127.0.0.1:{fport}", "--delay-ms", "20", "--seed", "3"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})

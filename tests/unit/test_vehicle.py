@@ -10,10 +10,10 @@ import pytest
 from onboard.links.asctec import protocol as P
 from onboard.model import quaternion as quat
 from onboard.model.airframe import load_airframe
-from sim_vehicle.firmware import LlpMode
-from sim_vehicle.link import LinkPair, LinkParams
-from sim_vehicle.plant import initial_state
-from sim_vehicle.vehicle import SimulatedHummingbird
+from sim_vehicle.vehicle.firmware import LlpMode
+from sim_vehicle.links.serial_link import LinkPair, LinkParams
+from sim_vehicle.vehicle.plant import initial_state
+from sim_vehicle.vehicle.hummingbird import SimulatedHummingbird
 
 
 @pytest.fixture(scope="module")

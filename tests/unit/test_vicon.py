@@ -10,7 +10,7 @@ import pytest
 
 from onboard.links import vicon as V
 from onboard.model import quaternion as quat
-from sim_vehicle.vicon import ViconEmulator, ViconUdpSender
+from sim_vehicle.vehicle.vicon import ViconEmulator, ViconUdpSender
 
 
 def _rx(a):

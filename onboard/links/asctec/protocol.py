@@ -1,7 +1,7 @@
 """The one codec of the HLP ground link (XBee, 57600 baud), used by both ends.
 
 The onboard driver encodes uplink packets and parses the downlink with this module; the
-emulated HLP (sim_vehicle/firmware/hlp.py) parses the uplink and encodes the downlink with
+emulated HLP (sim_vehicle/vehicle/firmware/hlp.py) parses the uplink and encodes the downlink with
 the same functions, so the wire format is written exactly once (DESIGN.md §2).
 
 Framing (asctec_protocol.md §5, ETH asctec_hl: ``asctec_hl_interface/src/comm.cpp`` and

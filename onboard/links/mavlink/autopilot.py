@@ -320,7 +320,7 @@ class MavlinkAutopilot:
     def _position_target(self, t_s: float):
         # guidance's plan before the separation guard and the avoidance (docs/formation.md §3.2):
         # on team links its acceleration is the others' feed-forward, and one vehicle's evasive
-        # manoeuvre must not be fed into another's reference (same source as sim_vehicle/team.py)
+        # manoeuvre must not be fed into another's reference (same source as sim_vehicle/flights/team.py)
         ref = self.core.planned_reference
         if ref is None or self.core.mode not in (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD,
                                                  Mode.HOLDING, Mode.RETURNING, Mode.LANDING, Mode.FOLLOWING):

@@ -12,13 +12,13 @@ import numpy as np
 
 from onboard.model.airframe import Airframe, load_airframe
 from onboard.node import mocap_object_name
-from sim_vehicle.firmware import FirmwareSettings
-from sim_vehicle.firmware.settings import HlpSettings, SensorSettings
-from sim_vehicle.link import LinkParams
-from sim_vehicle.plant import Disturbances, ForcePulse, initial_state
-from sim_vehicle.scenario import Condition, Scenario, VehicleSpec
-from sim_vehicle.vehicle import SimulatedHummingbird
-from sim_vehicle.vicon import ViconEmulator
+from sim_vehicle.vehicle.firmware import FirmwareSettings
+from sim_vehicle.vehicle.firmware.settings import HlpSettings, SensorSettings
+from sim_vehicle.links.serial_link import LinkParams
+from sim_vehicle.vehicle.plant import Disturbances, ForcePulse, initial_state
+from sim_vehicle.experiments.scenario import Condition, Scenario, VehicleSpec
+from sim_vehicle.vehicle.hummingbird import SimulatedHummingbird
+from sim_vehicle.vehicle.vicon import ViconEmulator
 
 
 @dataclasses.dataclass

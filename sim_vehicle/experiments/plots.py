@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim_vehicle.metrics import FlightRecord  # noqa: E402
+from sim_vehicle.experiments.metrics import FlightRecord  # noqa: E402
 
 RAD_S_TO_RPM = 60.0 / (2.0 * np.pi)
 

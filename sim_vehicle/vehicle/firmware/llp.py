@@ -27,7 +27,7 @@ from numba import njit
 from onboard.links.asctec import protocol as proto
 from onboard.model.airframe import RPM_TO_RAD_S, Airframe
 from onboard.model.mixer import mixer_for
-from sim_vehicle.firmware.settings import LlpSettings, SensorSettings, seconds_to_ticks
+from sim_vehicle.vehicle.firmware.settings import LlpSettings, SensorSettings, seconds_to_ticks
 
 
 class LlpMode(enum.IntEnum):

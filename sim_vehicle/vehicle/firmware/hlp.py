@@ -23,8 +23,8 @@ import numpy as np
 from onboard.links.asctec import protocol as proto
 from onboard.model.airframe import Airframe
 from onboard.model.mixer import mixer_for
-from sim_vehicle.firmware.llp import LlCommand, Llp
-from sim_vehicle.firmware.settings import HlpSettings, seconds_to_ticks
+from sim_vehicle.vehicle.firmware.llp import LlCommand, Llp
+from sim_vehicle.vehicle.firmware.settings import HlpSettings, seconds_to_ticks
 
 _RAD_S_TO_RPM = proto.RPM_PER_RAD_S
 _STARTING, _STOPPING = proto.MotorState.STARTING, proto.MotorState.STOPPING

@@ -3,7 +3,7 @@
     sim_vehicle reproduce [--chapter 3|4|5|6|all] [--table T ...] [--scenario NAME ...] --out DIR
                           [--json FILE] [--jobs N] [--quiet]
 
-For each table of `sim_vehicle.thesis_tables.TABLES` the rows name a scenario, a condition
+For each table of `sim_vehicle.experiments.thesis_tables.TABLES` the rows name a scenario, a condition
 and (iLQR) an iteration count; every distinct flight is flown once, in-process, in a pool
 of worker processes, and `DIR/report.md` puts the thesis' value, Tandem's whole-run value,
 their ratio and Tandem's after-capture value side by side, with one figure per scenario
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_vehicle.thesis_tables import FORMATION, TABLES, FormationFamily, TableSpec
+from sim_vehicle.experiments.thesis_tables import FORMATION, TABLES, FormationFamily, TableSpec
 
 CHAPTERS = {"3": ("3.2", "3.3", "3.4", "3.5"), "5": ("5.1", "5.2", "5.3"), "6": ("6.1", "6.2")}
 BAND = (0.5, 2.0)                 # a ratio Tandem/thesis outside this is flagged
@@ -124,7 +124,7 @@ def plan_runs(table_ids: list[str], specs: dict[str, TableSpec] = TABLES) -> lis
 
 def _yaw_errors(record) -> np.ndarray:
     """ψ_d − ψ wrapped to ±π: metrics' own where it has it, else the same Z-Y-X yaw here."""
-    from sim_vehicle import metrics
+    from sim_vehicle.experiments import metrics
     if hasattr(metrics, "yaw_error_rad"):
         return metrics.yaw_error_rad(record)
     def yaw(q):
@@ -135,7 +135,7 @@ def _yaw_errors(record) -> np.ndarray:
 
 def _errors(record) -> dict[str, np.ndarray]:
     """Per-sample errors of every key a table may print, yaw_rad included (Tables 3.5, 5.3)."""
-    from sim_vehicle import metrics
+    from sim_vehicle.experiments import metrics
     e = dict(metrics.errors(record))
     e.setdefault("yaw_rad", _yaw_errors(record))
     return e
@@ -147,7 +147,7 @@ def _finite(v) -> float | None:
 
 def stability(record, capture_s: float) -> dict:
     """Attitude runs: is the attitude error bounded and small at the end (PD² claim, 5.3.1.1)?"""
-    from sim_vehicle import metrics
+    from sim_vehicle.experiments import metrics
     norm = metrics.attitude_error_norm(record)
     t = record.t_s
     finite = bool(np.isfinite(record.truth).all() and np.isfinite(norm).all())
@@ -165,8 +165,8 @@ def fly_one(key: RunKey) -> dict:
     """Fly one run; never raises: a failure comes back as status "failed" and its reason."""
     t0 = time.perf_counter()
     try:
-        from sim_vehicle.runner import fly_in_process
-        from sim_vehicle.scenario import load_scenario
+        from sim_vehicle.flights.runner import fly_in_process
+        from sim_vehicle.experiments.scenario import load_scenario
         scenario = load_scenario(key.scenario)
         if key.iterations is not None:
             if hasattr(scenario, "with_iterations"):      # checks the count like the file's
@@ -175,7 +175,7 @@ def fly_one(key: RunKey) -> dict:
                 try:
                     scenario = dataclasses.replace(scenario, iterations=key.iterations)
                 except TypeError:
-                    raise RuntimeError("sim_vehicle.scenario.Scenario has no `iterations` field: "
+                    raise RuntimeError("sim_vehicle.experiments.scenario.Scenario has no `iterations` field: "
                                        f"cannot fly iLQR({key.iterations})") from None
         scenario.condition(key.condition)
         if getattr(scenario, "formation", None) is not None:
@@ -222,7 +222,7 @@ def leader_follower_distance(follower, follower_t0_s: float, leader, leader_t0_s
 def fly_team(scenario, key: RunKey) -> dict:
     """A [formation] scenario: the whole team in process; the (first) follower's formation figures
     and the leader's own tracking. Raises on failure (fly_one reports it)."""
-    from sim_vehicle.team import fly_team_in_process
+    from sim_vehicle.flights.team import fly_team_in_process
     result = fly_team_in_process(scenario, key.condition)
     data = result.to_json()
     form = scenario.formation
@@ -256,7 +256,7 @@ def fly_team(scenario, key: RunKey) -> dict:
 def _available(key: RunKey) -> tuple[bool, str, float]:
     """(exists, reason, duration_s); the duration orders the runs longest first."""
     from onboard.config import ConfigError
-    from sim_vehicle.scenario import load_scenario, resolve_scenario_path
+    from sim_vehicle.experiments.scenario import load_scenario, resolve_scenario_path
     try:
         resolve_scenario_path(key.scenario)
     except ConfigError:
@@ -796,7 +796,7 @@ def formation_figure_groups(scenarios: list[str], families: dict[str, FormationF
 
 
 def _write_formation_figures(out: Path, scenarios: list[str], outcomes: dict[str, dict]) -> list[dict]:
-    from sim_vehicle.report_plots import write_distance_figure, write_team_figure
+    from sim_vehicle.experiments.report_plots import write_distance_figure, write_team_figure
     figures = []
     for g in formation_figure_groups(scenarios):
         fn = f"{g['name']}.png"
@@ -1014,7 +1014,7 @@ def reproduce(table_ids: list[str], out_dir: str | Path, json_path: str | Path |
     if formation:
         data["formation"] = build_formation(formation, outcomes)
 
-    from sim_vehicle.report_plots import write_group_figure
+    from sim_vehicle.experiments.report_plots import write_group_figure
     figures: list[dict] = []
     for g in figure_groups(table_ids, specs):
         series = [(label, outcomes[k.id]["record"]) for label, k in g["runs"]

@@ -20,11 +20,11 @@ import numpy as np
 from onboard.cli import build_node
 from onboard.flight import Mode
 from onboard.model import quaternion as quat
-from sim_vehicle import metrics
-from sim_vehicle.link import LinkPair
-from sim_vehicle.metrics import FlightRecord, FlightRecordBuilder
-from sim_vehicle.scenario import Scenario
-from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
+from sim_vehicle.experiments import metrics
+from sim_vehicle.links.serial_link import LinkPair
+from sim_vehicle.experiments.metrics import FlightRecord, FlightRecordBuilder
+from sim_vehicle.experiments.scenario import Scenario
+from sim_vehicle.vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
 
 START_TIMEOUT_S = 10.0     # the onboard node must be flying its path by then
 RECORDED_MODES = (Mode.FLYING, Mode.FOLLOWING, Mode.HOLDING)
@@ -43,7 +43,7 @@ class VehicleResult:
     path_t0_s: float
     deadline_misses: int = 0
     role: str | None = None                  # "leader" / "follower" in a formation
-    formation: dict | None = None            # a follower's formation figures (sim_vehicle/team.py)
+    formation: dict | None = None            # a follower's formation figures (sim_vehicle/flights/team.py)
     control_step_ms: dict | None = None      # --processes: compute time per control step (onboard summary)
     late_ticks_s: list | None = None         # --processes: (due, ran, cpu) of each missed deadline
     deadline_misses_host_stall: int | None = None   # of those, how many a stall of the host accounts for
@@ -65,11 +65,11 @@ class FlightResult:
     vehicles: list[VehicleResult]
     wall_s: float
     mode: str                # "in-process" or "processes"
-    host_stalls: dict | None = None          # --processes: the stall probe's summary (sim_vehicle/stall_probe.py)
+    host_stalls: dict | None = None          # --processes: the stall probe's summary (sim_vehicle/flights/stall_probe.py)
 
     def attribute_deadline_misses(self, probe: dict | None) -> None:
         """Set each vehicle's deadline_misses_host_stall and host_stalls from the probe's JSON."""
-        from sim_vehicle import stall_probe
+        from sim_vehicle.flights import stall_probe
         self.host_stalls = stall_probe.summary(probe)
         if probe is None:
             return
@@ -133,7 +133,7 @@ def reference_position(scenario: Scenario, ref) -> np.ndarray:
 
 
 def reference_quaternion(scenario: Scenario, ref) -> np.ndarray:
-    """What the attitude errors are measured against (sim_vehicle/metrics.py)."""
+    """What the attitude errors are measured against (sim_vehicle/experiments/metrics.py)."""
     if scenario.kind == "attitude":
         return np.asarray(ref.quaternion, dtype=float)
     return quat.from_euler(0.0, 0.0, ref.yaw_rad)

@@ -31,10 +31,10 @@ import signal
 import time
 
 from onboard.flightlog import CsvLog
-from sim_vehicle.link import PtyEndpoint, UdpEndpoint
-from sim_vehicle.scenario import Scenario, VehicleSpec
-from sim_vehicle.vicon import ViconUdpSender
-from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
+from sim_vehicle.links.serial_link import PtyEndpoint, UdpEndpoint
+from sim_vehicle.experiments.scenario import Scenario, VehicleSpec
+from sim_vehicle.vehicle.vicon import ViconUdpSender
+from sim_vehicle.vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
 
 TRUTH_COLUMNS = ["wall_s", "t_s"] + [f"x{i}" for i in range(17)]
 TRUTH_PERIOD_S = 0.01

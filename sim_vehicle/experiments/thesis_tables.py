@@ -8,7 +8,7 @@ a LaTeX minus ("$H_{\\infty} - 30\\%$") is written −, plain-text rows keep the
 JSON's radians.
 
 `TABLES` says, for every table, which scenario, condition and iLQR iteration count fly
-each row (sim_vehicle/reproduce.py flies them; `thesis_values` serves `sim_vehicle fly`).
+each row (sim_vehicle/experiments/reproduce.py flies them; `thesis_values` serves `sim_vehicle fly`).
 """
 
 from __future__ import annotations

@@ -157,7 +157,7 @@ class Scenario:
     link: LinkSettings
     iterations: int | None = None             # iLQR iterations per control step ([controller] iterations)
     formation: FormationSpec | None = None    # [formation]: a leader–follower team
-    mavlink_link: object = None               # [mavlink_link]: sim_vehicle.impairment.Impairment between vehicles
+    mavlink_link: object = None               # [mavlink_link]: sim_vehicle.links.impairment.Impairment between vehicles
 
     @property
     def controller_options(self) -> dict:
@@ -283,7 +283,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise cfg.error("vehicles", f"vehicle ids must be unique (got {ids})")
 
     formation = _read_formation(cfg, vehicles) if cfg.has("formation") else None
-    from sim_vehicle.impairment import Impairment, impairment_from_config
+    from sim_vehicle.links.impairment import Impairment, impairment_from_config
     mavlink_link = (impairment_from_config(cfg.table("mavlink_link")) if cfg.has("mavlink_link")
                     else Impairment.none())
 

@@ -4,7 +4,7 @@ other member — the shared channel of a team's radios, as mavlink-router's UDP 
 
 Members are learned from the datagrams themselves (a member is an address that has sent);
 each ordered pair (sender, receiver) gets its own ImpairedChannel on the wall clock
-(sim_vehicle/impairment.py), so `--link-loss 0.15` loses 15 % of what each vehicle hears,
+(sim_vehicle/links/impairment.py), so `--link-loss 0.15` loses 15 % of what each vehicle hears,
 independently per receiver. A thread; `stop()` by the process that started it.
 """
 
@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from sim_vehicle.impairment import ImpairedChannel, Impairment
+from sim_vehicle.links.impairment import ImpairedChannel, Impairment
 
 _IDLE_WAIT_S = 0.05
 

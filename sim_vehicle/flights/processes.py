@@ -23,12 +23,12 @@ import numpy as np
 from onboard.flight import Event
 from onboard.flightlog import read_csv_log
 from onboard.guidance.paths import make_path
-from sim_vehicle.metrics import FlightRecordBuilder
-from sim_vehicle.runner import (FlightError, FlightResult, VehicleResult, reference_position,
+from sim_vehicle.experiments.metrics import FlightRecordBuilder
+from sim_vehicle.flights.runner import (FlightError, FlightResult, VehicleResult, reference_position,
                                  reference_quaternion)
-from sim_vehicle.scenario import Scenario
-from sim_vehicle.stall_probe import StallProbe
-from sim_vehicle.supervisor import StartupError, free_udp_port, read_endpoints, stop_process
+from sim_vehicle.experiments.scenario import Scenario
+from sim_vehicle.flights.stall_probe import StallProbe
+from sim_vehicle.flights.supervisor import StartupError, free_udp_port, read_endpoints, stop_process
 
 STARTUP_TIMEOUT_S = 60.0
 FLYING_MODES = ("flying", "following", "holding")
@@ -222,8 +222,8 @@ def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: 
     and one `onboard`, the onboard processes talking MAVLink ODOMETRY over loopback UDP through
     a TeamHub (the team's radio, impaired as the scenario's [mavlink_link] says). Followers
     fly FOLLOWING from the start (their TDM_FOL_* parameters); the leader its path."""
-    from sim_vehicle.team import add_formation_figures
-    from sim_vehicle.team_hub import TeamHub
+    from sim_vehicle.flights.team import add_formation_figures
+    from sim_vehicle.links.team_hub import TeamHub
 
     form = scenario.formation
     if form is None:

@@ -13,7 +13,7 @@ vehicles, whose positions are then used. Stdout, once everything is up::
 
 Then it stays up until SIGINT (Ctrl-C), SIGTERM or SIGHUP, stops every child by pid and
 exits 0; if a child dies on its own, it names it and its exit code on stderr, stops the
-others and exits 1. Children run under `sim_vehicle.supervisor` (own process group,
+others and exits 1. Children run under `sim_vehicle.flights.supervisor` (own process group,
 SIGTERM on the launcher's death), with their stdout and stderr in DIR/<name>.log.
 """
 
@@ -28,8 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from sim_vehicle.scenario import Scenario
-from sim_vehicle.supervisor import StartupError, Supervisor, describe_returncode, free_udp_port, read_endpoints
+from sim_vehicle.experiments.scenario import Scenario
+from sim_vehicle.flights.supervisor import StartupError, Supervisor, describe_returncode, free_udp_port, read_endpoints
 
 SPACING_M = 2.0                      # vehicle i at y = -SPACING_M * i (east of vehicle 0)
 SERVE_STARTUP_TIMEOUT_S = 60.0
@@ -200,7 +200,7 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
     status = 0
     hub = None
     if n > 1:
-        from sim_vehicle.team_hub import TeamHub
+        from sim_vehicle.links.team_hub import TeamHub
         hub = TeamHub(HOST, 0, impairment=impairment).start()
     try:
         try:

@@ -23,7 +23,7 @@ class SensorSettings:
     """The LLP's attitude "data fusion" output = truth + bias + white noise (1σ values).
 
     Applied to what the LLP's own controllers see and to what the HLP streams in IMU
-    packets. Defaults are small MEMS-grade numbers (sim_vehicle.scenario.ImuSettings uses
+    packets. Defaults are small MEMS-grade numbers (sim_vehicle.experiments.scenario.ImuSettings uses
     the same gyro and accelerometer values).
     """
     angle_noise_rad: float = 0.002            # roll, pitch, yaw (≈ 0.1°)

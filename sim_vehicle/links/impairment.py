@@ -1,12 +1,12 @@
 """Impairments for the MAVLink (UDP) links between processes: delay, jitter, loss, bursty
 loss and a rate limit, on datagrams.
 
-Not the AscTec serial link (sim_vehicle/link.py emulates that byte stream): here the unit
+Not the AscTec serial link (sim_vehicle/links/serial_link.py emulates that byte stream): here the unit
 is a whole datagram, which is what a MAVLink UDP link loses, delays and reorders.
 
 `ImpairedChannel` is one direction of a link on an injected clock (seconds, monotonic; no
 wall clock inside): in-process runs drive it with simulated time, the UDP relay
-(sim_vehicle/udp_impairer.py) with ``time.monotonic()``. A datagram sent at ``t`` goes
+(sim_vehicle/links/udp_impairer.py) with ``time.monotonic()``. A datagram sent at ``t`` goes
 through three stages, in this order:
 
 1. **Rate limit** (``rate_bps`` > 0; 0 = unlimited). Serialisation of the datagram's bytes

@@ -19,8 +19,8 @@ import math
 import numpy as np
 
 from onboard.model.airframe import Airframe
-from sim_vehicle.firmware import AutopilotBoard, FirmwareSettings
-from sim_vehicle.plant import Disturbances, Plant
+from sim_vehicle.vehicle.firmware import AutopilotBoard, FirmwareSettings
+from sim_vehicle.vehicle.plant import Disturbances, Plant
 
 TICK_S = 0.001
 

@@ -22,9 +22,9 @@ from __future__ import annotations
 import numpy as np
 
 from onboard.model.airframe import Airframe
-from sim_vehicle.firmware.hlp import Hlp
-from sim_vehicle.firmware.llp import Llp, LlpMode
-from sim_vehicle.firmware.settings import FirmwareSettings
+from sim_vehicle.vehicle.firmware.hlp import Hlp
+from sim_vehicle.vehicle.firmware.llp import Llp, LlpMode
+from sim_vehicle.vehicle.firmware.settings import FirmwareSettings
 
 
 class AutopilotBoard:

@@ -29,11 +29,11 @@ from onboard.guidance.formation import FormationGeometry
 from onboard.links.mavlink.frames import FrameError
 from onboard.links.mavlink.leader_link import (leader_state_from_message, leader_state_message,
                                                planned_acceleration_from_message, planned_acceleration_message)
-from sim_vehicle.impairment import ImpairedChannel
-from sim_vehicle import metrics
-from sim_vehicle.metrics import CAUGHT_POSITION_M, FlightRecord
-from sim_vehicle.runner import FlightError, FlightResult, VehicleSim
-from sim_vehicle.scenario import Scenario
+from sim_vehicle.links.impairment import ImpairedChannel
+from sim_vehicle.experiments import metrics
+from sim_vehicle.experiments.metrics import CAUGHT_POSITION_M, FlightRecord
+from sim_vehicle.flights.runner import FlightError, FlightResult, VehicleSim
+from sim_vehicle.experiments.scenario import Scenario
 
 
 def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
