@@ -238,6 +238,9 @@ class FlightCore:
         self._speed_m_s = settings.cruise_speed_m_s
         self._offboard = None                   # the latest offboard set-point
         self._t_offboard: float | None = None
+        # Who sends the set-points may judge their silence (MAVLink: a wall-paced client, on
+        # both clocks — onboard/links/mavlink/liveness.py); None: on the control clock
+        self.offboard_silence = None            # callable(t_s) -> s
         self._offboard_ref: Reference | None = None
         self._t_last_step: float | None = None
         self._dt_s = 0.0                        # since the previous step (offboard integration)
@@ -447,6 +450,14 @@ class FlightCore:
         self._offboard = target
         self._t_offboard = t_s
 
+    def offboard_silence_s(self, t_s: float) -> float:
+        """Since the latest offboard set-point [s] (inf: none yet)."""
+        if self._t_offboard is None:
+            return math.inf
+        if self.offboard_silence is not None:
+            return float(self.offboard_silence(t_s))
+        return t_s - self._t_offboard
+
     def start_offboard(self, t_s: float) -> None:
         s = self.settings
         if self.mode is Mode.OFFBOARD:
@@ -456,7 +467,7 @@ class FlightCore:
         # PX4's rule: a set-point younger than the stream's period at 2 Hz. One is enough —
         # MAVSDK sends its first set-point and asks for OFFBOARD within the same few ms, its
         # 20 Hz stream following; the loss timeout then holds the stream to > 1/COM_OF_LOSS_T.
-        if self._t_offboard is None or t_s - self._t_offboard > s.offboard_fresh_s:
+        if self._t_offboard is None or self.offboard_silence_s(t_s) > s.offboard_fresh_s:
             raise FlightCommandError("offboard refused: no set-point stream (> 2 Hz) yet")
         if self.mode is Mode.ARMED:
             self.controller.reset()
@@ -718,8 +729,9 @@ class FlightCore:
 
     def _fly_offboard(self, t_s: float, state: VehicleState) -> list[Action]:
         s = self.settings
-        if t_s - self._t_offboard > s.offboard_loss_s:
-            self._start_hold(t_s, f"offboard set-points lost ({t_s - self._t_offboard:.2f} s): holding", "warning")
+        silent = self.offboard_silence_s(t_s)
+        if silent > s.offboard_loss_s:
+            self._start_hold(t_s, f"offboard set-points lost ({silent:.2f} s): holding", "warning")
             return self._guided(t_s)
         sp = self._offboard
         dt = self._dt_s

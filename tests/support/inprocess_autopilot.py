@@ -42,6 +42,14 @@ class Sim:
         self.received: list = []          # (t, msg) everything the autopilot sent
         self.gcs_heartbeat_s: float | None = 1.0   # period of our GCS heartbeat; None = silent
         self._next_hb = 0.0
+        # The wall clock the driver reads, as a function of the simulated time (a lock-step
+        # run at a speed factor, or paused): the ground station's heartbeats are paced on it.
+        # None: the wall clock is the simulated clock (1x).
+        self.wall_of = None
+
+    @property
+    def wall(self) -> float:
+        return self.t if self.wall_of is None else float(self.wall_of(self.t))
 
     # -- the clock
     def run(self, seconds: float, until=None) -> bool:
@@ -60,8 +68,11 @@ class Sim:
         self.vehicle.receive(self.link.uplink.read(t), t)
         for t_deliver, datagram in self.vicon.sample(t, self.vehicle.plant.x_view):
             self.node.receive_mocap(datagram, t_deliver)
-        if self.gcs_heartbeat_s is not None and t >= self._next_hb:
-            self._next_hb = t + self.gcs_heartbeat_s
+        wall = self.wall
+        if self.gcs_heartbeat_s is not None and wall >= self._next_hb:
+            # one per step at most: what a client sent while the simulation stood still waits
+            # in the socket and is read at the next instant
+            self._next_hb = wall + self.gcs_heartbeat_s
             self.send(mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID,
                                                          0, 0, 0, 3))
         if t >= self._next_ctrl - 1e-12:
@@ -69,7 +80,7 @@ class Sim:
             out = self.node.tick(t)
             if out:
                 self.link.uplink.write(out, t)
-            self._deliver(self.ap.tick(t, t))
+            self._deliver(self.ap.tick(t, self.wall))
 
     # -- MAVLink in and out
     def send(self, msg) -> list:
@@ -78,7 +89,7 @@ class Sim:
         parsed = self.rx.parse_buffer(wire)
         out = []
         for m in parsed or []:
-            out += self.ap.handle(m, 0, self.t, self.t)
+            out += self.ap.handle(m, 0, self.t, self.wall)
         self._deliver(out)
         return [m for _, m in out]
 

@@ -139,14 +139,58 @@ def test_takeoff_altitude_default_param_and_amsl():
     s.run(1.0)
     s.ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     home_z = float(s.ap.telemetry.home_position_m[2])
-    for bad in (488.0 + 50.0, 488.0, 0.0, 488.0 - 3.0):
-        res, text = s.ack(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, bad)
-        assert res == DENIED and "take-off" in text, (bad, res, text)
-        assert s.core.mode in (Mode.STARTING, Mode.ARMED)
+    res, text = s.ack(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, 488.0 + home_z + 50.0)
+    assert res == DENIED and "take-off" in text, (res, text)       # 50 m: not in a room
+    assert s.core.mode in (Mode.STARTING, Mode.ARMED)
     assert s.ack(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, 488.0 + home_z + 2.0)[0] == ACCEPTED
     assert wait_mode(s, Mode.HOLDING, 15.0)
     s.run(1.0)
     assert s.position_m[2] - home_z == pytest.approx(2.0, abs=0.05)
+
+
+@pytest.mark.parametrize("alt_amsl", [2.0, 0.0, 488.0, 488.0 - 3.0])
+def test_takeoff_below_the_minimum_climbs_to_mis_takeoff_alt(alt_amsl):
+    """MAVProxy's `takeoff 2` sends param7 = 2 (m AMSL, PX4's reading), far below a home at
+    488 m: PX4 takes off to home + MIS_TAKEOFF_ALT and says "Using minimum takeoff altitude"
+    (Navigator takeoff.cpp), critical as the asked altitude is > 0.1 m below it."""
+    s = Sim()
+    s.run(1.0)
+    s.ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    home_z = float(s.ap.telemetry.home_position_m[2])
+    minimum = s.ap.params.get("MIS_TAKEOFF_ALT")
+    res, text = s.ack(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, alt_amsl)
+    assert res == ACCEPTED, (res, text)
+    s.run(0.1)
+    said = [m for _, m in s.received if m.get_type() == "STATUSTEXT"
+            and m.text.startswith("Using minimum takeoff altitude")]
+    assert said and said[0].severity == M.MAV_SEVERITY_CRITICAL, s.texts()
+    assert f"{minimum:.2f} m" in said[0].text
+    assert wait_mode(s, Mode.HOLDING, 15.0)
+    s.run(1.0)
+    assert s.position_m[2] - home_z == pytest.approx(minimum, abs=0.05)
+
+
+def test_takeoff_nan_and_just_below_the_minimum():
+    s = Sim()
+    s.run(1.0)
+    s.ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    home_z = float(s.ap.telemetry.home_position_m[2])
+    minimum = s.ap.params.get("MIS_TAKEOFF_ALT")
+    # 5 cm below the minimum: the minimum, silently (PX4 complains only beyond 0.1 m)
+    assert s.ack(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, 488.0 + home_z + minimum - 0.05)[0] == ACCEPTED
+    s.run(0.1)
+    assert not [t for t in s.texts() if t.startswith("Using minimum")], s.texts()
+    assert wait_mode(s, Mode.HOLDING, 15.0)
+    s.run(1.0)
+    assert s.position_m[2] - home_z == pytest.approx(minimum, abs=0.05)
+    # NaN: the minimum, said at info severity
+    s = Sim()
+    s.run(1.0)
+    s.ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert s.ack(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7)[0] == ACCEPTED
+    s.run(0.1)
+    said = [m for _, m in s.received if m.get_type() == "STATUSTEXT" and m.text.startswith("Using minimum")]
+    assert said and said[0].severity == M.MAV_SEVERITY_INFO
 
 
 def test_refusals_and_idempotent_arming():

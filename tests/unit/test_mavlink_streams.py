@@ -313,3 +313,54 @@ def test_builder_rejects_bad_config():
         TelemetryBuilder(0, **ORIGIN)
     with pytest.raises(ValueError):
         TelemetryBuilder(1, origin_lat_deg=math.nan, origin_lon_deg=0.0, origin_alt_m=0.0)
+
+
+# -------------------------------------------------------------------------- SYSTEM_TIME, geofence
+STIME = M.MAVLINK_MSG_ID_SYSTEM_TIME
+
+
+def test_system_time_streamed_at_1_hz_by_default():
+    sched = StreamScheduler(TANDEM_DEFAULT_RATES_HZ)
+    assert sched.interval_s(STIME) == pytest.approx(1.0)
+    counts = run(sched, 0.0, 10.0)
+    assert counts[STIME] == 10
+    # and still switchable like any other stream
+    assert sched.set_interval(STIME, -1).result == M.MAV_RESULT_ACCEPTED
+    assert STIME not in run(sched, 10.0, 13.0)
+
+
+def test_system_time_boot_ms_and_unix_time_on_the_vehicle_clock():
+    tb = TelemetryBuilder(1, **ORIGIN, boot_t_s=100.0)
+    epoch = 1_800_000_000.25              # Unix time of control time 0, from the driver
+    st = wire(tb.system_time(112.5, epoch))
+    assert st.time_boot_ms == 12_500
+    assert st.time_unix_usec == 1_800_000_112_750_000
+    # both advance together with the control clock (a speed-up or lock-step changes neither)
+    st2 = wire(tb.system_time(212.5, epoch))
+    assert st2.time_boot_ms - st.time_boot_ms == 100_000
+    assert st2.time_unix_usec - st.time_unix_usec == 100_000_000
+    # the same time_boot_ms as every other message at that instant (one monotonic clock)
+    assert wire(tb.attitude(state(), 212.5)).time_boot_ms == st2.time_boot_ms
+    assert wire(tb.system_time(150.0, epoch)).time_boot_ms == st2.time_boot_ms   # never back
+    # no epoch given (the driver knows none): 0, "no Unix time"
+    assert wire(tb.system_time(300.0)).time_unix_usec == 0
+    assert wire(tb.system_time(300.0, float("nan"))).time_unix_usec == 0
+
+
+def test_sys_status_geofence_bits_read_as_no_breach(tb):
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    # Tandem has no fence: not present, not enabled, and healthy (no breach), which is what
+    # MAVProxy's fence module reads as "no breach" (it says "fence breach" on a clear bit)
+    s = wire(tb.sys_status(True))
+    assert not s.onboard_control_sensors_present & fence
+    assert not s.onboard_control_sensors_enabled & fence
+    assert s.onboard_control_sensors_health & fence
+    assert wire(tb.sys_status(False)).onboard_control_sensors_health & fence
+    # with a fence: present and enabled; breached: the health bit clears
+    f = wire(tb.sys_status(True, geofence=True))
+    assert f.onboard_control_sensors_present & fence and f.onboard_control_sensors_enabled & fence
+    assert f.onboard_control_sensors_health & fence
+    b = wire(tb.sys_status(True, geofence=True, geofence_breached=True))
+    assert not b.onboard_control_sensors_health & fence
+    # the other bits are untouched by the fence
+    assert b.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK

@@ -12,9 +12,13 @@ out (`link_id` None = every link). It owns
   become PX4 custom modes and landed states (table `PX4_MODE_OF`);
 * the ground-station failsafe: the core cannot see heartbeats, this object can.
 
-`t_s` is the vehicle's control clock (the simulated time at a speed-up); `wall_s` is the
-wall clock, on which a ground station's heartbeats arrive, so the heartbeat-loss failsafe
-is timed on it (mavlink_autopilot.md, "Multi-vehicle SITL conventions").
+`t_s` is the vehicle's control clock (the simulated time at a speed-up or in lock-step);
+`wall_s` is the wall clock, read by the driver, on which a ground station's heartbeats and an
+offboard client's set-points are sent. Their loss failsafes judge the silence on both clocks
+(the lesser of the two: liveness.py), so that neither a speed-up nor a paused lock-step run
+trips them, while a client that goes away still does (docs/mavlink.md, "Time"). Every
+`time_boot_ms` and the TIMESYNC answers are on the control clock; SYSTEM_TIME's Unix time is
+`unix_epoch_s` (set by the driver: the Unix time of control time 0) + `t_s`.
 
 Fly a thesis path by name: MAV_CMD_USER_1 (31010, ``MAV_CMD_TDM_FLY_PATH``) with param1 =
 the path's index in `onboard.guidance.paths.PATHS` (NaN: parameter TDM_PATH), from Hold or
@@ -34,6 +38,7 @@ from onboard.flight import FlightCommandError, FlightCore, MissionStep, Mode
 from onboard.links.mavlink import frames, px4_modes, responders
 from onboard.links.mavlink.commands import CommandResult, CommandService
 from onboard.links.mavlink.frames import FrameError, GeodeticOrigin
+from onboard.links.mavlink.liveness import PeerSilence
 from onboard.links.mavlink.missions import MissionService
 from onboard.links.mavlink.offboard import SetpointError, decode_setpoint
 from onboard.config import ConfigError
@@ -142,6 +147,10 @@ class MavlinkAutopilot:
         self.team_states_bad = 0
         self.time_scale = 1.0                    # control clock / wall clock (the SITL's --speedup)
         self._wall_now = 0.0
+        self.unix_epoch_s: float | None = None   # Unix time of control time 0 (driver's); SYSTEM_TIME
+        self.gcs_link = PeerSilence()            # ground-station heartbeats, on both clocks
+        self.offboard_link = PeerSilence()       # offboard set-points, on both clocks
+        core.offboard_silence = self.offboard_link.silence_s
         self._register_commands()
         self._next_controller = None             # built by the TDM_CTRL check, installed on change
         self.params.add_check(self._check_param)
@@ -176,7 +185,7 @@ class MavlinkAutopilot:
         here = lambda msgs: [(link_id, m) for m in msgs]   # noqa: E731  answers go back where asked
         try:
             if kind == "HEARTBEAT":
-                self._on_heartbeat(msg, wall_s)
+                self._on_heartbeat(msg, wall_s, t_s)
                 return []
             if kind in ("COMMAND_LONG", "COMMAND_INT"):
                 return here(self.commands.handle(msg, t_s))
@@ -195,7 +204,7 @@ class MavlinkAutopilot:
                         self.core.hold(t_s, f"{exc.reason}: holding", "warning")
                 return out
             if kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"):
-                return here(self._on_setpoint(msg, t_s))
+                return here(self._on_setpoint(msg, t_s, wall_s))
             if kind == "ODOMETRY":
                 self._on_odometry(msg, t_s, wall_s)
                 return []
@@ -210,7 +219,9 @@ class MavlinkAutopilot:
             if kind == "PING":
                 return here(responders.answer_ping(msg, self.sysid, self.compid, t_s))
             if kind == "TIMESYNC":
-                return here(responders.answer_timesync(msg, self.sysid, self.compid, t_s))
+                # tc1 on the clock of time_boot_ms (the vehicle's, simulated in SITL)
+                return here(responders.answer_timesync(msg, self.sysid, self.compid,
+                                                       t_s - self.telemetry.boot_t_s))
             if kind == "FILE_TRANSFER_PROTOCOL":      # no files: NAK at once (MAVProxy's param FTP)
                 return here(responders.answer_ftp(msg, self.sysid, self.compid, t_s))
             if kind == "REQUEST_DATA_STREAM":
@@ -228,6 +239,7 @@ class MavlinkAutopilot:
         core = self.core
         out: list = []
         self._wall_now = wall_s
+        self.offboard_link.now(t_s, wall_s)
         self._gcs_failsafe(t_s, wall_s)
         self._follow_home(t_s)
         for ev in core.events[self._n_events:]:
@@ -289,6 +301,8 @@ class MavlinkAutopilot:
             return self.missions.mission_current()
         if msg_id == ID["AUTOPILOT_VERSION"]:
             return tb.autopilot_version()
+        if msg_id == ID["SYSTEM_TIME"]:
+            return tb.system_time(t_s, self.unix_epoch_s)
         if msg_id == ID["HOME_POSITION"]:
             return tb.home_position(t_s) if self._home_set else None
         if state is None:
@@ -344,12 +358,13 @@ class MavlinkAutopilot:
         return self.origin.alt_m + float(self.telemetry.home_position_m[2])
 
     # -- failsafes ------------------------------------------------------------------------------
-    def _on_heartbeat(self, msg, wall_s: float) -> None:
+    def _on_heartbeat(self, msg, wall_s: float, t_s: float) -> None:
         if msg.type == M.MAV_TYPE_GCS or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
-            if self._gcs_stage and self.gcs_heartbeat_wall_s is not None:
+            if self._gcs_stage and self.gcs_link.heard:
                 self._announce("info", f"ground station heartbeat back after "
-                                       f"{wall_s - self.gcs_heartbeat_wall_s:.1f} s")
+                                       f"{self.gcs_link.silence_s(t_s, wall_s):.1f} s")
             self.gcs_heartbeat_wall_s = wall_s
+            self.gcs_link.hear(t_s, wall_s)
             self._gcs_stage = 0
 
     def _announce(self, severity: str, text: str) -> None:
@@ -357,10 +372,11 @@ class MavlinkAutopilot:
 
     def _gcs_failsafe(self, t_s: float, wall_s: float) -> None:
         """Ground station heartbeat lost: hold after COM_DL_LOSS_T, land after TDM_DL_LAND_T
-        (wall-clock seconds; < 0 disables). Only in the air, and only once a GCS was heard."""
-        if self.gcs_heartbeat_wall_s is None:
+        (seconds of silence on both clocks, liveness.py; < 0 disables). Only in the air, and
+        only once a GCS was heard."""
+        if not self.gcs_link.heard:
             return
-        silent = wall_s - self.gcs_heartbeat_wall_s
+        silent = self.gcs_link.silence_s(t_s, wall_s)
         core = self.core
         airborne = core.mode in (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOLDING,
                                  Mode.RETURNING)
@@ -377,7 +393,7 @@ class MavlinkAutopilot:
                 core.hold(t_s, f"ground station lost ({silent:.1f} s): holding", "critical")
 
     # -- offboard -------------------------------------------------------------------------------
-    def _on_setpoint(self, msg, t_s: float) -> list:
+    def _on_setpoint(self, msg, t_s: float, wall_s: float) -> list:
         if getattr(msg, "target_system", self.sysid) != self.sysid:
             return []
         core = self.core
@@ -396,6 +412,7 @@ class MavlinkAutopilot:
                 return [self.telemetry.statustext(M.MAV_SEVERITY_WARNING, f"set-point refused: {exc}")]
             return []
         core.offboard_setpoint(t_s, sp)
+        self.offboard_link.hear(t_s, wall_s)
         return []
 
     # -- commands -------------------------------------------------------------------------------
@@ -435,14 +452,26 @@ class MavlinkAutopilot:
         return _ok()
 
     def _cmd_takeoff(self, params, ctx) -> CommandResult:
+        # PX4 (Navigator takeoff.cpp): param7 is the altitude AMSL; NaN, or below home +
+        # MIS_TAKEOFF_ALT (MAVProxy's `takeoff 2` means 2 m AMSL), takes off to home +
+        # MIS_TAKEOFF_ALT and says "Using minimum takeoff altitude" — critical when the asked
+        # altitude was more than 0.1 m below that, info otherwise. Above 20 m: refused (a room).
         alt_amsl = params[6]
-        rel = None
+        minimum = float(self.core.settings.takeoff_altitude_m)
+        rel, text = None, None
         if math.isfinite(alt_amsl):
-            # PX4: param7 is the altitude AMSL; relative to home it must make sense
             rel = alt_amsl - self._home_alt_amsl_m()
-            if not 0.2 <= rel <= 20.0:
+            if rel > 20.0:
                 return _denied(f"take-off alt {alt_amsl:.1f} m AMSL is {rel:.1f} m above home")
+            if rel < minimum:
+                if rel < minimum - 0.1:
+                    text = ("critical", f"Using minimum takeoff altitude: {minimum:.2f} m")
+                rel = minimum
+        else:
+            text = ("info", f"Using minimum takeoff altitude: {minimum:.2f} m")
         self.core.takeoff(ctx.t_s, rel)
+        if text is not None:
+            self._announce(*text)
         return _ok()
 
     def _cmd_set_mode(self, params, ctx) -> CommandResult:

@@ -15,8 +15,10 @@ PING (common.xml PING, mavlink.io/en/services/ping.html)
     component is contradictory in the spec and answered here — decision).
 
 TIMESYNC (common.xml TIMESYNC, mavlink.io/en/services/timesync.html)
-    ``tc1 == 0`` is a request: the reply carries ``tc1`` = our time [ns] and ``ts1`` = the
-    requester's ``ts1`` unchanged. tc1 ≠ 0 is a response to someone's request: ignored (the
+    ``tc1 == 0`` is a request: the reply carries ``tc1`` = our time [ns] (at least 1, so that
+    a reply at boot is not taken for a request) and ``ts1`` = the requester's ``ts1``
+    unchanged. The autopilot passes its control clock since boot, the clock of every
+    ``time_boot_ms`` (simulated time in SITL), so a client's offset estimate matches them. tc1 ≠ 0 is a response to someone's request: ignored (the
     vehicle does not start time syncs). Newer common.xml adds ``target_system`` /
     ``target_component``: the reply sets them to the requester; a request addressed to
     another system (target_system neither 0 nor ours) is ignored. The pymavlink dialect in
@@ -83,7 +85,8 @@ def answer_timesync(msg, sysid: int, compid: int, t_s: float) -> list:
     t_s = float(t_s)
     if not math.isfinite(t_s):
         raise ValueError(f"t_s must be finite, got {t_s}")
-    now_ns = int(round(t_s * 1e9))
+    # never 0: tc1 == 0 marks a request, and a reply at boot would be taken for one
+    now_ns = max(1, int(round(t_s * 1e9)))
     if TIMESYNC_HAS_TARGETS:
         return [M.MAVLink_timesync_message(now_ns, int(msg.ts1), msg.get_srcSystem(),
                                            msg.get_srcComponent())]

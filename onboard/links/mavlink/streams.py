@@ -79,6 +79,9 @@ TANDEM_DEFAULT_RATES_HZ: dict[int, float] = {
     ID["BATTERY_STATUS"]: 1.0,
     ID["VFR_HUD"]: 4.0,
     ID["GPS_RAW_INT"]: 2.0,
+    # PX4's default set streams it at 1 Hz; ground stations read the vehicle's clock from it
+    # (QGroundControl-style connection probes, ArduPilot's autotest times out on it)
+    ID["SYSTEM_TIME"]: 1.0,
     ID["AUTOPILOT_VERSION"]: 0.0,
 }
 
@@ -399,6 +402,18 @@ class TelemetryBuilder:
             M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, px4_modes.base_mode(mode, armed),
             px4_modes.encode(mode), int(system_status), 3)
 
+    def system_time(self, t_s: float, unix_epoch_s: float | None = None):
+        """SYSTEM_TIME: ``time_boot_ms`` on the vehicle's clock (the one ``time_boot_ms``);
+        ``time_unix_usec`` = the vehicle's own UTC, ``unix_epoch_s`` (the Unix time of control
+        time 0, given by the driver) + the control time: the host's Unix time at 1x, like PX4
+        SITL, and in lock-step or at a speed-up a simulated UTC that advances with
+        ``time_boot_ms`` (as ArduPilot SITL's GPS time does). Unknown epoch (None): 0."""
+        boot_ms = self.time_boot_ms(t_s)
+        unix_us = 0
+        if unix_epoch_s is not None and math.isfinite(float(unix_epoch_s)):
+            unix_us = max(0, int(math.floor((float(unix_epoch_s) + float(t_s)) * 1e6)))
+        return M.MAVLink_system_time_message(unix_us, boot_ms)
+
     def attitude(self, state: VehicleState, t_s: float):
         roll, pitch, yaw = frames.euler_ned_frd_rad(state.quaternion)
         p, q, r = frames.angular_velocity_frd_rad_s(state.angular_velocity_rad_s)
@@ -440,13 +455,23 @@ class TelemetryBuilder:
     def sys_status(self, armable: bool, *, voltage_v: float | None = None,
                    current_a: float | None = None, remaining_pct: float | None = None,
                    sensors_present: int = DEFAULT_SENSORS, sensors_unhealthy: int = 0,
-                   load_pct: float = 0.0):
-        """PREARM_CHECK is present and enabled always, healthy exactly when ``armable``."""
+                   load_pct: float = 0.0, geofence: bool = False, geofence_breached: bool = False):
+        """PREARM_CHECK is present and enabled always, healthy exactly when ``armable``.
+
+        GEOFENCE: present and enabled only with ``geofence`` (Tandem has none); its health bit
+        is set unless ``geofence_breached`` — also without a fence, since no fence means no
+        breach, and ground stations read a clear health bit as a breach (MAVProxy says "fence
+        breach" when the bit is clear, whether or not a fence is present, as ArduPilot sets it).
+        """
         prearm = M.MAV_SYS_STATUS_PREARM_CHECK
+        fence = M.MAV_SYS_STATUS_GEOFENCE
         present = int(sensors_present) | prearm
+        if geofence:
+            present |= fence
         health = present & ~int(sensors_unhealthy) & ~prearm
         if armable:
             health |= prearm
+        health = health | fence if not geofence_breached else health & ~fence
         return M.MAVLink_sys_status_message(
             present, present, health, _clamp_int(load_pct * 10.0, 0, 1000),
             UINT16_MAX if voltage_v is None else _clamp_int(voltage_v * 1000.0, 0, UINT16_MAX - 1),
