@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import common as M
 from onboard.flight import Mode
 from onboard.guidance.paths import PATHS
 from tests.support.inprocess_autopilot import Sim
+from tests.support.speed_clock import Clock, max_speed
 from tests.unit.test_autopilot import ACCEPTED, local_ned_sp, mode_cmd, set_param, stream
 
 PERIOD = 0.02
@@ -156,6 +157,132 @@ def test_mocap_loss_descends_after_the_timeout():
     assert res != ACCEPTED and text and s.core.mode is Mode.MOCAP_LOST_DESCENT
     assert s.run(8.0, until=lambda s: not s.core.armed)
     assert s.position_m[2] < 0.1
+
+
+# -- wall-paced clients at a speed factor (liveness.py; docs/mavlink.md "Time") ---------------
+# The Sim's wall clock as a function of its simulated clock: the ground station's heartbeats
+# and the offboard stream are paced on it, as a real client's are. Per speed: the GCS
+# heartbeat period, COM_DL_LOSS_T, TDM_DL_LAND_T and the live window (wall seconds), and
+# COM_OF_LOSS_T with the offboard stream's length (wall seconds): shortened from the defaults
+# (5 s, 15 s; 1 s) so that the tests do not fly hundreds of simulated seconds at "max".
+SPEEDS = {"1x": [(10_000.0, 1.0)], "4x": [(10_000.0, 4.0)], "max": max_speed(10_000)}
+GCS_AT = {"1x": (1.0, 2.0, 4.0, 8.0), "4x": (1.0, 2.0, 4.0, 8.0), "max": (0.1, 0.5, 1.0, 1.0)}
+OF_AT = {"1x": (1.0, 3.0), "4x": (1.0, 3.0), "max": (0.3, 0.5)}
+
+
+def sample_wall(s: Sim, seconds: float, stop=None) -> list[tuple[float, float, Mode, int]]:
+    """(t, wall, mode, ground-station failsafe stage) after every control step."""
+    seen: list = []
+    last_ctrl = [None]
+
+    def rec(s):
+        if s._next_ctrl != last_ctrl[0]:
+            last_ctrl[0] = s._next_ctrl
+            seen.append((s.t, s.wall, s.core.mode, s.ap._gcs_stage))
+        return stop is not None and stop(s)
+    s.run(seconds, until=rec)
+    return seen
+
+
+def at_speed(speed: str) -> tuple[Sim, Clock]:
+    s = Sim()
+    clock = Clock(SPEEDS[speed])
+    s.wall_of = clock.wall
+    return s, clock
+
+
+def stream_wall(s: Sim, msg, wall_seconds: float, rate_hz: float = 20.0) -> None:
+    """Send `msg` at `rate_hz` of wall time (MAVSDK's offboard stream), for `wall_seconds`."""
+    end = s.wall + wall_seconds
+    while s.wall < end:
+        s.send(msg)
+        due = s.wall + 1.0 / rate_hz
+        s.run(1e9, until=lambda s: s.wall >= due)
+
+
+@pytest.mark.parametrize("speed", list(SPEEDS))
+def test_gcs_loss_at_a_speed_factor_judged_on_wall_time(speed):
+    """A live ground station is never lost, however far apart its heartbeats are in vehicle
+    time (at "max" 2–10 s for a 0.1 s heartbeat, against a 0.5 s timeout); one that stops is
+    lost after COM_DL_LOSS_T and TDM_DL_LAND_T of wall time, within one control period."""
+    s, clock = at_speed(speed)
+    period, hold_s, land_s, live_s = GCS_AT[speed]
+    s.gcs_heartbeat_s = period
+    s.fly_to_hold()
+    for name, value in (("COM_DL_LOSS_T", hold_s), ("TDM_DL_LAND_T", land_s)):
+        assert set_param(s, name, value)[0][0].param_value == pytest.approx(value)
+    live = sample_wall(s, 1e6, stop=lambda s, end=s.wall + live_s: s.wall >= end)
+    assert all(stage == 0 and m is Mode.HOLDING for _, _, m, stage in live), live[-1]
+    assert not any("ground station lost" in x for x in s.texts())
+    assert s.run(1e6, until=lambda s: s.ap.gcs_heartbeat_wall_s is not None
+                 and s.wall - s.ap.gcs_heartbeat_wall_s < 1e-9)
+    s.gcs_heartbeat_s = None
+    last_wall = s.ap.gcs_heartbeat_wall_s
+    seen = sample_wall(s, 1e6, stop=lambda s: s.core.mode is Mode.LANDING)
+    held = next((wall for t, wall, m, stage in seen if stage >= 1), None)
+    landed = next((wall for t, wall, m, stage in seen if m is Mode.LANDING), None)
+    assert held is not None and landed is not None
+    tick_wall = PERIOD / min(clock.factors) + EPS
+    assert hold_s < held - last_wall <= hold_s + tick_wall, held - last_wall
+    assert land_s < landed - last_wall <= land_s + tick_wall, landed - last_wall
+    MEASURED[f"GCS loss → hold, {speed}, wall s"] = held - last_wall
+    assert any("ground station lost" in x and "holding" in x for x in s.texts())
+
+
+@pytest.mark.parametrize("speed", list(SPEEDS))
+def test_offboard_loss_at_a_speed_factor_judged_on_wall_time(speed):
+    """MAVSDK's 20 Hz set-point stream paced on the wall: OFFBOARD is entered and kept at any
+    speed (at "max" the set-points are 1–5 s of vehicle time apart, against COM_OF_LOSS_T =
+    0.3 s), and a stream that stops holds after COM_OF_LOSS_T of wall time."""
+    s, clock = at_speed(speed)
+    loss_s, stream_s = OF_AT[speed]
+    s.fly_to_hold()
+    assert set_param(s, "COM_OF_LOSS_T", loss_s)[0][0].param_value == pytest.approx(loss_s)
+    p = s.position_m.copy()
+    sp = local_ned_sp(s, n=p[0], e=-p[1], d=-p[2])
+    stream_wall(s, sp, 0.3)
+    assert mode_cmd(s, 6)[0] == ACCEPTED and s.core.mode is Mode.OFFBOARD
+    t0 = s.t
+    stream_wall(s, sp, stream_s)
+    assert s.core.mode is Mode.OFFBOARD, (s.core.mode, s.texts()[-3:])
+    assert s.t - t0 > 0.9 * stream_s * min(clock.factors)
+    s.send(sp)
+    last_wall = s.wall
+    seen = sample_wall(s, 1e6, stop=lambda s: s.core.mode is Mode.HOLDING)
+    held = next(wall for t, wall, m, _ in seen if m is Mode.HOLDING)
+    # the core steps before the driver's next wall reading reaches the autopilot: up to two
+    # control periods of wall time
+    assert loss_s < held - last_wall <= loss_s + 2 * PERIOD / min(clock.factors) + EPS, held - last_wall
+    MEASURED[f"offboard loss → hold, {speed}, wall s"] = held - last_wall
+    assert any("offboard set-points lost" in x for x in s.texts())
+
+
+@pytest.mark.parametrize("pause_s", [3.0, 20.0])
+def test_a_paused_lock_step_run_trips_no_failsafe(pause_s):
+    """The run stands still (a stopped process, a stalled host) while the ground station and
+    the offboard client send on; afterwards the control steps come before what waited in the
+    socket is read. Judged on the wall clock alone, 20 s would be a ground-station loss
+    (hold at 5 s, land at 15 s) and both an offboard loss."""
+    s = Sim()
+    s.fly_to_hold()
+    p = s.position_m.copy()
+    sp = local_ned_sp(s, n=p[0], e=-p[1], d=-p[2])
+    stream(s, sp, 0.5)
+    assert mode_cmd(s, 6)[0] == ACCEPTED
+    stream(s, sp, 1.0)
+    t_pause = s.t + 0.01
+    clock = Clock([(t_pause, 1.0), (pause_s, 0), (1e4, 1.0)])
+    s.wall_of = clock.wall
+    s.gcs_heartbeat_s = None                   # nothing read during the first steps after it
+    s.send(sp)
+    seen = sample_wall(s, 0.1)
+    assert any(wall - t > pause_s - EPS for t, wall, _, _ in seen)          # the pause happened
+    assert all(m is Mode.OFFBOARD and stage == 0 for _, _, m, stage in seen), seen
+    s.gcs_heartbeat_s = 1.0
+    s._next_hb = s.wall
+    stream(s, sp, 2.0)
+    assert s.core.mode is Mode.OFFBOARD
+    assert not any("lost" in x for x in s.texts()), s.texts()
 
 
 def test_report_measured_timings():
