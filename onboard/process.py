@@ -150,6 +150,8 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     signal.signal(signal.SIGINT, _stop)
 
     t0 = time.monotonic()
+    if autopilot is not None:
+        autopilot.unix_epoch_s = time.time()     # SYSTEM_TIME's Unix time of control time 0
     scale = float(time_scale)
     period = 1.0 / (node.control_rate_hz * scale)           # wall seconds per control period
     next_tick = t0

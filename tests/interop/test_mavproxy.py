@@ -127,6 +127,30 @@ def test_mavproxy_sees_the_vehicle_and_its_px4_mode(mavproxy_run, sitl):
     assert "GPS lock" in text, text
 
 
+def test_mavproxy_announces_no_fence_breach(mavproxy_run, sitl):
+    """MAVProxy's fence module says "fence breach" when SYS_STATUS's GEOFENCE health bit is
+    clear; Tandem has no fence and so no breach: the bit is set, present and enabled are not."""
+    text, _, tlog, _ = mavproxy_run
+    assert "fence breach" not in text, text
+    assert "fence present" not in text and "fence enabled" not in text, text
+    mlog = mavutil.mavlink_connection(str(tlog))
+    statuses = []
+    try:
+        while True:
+            m = mlog.recv_match(type="SYS_STATUS")
+            if m is None:
+                break
+            if m.get_srcSystem() == sitl.sysid:
+                statuses.append(m)
+    finally:
+        mlog.close()
+    assert statuses
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    for m in statuses:
+        assert m.onboard_control_sensors_health & fence
+        assert not m.onboard_control_sensors_present & fence
+
+
 def test_mavproxy_downloads_every_parameter_quickly(mavproxy_run, sitl):
     text, work, _, params_s = mavproxy_run
     table = tandem_parameters()

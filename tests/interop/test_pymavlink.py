@@ -294,15 +294,15 @@ def test_a_short_flight_walks_through_px4_mode_names(conn):
 
     _command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert _ack(conn, M.MAV_CMD_COMPONENT_ARM_DISARM).result == M.MAV_RESULT_ACCEPTED
-    # PX4: param7 is AMSL; 1.0 m above home
-    alt_amsl = home.altitude * 1e-3 + 1.0
+    # PX4: param7 is AMSL; 2.0 m above home (above MIS_TAKEOFF_ALT, the minimum)
+    alt_amsl = home.altitude * 1e-3 + 2.0
     _command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt_amsl)
     assert _ack(conn, M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_ACCEPTED
     hb = watch("TAKEOFF", 5.0)
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == M.MAV_STATE_ACTIVE
     watch("LOITER", 20.0)
     pos = _must(conn, "GLOBAL_POSITION_INT", 3.0)
-    assert abs(pos.relative_alt * 1e-3 - 1.0) < 0.2, pos
+    assert abs(pos.relative_alt * 1e-3 - 2.0) < 0.2, pos
     assert abs(pos.alt * 1e-3 - alt_amsl) < 0.2, pos
 
     # pymavlink's own set_mode (DO_SET_MODE from px4_map) to LAND
