@@ -15,8 +15,9 @@ out (`link_id` None = every link). It owns
 `t_s` is the vehicle's control clock (the simulated time at a speed-up or in lock-step);
 `wall_s` is the wall clock, read by the driver, on which a ground station's heartbeats and an
 offboard client's set-points are sent. Their loss failsafes judge the silence on both clocks
-(the lesser of the two: liveness.py), so that neither a speed-up nor a paused lock-step run
-trips them, while a client that goes away still does (docs/mavlink.md, "Time"). Every
+(it grows by the lesser advance of the two: liveness.py), so that neither a speed-up nor a
+paused lock-step run trips them, while a client that goes away still does (docs/mavlink.md,
+"Time"). Every
 `time_boot_ms` and the TIMESYNC answers are on the control clock; SYSTEM_TIME's Unix time is
 `unix_epoch_s` (set by the driver: the Unix time of control time 0) + `t_s`.
 
