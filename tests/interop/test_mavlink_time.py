@@ -108,7 +108,10 @@ def run_1x(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def run_4x(tmp_path_factory):
-    with sitl_run(1, "--speedup", "4", tmp=tmp_path_factory.mktemp("sitl4x")) as s:
+    # the ground-station failsafe on: hold, then land (NAV_DLL_ACT = 1, where the vehicle has
+    # the team-safety parameter that turns it off by default)
+    on = ("--param", "NAV_DLL_ACT=1") if "NAV_DLL_ACT" in tandem_parameters() else ()
+    with sitl_run(1, "--speedup", "4", *on, tmp=tmp_path_factory.mktemp("sitl4x")) as s:
         yield s
 
 
@@ -199,9 +202,6 @@ def test_gcs_failsafe_at_speedup_4_silent_with_a_live_gcs_on_time_without(run_4x
     while it beats; once it stops, the hold comes after COM_DL_LOSS_T (5 s) of wall time."""
     c = _connect(run_4x)
     try:
-        # the ground-station failsafe on (PX4's NAV_DLL_ACT = 1, Hold, where the vehicle has it)
-        if "NAV_DLL_ACT" in tandem_parameters():
-            assert _set_param(c, "NAV_DLL_ACT", 1.0) == 1.0
         assert _set_param(c, "COM_DL_LOSS_T", 5.0) == 5.0
         assert _until(c, "HOME_POSITION", 10.0) is not None
         _command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)

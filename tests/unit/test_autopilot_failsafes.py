@@ -186,6 +186,8 @@ def sample_wall(s: Sim, seconds: float, stop=None) -> list[tuple[float, float, M
 
 def at_speed(speed: str) -> tuple[Sim, Clock]:
     s = Sim()
+    if "NAV_DLL_ACT" in s.ap.params:           # team safety: off by default; 1 = hold, then land
+        s.ap.params.set("NAV_DLL_ACT", 1)
     clock = Clock(SPEEDS[speed])
     s.wall_of = clock.wall
     return s, clock
@@ -264,6 +266,8 @@ def test_a_paused_lock_step_run_trips_no_failsafe(pause_s):
     socket is read. Judged on the wall clock alone, 20 s would be a ground-station loss
     (hold at 5 s, land at 15 s) and both an offboard loss."""
     s = Sim()
+    if "NAV_DLL_ACT" in s.ap.params:           # team safety: off by default; 1 = hold, then land
+        s.ap.params.set("NAV_DLL_ACT", 1)
     s.fly_to_hold()
     p = s.position_m.copy()
     sp = local_ned_sp(s, n=p[0], e=-p[1], d=-p[2])

@@ -373,11 +373,10 @@ class MavlinkAutopilot:
 
     def _gcs_failsafe(self, t_s: float, wall_s: float) -> None:
         """Ground station heartbeat lost: hold after COM_DL_LOSS_T, land after TDM_DL_LAND_T
-        (seconds of silence on both clocks, liveness.py; < 0 disables). Only in the air, and
-        only once a GCS was heard."""
-        if not self.gcs_link.heard:
+        (wall-clock seconds; < 0 disables). Only in the air, and only once a GCS was heard."""
+        if self.gcs_heartbeat_wall_s is None:
             return
-        silent = self.gcs_link.silence_s(t_s, wall_s)
+        silent = self.gcs_link.silence_s(t_s, wall_s)     # on both clocks: liveness.py
         core = self.core
         airborne = core.mode in (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOLDING,
                                  Mode.RETURNING)
