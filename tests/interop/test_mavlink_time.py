@@ -121,7 +121,8 @@ def test_connection_probe_finds_system_time_on_the_vehicle_clock(run_1x):
         st = c.recv_match(type="SYSTEM_TIME", blocking=True, timeout=3)
         assert st is not None, "no SYSTEM_TIME within 3 s of the heartbeat (streamed at 1 Hz)"
         assert st.get_srcSystem() == run_1x.sysid and st.get_srcComponent() == 1
-        att = c.recv_match(type="ATTITUDE", blocking=True, timeout=3)
+        att = c.recv_match(type="ATTITUDE", blocking=True, timeout=10)
+        assert att is not None, run_1x.logs()
         # one clock: time_boot_ms of SYSTEM_TIME and of the other messages agree
         assert abs(att.time_boot_ms - st.time_boot_ms) < 1500, (att.time_boot_ms, st.time_boot_ms)
         # at 1x the vehicle's UTC is the host's (as PX4 SITL's), and it runs with time_boot_ms
@@ -144,7 +145,8 @@ def test_timesync_answers_on_the_clock_of_time_boot_ms(run_1x):
         c.mav.timesync_send(0, ts1)
         reply = _until(c, "TIMESYNC", 3.0, lambda m: m.ts1 == ts1 and m.tc1 != 0)
         assert reply is not None, "no TIMESYNC answer"
-        att = c.recv_match(type="ATTITUDE", blocking=True, timeout=3)
+        att = c.recv_match(type="ATTITUDE", blocking=True, timeout=10)
+        assert att is not None, run_1x.logs()
         assert abs(reply.tc1 * 1e-6 - att.time_boot_ms) < 1500, (reply.tc1, att.time_boot_ms)
     finally:
         c.close()
