@@ -43,6 +43,28 @@ def test_timesync_request():
         assert (reply.target_system, reply.target_component) == (255, 190)
 
 
+def test_timesync_reply_at_boot_is_not_a_request():
+    """tc1 == 0 marks a request: a reply at control time 0 carries 1 ns, so the client (or a
+    second responder) does not take it for one and answer it."""
+    req = over_wire(M.MAVLink_timesync_message(0, 42))
+    (reply,) = answer_timesync(req, 1, 1, 0.0)
+    assert over_wire(reply, 1, 1).tc1 == 1
+    assert answer_timesync(over_wire(reply, 1, 1), 2, 1, 5.0) == []
+
+
+def test_autopilot_timesync_on_the_clock_of_time_boot_ms():
+    """The autopilot answers TIMESYNC on the clock of its time_boot_ms (boot-relative)."""
+    from tests.support.inprocess_autopilot import Sim
+    s = Sim()
+    s.ap.telemetry.boot_t_s = 0.5
+    s.run(2.0)
+    t_sent = s.t
+    (reply,) = [m for m in s.send(M.MAVLink_timesync_message(0, 7)) if m.get_type() == "TIMESYNC"]
+    att = s.next_msg("ATTITUDE")
+    assert reply.tc1 == round((t_sent - 0.5) * 1e9)
+    assert abs(reply.tc1 * 1e-6 - att.time_boot_ms) < 60       # ms: within one ATTITUDE period
+
+
 def test_timesync_response_ignored():
     resp = over_wire(M.MAVLink_timesync_message(5, 987_654_321))
     assert answer_timesync(resp, 1, 1, 12.5) == []
