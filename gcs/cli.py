@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="discovery window: how long to wait for vehicle heartbeats (default 3)")
     p.add_argument("--source-system", type=_source_system, default=255, metavar="N",
                    help="our MAVLink system id (default 255)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing: sign every command, heartbeat and relayed message with the key of "
+                        "FILE (64 hex characters, mode 0600) and drop unsigned telemetry (docs/signing.md)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     sub.add_parser("status", help="one table row per vehicle")
@@ -135,6 +138,15 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("value", metavar="VALUE")
 
     _formation_parser(sub)
+
+    sg = sub.add_parser("signing", help="MAVLink 2 signing keys (docs/signing.md)")
+    sgsub = sg.add_subparsers(dest="signing_command", metavar="ACTION", required=True)
+    kg = sgsub.add_parser("keygen", help="write a new key file (mode 0600): random, or from a passphrase")
+    kg.add_argument("file", metavar="FILE")
+    kg.add_argument("--passphrase", action="store_true",
+                    help="derive the key from a passphrase as MAVProxy's `signing setup` does (SHA-256); "
+                         "asked on the terminal, or one line on stdin — never on the command line")
+    kg.add_argument("--force", action="store_true", help="replace an existing FILE")
 
     lg = sub.add_parser("log", help="telemetry logs (.tlog)")
     lsub = lg.add_subparsers(dest="log_command", metavar="ACTION", required=True)
@@ -267,6 +279,8 @@ _COLUMNS = [
     ("batt_%", 6, lambda s: _fmt(s.battery_pct, ".0f")),
     ("link_%", 6, lambda s: _fmt(None if s.link_quality is None else 100 * s.link_quality, ".0f")),
     ("hb_age_s", 8, lambda s: _fmt(s.heartbeat_age_s, ".1f")),
+    ("signed", 8, lambda s: s.signed or "-"),
+    ("sig_rej", 7, lambda s: _fmt(s.signing_rejected, "d")),
 ]
 
 
@@ -286,7 +300,41 @@ def _fmt_value(v) -> str:
 
 def _open_team(args):
     from gcs.team import Team
-    return Team(args.connect or [DEFAULT_URL], source_system=args.source_system).open()
+    return Team(args.connect or [DEFAULT_URL], source_system=args.source_system,
+                signing_key=getattr(args, "signing_key_obj", None)).open()
+
+
+def _load_signing_key(args) -> None:
+    if args.signing_key:
+        from onboard.links.mavlink.signing import SigningError, load_key_file
+        try:
+            args.signing_key_obj = load_key_file(args.signing_key)
+        except SigningError as e:
+            raise GcsError(f"--signing-key: {e.reason}", code="USAGE") from None
+
+
+def _cmd_signing(args) -> int:
+    """``gcs signing keygen FILE [--passphrase] [--force]``: prints where, never the key."""
+    import getpass
+    from onboard.links.mavlink.signing import SigningError, SigningKey, key_from_passphrase, write_key_file
+    import secrets
+    try:
+        if args.passphrase:
+            if sys.stdin.isatty():
+                phrase = getpass.getpass("passphrase: ")
+                if getpass.getpass("again: ") != phrase:
+                    raise GcsError("the passphrases differ; nothing written", code="USAGE")
+            else:
+                phrase = sys.stdin.readline().rstrip("\r\n")
+            key = key_from_passphrase(phrase)
+        else:
+            key = SigningKey(secrets.token_bytes(32))
+        write_key_file(args.file, key, overwrite=args.force)
+    except SigningError as e:
+        raise GcsError(e.reason, code="USAGE") from None
+    print(f"{args.file}: signing key {key.fingerprint} written (mode 0600)"
+          + (" from the passphrase (MAVProxy: signing key PASSPHRASE)" if args.passphrase else ""))
+    return EXIT_OK
 
 
 def _select(team, args):
@@ -626,6 +674,9 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     try:
         _validate(args)
+        if args.command == "signing":
+            return _cmd_signing(args)
+        _load_signing_key(args)
         if args.command == "log":
             code = _cmd_log(args)
             if code is not None:

@@ -15,6 +15,16 @@ differ from a plain ``recv_match`` loop, both because several vehicles share one
   ``udpin`` link and is written once on any other link, from a background thread, for as
   long as the Team is open — vehicles time their link-loss failsafe on it.
 
+Signing (``signing_key``, a ``SigningKey``; docs/signing.md): every packet we send is signed
+— heartbeats, commands, and what the formation relay forwards stays as the vehicle signed it
+— with a link id per link and process (``(pid + link index) % 256``: two ``gcs`` processes at
+once are two streams, neither's timestamps "old" to the other) and a timestamp kept at least
+at the wall clock (10 µs since 2015, as MAVProxy's idle task does). Received packets are
+checked by pymavlink (``SignedMAVLink``): unsigned or badly signed ones are dropped and
+counted in ``packets_refused``, except HEARTBEAT and RADIO_STATUS, so that an unsigned
+vehicle is still seen (``gcs status`` shows how each vehicle signs). A relayed ODOMETRY is
+therefore always one signed by its vehicle.
+
 A vehicle is a system whose component 1 sends HEARTBEATs with ``autopilot`` other than
 MAV_AUTOPILOT_INVALID and ``type`` other than MAV_TYPE_GCS. Messages from other systems (other
 ground stations, MAVSDK) are ignored, except by packet listeners, which see every packet in
@@ -36,6 +46,7 @@ from pymavlink.dialects.v20 import common as mavlink2           # noqa: E402
 
 from gcs.errors import GcsError                                 # noqa: E402
 from gcs.vehicle import VehicleLink                             # noqa: E402
+from onboard.links.mavlink.signing import SignedMAVLink, signing_timestamp, unsigned_ok  # noqa: E402
 
 __all__ = ["Team", "DEFAULT_URL", "GCS_SYSTEM_ID", "GCS_COMPONENT_ID", "open_connection"]
 
@@ -78,12 +89,20 @@ def open_connection(url: str, source_system: int, source_component: int):
 class _Link:
     """One opened connection: pymavlink transport, our sender codec, per-peer parsers."""
 
-    def __init__(self, index: int, url: str, conn, source_system: int, source_component: int):
+    def __init__(self, index: int, url: str, conn, source_system: int, source_component: int,
+                 signing_key=None):
         self.index = index
         self.url = url
         self.conn = conn
         self.udp_server = isinstance(conn, mavutil.mavudp) and conn.udp_server
-        self.codec = mavlink2.MAVLink(None, source_system, source_component)
+        self.codec = SignedMAVLink(None, source_system, source_component)
+        self.signing_key = signing_key
+        self.refused = 0
+        if signing_key is not None:
+            sg = self.codec.signing
+            sg.secret_key, sg.sign_outgoing = signing_key.secret(), True
+            sg.link_id = (os.getpid() + index) % 256
+            sg.timestamp = signing_timestamp()
         self.lock = threading.Lock()
         self.parsers: dict[object, mavlink2.MAVLink] = {}
         self.peers: dict[object, float] = {}           # address -> last heard (udpin only)
@@ -91,13 +110,20 @@ class _Link:
     def parser(self, address) -> mavlink2.MAVLink:
         p = self.parsers.get(address)
         if p is None:
-            p = mavlink2.MAVLink(None, 0, 0)
+            p = SignedMAVLink(None, 0, 0)
             p.robust_parsing = True
+            if self.signing_key is not None:
+                p.signing.secret_key = self.signing_key.secret()
+                p.signing.allow_unsigned_callback = lambda mav, msg_id: unsigned_ok(msg_id)
+                p.signing.timestamp = signing_timestamp()
             self.parsers[address] = p
         return p
 
     def pack(self, msg) -> bytes:
         with self.lock:
+            if self.signing_key is not None:
+                sg = self.codec.signing
+                sg.timestamp = max(sg.timestamp, signing_timestamp())
             buf = msg.pack(self.codec)
             self.codec.seq = (self.codec.seq + 1) % 256
         return buf
@@ -167,7 +193,8 @@ class Team:
     """
 
     def __init__(self, urls: Iterable[str] = (DEFAULT_URL,), *, source_system: int = GCS_SYSTEM_ID,
-                 source_component: int = GCS_COMPONENT_ID, heartbeat_hz: float = 1.0):
+                 source_component: int = GCS_COMPONENT_ID, heartbeat_hz: float = 1.0,
+                 signing_key=None):
         self.urls = list(urls) or [DEFAULT_URL]
         if not 1 <= source_system <= 255:
             raise GcsError(f"source system {source_system} outside 1..255", code="USAGE")
@@ -183,6 +210,7 @@ class Team:
         self._threads: list[threading.Thread] = []
         self.packets_received = 0
         self.packets_sent = 0
+        self.signing_key = signing_key
 
     # -- lifecycle --------------------------------------------------------------------------
     def open(self) -> "Team":
@@ -191,7 +219,8 @@ class Team:
         try:
             for i, url in enumerate(self.urls):
                 conn = open_connection(url, self.source_system, self.source_component)
-                self._links.append(_Link(i, url, conn, self.source_system, self.source_component))
+                self._links.append(_Link(i, url, conn, self.source_system, self.source_component,
+                                         self.signing_key))
         except Exception:
             self.close()
             raise
@@ -287,6 +316,11 @@ class Team:
                 out.append(None)
         return out
 
+    @property
+    def packets_refused(self) -> int:
+        """Packets dropped for their signature (unsigned or not signed with our key)."""
+        return sum(link.refused for link in self._links)
+
     # -- packet listeners (tlog) -------------------------------------------------------------
     def add_packet_listener(self, listener: PacketListener) -> None:
         """``listener(packet_bytes, t_unix_s)`` for every packet received or sent, from the
@@ -320,6 +354,8 @@ class Team:
         """Relay a received message to ``vehicle`` byte for byte (its sender's system and
         component ids, sequence number and CRC unchanged, as a MAVLink router does), on the
         link and address ``vehicle`` was last heard on (``gcs formation relay``)."""
+        if self.signing_key is not None and not msg.get_signed():
+            return                  # signed team: only what its vehicle signed is relayed
         route = vehicle.route
         if route is None:
             raise GcsError("vehicle has no route yet", sysid=vehicle.sysid)
@@ -364,6 +400,8 @@ class Team:
                     continue
                 for msg in msgs:
                     if msg.get_type() == "BAD_DATA":
+                        if msg.reason == "Invalid signature":
+                            link.refused += 1
                         continue
                     self._dispatch(link, address, msg)
 
@@ -385,6 +423,7 @@ class Team:
                     vehicle = VehicleLink(sysid, send=self._send_to,
                                           source_system=self.source_system,
                                           source_component=self.source_component)
+                    vehicle.have_key = self.signing_key is not None
                     self._vehicles[sysid] = vehicle
                 self._vehicle_added.notify_all()
         vehicle._on_message(msg, (link.index, address), time.monotonic())

@@ -184,6 +184,10 @@ class VehicleStatus:
     battery_pct: float | None
     link_quality: float | None
     heartbeat_age_s: float | None
+    # signing (docs/signing.md): "yes" (signature verified with our key), "no" (unsigned),
+    # "wrongkey" (signed, not with our key), "nokey" (signed, we have no key to check it)
+    signed: str | None = None
+    signing_rejected: int | None = None        # the vehicle's SIGN_REJ count, None: not sent
 
 
 class Subscription:
@@ -217,6 +221,13 @@ class Subscription:
         self.close()
 
 
+def _named(msg) -> str:
+    name = msg.name
+    if isinstance(name, (bytes, bytearray)):
+        name = name.decode("ascii", "replace")
+    return name.rstrip("\x00")
+
+
 def _statustext_text(msg) -> str:
     text = msg.text
     if isinstance(text, bytes):
@@ -247,6 +258,8 @@ class VehicleLink:
         self._link_events: collections.deque = collections.deque()   # (t, lost)
         self.statustexts: collections.deque = collections.deque(maxlen=100)  # (t_unix, sev, text)
         self.modes_seen: list[str] = []
+        self.signing_rejected: int | None = None   # NAMED_VALUE_INT SIGN_REJ of the vehicle
+        self.have_key = False                      # set by the Team: whether we can verify
 
     # -- receiving ---------------------------------------------------------------------------
     def _on_message(self, msg, route, t: float) -> None:
@@ -273,6 +286,8 @@ class VehicleLink:
                 self._route = route
             if kind == "STATUSTEXT":
                 self.statustexts.append((time.time(), int(msg.severity), _statustext_text(msg)))
+            elif kind == "NAMED_VALUE_INT" and comp == self.compid and _named(msg) == "SIGN_REJ":
+                self.signing_rejected = int(msg.value)
             subs = [s for s in self._subs if kind in s.types]
         for s in subs:
             s._put(t, msg)
@@ -415,7 +430,19 @@ class VehicleLink:
             pitch_deg=None if att is None else math.degrees(att.pitch),
             yaw_deg=None if att is None else math.degrees(att.yaw),
             battery_v=battery_v, battery_pct=battery_pct,
-            link_quality=self.link_quality(), heartbeat_age_s=self.heartbeat_age_s)
+            link_quality=self.link_quality(), heartbeat_age_s=self.heartbeat_age_s,
+            signed=self.signed_state(m.get("HEARTBEAT")), signing_rejected=self.signing_rejected)
+
+    def signed_state(self, hb=None) -> str | None:
+        """How the vehicle's last HEARTBEAT was signed (VehicleStatus.signed), None before one."""
+        hb = hb if hb is not None else self.message("HEARTBEAT")
+        if hb is None:
+            return None
+        if hb.get_signed():
+            return "yes"
+        if not hb.get_header().incompat_flags & 1:       # MAVLINK_IFLAG_SIGNED
+            return "no"
+        return "wrongkey" if self.have_key else "nokey"
 
     # -- helpers -----------------------------------------------------------------------------
     def _error(self, reason: str, code: str | None) -> GcsError:

@@ -84,6 +84,21 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
     return MavlinkAutopilot(node.core, sysid=sysid, origin=geo, params=params)
 
 
+def _local_link(url: str) -> bool:
+    """A serial link, or a UDP link whose every address is loopback (docs/signing.md)."""
+    import ipaddress
+    scheme, _, rest = url.partition(":")
+    if scheme == "serial":
+        return True
+    if scheme not in ("udp", "udpin"):
+        return False
+    host = rest.partition("/")[0].rpartition(":")[0]
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="onboard", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -121,6 +136,16 @@ def main(argv=None) -> int:
     ap.add_argument("--log", default=None, help="flight log CSV (estimate, reference, command)")
     ap.add_argument("--capture", default=None, help="record every link byte to this capture file")
     ap.add_argument("--summary", default=None, help="write a JSON summary (link counters, events) at exit")
+    ap.add_argument("--signing-key", default=None, metavar="FILE",
+                    help="MAVLink 2 signing on every MAVLink link, team links included: sign with the key "
+                         "of FILE (one line of 64 hex characters, mode 0600; `gcs signing keygen`) and refuse "
+                         "unsigned messages (docs/signing.md)")
+    ap.add_argument("--signing-state", default=None, metavar="FILE",
+                    help="where the signing timestamps persist across restarts (default: next to the key, "
+                         "KEYFILE.vehicleID.state)")
+    ap.add_argument("--mavlink-unsigned", action="append", default=[], metavar="URL",
+                    help="with --signing-key: a MAVLink link (like --mavlink) that also accepts unsigned "
+                         "messages — a local serial/USB link (serial:...) or a loopback UDP link only")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="run the control loop at SCHED_FIFO priority N (1..99) once it starts, where "
                          "the system allows it (CAP_SYS_NICE); 0 = normal scheduling (default)")
@@ -133,14 +158,31 @@ def main(argv=None) -> int:
     if not 0 <= args.rt_priority <= 99:
         ap.error("--rt-priority must be 0..99")
     autopilot = None
+    signing = None
+    if args.mavlink_unsigned and not args.signing_key:
+        ap.error("--mavlink-unsigned needs --signing-key (without a key every link accepts unsigned)")
+    if args.signing_state and not args.signing_key:
+        ap.error("--signing-state needs --signing-key")
+    for url in args.mavlink_unsigned:
+        if not _local_link(url):
+            ap.error(f"--mavlink-unsigned {url}: only a serial link or a loopback UDP link may accept "
+                     f"unsigned messages")
+    if args.signing_key:
+        from onboard.links.mavlink.signing import SigningError, VehicleSigning
+        state = args.signing_state or f"{args.signing_key}.vehicle{args.id}.state"
+        try:
+            signing = VehicleSigning.from_files(args.signing_key, state)
+        except SigningError as exc:
+            print(f"onboard: --signing-key: {exc.reason}", file=sys.stderr)
+            return 2
     try:
         node = build_node(args.id, args.airframe, args.path, args.controller, args.gains,
                           rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
-                          mocap_object=args.mocap_object, auto_start=not args.mavlink,
+                          mocap_object=args.mocap_object, auto_start=not (args.mavlink or args.mavlink_unsigned),
                           controller_options={} if args.iterations is None else {"iterations": args.iterations})
-        if args.mavlink or args.team:
+        if args.mavlink or args.team or args.mavlink_unsigned:
             autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param)
-            if not args.mavlink and autopilot.params.get("TDM_FOL_LEAD"):
+            if not (args.mavlink or args.mavlink_unsigned) and autopilot.params.get("TDM_FOL_LEAD"):
                 # a scenario run of a follower (no pilot): it follows from the start (FOLLOWING)
                 node.core.follower = autopilot.follower_guidance()
         elif args.param:
@@ -153,8 +195,9 @@ def main(argv=None) -> int:
     try:
         return run(node, args.vehicle, args.mocap, duration_s=args.duration_s, capture=args.capture, summary=args.summary,
                    log=lambda s: print(s, file=sys.stderr, flush=True), autopilot=autopilot,
-                   mavlink_urls=tuple(args.mavlink), tlog=args.tlog, time_scale=args.time_scale,
-                   team_urls=tuple(args.team), rt_priority=args.rt_priority)
+                   mavlink_urls=tuple(args.mavlink) + tuple(args.mavlink_unsigned), tlog=args.tlog,
+                   time_scale=args.time_scale, team_urls=tuple(args.team), rt_priority=args.rt_priority,
+                   signing=signing, unsigned_urls=tuple(args.mavlink_unsigned))
     except (TransportError, OSError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 1

@@ -78,7 +78,8 @@ def current_cpu() -> int:
 def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
         capture: str | None = None, summary: str | None = None, log=print,
         autopilot=None, mavlink_urls: tuple[str, ...] = (), tlog: str | None = None,
-        time_scale: float = 1.0, team_urls: tuple[str, ...] = (), rt_priority: int = 0) -> int:
+        time_scale: float = 1.0, team_urls: tuple[str, ...] = (), rt_priority: int = 0,
+        signing=None, unsigned_urls: tuple[str, ...] = ()) -> int:
     """Run the loop until SIGTERM/SIGINT (or `duration_s` of path time).
 
     `autopilot` (a MavlinkAutopilot) speaks on every `mavlink_urls` link
@@ -90,6 +91,10 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     only now, after start-up: the imports and kernel loading before it are heavy, and at
     real-time priority they starved the simulators sharing the machine (a SITL team lost its
     vehicle links in its first second).
+    `signing` (a signing.VehicleSigning): every MAVLink link, team links included, signs and
+    refuses unsigned messages, except those of `unsigned_urls` (accept unsigned: a local
+    serial / USB link, docs/signing.md); the signing state is saved at most every second and
+    at the stop.
     """
     node.warm_up()
     # Everything alive now (modules, compiled kernels, pymavlink's tables, the node) lives as
@@ -118,11 +123,15 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         tlog_writer = TlogWriter(tlog) if tlog else None
         autopilot.time_scale = time_scale
         for i, url in enumerate(tuple(mavlink_urls) + tuple(team_urls)):
-            ep = open_endpoint(url, i, sysid=autopilot.sysid, compid=autopilot.compid, tlog=tlog_writer)
+            unsigned_ok = url in unsigned_urls
+            sign_kw = {} if signing is None else signing.endpoint_kwargs(accept_unsigned=unsigned_ok)
+            ep = open_endpoint(url, i, sysid=autopilot.sysid, compid=autopilot.compid, tlog=tlog_writer,
+                               **sign_kw)
             team = i >= len(mavlink_urls)
             ep.coalesce = team                            # team links: one datagram per instant
             endpoints[i] = ep
-            autopilot.add_link(i, team=team)
+            autopilot.add_link(i, team=team, signed=signing is not None and not unsigned_ok,
+                               serial=url.startswith("serial:"))
             if team:
                 # Read at each control step, not woken for: four teammates send 200 datagrams a
                 # second, and the tracker ages each sample by its source stamp, so reading it up
@@ -130,7 +139,13 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                 team_links.append(i)
             else:
                 sel.register(ep.fileno(), selectors.EVENT_READ, i)
-            log(f"onboard[{node.vehicle_id}] MAVLink link {i}: {url}")
+            log(f"onboard[{node.vehicle_id}] MAVLink link {i}: {url}"
+                + ("" if signing is None else " (signed" + (", accepts unsigned)" if unsigned_ok else ")")))
+        if signing is not None:
+            # SETUP_SIGNING the autopilot accepted: every link re-keyed, the key file rewritten
+            autopilot.on_setup_signing = lambda key, ts: signing.replace_key(endpoints.values(), key, ts)
+            log(f"onboard[{node.vehicle_id}] signing: key {signing.key.fingerprint}, state {signing.state.path}"
+                + ("" if signing.state.loaded_clean is not False else " (last stop unclean: timestamps raised)"))
 
     def send(pairs) -> None:
         per_link: dict[int, list] = {}      # in order, per link: a coalescing link sends them at once
@@ -161,6 +176,9 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         t = (wall - t0) * scale
         for msg in endpoints[i].read():
             send(autopilot.handle(msg, i, t, wall))
+        refused = endpoints[i].take_refused()
+        if refused:
+            send(autopilot.signing_refused(i, refused, wall))
 
     def service(timeout_s: float) -> None:
         for key, _ in sel.select(timeout_s):
@@ -204,6 +222,11 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                     link.write(out)
                 if autopilot is not None:
                     send(autopilot.tick(t, now))
+                    if signing is not None:
+                        try:
+                            signing.save(endpoints.values())
+                        except Exception as exc:     # SigningError (disk): fly on, say so
+                            log(f"onboard[{node.vehicle_id}] {exc}")
                 next_tick += period
                 for ev in node.core.events[n_events:]:
                     log(f"onboard[{node.vehicle_id}] t={ev.t_s:7.3f} {ev.severity.upper()}: {ev.text}")
@@ -217,9 +240,19 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
             if autopilot is not None:        # MAVLink counters: rx_packets, rx_bad, rx_unknown, ...
                 extra["mavlink"] = {"links": {str(i): {"url": ep.url, **ep.stats} for i, ep in endpoints.items()},
                                     "messages_in": autopilot.messages_in}
+                if signing is not None:       # counts and the key's fingerprint; never the key
+                    extra["mavlink"]["signing"] = {
+                        "key_fingerprint": signing.key.fingerprint, "state": str(signing.state.path),
+                        "rejected": autopilot.signing_rejected, "rejected_by_type": autopilot.signing_rejected_by_type,
+                        "unsigned_ignored": autopilot.unsigned_ignored}
             write_summary(node, summary, first_uplink_s=first_uplink, control_step_ms=step_stats_ms(step_s),
                           control_period_s=period, late_ticks_s=late_s, **extra)
         node.close()
+        if signing is not None and endpoints:
+            try:
+                signing.save(endpoints.values(), clean=True, force=True)
+            except Exception as exc:          # SigningError: say it, finish stopping
+                log(f"onboard[{node.vehicle_id}] {exc}")
         for ep in endpoints.values():
             ep.close()
         if tlog_writer is not None:

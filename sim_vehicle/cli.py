@@ -180,8 +180,22 @@ def cmd_run(args) -> int:
         impairment = impairment_from_args(args, base=scenario.mavlink_link)
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle run: {exc}") from None
+    import os
+    signing_key = None
+    if args.signing_key:
+        from onboard.links.mavlink.signing import SigningError, load_key_file
+        try:
+            load_key_file(args.signing_key)          # refused here, before anything starts
+        except SigningError as exc:
+            print(f"sim_vehicle run: --signing-key: {exc.reason}", file=sys.stderr)
+            return 2
+        signing_key = os.path.abspath(args.signing_key)
+    elif args.unsigned_api:
+        print("sim_vehicle run: --unsigned-api needs --signing-key", file=sys.stderr)
+        return 2
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
-                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment)
+                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment,
+                        signing_key=signing_key, unsigned_api=args.unsigned_api)
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -346,6 +360,12 @@ def main(argv=None) -> int:
                      help="... from onboard's local port P+i (default 18570)")
     run.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                      help="a MAVLink parameter for every vehicle's autopilot at boot (repeatable)")
+    run.add_argument("--signing-key", default=None, metavar="FILE",
+                     help="MAVLink 2 signing: every vehicle signs every link with this key (also what the team "
+                          "radio carries) and refuses unsigned messages; state next to the key (docs/signing.md)")
+    run.add_argument("--unsigned-api", action="store_true",
+                     help="with --signing-key: the API links (P+i, MAVSDK's) also accept unsigned messages — "
+                          "the local-link exception; the ground-station links stay signed-only")
     add_impairment_arguments(run)      # the team radio between the vehicles (N > 1)
     run.set_defaults(func=cmd_run)
 

@@ -93,11 +93,12 @@ def serve_command(scenario: Scenario, condition: str, v: VehiclePlan, speedup: f
 
 
 def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: float, work: Path,
-                    params: tuple[str, ...] = (), team: str | None = None) -> list[str]:
+                    params: tuple[str, ...] = (), team: str | None = None, signing_key: str | None = None,
+                    unsigned_api: bool = False) -> list[str]:
     spec = next((s for s in scenario.vehicles if s.id == v.sysid), scenario.vehicles[0])
     cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:{HOST}:{v.mocap_port}",
            "--id", str(v.sysid), "--gains", spec.gains, "--path", scenario.path,
-           "--mavlink", f"udp:{HOST}:{v.mavlink_port}/{v.mavlink_local_port}",
+           "--mavlink-unsigned" if unsigned_api else "--mavlink", f"udp:{HOST}:{v.mavlink_port}/{v.mavlink_local_port}",
            "--mavlink", f"udp:{HOST}:{v.gcs_port}/{v.gcs_local_port}",
            "--time-scale", f"{speedup:g}",
            "--log", str(work / f"onboard{v.sysid}.csv"), "--summary", str(work / f"onboard{v.sysid}.json"),
@@ -107,6 +108,10 @@ def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: floa
         cmd += [f"--{name}", str(value)]
     if team is not None:
         cmd += ["--team", team]
+    if signing_key is not None:
+        # every link of every onboard, the team link too: the hub only forwards datagrams, the
+        # signatures are end to end between the onboards (state: next to the key, per vehicle)
+        cmd += ["--signing-key", str(signing_key)]
     for p in params:
         cmd += ["--param", p]
     return cmd
@@ -173,7 +178,8 @@ def _say(text: str) -> None:
 
 def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", speedup: float = 1.0,
                  work_dir: str | Path | None = None, ports: PortPlan = PortPlan(), out=None,
-                 params: tuple[str, ...] = (), impairment=None) -> int:
+                 params: tuple[str, ...] = (), impairment=None, signing_key: str | None = None,
+                 unsigned_api: bool = False) -> int:
     """Start N vehicles, print their endpoints and READY, supervise until a signal; the
     exit status (0 after a signal, 1 when a child died, 2 when nothing could start).
     With N > 1 the vehicles share a team radio (a TeamHub on a free loopback port, each
@@ -216,7 +222,8 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
             onboards = [sup.start(f"onboard{v.sysid}",
                                   onboard_command(scenario, v, links[v.sysid], speedup, work, params,
                                                   team=None if hub is None else
-                                                  f"udp:{HOST}:{hub.address[1]}/{free_udp_port(HOST)}"),
+                                                  f"udp:{HOST}:{hub.address[1]}/{free_udp_port(HOST)}",
+                                                  signing_key=signing_key, unsigned_api=unsigned_api),
                                   tier=1)
                         for v in plans]
             ptys = {f"onboard{v.sysid}": links[v.sysid].split(":")[1] for v in plans

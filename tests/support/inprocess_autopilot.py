@@ -12,6 +12,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.cli import build_node
 from onboard.links.mavlink.autopilot import MavlinkAutopilot
 from onboard.links.mavlink import frames
+from onboard.links.mavlink.endpoints import Endpoint
+from onboard.links.mavlink.signing import signing_timestamp
 from sim_vehicle.links.serial_link import LinkPair
 from sim_vehicle.experiments.scenario import load_scenario
 from sim_vehicle.vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehicle_setup
@@ -19,8 +21,40 @@ from sim_vehicle.vehicle.world import link_params, make_vehicle, make_vicon, see
 GCS_SYSID = 255
 
 
+class InjectedEndpoint(Endpoint):
+    """The autopilot's real Endpoint (parsing, signature checks, counters) with datagrams
+    handed in by the test instead of a socket."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self._pending: list[bytes] = []
+        self.sent: list[bytes] = []
+
+    def inject(self, datagram: bytes) -> None:
+        self._pending.append(bytes(datagram))
+
+    def fileno(self) -> int:
+        return -1
+
+    def _chunks(self):
+        while self._pending:
+            yield self._pending.pop(0), ("127.0.0.1", 14550)
+
+    def _transmit(self, buf: bytes) -> int:
+        self.sent.append(bytes(buf))
+        return len(buf)
+
+    def _end_of_chunk(self) -> None:
+        if self.mav.buf_len() > 0:
+            self.stats["rx_bad"] += 1
+            self._reset_parser()
+
+
 class Sim:
-    def __init__(self, scenario: str = "sitl", sysid: int = 1, step_s: float = 0.002):
+    def __init__(self, scenario: str = "sitl", sysid: int = 1, step_s: float = 0.002, signing_key=None,
+                 signing_streams: dict | None = None, initial_timestamp: int | None = None):
+        """`signing_key` (a SigningKey): the GCS link is signed — what the test sends goes
+        through a real signed Endpoint, the GCS codec signs with the key (link id 0)."""
         sc = load_scenario(scenario)
         spec = sc.vehicles[0]
         cond = sc.condition("nominal")
@@ -32,12 +66,21 @@ class Sim:
                                auto_start=False)
         self.core = self.node.core
         self.ap = MavlinkAutopilot(self.core, sysid=sysid)
-        self.ap.add_link(0)
+        self.ap.add_link(0, signed=signing_key is not None)
+        self.endpoint = None
+        if signing_key is not None:
+            self.endpoint = InjectedEndpoint("inproc:gcs", 0, sysid=sysid, signing_key=signing_key,
+                                             signing_streams=signing_streams,
+                                             initial_timestamp=initial_timestamp)
         self.t = 0.0
         self.step_s = step_s
         self.period = 1.0 / sc.control_rate_hz
         self._next_ctrl = 0.0
         self.gcs = mavlink2.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=190)
+        if signing_key is not None:
+            sg = self.gcs.signing
+            sg.secret_key, sg.sign_outgoing, sg.link_id = signing_key.secret(), True, 0
+            sg.timestamp = signing_timestamp()
         self.rx = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
         self.received: list = []          # (t, msg) everything the autopilot sent
         self.gcs_heartbeat_s: float | None = 1.0   # period of our GCS heartbeat; None = silent
@@ -74,11 +117,19 @@ class Sim:
     # -- MAVLink in and out
     def send(self, msg) -> list:
         """Pack with the GCS's identity, parse back, hand to the autopilot; returns the answers."""
-        wire = msg.pack(self.gcs)
-        parsed = self.rx.parse_buffer(wire)
+        return self.send_wire(msg.pack(self.gcs))
+
+    def send_wire(self, wire: bytes) -> list:
+        """Raw bytes from the GCS side (a forged or replayed packet) to the autopilot."""
         out = []
-        for m in parsed or []:
-            out += self.ap.handle(m, 0, self.t, self.t)
+        if self.endpoint is not None:
+            self.endpoint.inject(wire)
+            for m in self.endpoint.read():
+                out += self.ap.handle(m, 0, self.t, self.t)
+            out += self.ap.signing_refused(0, self.endpoint.take_refused(), self.t)
+        else:
+            for m in self.rx.parse_buffer(wire) or []:
+                out += self.ap.handle(m, 0, self.t, self.t)
         self._deliver(out)
         return [m for _, m in out]
 

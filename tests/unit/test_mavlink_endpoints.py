@@ -266,14 +266,17 @@ def test_signing(tmp_path, closing):
     plain.send(hb(3), ("127.0.0.1", pb))
     time.sleep(0.05)
     got = read_until(b, 1)
-    assert [x.get_type() for x in got] == ["HEARTBEAT"]
-    assert b.stats["rx_bad"] == 2
+    assert [x.get_type() for x in got] == ["HEARTBEAT"] and not got[0].get_signed()
+    # refused for the signature: counted apart from corrupt frames, their ids kept
+    assert b.stats["rx_rejected"] == 2 and b.stats["rx_bad"] == 0 and b.stats["rx_unsigned"] == 1
+    assert b.take_refused() == [M.MAVLINK_MSG_ID_PING, M.MAVLINK_MSG_ID_COMMAND_LONG]
+    assert b.take_refused() == []
     # wrong key: rejected
     c = open_endpoint(f"udp:127.0.0.1:{pb}", 7, sysid=3, signing_key=bytes(32))
     closing(c)
     c.send(M.MAVLink_ping_message(1, 3, 0, 0))
     time.sleep(0.05)
-    assert b.read() == [] and b.stats["rx_bad"] == 3
+    assert b.read() == [] and b.stats["rx_rejected"] == 3 and b.stats["rx_bad"] == 0
     with pytest.raises(EndpointError, match="32 bytes"):
         open_endpoint("udp:127.0.0.1:14550", 0, sysid=1, signing_key=b"short")
     # the tlog holds the sent packet unsigned

@@ -10,7 +10,14 @@ out (`link_id` None = every link). It owns
   COMMAND_LONG / COMMAND_INT, DO_SET_MODE and SET_MODE become the core's pilot commands, the
   core's refusals become DENIED / TEMPORARILY_REJECTED with a STATUSTEXT, the core's modes
   become PX4 custom modes and landed states (table `PX4_MODE_OF`);
-* the ground-station failsafe: the core cannot see heartbeats, this object can.
+* the ground-station failsafe: the core cannot see heartbeats, this object can;
+* what signing leaves to it (docs/signing.md): on a link added with ``signed=True`` only
+  signed messages count — an unsigned HEARTBEAT is not a live ground station, an unsigned
+  ODOMETRY never a teammate's state, anything else unsigned is ignored (the endpoint has
+  refused it already; this is the second line) — and ``signing_refused`` turns the
+  endpoint's refusals into a counter (``signing_rejected``, NAMED_VALUE_INT ``SIGN_REJ`` at
+  1 Hz on every non-team link) and a STATUSTEXT at most every ``REFUSAL_TEXT_PERIOD_S``;
+  SETUP_SIGNING is taken only signed with the current key or on a serial link.
 
 `t_s` is the vehicle's control clock (the simulated time at a speed-up); `wall_s` is the
 wall clock, on which a ground station's heartbeats arrive, so the heartbeat-loss failsafe
@@ -61,6 +68,8 @@ ID_ODOMETRY = M.MAVLINK_MSG_ID_ODOMETRY
 # station forwards when it relays at that rate; SET_MESSAGE_INTERVAL changes it).
 RATES_HZ[ID_ODOMETRY] = 10.0
 TEAM_ODOMETRY_HZ = 50.0
+REFUSAL_TEXT_PERIOD_S = 5.0                       # unsigned-refused STATUSTEXT: at most this often
+SIGN_REJ_NAME = b"SIGN_REJ"                       # NAMED_VALUE_INT: messages refused for signing
 
 PX4_MODE_OF = {
     Mode.WAITING: PX4Mode.AUTO_LOITER, Mode.ON_GROUND: PX4Mode.AUTO_LOITER,
@@ -140,6 +149,15 @@ class MavlinkAutopilot:
         self.setpoints_refused = 0
         self.messages_in = 0
         self.team_states_bad = 0
+        self.signed_links: set[int] = set()      # links that require signed messages
+        self.serial_links: set[int] = set()      # links on which SETUP_SIGNING may come unsigned
+        self._team_links: set[int] = set()
+        self.signing_rejected = 0                # refused for their signature, every link
+        self.signing_rejected_by_type: dict[str, int] = {}
+        self.unsigned_ignored = 0                # unsigned on a signed link that still got here
+        self._refusal_text_wall_s: float | None = None
+        self._sign_rej_wall_s: float | None = None
+        self.on_setup_signing = None             # callable(SigningKey | None, timestamp) -> str | None
         self.time_scale = 1.0                    # control clock / wall clock (the SITL's --speedup)
         self._wall_now = 0.0
         self._register_commands()
@@ -149,8 +167,17 @@ class MavlinkAutopilot:
         self._apply_settings()
 
     # -- links ------------------------------------------------------------------------------
-    def add_link(self, link_id: int, team: bool = False) -> None:
-        """A link to serve; `team`: a vehicle-to-vehicle link (ODOMETRY every control step)."""
+    def add_link(self, link_id: int, team: bool = False, *, signed: bool = False,
+                 serial: bool = False) -> None:
+        """A link to serve; `team`: a vehicle-to-vehicle link (ODOMETRY every control step);
+        `signed`: only signed messages count on it; `serial`: a serial / USB link (SETUP_SIGNING
+        accepted on it unsigned)."""
+        if signed:
+            self.signed_links.add(link_id)
+        if serial:
+            self.serial_links.add(link_id)
+        if team:
+            self._team_links.add(link_id)
         rates = dict(RATES_HZ)
         if team:
             # A vehicle-to-vehicle link carries what the others use, not the ground station's
@@ -174,7 +201,16 @@ class MavlinkAutopilot:
             return []
         self._link_now = link_id
         here = lambda msgs: [(link_id, m) for m in msgs]   # noqa: E731  answers go back where asked
+        if link_id in self.signed_links and not msg.get_signed():
+            # a HEARTBEAT (the endpoint lets it through: the client is visible) is no live
+            # ground station; RADIO_STATUS commands nothing; the rest should not be here at all
+            if kind not in ("HEARTBEAT", "RADIO_STATUS"):
+                self.unsigned_ignored += 1
+            self._link_now = None
+            return []
         try:
+            if kind == "SETUP_SIGNING":
+                return here(self._on_setup_signing(msg, link_id))
             if kind == "HEARTBEAT":
                 self._on_heartbeat(msg, wall_s)
                 return []
@@ -229,6 +265,7 @@ class MavlinkAutopilot:
         out: list = []
         self._wall_now = wall_s
         self._gcs_failsafe(t_s, wall_s)
+        out += self._sign_rej(t_s, wall_s)
         self._follow_home(t_s)
         for ev in core.events[self._n_events:]:
             out.append((None, self.telemetry.statustext(_SEVERITY.get(ev.severity, M.MAV_SEVERITY_INFO), ev.text)))
@@ -375,6 +412,60 @@ class MavlinkAutopilot:
                 self._announce("critical", f"ground station lost ({silent:.1f} s): holding")
             else:
                 core.hold(t_s, f"ground station lost ({silent:.1f} s): holding", "critical")
+
+    # -- signing --------------------------------------------------------------------------------
+    def signing_refused(self, link_id: int, msg_ids, wall_s: float) -> list:
+        """The endpoint refused these messages for their signature: count them; a STATUSTEXT on
+        that link at most every REFUSAL_TEXT_PERIOD_S (a flood of forgeries is no flood of text)."""
+        msg_ids = list(msg_ids)
+        if not msg_ids:
+            return []
+        self.signing_rejected += len(msg_ids)
+        names = []
+        for msg_id in msg_ids:
+            cls = M.mavlink_map.get(msg_id)
+            name = cls.msgname if cls is not None else str(msg_id)
+            self.signing_rejected_by_type[name] = self.signing_rejected_by_type.get(name, 0) + 1
+            names.append(name)
+        last = self._refusal_text_wall_s
+        if last is not None and wall_s - last < REFUSAL_TEXT_PERIOD_S:
+            return []
+        self._refusal_text_wall_s = wall_s
+        return [(link_id, self.telemetry.statustext(
+            M.MAV_SEVERITY_WARNING, f"unsigned {names[-1]} refused: signing required"))]
+
+    def _sign_rej(self, t_s: float, wall_s: float) -> list:
+        if not self.signed_links:
+            return []
+        if self._sign_rej_wall_s is not None and wall_s - self._sign_rej_wall_s < 1.0:
+            return []
+        self._sign_rej_wall_s = wall_s
+        msg = M.MAVLink_named_value_int_message(self.telemetry.time_boot_ms(t_s), SIGN_REJ_NAME,
+                                                min(self.signing_rejected, 2 ** 31 - 1))
+        return [(i, msg) for i in self.links if i not in self._team_links]
+
+    def _on_setup_signing(self, msg, link_id: int) -> list:
+        """SETUP_SIGNING: signed with the current key, or on a serial link; never unsigned over
+        UDP (MAVLink signing guide: keys are set up over a secure link)."""
+        if msg.target_system != self.sysid:
+            return []
+        why = None
+        if not (msg.get_signed() or link_id in self.serial_links):
+            why = "SETUP_SIGNING refused: unsigned, not serial"
+        elif self.on_setup_signing is None:
+            why = "SETUP_SIGNING refused: no --signing-key file"
+        else:
+            from onboard.links.mavlink.signing import SigningError, SigningKey
+            raw = bytes(msg.secret_key)
+            try:
+                why = self.on_setup_signing(None if not any(raw) else SigningKey(raw),
+                                            int(msg.initial_timestamp))
+            except SigningError as exc:
+                why = f"SETUP_SIGNING failed: {exc.reason}"
+        if why is not None:
+            self.signing_rejected_by_type["SETUP_SIGNING"] = self.signing_rejected_by_type.get("SETUP_SIGNING", 0) + 1
+            return [self.telemetry.statustext(M.MAV_SEVERITY_WARNING, why)]
+        return [self.telemetry.statustext(M.MAV_SEVERITY_NOTICE, "signing key replaced")]
 
     # -- offboard -------------------------------------------------------------------------------
     def _on_setpoint(self, msg, t_s: float) -> list:

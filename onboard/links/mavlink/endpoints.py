@@ -41,11 +41,19 @@ Behaviour (decisions)
   last writer as (host, port), the device for serial, or None).
 * ``tlog``: every received valid packet (``msg.get_msgbuf()``) and every sent packet are
   written to the TlogWriter (signed ones unsigned, see tlog.py).
-* Signing (``signing_key``, 32 bytes): pymavlink's ``mavutil.mavfile.setup_signing`` on this
-  endpoint, outgoing packets signed with this link's ``link_id``; incoming unsigned (or
-  badly signed) packets are rejected (``rx_bad``), except HEARTBEAT and RADIO_STATUS — see
-  ``_allow_unsigned``. The signing timestamp is ``mav.signing.timestamp``; persisting it
-  across restarts is the caller's job.
+* Signing (``signing_key``: a ``signing.SigningKey`` or 32 bytes; docs/signing.md): the codec
+  is ``signing.SignedMAVLink`` (pymavlink's, with its signature check made safe against a
+  forged far-future timestamp) and pymavlink's ``mavutil.mavfile.setup_signing`` is applied
+  to it; outgoing packets are signed with this link's ``link_id``. Incoming packets that are
+  unsigned or badly signed (wrong key, old or replayed timestamp) are refused by pymavlink's
+  check — counted in ``rx_rejected`` (not ``rx_bad``), their message ids kept for
+  ``take_refused()`` — except the ids of ``signing.UNSIGNED_OK`` (HEARTBEAT, RADIO_STATUS),
+  which pass with ``get_signed()`` false (``rx_unsigned``). ``accept_unsigned``
+  (the documented per-link choice for a local serial/USB link, as ArduPilot's): every
+  unsigned message is accepted, outgoing ones are still signed. ``signing_streams``: a
+  stream-timestamp dict shared by every endpoint of the vehicle (``SigningState.streams``),
+  so that a packet accepted on one link is a replay on all; ``initial_timestamp``: the
+  persisted one (``SigningState.timestamp``). Persisting it is the caller's job.
 """
 
 from __future__ import annotations
@@ -58,24 +66,14 @@ import time
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
+from onboard.links.mavlink.signing import SignedMAVLink, SigningKey, unsigned_ok
+
 __all__ = ["Endpoint", "EndpointError", "open_endpoint", "SERIAL_TX_BUFFER_BYTES"]
 
 M = mavlink2
 SERIAL_TX_BUFFER_BYTES = 16384
 _RECV_BYTES = 65535
 _SIGNING_KEY_LEN = 32
-
-# Unsigned messages accepted on a signed link. RADIO_STATUS: SiK-type radios inject it
-# themselves and cannot sign (ArduPilot accepts it unsigned for the same reason). HEARTBEAT:
-# so that a client without the key (MAVSDK cannot sign) is still visible and can be told
-# what is wrong instead of silently vanishing; a heartbeat commands nothing. Its cost: a
-# forged unsigned GCS heartbeat can keep a GCS-link-loss failsafe from firing — accepted.
-_UNSIGNED_OK = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_RADIO_STATUS})
-
-
-def _allow_unsigned(mav, msg_id: int) -> bool:
-    return msg_id in _UNSIGNED_OK
-
 
 class EndpointError(Exception):
     """A link that cannot be opened or used (bad URL, port taken, device missing, bad key);
@@ -90,7 +88,8 @@ class Endpoint:
     """One MAVLink link. Use ``open_endpoint``; subclasses supply the transport."""
 
     def __init__(self, url: str, link_id: int, *, sysid: int, compid: int = 1, tlog=None,
-                 signing_key: bytes | None = None):
+                 signing_key: "SigningKey | bytes | None" = None, accept_unsigned: bool = False,
+                 signing_streams: dict | None = None, initial_timestamp: int | None = None):
         if not 1 <= int(sysid) <= 255 or not 0 <= int(compid) <= 255:
             raise EndpointError(f"{url}: bad ids sysid={sysid} compid={compid}")
         if not 0 <= int(link_id) <= 255:
@@ -98,29 +97,55 @@ class Endpoint:
         self.url = url
         self.link_id = int(link_id)
         self.tlog = tlog
-        self.mav = M.MAVLink(None, srcSystem=int(sysid), srcComponent=int(compid))
+        self.mav = SignedMAVLink(None, srcSystem=int(sysid), srcComponent=int(compid))
         self.mav.robust_parsing = True
         self.stats: dict = {"rx_packets": 0, "rx_bad": 0, "rx_unknown": 0, "tx_packets": 0,
                             "tx_errors": 0, "tx_dropped": 0, "icmp_refused": 0,
                             "remote": None}
         self.closed = False
+        self.accept_unsigned = bool(accept_unsigned)
+        self._refused: list[int] = []
         if signing_key is not None:
-            self.setup_signing(signing_key)
+            self.stats.update(signed=True, accept_unsigned=self.accept_unsigned, rx_rejected=0,
+                              rx_unsigned=0)
+            self.setup_signing(signing_key, initial_timestamp)
+            if signing_streams is not None:
+                self.mav.signing.stream_timestamps = signing_streams
 
     # -- signing
-    def setup_signing(self, key: bytes, initial_timestamp: int | None = None) -> None:
-        """Sign outgoing packets with ``key`` (32 bytes) and reject unsigned incoming ones
-        except HEARTBEAT / RADIO_STATUS. ``initial_timestamp`` in 10 µs since 2015-01-01
-        (pymavlink's default: now)."""
-        key = bytes(key)
-        if len(key) != _SIGNING_KEY_LEN:
-            raise EndpointError(f"{self.url}: signing key must be 32 bytes, got {len(key)}")
+    def setup_signing(self, key, initial_timestamp: int | None = None) -> None:
+        """Sign outgoing packets with ``key`` (SigningKey or 32 bytes) and refuse unsigned or
+        badly signed incoming ones (module docstring). ``initial_timestamp`` in 10 µs since
+        2015-01-01 (pymavlink's default: now)."""
+        if not isinstance(key, SigningKey):
+            key = bytes(key)
+            if len(key) != _SIGNING_KEY_LEN:
+                raise EndpointError(f"{self.url}: signing key must be 32 bytes, got {len(key)}")
+            key = SigningKey(key)
         # mavfile.setup_signing only touches self.mav.signing, so it applies to any object
         # with a ``mav``; calling it keeps pymavlink's timestamp epoch and defaults.
-        mavutil.mavfile.setup_signing(self, key, sign_outgoing=True,
-                                      allow_unsigned_callback=_allow_unsigned,
+        mavutil.mavfile.setup_signing(self, key.secret(), sign_outgoing=True,
+                                      allow_unsigned_callback=self._allow_unsigned,
                                       initial_timestamp=initial_timestamp,
                                       link_id=self.link_id)
+
+    @property
+    def signed(self) -> bool:
+        return self.mav.signing.secret_key is not None
+
+    def _allow_unsigned(self, mav, msg_id: int) -> bool:
+        # pymavlink asks for every unsigned or badly signed packet (MAVLink.decode)
+        if self.accept_unsigned or unsigned_ok(msg_id):
+            self.stats["rx_unsigned"] = self.stats.get("rx_unsigned", 0) + 1
+            return True
+        if len(self._refused) < 4096:
+            self._refused.append(int(msg_id))
+        return False
+
+    def take_refused(self) -> list[int]:
+        """Message ids of the packets refused for their signature since the last call."""
+        out, self._refused = self._refused, []
+        return out
 
     # -- transport hooks
     def fileno(self) -> int:
@@ -153,7 +178,10 @@ class Endpoint:
             t = time.time()
             for m in msgs:
                 if isinstance(m, M.MAVLink_bad_data):
-                    self.stats["rx_bad"] += 1
+                    if m.reason == "Invalid signature":      # pymavlink's refusal of a signed link
+                        self.stats["rx_rejected"] += 1
+                    else:
+                        self.stats["rx_bad"] += 1
                 elif isinstance(m, M.MAVLink_unknown):
                     self.stats["rx_unknown"] += 1
                 else:
@@ -379,9 +407,11 @@ def _is_loopback(host_ip: str) -> bool:
 
 
 def open_endpoint(url: str, link_id: int, *, sysid: int, compid: int = 1, tlog=None,
-                  signing_key: bytes | None = None) -> Endpoint:
+                  signing_key=None, accept_unsigned: bool = False, signing_streams: dict | None = None,
+                  initial_timestamp: int | None = None) -> Endpoint:
     """Open the link described by ``url`` (forms in the module docstring)."""
-    kw = dict(sysid=sysid, compid=compid, tlog=tlog, signing_key=signing_key)
+    kw = dict(sysid=sysid, compid=compid, tlog=tlog, signing_key=signing_key, accept_unsigned=accept_unsigned,
+              signing_streams=signing_streams, initial_timestamp=initial_timestamp)
     scheme, sep, rest = str(url).partition(":")
     if not sep:
         raise EndpointError(f"{url}: expected SCHEME:..., SCHEME one of udp, udpin, serial")
