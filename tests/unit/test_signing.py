@@ -1,0 +1,235 @@
+"""MAVLink 2 signing pieces (onboard.links.mavlink.signing): key files, MAVProxy's passphrase
+derivation, the secret-keeping SigningKey, SignedMAVLink's checks and the persisted state."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import pickle
+
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from onboard.links.mavlink.signing import (CRASH_MARGIN, FUTURE_TOLERANCE, SignedMAVLink, SigningError,
+                                           SigningKey, SigningState, VehicleSigning, key_from_passphrase,
+                                           load_key_file, signing_timestamp, write_key_file)
+
+KEY = SigningKey(bytes(range(1, 33)))
+OTHER = SigningKey(bytes(range(101, 133)))
+
+
+def signer(key: SigningKey | None, sysid=255, compid=190, link_id=0, timestamp=None) -> M.MAVLink:
+    mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if key is not None:
+        mav.signing.secret_key, mav.signing.sign_outgoing = key.secret(), True
+        mav.signing.link_id = link_id
+        mav.signing.timestamp = signing_timestamp() if timestamp is None else timestamp
+    return mav
+
+
+def receiver(key: SigningKey = KEY, streams=None) -> SignedMAVLink:
+    mav = SignedMAVLink(None, srcSystem=1, srcComponent=1)
+    mav.robust_parsing = True
+    mav.signing.secret_key = key.secret()
+    mav.signing.allow_unsigned_callback = lambda m, msg_id: msg_id == M.MAVLINK_MSG_ID_HEARTBEAT
+    mav.signing.timestamp = signing_timestamp()
+    if streams is not None:
+        mav.signing.stream_timestamps = streams
+    return mav
+
+
+def ping(seq=0):
+    return M.MAVLink_ping_message(1, seq, 0, 0)
+
+
+def accepted(rx, wire) -> bool:
+    msgs = rx.parse_buffer(wire) or []
+    return len(msgs) == 1 and msgs[0].get_type() != "BAD_DATA"
+
+
+# -------------------------------------------------------------------------------- key files
+
+def test_key_file_round_trip_mode_0600(tmp_path):
+    path = tmp_path / "k.key"
+    write_key_file(path, KEY)
+    assert os.stat(path).st_mode & 0o777 == 0o600
+    assert path.read_text() == KEY.secret().hex() + "\n"
+    assert load_key_file(path) == KEY
+    with pytest.raises(SigningError, match="exists"):
+        write_key_file(path, OTHER)
+    os.chmod(path, 0o644)
+    write_key_file(path, OTHER, overwrite=True)          # the old mode is not kept
+    assert os.stat(path).st_mode & 0o777 == 0o600 and load_key_file(path) == OTHER
+
+
+@pytest.mark.parametrize("content, why", [
+    ("ab" * 31 + "\n", "64 hex"), ("zz" * 32 + "\n", "64 hex"), ("ab" * 32 + "\nab\n", "several lines"),
+    ("", "64 hex"), ("ab" * 33, "64 hex"), (" " + "ab" * 32, "64 hex")])
+def test_malformed_key_files_refused_without_showing_them(tmp_path, content, why):
+    path = tmp_path / "bad.key"
+    path.write_text(content)
+    os.chmod(path, 0o600)
+    with pytest.raises(SigningError, match=why) as e:
+        load_key_file(path)
+    assert str(path) in e.value.reason and (not content.strip() or content.strip()[:16] not in e.value.reason)
+
+
+@pytest.mark.parametrize("mode", [0o640, 0o604, 0o660, 0o666, 0o602])
+def test_key_readable_by_others_refused(tmp_path, mode):
+    path = tmp_path / "k.key"
+    write_key_file(path, KEY)
+    os.chmod(path, mode)
+    with pytest.raises(SigningError, match=f"mode {mode:04o}.*chmod 600"):
+        load_key_file(path)
+
+
+def test_missing_and_directory_refused(tmp_path):
+    with pytest.raises(SigningError, match="no such key file"):
+        load_key_file(tmp_path / "nope")
+    d = tmp_path / "dir"
+    d.mkdir(mode=0o700)
+    with pytest.raises(SigningError, match="not a regular file"):
+        load_key_file(d)
+
+
+def test_passphrase_is_mavproxys_derivation():
+    from MAVProxy.modules.mavproxy_signing import SigningModule
+    for phrase in ("hunter2", "Tandem-team-key-2026", "x"):
+        ours = key_from_passphrase(phrase).secret()
+        assert ours == SigningModule.passphrase_to_key(None, phrase)    # MAVProxy's own code
+        assert ours == hashlib.sha256(phrase.encode()).digest()
+    for bad in ("", "two words", "naïve"):
+        with pytest.raises(SigningError):
+            key_from_passphrase(bad)
+
+
+def test_key_never_shows_itself():
+    text = repr(KEY) + str(KEY) + f"{KEY}"
+    raw = KEY.secret()
+    assert raw.hex() not in text and raw.hex().upper() not in text and KEY.fingerprint in text
+    with pytest.raises(TypeError):
+        pickle.dumps(KEY)
+    with pytest.raises(TypeError):
+        copy.deepcopy(KEY)
+    with pytest.raises(TypeError):
+        json.dumps(KEY)
+    with pytest.raises(AttributeError):
+        KEY._key = b"x" * 32
+    with pytest.raises(SigningError):
+        SigningKey(b"short")
+
+
+# ------------------------------------------------------------------------- SignedMAVLink
+
+def test_good_signature_accepted_unsigned_wrong_key_and_tampered_refused():
+    rx = receiver()
+    assert accepted(rx, ping().pack(signer(KEY)))
+    assert not accepted(rx, ping().pack(signer(None)))                   # unsigned
+    assert not accepted(rx, ping().pack(signer(OTHER, link_id=3)))       # wrong key
+    wire = bytearray(ping().pack(signer(KEY, link_id=4)))
+    wire[-1] ^= 0xFF                                                     # tampered signature
+    assert not accepted(rx, bytes(wire))
+    hb = M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(signer(None))
+    (m,) = rx.parse_buffer(hb)
+    assert m.get_type() == "HEARTBEAT" and not m.get_signed()            # the documented exception
+
+
+def test_replay_in_the_same_session_refused():
+    rx = receiver()
+    tx = signer(KEY)
+    first, second = ping(1).pack(tx), ping(2).pack(tx)
+    assert accepted(rx, first) and accepted(rx, second)
+    assert not accepted(rx, first) and not accepted(rx, second)
+
+
+def test_forged_far_future_packet_does_not_lock_the_sender_out():
+    """pymavlink alone records the stream timestamp before it checks the signature."""
+    rx = receiver()
+    tx = signer(KEY)
+    assert accepted(rx, ping(1).pack(tx))
+    future = signing_timestamp() + 10 ** 9
+    forged = signer(OTHER, timestamp=future)            # same stream (link 0, 255, 190), bad key
+    assert not accepted(rx, ping(2).pack(forged))
+    assert accepted(rx, ping(3).pack(tx))               # the genuine sender still gets through
+    plain = M.MAVLink(None, 1, 1)
+    plain.signing.secret_key = KEY.secret()
+    plain.signing.timestamp = signing_timestamp()
+    plain.robust_parsing = True
+    assert not accepted(plain, ping(2).pack(forged))
+    assert not accepted(plain, ping(4).pack(tx)), "pymavlink's own check is locked out (why the wrapper)"
+
+
+def test_timestamps_more_than_a_minute_ahead_or_behind_refused():
+    rx = receiver()
+    now = signing_timestamp()
+    assert not accepted(rx, ping().pack(signer(KEY, link_id=1, timestamp=now + FUTURE_TOLERANCE + 10 ** 5)))
+    assert rx.rejected_future == 1
+    assert accepted(rx, ping().pack(signer(KEY, link_id=2, timestamp=now + FUTURE_TOLERANCE - 10 ** 5)))
+    rx2 = receiver()
+    assert not accepted(rx2, ping().pack(signer(KEY, link_id=3, timestamp=now - 61 * 10 ** 5)))  # new stream, old
+    assert accepted(rx2, ping().pack(signer(KEY, link_id=4, timestamp=now - 59 * 10 ** 5)))
+
+
+# --------------------------------------------------------------------- persisted state
+
+def test_state_survives_a_restart_and_refuses_the_old_packets(tmp_path):
+    path = tmp_path / "v1.state"
+    state = SigningState(path).load()
+    assert state.loaded_clean is None and abs(state.timestamp - signing_timestamp()) < 10 ** 5
+    rx = receiver(streams=state.streams)
+    tx = signer(KEY)
+    captured = [ping(i).pack(tx) for i in range(5)]
+    assert all(accepted(rx, w) for w in captured)
+    assert state.save(rx.signing.timestamp, clean=True, force=True)
+    data = json.loads(path.read_text())
+    assert data["clean"] is True and data["streams"][0][:3] == [0, 255, 190]
+    assert KEY.secret().hex() not in path.read_text()
+    # restart: a fresh receiver on the loaded state
+    state2 = SigningState(path).load()
+    assert state2.loaded_clean is True and state2.timestamp > data["timestamp"]
+    rx2 = receiver(streams=state2.streams)
+    rx2.signing.timestamp = state2.timestamp
+    assert not any(accepted(rx2, w) for w in captured)
+    assert accepted(rx2, ping(9).pack(tx))              # the sender goes on
+
+
+def test_unclean_stop_raises_every_timestamp_by_the_margin(tmp_path):
+    path = tmp_path / "v1.state"
+    state = SigningState(path).load()
+    state.streams[(0, 255, 190)] = 1000
+    state.save(5000, force=True)                        # clean=False: as written in flight
+    loaded = SigningState(path).load()
+    assert loaded.loaded_clean is False
+    assert loaded.streams[(0, 255, 190)] == 1000 + CRASH_MARGIN
+    assert loaded.timestamp >= 5000 + CRASH_MARGIN
+
+
+def test_state_writes_are_rate_limited_and_skipped_when_unchanged(tmp_path):
+    t = [100.0]
+    state = SigningState(tmp_path / "s", clock=lambda: t[0]).load()
+    assert state.save(10, force=True)
+    state.streams[(1, 2, 3)] = 7
+    assert not state.save(10)                           # within the period
+    t[0] += 1.5
+    assert state.save(10)
+    t[0] += 1.5
+    assert not state.save(10)                           # nothing changed
+
+
+@pytest.mark.parametrize("content", ["", "{}", "[1]", '{"version": 2}', "not json",
+                                     '{"version":1,"timestamp":-1,"streams":[],"clean":true}',
+                                     '{"version":1,"timestamp":1,"streams":[[999,1,1,1]],"clean":true}'])
+def test_corrupt_state_file_refused(tmp_path, content):
+    path = tmp_path / "s"
+    path.write_text(content)
+    with pytest.raises(SigningError, match="not a signing state file"):
+        SigningState(path).load()
+
+
+def test_vehicle_signing_from_files(tmp_path):
+    write_key_file(tmp_path / "k", KEY)
+    vs = VehicleSigning.from_files(tmp_path / "k", tmp_path / "k.vehicle1.state")
+    kw = vs.endpoint_kwargs(accept_unsigned=True)
+    assert kw["signing_key"] == KEY and kw["accept_unsigned"] and kw["signing_streams"] is vs.state.streams
