@@ -386,6 +386,7 @@ def test_replay_refused_in_session_and_after_restart(tmp_path_factory):
     first = start_sitl(tmp / "first", 1, "--signing-key", str(key))
     try:
         c = connect(first.gcs_port, secret, link_id=21)
+        assert recv(c, "HOME_POSITION", 10.0) is not None            # ready to arm
         captured = [command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)]
         assert ack(c, M.MAV_CMD_COMPONENT_ARM_DISARM).result == M.MAV_RESULT_ACCEPTED
         captured.append(command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 0))
@@ -396,7 +397,7 @@ def test_replay_refused_in_session_and_after_restart(tmp_path_factory):
         captured.append(wire)
         assert recv(c, "PARAM_VALUE", 3.0, lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
         n0 = sign_rej(c)
-        addr = c.last_address
+        addr = next(iter(c.clients))                              # the vehicle's address
         for w in captured:                                        # the same session
             c.port.sendto(w, addr)
             time.sleep(0.05)
@@ -415,7 +416,8 @@ def test_replay_refused_in_session_and_after_restart(tmp_path_factory):
     second = start_sitl(tmp / "second", 1, "--signing-key", str(key))
     try:
         obs = connect(second.gcs_port, secret, link_id=22)
-        addr = obs.last_address
+        assert recv(obs, "HOME_POSITION", 10.0) is not None           # ready to arm: a replay would
+        addr = next(iter(obs.clients))
         for w in captured:                                        # after the restart
             obs.port.sendto(w, addr)
             time.sleep(0.05)
