@@ -465,3 +465,95 @@ def test_the_key_is_in_no_output_of_the_signed_flights(signed, keyfile, tmp_path
     kinds = {p.suffix for p in base.rglob("*") if p.is_file()}
     assert {".log", ".csv", ".json", ".tlog", ".state"} <= kinds, kinds
     assert n >= 8
+
+
+# ------------------------------------------- forged messages over real sockets, a signed team
+
+def _forged_wires(sysid: int, n: int, rng) -> list[bytes]:
+    """`n` unsigned / wrongly signed / tampered messages of the kinds that command a vehicle."""
+    from tests.unit.test_autopilot_signing import odometry
+    unsigned = M.MAVLink(None, 255, 190)
+    wrong = M.MAVLink(None, 255, 190)
+    wrong.signing.secret_key, wrong.signing.sign_outgoing = hashlib.sha256(b"x").digest(), True
+    wrong.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    right = M.MAVLink(None, 255, 190)
+    right.signing.secret_key, right.signing.sign_outgoing, right.signing.link_id = KEY, True, 99
+    right.signing.timestamp = wrong.signing.timestamp
+    nan = math.nan
+    kinds = [
+        lambda: M.MAVLink_command_long_message(sysid, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0),
+        lambda: M.MAVLink_command_long_message(sysid, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, nan, nan, nan, nan),
+        lambda: M.MAVLink_set_mode_message(sysid, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2 << 16),
+        lambda: M.MAVLink_param_set_message(sysid, 1, b"MIS_TAKEOFF_ALT", 4.0, M.MAV_PARAM_TYPE_REAL32),
+        lambda: M.MAVLink_mission_count_message(sysid, 1, 3, 0),
+        lambda: M.MAVLink_mission_clear_all_message(sysid, 1, 0),
+        lambda: M.MAVLink_set_position_target_local_ned_message(0, sysid, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
+                                                                1, 1, -1, 0, 0, 0, 0, 0, 0, 0, 0),
+        lambda: odometry(time.monotonic(), 2.0)]
+    out = []
+    for i in range(n):
+        msg = kinds[i % len(kinds)]()
+        v = i % 3
+        if v == 0:
+            out.append(msg.pack(unsigned))
+        elif v == 1:
+            out.append(msg.pack(wrong))
+        else:
+            w = bytearray(msg.pack(right))
+            w[-1 - rng.randrange(6)] ^= 0x10
+            out.append(bytes(w))
+    return out
+
+
+def test_a_signed_team_hears_itself_and_refuses_forgeries(tmp_path_factory, keyfile):
+    """Two vehicles on the team radio: each accepts the other's signed ODOMETRY; 600 forged
+    messages on each ground-station link and 300 on the team radio are all refused and counted,
+    and change nothing (both stay disarmed with their parameters)."""
+    import random
+    rng = random.Random(15)
+    team = start_sitl(tmp_path_factory.mktemp("team"), 2, "--signing-key", str(keyfile))
+    n_gcs, n_team = 600, 300
+    import socket as _socket
+    try:
+        # each vehicle's GCS link: raw datagrams on the ground-station port, sent back to the
+        # address each vehicle sends from (byte 5 of a MAVLink 2 header is the system id)
+        sock = _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", team.gcs_port))
+        sock.settimeout(0.5)
+        by_sys = {}
+        deadline = time.monotonic() + 15
+        while len(by_sys) < 2 and time.monotonic() < deadline:
+            try:
+                data, addr = sock.recvfrom(65535)
+            except _socket.timeout:
+                continue
+            if data[:1] == b"\xfd" and len(data) > 6:
+                by_sys[data[5]] = addr
+        assert set(by_sys) == {1, 2}, by_sys
+        for sysid, addr in by_sys.items():
+            for w in _forged_wires(sysid, n_gcs, rng):
+                sock.sendto(w, addr)
+                time.sleep(0.0005)
+        # the team radio: forgeries sent to the hub are forwarded to both vehicles
+        hub_port = int(next(line for line in team.stderr().splitlines() if "team radio" in line)
+                       .rsplit(":", 1)[1].split()[0])
+        forger = _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM)
+        for w in _forged_wires(2, n_team, rng):
+            forger.sendto(w, ("127.0.0.1", hub_port))
+            time.sleep(0.001)
+        forger.close()
+        time.sleep(2.0)
+        sock.close()
+    finally:
+        stop_sitl(team)
+    for sysid in (1, 2):
+        summary = json.loads((team.work / f"onboard{sysid}.json").read_text())
+        links = summary["mavlink"]["links"]
+        gcs_link = next(v for v in links.values() if f":{team.gcs_port}/" in v["url"])
+        team_link = links[str(len(links) - 1)]
+        assert gcs_link["rx_rejected"] == n_gcs, gcs_link
+        assert team_link["rx_rejected"] == n_team and team_link["signed"], team_link
+        assert team_link["rx_packets"] > 50, team_link          # the teammate's signed ODOMETRY
+        assert summary["mavlink"]["signing"]["rejected"] == n_gcs + n_team
+        assert summary["mode"] in ("on_ground", "waiting"), summary["mode"]
+        assert not any("armed" in e["text"] for e in summary["events"]), summary["events"]
