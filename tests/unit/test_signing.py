@@ -233,3 +233,60 @@ def test_vehicle_signing_from_files(tmp_path):
     vs = VehicleSigning.from_files(tmp_path / "k", tmp_path / "k.vehicle1.state")
     kw = vs.endpoint_kwargs(accept_unsigned=True)
     assert kw["signing_key"] == KEY and kw["accept_unsigned"] and kw["signing_streams"] is vs.state.streams
+
+
+# --------------------------------------------------------------------------- the CLIs
+
+def test_cli_options_refuse_bad_keys_with_a_message(tmp_path, capsys):
+    from onboard.cli import main as onboard_main
+    from sim_vehicle.cli import main as sim_main
+    key = tmp_path / "k"
+    write_key_file(key, KEY)
+    os.chmod(key, 0o640)
+    base = ["--vehicle", "serial:/dev/null:57600", "--path", "path1", "--gains", "path1", "--mavlink", "udp:127.0.0.1:1"]
+    assert onboard_main([*base, "--signing-key", str(key)]) == 2
+    err = capsys.readouterr().err
+    assert "mode 0640" in err and "Traceback" not in err and KEY.secret().hex() not in err
+    assert sim_main(["run", "--signing-key", str(key)]) == 2
+    err = capsys.readouterr().err
+    assert "mode 0640" in err and KEY.secret().hex() not in err
+    bad = tmp_path / "bad"
+    bad.write_text("00" * 31 + "\n")
+    os.chmod(bad, 0o600)
+    assert onboard_main([*base, "--signing-key", str(bad)]) == 2
+    assert "64 hex" in capsys.readouterr().err
+    os.chmod(key, 0o600)
+    for url in ("udp:10.1.2.3:14550", "udpin:0.0.0.0:14550"):
+        with pytest.raises(SystemExit) as e:
+            onboard_main([*base, "--signing-key", str(key), "--mavlink-unsigned", url])
+        assert e.value.code == 2
+        assert "only a serial link or a loopback UDP link" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        onboard_main([*base, "--mavlink-unsigned", "serial:/dev/ttyUSB0:57600"])
+    assert "needs --signing-key" in capsys.readouterr().err
+    assert sim_main(["run", "--unsigned-api"]) == 2
+
+
+def test_gcs_keygen_and_bad_key(tmp_path, capsys, monkeypatch):
+    import io
+    from gcs.cli import main as gcs_main
+    path = tmp_path / "team.key"
+    monkeypatch.setattr("sys.stdin", io.StringIO("lab-pass\n"))
+    assert gcs_main(["signing", "keygen", str(path), "--passphrase"]) == 0
+    out = capsys.readouterr().out
+    assert load_key_file(path) == key_from_passphrase("lab-pass")
+    assert key_from_passphrase("lab-pass").secret().hex() not in out and key_from_passphrase("lab-pass").fingerprint in out
+    assert gcs_main(["signing", "keygen", str(path)]) == 2            # exists
+    assert "exists" in capsys.readouterr().err
+    assert gcs_main(["signing", "keygen", str(path), "--force"]) == 0
+    assert load_key_file(path) != key_from_passphrase("lab-pass")
+    os.chmod(path, 0o604)
+    assert gcs_main(["--signing-key", str(path), "status"]) == 2
+    err = capsys.readouterr().err
+    assert "mode 0604" in err and "Traceback" not in err
+
+
+def test_unwritable_state_path_refused_at_start(tmp_path):
+    write_key_file(tmp_path / "k", KEY)
+    with pytest.raises(SigningError, match="cannot write the signing state"):
+        VehicleSigning.from_files(tmp_path / "k", tmp_path / "no-such-dir" / "s.state")

@@ -321,7 +321,9 @@ class VehicleSigning:
     @classmethod
     def from_files(cls, key_path, state_path) -> "VehicleSigning":
         key = load_key_file(key_path)
-        return cls(key, SigningState(state_path).load(), key_path)
+        state = SigningState(state_path).load()
+        state.save(state.timestamp, force=True)      # an unwritable state path fails now, not in flight
+        return cls(key, state, key_path)
 
     def endpoint_kwargs(self, accept_unsigned: bool = False) -> dict:
         return dict(signing_key=self.key, accept_unsigned=accept_unsigned,
