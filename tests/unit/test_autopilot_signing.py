@@ -127,6 +127,7 @@ def test_10000_unsigned_or_badly_signed_messages_change_nothing():
     s.run(1.0)
     after = snapshot(s)
     # 100 % refused, counted (endpoint and autopilot agree), nothing reached the handlers
+    print(f"forged: {s.endpoint.stats['rx_rejected']}/{N_FORGED} refused, by type {sent}")
     assert s.endpoint.stats["rx_rejected"] == N_FORGED, s.endpoint.stats
     assert s.ap.signing_rejected == N_FORGED
     assert sum(s.ap.signing_rejected_by_type.values()) == N_FORGED
@@ -189,6 +190,7 @@ def test_replayed_signed_commands_refused_in_session_and_after_a_restart(tmp_pat
     s = Sim(signing_key=KEY, signing_streams=state.streams, initial_timestamp=state.timestamp)
     captured = _captured_session(s)
     assert len(captured) >= 4                     # arm, takeoff, param set, land
+    print(f"replay: {len(captured)} captured signed commands")
     s.run(1.0)
     before = snapshot(s)
     n0 = s.endpoint.stats["rx_rejected"]
@@ -251,6 +253,8 @@ def test_forged_gcs_heartbeats_do_not_stop_the_gcs_loss_failsafe():
     s.run(7.0, until=step)
     t_hold = next(t for t, m in seen if m is Mode.HOLDING)
     t_land = next(t for t, m in seen if m is Mode.LANDING)
+    print(f"GCS loss with forged heartbeats: HOLDING after {t_hold - t_last:.3f} s, LANDING after "
+          f"{t_land - t_last:.3f} s (COM_DL_LOSS_T 2, TDM_DL_LAND_T 6)")
     assert 2.0 - EPS <= t_hold - t_last <= 2.0 + PERIOD + EPS, t_hold - t_last
     assert 6.0 - EPS <= t_land - t_last <= 6.0 + PERIOD + EPS, t_land - t_last
     assert s.ap.gcs_heartbeat_wall_s == t_last          # no forged heartbeat counted
@@ -282,3 +286,51 @@ def test_unsigned_vehicle_refuses_setup_signing_from_udp():
     s.ap.serial_links.add(0)                             # the documented exception: a serial link
     out = s.send(M.MAVLink_setup_signing_message(s.ap.sysid, 1, list(KEY.secret()), 1))
     assert any("signing key replaced" in getattr(m, "text", "") for m in out), out
+
+
+def test_a_follower_flies_on_the_signed_leader_only():
+    """A signed follower in AUTO.FOLLOW_TARGET behind a signed leader; 2,000 forged leader
+    states (unsigned, wrong key, tampered) 3 m away, interleaved at 4x the leader's rate, move
+    neither its set-point nor the vehicle."""
+    from tests.unit.test_autopilot_formation import FOLLOW, formation
+    rng = random.Random(3)
+    s = Sim(signing_key=KEY)
+    s.fly_to_hold()
+    formation(s, d=2.0, sigma=0.0)
+    leader = codec(KEY, sysid=2, compid=1, link_id=2)
+    forgers = [codec(None, sysid=2, compid=1), codec(WRONG, sysid=2, compid=1)]
+    tamper = codec(KEY, sysid=2, compid=1, link_id=5)
+    leader_at = np.array([2.0, 1.0, 1.5])
+
+    def fly(seconds: float, forged: int = 0) -> int:
+        sent = 0
+        for _ in range(int(round(seconds / PERIOD))):
+            s.send_wire(_odo(s.t, leader_at).pack(leader))
+            for k in range(forged):
+                msg = _odo(s.t + 1e-3 * (k + 1), leader_at + [0.0, 3.0, 0.5])     # newer than the leader's
+                if k % 3 == 2:
+                    w = bytearray(msg.pack(tamper))
+                    w[-1 - rng.randrange(6)] ^= 4
+                    s.send_wire(bytes(w))
+                else:
+                    s.send_wire(msg.pack(forgers[k % 3]))
+                sent += 1
+            s.run(PERIOD)
+        return sent
+    fly(0.2)
+    assert s.ack(M.MAV_CMD_DO_SET_MODE, *FOLLOW)[0] == ACCEPTED and s.core.mode is Mode.FOLLOWING
+    fly(6.0)
+    reference = s.core.planned_reference.position_m.copy()
+    assert np.linalg.norm(s.position_m - [0.0, 1.0, 1.5]) < 0.1, s.position_m
+    n0 = s.ap.signing_rejected
+    sent = fly(5.0, forged=8)
+    assert s.core.mode is Mode.FOLLOWING
+    assert np.allclose(s.core.planned_reference.position_m, reference, atol=0.02)
+    assert np.linalg.norm(s.position_m - [0.0, 1.0, 1.5]) < 0.1, s.position_m
+    assert sent >= 2000 and s.ap.signing_rejected - n0 == sent
+
+
+def _odo(t_s: float, position_m):
+    from onboard.links.mavlink.leader_link import leader_state_message
+    return leader_state_message(t_s, np.asarray(position_m, float), np.zeros(3), np.array([1.0, 0, 0, 0]),
+                                np.zeros(3))
