@@ -354,7 +354,10 @@ def _cmd_status(args, team) -> int:
     vehicles = _select(team, args)
     t_end = time.monotonic() + 1.5
     for v in vehicles:
-        for kind in ("LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE", "SYS_STATUS"):
+        kinds = ("LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE", "SYS_STATUS")
+        if v.signed_state() not in (None, "no"):
+            kinds += ("NAMED_VALUE_INT",)        # SIGN_REJ, 1 Hz from a signed vehicle
+        for kind in kinds:
             v.wait_message(kind, max(0.0, t_end - time.monotonic()))
     print(format_status_table([v.status() for v in vehicles]))
     return EXIT_OK

@@ -290,3 +290,34 @@ def test_unwritable_state_path_refused_at_start(tmp_path):
     write_key_file(tmp_path / "k", KEY)
     with pytest.raises(SigningError, match="cannot write the signing state"):
         VehicleSigning.from_files(tmp_path / "k", tmp_path / "no-such-dir" / "s.state")
+
+
+def test_setup_signing_replaces_the_key_on_every_link_and_in_the_file(tmp_path):
+    from tests.support.inprocess_autopilot import InjectedEndpoint
+    write_key_file(tmp_path / "k", KEY)
+    vs = VehicleSigning.from_files(tmp_path / "k", tmp_path / "k.state")
+    eps = [InjectedEndpoint(f"inproc:{i}", i, sysid=1, **vs.endpoint_kwargs()) for i in range(2)]
+    assert vs.replace_key(eps, None, 0) is not None                    # no disabling
+    assert vs.replace_key(eps, OTHER, signing_timestamp()) is None
+    assert load_key_file(tmp_path / "k") == OTHER and os.stat(tmp_path / "k").st_mode & 0o777 == 0o600
+    for ep in eps:
+        ep.inject(ping().pack(signer(KEY, link_id=7)))
+        ep.inject(ping().pack(signer(OTHER, link_id=8)))
+        assert [m.get_type() for m in ep.read()] == ["PING"] and ep.stats["rx_rejected"] == 1
+        ep.send(ping())
+        assert accepted(receiver(OTHER), ep.sent[-1]) and not accepted(receiver(KEY), ep.sent[-1])
+
+
+def test_gcs_relays_only_signed_messages_when_it_has_a_key():
+    from gcs.team import Team
+
+    class Vehicle:
+        sysid, route = 2, None                 # no route: forward would raise if it tried
+    team = Team(["udpin:127.0.0.1:0"], signing_key=KEY)
+    unsigned = M.MAVLink(None, 1, 1).parse_buffer(ping().pack(signer(None, sysid=1, compid=1)))[0]
+    team.forward(unsigned, Vehicle())          # dropped, not sent
+    from gcs.errors import GcsError
+    signed = receiver().parse_buffer(ping().pack(signer(KEY, sysid=1, compid=1)))[0]
+    assert signed.get_signed()
+    with pytest.raises(GcsError, match="no route"):
+        team.forward(signed, Vehicle())
