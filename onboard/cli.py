@@ -85,6 +85,10 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("replay", "capture-to-mcap"):     # docs/recording.md
+        from onboard.recording import cli as recording_cli
+        return (recording_cli.replay_main if argv[0] == "replay" else recording_cli.capture_to_mcap_main)(argv[1:])
     ap = argparse.ArgumentParser(prog="onboard", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--vehicle", required=True, help="vehicle link: serial:PATH:BAUD or udp:HOST:PORT")
@@ -121,6 +125,9 @@ def main(argv=None) -> int:
     ap.add_argument("--log", default=None, help="flight log CSV (estimate, reference, command)")
     ap.add_argument("--capture", default=None, help="record every link byte to this capture file")
     ap.add_argument("--summary", default=None, help="write a JSON summary (link counters, events) at exit")
+    ap.add_argument("--record", default=None, metavar="FILE.mcap",
+                    help="record every input and output of the flight software (vehicle link bytes, mocap, "
+                         "MAVLink, control ticks) to an MCAP file for `onboard replay` (docs/recording.md)")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="run the control loop at SCHED_FIFO priority N (1..99) once it starts, where "
                          "the system allows it (CAP_SYS_NICE); 0 = normal scheduling (default)")
@@ -145,6 +152,9 @@ def main(argv=None) -> int:
                 node.core.follower = autopilot.follower_guidance()
         elif args.param:
             ap.error("--param needs --mavlink or --team (the parameters are the autopilot's)")
+        if args.record:
+            from onboard.recording.wrappers import record_onboard
+            node, autopilot = record_onboard(node, autopilot, args)
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 2

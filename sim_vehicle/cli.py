@@ -112,6 +112,9 @@ def cmd_fly(args) -> int:
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: {exc}") from None
     show = not args.quiet and sys.stderr.isatty()
+    if args.record and args.processes:
+        raise SystemExit("sim_vehicle fly: --record with --processes is not available yet; record the onboard "
+                         "process itself with `onboard ... --record FILE.mcap` (docs/recording.md)")
     if args.processes:
         from sim_vehicle.flights.processes import fly_processes, fly_team_processes
         update, close = _progress_bar(scenario.duration_s + 5, f"{scenario.name} (processes, wall s)", show)
@@ -129,9 +132,10 @@ def cmd_fly(args) -> int:
         try:
             if scenario.formation is not None:
                 from sim_vehicle.flights.team import fly_team_in_process
-                result = fly_team_in_process(scenario, args.condition, seed=args.seed, progress=update)
+                result = fly_team_in_process(scenario, args.condition, seed=args.seed, progress=update,
+                                             record=args.record)
             else:
-                result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update)
+                result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update, record=args.record)
         finally:
             close()
     data = result.to_json()
@@ -302,6 +306,9 @@ def main(argv=None) -> int:
     fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")
     fly.add_argument("--capture", action="store_true", help="--processes: record the serial link at both ends")
     fly.add_argument("--quiet", action="store_true", help="no progress bar")
+    fly.add_argument("--record", default=None, metavar="FILE.mcap|DIR",
+                     help="record the onboard node's every input and output to an MCAP file (a team: DIR, one "
+                          "vehicle<ID>.mcap per vehicle); replay it with `onboard replay` (docs/recording.md)")
     fly.set_defaults(func=cmd_fly)
 
     srv = sub.add_parser("serve", help="run one simulated vehicle in real time behind a pty and a Vicon stream")

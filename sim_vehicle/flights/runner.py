@@ -233,19 +233,27 @@ class VehicleSim:
 
 
 def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
-                   progress=None) -> FlightResult:
-    """Fly one vehicle of `scenario` under `condition`; `progress(t_s)` is called ~1/s."""
+                   progress=None, record: str | None = None) -> FlightResult:
+    """Fly one vehicle of `scenario` under `condition`; `progress(t_s)` is called ~1/s;
+    `record`: an MCAP file to record the onboard node's every input and output to."""
     if len(scenario.vehicles) != 1:
         raise FlightError(f"{scenario.name}: in-process flights take one vehicle (got {len(scenario.vehicles)})")
     sim = VehicleSim(scenario, scenario.condition(condition), scenario.vehicles[0], seed)
+    if record:
+        from sim_vehicle.flights.recording import record_vehicle
+        record_vehicle(sim, record, scenario, condition, seed)
     t = 0.0
     next_progress = 1.0
     wall0 = time.perf_counter()
-    while t < sim.t_end:
-        t = max(t, sim.next_event_s())
-        sim.step(t)
-        if sim.ticked and progress is not None and t >= next_progress:
-            progress(t)
-            next_progress += 1.0
+    try:
+        while t < sim.t_end:
+            t = max(t, sim.next_event_s())
+            sim.step(t)
+            if sim.ticked and progress is not None and t >= next_progress:
+                progress(t)
+                next_progress += 1.0
+    finally:
+        if record:
+            sim.node.close()
     wall = time.perf_counter() - wall0
     return FlightResult(scenario, condition, [sim.result()], wall, "in-process")

@@ -26,9 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.guidance.follower import FollowerGuidance, Team, TrackerSettings
 from onboard.guidance.formation import FormationGeometry
-from onboard.links.mavlink.frames import FrameError
-from onboard.links.mavlink.leader_link import (leader_state_from_message, leader_state_message,
-                                               planned_acceleration_from_message, planned_acceleration_message)
+from onboard.links.mavlink.leader_link import deliver_team_datagram, team_broadcast_wire
 from sim_vehicle.links.impairment import ImpairedChannel
 from sim_vehicle.experiments import metrics
 from sim_vehicle.experiments.metrics import CAUGHT_POSITION_M, FlightRecord
@@ -37,10 +35,12 @@ from sim_vehicle.experiments.scenario import Scenario
 
 
 def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
-                        progress=None, leader_cut_s: tuple[float, float] | None = None) -> FlightResult:
+                        progress=None, leader_cut_s: tuple[float, float] | None = None,
+                        record: str | None = None) -> FlightResult:
     """Fly every vehicle of a [formation] scenario; `progress(t_s)` is called ~1/s.
     `leader_cut_s` = (start, end): the leader's outgoing links carry nothing in that window of
-    simulated time (a radio cut: the followers' timeout and rejoin)."""
+    simulated time (a radio cut: the followers' timeout and rejoin). `record`: a directory,
+    one MCAP recording per vehicle (vehicle<ID>.mcap) of its node and its team link."""
     form = scenario.formation
     if form is None:
         raise FlightError(f"{scenario.name}: no [formation] table: fly it with fly_in_process")
@@ -60,6 +60,11 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
                                         head_id=form.leader)
         teams[spec.id] = team
         sims[spec.id] = VehicleSim(scenario, cond, spec, seed, team=team, follower=follower)
+        if record:
+            from sim_vehicle.flights.recording import record_vehicle, team_paths
+            record_vehicle(sims[spec.id], team_paths(record, [spec.id])[spec.id], scenario, condition, seed,
+                           team=team, follower=follower)
+    recording = set(sims) if record else set()
     base = np.random.SeedSequence([scenario.seed if seed is None else seed, 4242])
     channels = {}
     for a in sims:
@@ -84,17 +89,10 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
                 # the vehicle's current estimate at every tick, as the autopilot streams it —
                 # not core.last_state, which freezes when the vehicle stops flying (a landed
                 # leader's repeats were refused as out of order and its followers timed out)
-                st = _broadcast_state(sim, t) if sim.ticked else None
-                if st is not None:
-                    wire = leader_state_message(st.t_s, st.position_m, st.velocity_m_s, st.quaternion,
-                                                st.angular_velocity_rad_s).pack(packers[vid])
-                    ref = _flown_reference(sim, t)
-                    if ref is not None:
-                        # the acceleration this vehicle means to have (its reference's feed-forward),
-                        # as the autopilot streams POSITION_TARGET_LOCAL_NED; same datagram
-                        wire += planned_acceleration_message(int(round(t * 1000.0)), ref.position_m,
-                                                             ref.velocity_m_s, ref.acceleration_m_s2,
-                                                             ref.yaw_rad, ref.yaw_rate_rad_s).pack(packers[vid])
+                wire = team_broadcast_wire(sim.core, t, packers[vid]) if sim.ticked else None
+                if wire is not None:
+                    if vid in recording:
+                        sim.node.record_team_tx(wire, t)
                     cut = (leader_cut_s is not None and vid == form.leader
                            and leader_cut_s[0] <= t < leader_cut_s[1])
                     for (a, b), ch in channels.items():
@@ -103,22 +101,15 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
         for (a, b), ch in channels.items():
             if ch.next_due_s() <= t:
                 for datagram in ch.deliver(t):
-                    for msg in parsers[(a, b)].parse_buffer(datagram) or []:
-                        if msg.get_type() == "POSITION_TARGET_LOCAL_NED":
-                            acc = planned_acceleration_from_message(msg)
-                            if acc is not None:
-                                teams[b].receive_planned_acceleration(msg.get_srcSystem(), acc, t)
-                            continue
-                        if msg.get_type() != "ODOMETRY":
-                            continue
-                        try:
-                            teams[b].receive(leader_state_from_message(msg, msg.get_srcSystem()), t)
-                        except FrameError:
-                            bad[b] += 1
+                    if b in recording:
+                        sims[b].node.record_team_rx(a, datagram, t)
+                    bad[b] += deliver_team_datagram(teams[b], parsers[(a, b)], datagram, t)
         if progress is not None and t >= next_progress:
             progress(t)
             next_progress += 1.0
     wall = time.perf_counter() - wall0
+    for vid in recording:
+        sims[vid].node.close()
 
     results = {vid: sim.result() for vid, sim in sims.items()}
     extra = {}
@@ -131,28 +122,6 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
                                               for vid, f in form.followers.items()}, extra)
     ordered = [results[v.id] for v in scenario.vehicles]
     return FlightResult(scenario, condition, ordered, wall, "in-process")
-
-
-def _flown_reference(sim: VehicleSim, t_s: float):
-    """The reference guidance planned in this tick, else None: the core's `planned_reference`,
-    BEFORE the separation guard and the avoidance (docs/formation.md §3.2) — the autopilot's
-    POSITION_TARGET_LOCAL_NED takes the same, so both paths broadcast the same plan."""
-    core = sim.core
-    if core.last_state is None or abs(core.last_state.t_s - t_s) > 1e-9 or core.planned_reference is None:
-        return None
-    return core.planned_reference
-
-
-def _broadcast_state(sim: VehicleSim, t_s: float):
-    """The state a vehicle broadcasts at a control tick: the estimate the core flew with in
-    that tick, or — on the floor, landed — the estimator's current one."""
-    core = sim.core
-    st = core.last_state
-    if st is not None and abs(st.t_s - t_s) <= 1e-9:
-        return st
-    if core.estimator.initialised:
-        return core.estimator.estimate(t_s)
-    return st
 
 
 def add_formation_figures(scenario: Scenario, results: dict, leader_timeouts: dict, extra: dict | None = None) -> None:

@@ -736,15 +736,27 @@ class MavlinkAutopilot:
         gains = getattr(core.controller, "gains", None)
         if gains is None or not hasattr(gains, "k_q"):
             return
-        vec = {k: np.array(getattr(gains, k), float) for k in ("k_q", "k_omega", "k_p", "k_v")}
-        for name, (field, idx) in self._GAIN_OF.items():
-            if name in self.params:
-                for i in idx:
-                    vec[field][i] = self.params.get(name)
-        new = dataclasses.replace(gains, **vec, k_iz=float(self.params.get("HINF_KI_Z")),
-                                  max_tilt_rad=math.radians(self.params.get("HINF_TILT_MAX")))
+        values = {name: self.params.get(name) for name in self._GAIN_OF if name in self.params}
+        values["HINF_KI_Z"] = self.params.get("HINF_KI_Z")
+        values["HINF_TILT_MAX"] = self.params.get("HINF_TILT_MAX")
+        new = hinf_gains_from_params(gains, values)
         core.controller = type(core.controller)(core.airframe, new)
         if core.descent_controller is not None:
             core.descent_controller = type(core.descent_controller)(core.airframe, new)
         core.pending_gains = False
 
+
+
+def hinf_gains_from_params(gains, values: dict):
+    """The H∞ gain record `gains` with the HINF_* parameters in `values` ({name: value}) put
+    in; the others kept. The autopilot's parameters and replay's --param share it."""
+    vec = {k: np.array(getattr(gains, k), float) for k in ("k_q", "k_omega", "k_p", "k_v")}
+    for name, (field, idx) in MavlinkAutopilot._GAIN_OF.items():
+        if name in values:
+            for i in idx:
+                vec[field][i] = values[name]
+    if "HINF_KI_Z" in values:
+        vec["k_iz"] = float(values["HINF_KI_Z"])
+    if "HINF_TILT_MAX" in values:
+        vec["max_tilt_rad"] = math.radians(values["HINF_TILT_MAX"])
+    return dataclasses.replace(gains, **vec)

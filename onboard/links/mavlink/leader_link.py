@@ -94,3 +94,63 @@ def planned_acceleration_from_message(msg):
 
 __all__ = ["leader_state_message", "leader_state_from_message", "planned_acceleration_message",
            "planned_acceleration_from_message"]
+
+
+# -- the in-process team link (sim_vehicle/flights/team.py) and its replay (onboard/recording)
+
+def deliver_team_datagram(team, parser, datagram: bytes, t_s: float) -> int:
+    """Hand one team datagram (ODOMETRY and POSITION_TARGET_LOCAL_NED frames of one sender,
+    parsed with that sender's `parser`) to `team` at `t_s`; returns how many states were
+    refused as malformed. One function for the in-process team and its replay."""
+    bad = 0
+    for msg in parser.parse_buffer(datagram) or []:
+        if msg.get_type() == "POSITION_TARGET_LOCAL_NED":
+            acc = planned_acceleration_from_message(msg)
+            if acc is not None:
+                team.receive_planned_acceleration(msg.get_srcSystem(), acc, t_s)
+            continue
+        if msg.get_type() != "ODOMETRY":
+            continue
+        try:
+            team.receive(leader_state_from_message(msg, msg.get_srcSystem()), t_s)
+        except frames.FrameError:
+            bad += 1
+    return bad
+
+
+def team_broadcast_wire(core, t_s: float, packer) -> bytes | None:
+    """What an in-process vehicle broadcasts to its team after a control tick at `t_s`: its
+    ODOMETRY and, when it planned a reference this tick, its POSITION_TARGET_LOCAL_NED, in one
+    datagram packed by `packer` (the vehicle's pymavlink MAVLink); None when it has no state."""
+    st = _broadcast_state(core, t_s)
+    if st is None:
+        return None
+    wire = leader_state_message(st.t_s, st.position_m, st.velocity_m_s, st.quaternion,
+                                st.angular_velocity_rad_s).pack(packer)
+    ref = _flown_reference(core, t_s)
+    if ref is not None:
+        # the acceleration this vehicle means to have (its reference's feed-forward), as the
+        # autopilot streams POSITION_TARGET_LOCAL_NED; same datagram
+        wire += planned_acceleration_message(int(round(t_s * 1000.0)), ref.position_m, ref.velocity_m_s,
+                                             ref.acceleration_m_s2, ref.yaw_rad, ref.yaw_rate_rad_s).pack(packer)
+    return wire
+
+
+def _flown_reference(core, t_s: float):
+    """The reference guidance planned in this tick, else None: the core's `planned_reference`,
+    BEFORE the separation guard and the avoidance (docs/formation.md §3.2) — the autopilot's
+    POSITION_TARGET_LOCAL_NED takes the same, so both paths broadcast the same plan."""
+    if core.last_state is None or abs(core.last_state.t_s - t_s) > 1e-9 or core.planned_reference is None:
+        return None
+    return core.planned_reference
+
+
+def _broadcast_state(core, t_s: float):
+    """The state a vehicle broadcasts at a control tick: the estimate the core flew with in
+    that tick, or — on the floor, landed — the estimator's current one."""
+    st = core.last_state
+    if st is not None and abs(st.t_s - t_s) <= 1e-9:
+        return st
+    if core.estimator.initialised:
+        return core.estimator.estimate(t_s)
+    return st

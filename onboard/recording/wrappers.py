@@ -1,0 +1,219 @@
+"""Recording at the node's feeding points: wrappers with the interface of what they wrap.
+
+`RecordingNode(node, recorder)` behaves as the `OnboardNode` it wraps (every other
+attribute is the node's) and records each call — the bytes and the exact time the driver
+handed in — before forwarding it, then what the node answered. `RecordingAutopilot` does
+the same for `MavlinkAutopilot.handle` / `tick` and packs every message it answers as the
+link will pack it (one pymavlink MAVLink object per link, the same sequence numbers), so
+the recorded bytes are the bytes sent. A driver records by wrapping, one line each; the
+node's logic is not copied anywhere.
+
+Not recorded bit-exactly: MAVLink signing (the signature carries a wall-clock timestamp).
+"""
+
+from __future__ import annotations
+
+import base64
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from onboard.recording.writer import Recorder
+
+_b64 = base64.b64encode
+POSE_EVERY_TICKS = 5          # the Foxglove pose channels at 10 Hz of a 50 Hz loop: a 3D panel needs no more
+
+
+def _round(values, digits: int) -> list:
+    return [round(float(v), digits) for v in values]
+
+
+def _b(data: bytes) -> str:
+    return _b64(data).decode("ascii")
+
+
+class RecordingNode:
+    """An `OnboardNode` that records its inputs and outputs (module docstring)."""
+
+    def __init__(self, node, recorder: Recorder, truth=None):
+        """`truth()`: the plant's true state vector where a simulator knows it (in process)."""
+        d = self.__dict__
+        d["_node"] = node
+        d["recorder"] = recorder
+        d["_truth"] = truth
+        d["_ticks"] = 0
+        d["_n_events"] = 0
+        d["_mode"] = None
+        d["_frame"] = f"hummingbird{node.vehicle_id}"
+
+    def __getattr__(self, name):
+        return getattr(self._node, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._node, name, value)
+
+    # -- inputs
+    def receive_vehicle(self, data: bytes, t_s: float) -> None:
+        if data:
+            self.recorder.write("/asctec/downlink", t_s, {"t_s": t_s, "data": _b(data)})
+        self._node.receive_vehicle(data, t_s)
+
+    def receive_mocap(self, datagram: bytes, t_s: float) -> None:
+        self.recorder.write("/vicon/datagram", t_s, {"t_s": t_s, "data": _b(datagram)})
+        self._node.receive_mocap(datagram, t_s)
+
+    def tick(self, t_s: float, wall_time_s: float | None = None) -> bytes:
+        rec = self.recorder
+        k = self._ticks
+        self.__dict__["_ticks"] = k + 1
+        rec.write("/clock/tick", t_s, {"tick": k, "t_s": t_s, "wall_s": wall_time_s})
+        out = self._node.tick(t_s, wall_time_s)
+        if out:
+            rec.write("/asctec/uplink", t_s, {"tick": k, "t_s": t_s, "data": _b(out)})
+        self._decoded(k, t_s)
+        return out
+
+    # -- the in-process team link (sim_vehicle/flights/team.py): the datagrams a vehicle got and sent
+    def record_team_rx(self, source: int, datagram: bytes, t_s: float) -> None:
+        self.recorder.write("/team/rx", t_s, {"t_s": t_s, "source": int(source), "data": _b(datagram)})
+
+    def record_team_tx(self, wire: bytes, t_s: float) -> None:
+        self.recorder.write("/team/tx", t_s, {"t_s": t_s, "data": _b(wire)})
+
+    # -- decoded channels, for people
+    def _decoded(self, k: int, t_s: float) -> None:
+        rec, core = self.recorder, self._node.core
+        mode = core.mode.value
+        if mode != self._mode:
+            self.__dict__["_mode"] = mode
+            rec.write("/tandem/mode", t_s, {"t_s": t_s, "mode": mode})
+        events = core.events
+        if len(events) > self._n_events:
+            for ev in events[self._n_events:]:
+                rec.write("/tandem/events", t_s, {"t_s": ev.t_s, "severity": ev.severity, "text": ev.text})
+            self.__dict__["_n_events"] = len(events)
+        st = core.last_state
+        if st is None or st.t_s != t_s:
+            return                      # the core did not fly this tick
+        # rounded far below what the estimate resolves (µm, 1e-7): the low digits of a float64
+        # are noise that no compressor shrinks, and these channels are for plots only
+        p, v, q, w = (_round(st.position_m, 6), _round(st.velocity_m_s, 6), _round(st.quaternion, 7),
+                      _round(st.angular_velocity_rad_s, 6))
+        ref = core.last_reference
+        r = _round(ref.position_m, 6) if ref is not None else [None] * 3
+        rec.write("/tandem/state", t_s, {"t_s": t_s, "mode": mode, "x_m": p[0], "y_m": p[1], "z_m": p[2],
+                                         "vx_m_s": v[0], "vy_m_s": v[1], "vz_m_s": v[2],
+                                         "q0": q[0], "q1": q[1], "q2": q[2], "q3": q[3],
+                                         "wx_rad_s": w[0], "wy_rad_s": w[1], "wz_rad_s": w[2],
+                                         "ref_x_m": r[0], "ref_y_m": r[1], "ref_z_m": r[2]})
+        cmd = core.last_command
+        if cmd is not None:
+            tau = _round(cmd.torque_body_nm, 7)
+            rec.write("/tandem/command", t_s, {"t_s": t_s, "thrust_n": round(float(cmd.thrust_n), 6), "tau_x_nm": tau[0],
+                                               "tau_y_nm": tau[1], "tau_z_nm": tau[2]})
+        if k % POSE_EVERY_TICKS:
+            return
+        stamp = {"sec": int(t_s), "nsec": int(round((t_s - int(t_s)) * 1e9)) % 1000000000}
+        # The mocap world is x north, y west, z up (right-handed, z up like Foxglove's);
+        # the quaternion is scalar-first (q0 = w).
+        pose = {"position": {"x": p[0], "y": p[1], "z": p[2]},
+                "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
+        rec.write("/tandem/pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": pose})
+        rec.write("/tf", t_s, {"transforms": [{"timestamp": stamp, "parent_frame_id": "world",
+                                               "child_frame_id": self._frame,
+                                               "translation": pose["position"], "rotation": pose["orientation"]}]})
+        if self._truth is not None:
+            x = _round(self._truth()[0:10], 7)   # plant state: p(3), v(3), q(4), ...
+            rec.write("/tandem/truth", t_s, {"t_s": t_s, "x_m": x[0], "y_m": x[1], "z_m": x[2],
+                                             "q0": x[6], "q1": x[7], "q2": x[8], "q3": x[9]})
+            rec.write("/tandem/truth_pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": {
+                "position": {"x": x[0], "y": x[1], "z": x[2]},
+                "orientation": {"x": x[7], "y": x[8], "z": x[9], "w": x[6]}}})
+
+    def close(self) -> None:
+        try:
+            self._node.close()
+        finally:
+            self.recorder.close()
+
+
+class RecordingAutopilot:
+    """A `MavlinkAutopilot` that records every message handed to it and every one it sends
+    (module docstring). `links`: the links the autopilot already serves, {link_id: team}."""
+
+    def __init__(self, autopilot, recorder: Recorder, links: dict | None = None):
+        d = self.__dict__
+        d["_ap"] = autopilot
+        d["recorder"] = recorder
+        d["_packers"] = {}
+        for link_id, team in (links or {}).items():
+            self._add_packer(link_id, team, t_s=0.0)
+
+    def __getattr__(self, name):
+        return getattr(self._ap, name)
+
+    def __setattr__(self, name, value):
+        # e.g. the process's `autopilot.time_scale = K`: part of what replay must rebuild
+        if isinstance(value, (int, float, str, bool)) or value is None:
+            self.recorder.write("/autopilot/config", 0.0, {"t_s": 0.0, "op": "set", "name": name, "value": value})
+        setattr(self._ap, name, value)
+
+    def _add_packer(self, link_id: int, team: bool, t_s: float) -> None:
+        self.recorder.write("/autopilot/config", t_s, {"t_s": t_s, "op": "add_link", "link": int(link_id),
+                                                       "team": bool(team)})
+        self._packers[int(link_id)] = mavlink2.MAVLink(None, srcSystem=self._ap.sysid, srcComponent=self._ap.compid)
+
+    def add_link(self, link_id: int, team: bool = False) -> None:
+        self._add_packer(link_id, team, t_s=0.0)
+        self._ap.add_link(link_id, team=team)
+
+    def handle(self, msg, link_id: int, t_s: float, wall_s: float) -> list:
+        self.recorder.write(f"/mavlink/{link_id}/rx", t_s, {"link": int(link_id), "t_s": t_s, "wall_s": wall_s,
+                                                            "data": _b(bytes(msg.get_msgbuf())),
+                                                            "msg": msg.get_type()})
+        out = self._ap.handle(msg, link_id, t_s, wall_s)
+        self._sent(out, t_s)
+        return out
+
+    def tick(self, t_s: float, wall_s: float) -> list:
+        self.recorder.write("/autopilot/tick", t_s, {"t_s": t_s, "wall_s": wall_s})
+        out = self._ap.tick(t_s, wall_s)
+        self._sent(out, t_s)
+        return out
+
+    def _sent(self, pairs, t_s: float) -> None:
+        packers, rec = self._packers, self.recorder
+        for link_id, msg in pairs:
+            for i in (packers if link_id is None else (link_id,)):
+                mav = packers.get(i)
+                if mav is None:
+                    continue
+                buf = pack_as_link(msg, mav)
+                rec.write(f"/mavlink/{i}/tx", t_s, {"link": i, "t_s": t_s, "data": _b(buf), "msg": msg.get_type()})
+
+
+def pack_as_link(msg, mav) -> bytes:
+    """Pack `msg` as onboard/links/mavlink/endpoints.py's Endpoint.send does: the link's own
+    MAVLink object, its sequence advanced by one per message."""
+    buf = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return bytes(buf)
+
+
+def record_onboard(node, autopilot, args):
+    """`onboard ... --record FILE`: (RecordingNode, RecordingAutopilot or None) around the node
+    and autopilot onboard/cli.py built from `args`, with the metadata to rebuild them."""
+    import sys
+
+    from onboard.recording.build import autopilot_metadata, node_metadata
+    meta = node_metadata("onboard", args.id, args.airframe, args.path, args.controller, args.gains,
+                         rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, mocap_object=args.mocap_object,
+                         auto_start=not args.mavlink,
+                         controller_options={} if args.iterations is None else {"iterations": args.iterations},
+                         argv=list(sys.argv), vehicle_link=args.vehicle, mocap=args.mocap,
+                         mavlink=list(args.mavlink), team_links=list(args.team), time_scale=args.time_scale)
+    if autopilot is not None:
+        meta["autopilot"] = autopilot_metadata(autopilot, "build_autopilot", path_name=args.path, gains=args.gains,
+                                               origin=args.origin, param_overrides=list(args.param),
+                                               follower_from_params=not args.mavlink)
+    recorder = Recorder(args.record, meta)
+    return RecordingNode(node, recorder), (RecordingAutopilot(autopilot, recorder) if autopilot is not None else None)

@@ -1,0 +1,151 @@
+"""The MCAP writer of a flight recording, crash-safe.
+
+MCAP (the `mcap` package) keeps messages in compressed, CRC-checked chunks; a chunk reaches
+the file only when it is finished, and the chunk index and footer only at `close()`. So
+that a crash loses at most a second, the open chunk is finished and handed to the OS every
+`FLUSH_INTERVAL_S` of wall time (a killed process loses nothing the OS has), and a
+`PeriodicFsync` thread makes it durable within `SYNC_INTERVAL_S` more (fsync can block for
+longer than a control period, onboard/filesync.py). A file cut short is readable by
+onboard/recording/reader.py up to its last complete chunk.
+
+The wall clock here only paces the flushes; the times recorded are the ones the drivers
+hand in.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+from mcap.writer import CompressionType, IndexType, Writer
+
+from onboard.filesync import PeriodicFsync
+from onboard.recording import schemas
+
+FLUSH_INTERVAL_S = 0.5
+SYNC_INTERVAL_S = 0.5
+CHUNK_SIZE = 1024 * 1024     # an upper bound; the flush interval ends most chunks first
+_dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=True).encode
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be written or read; `reason` names the file and what is wrong."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+def software_version() -> str:
+    """`git describe` of the source tree where it is a checkout, else the package version."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty", "--tags"],
+                             capture_output=True, text=True, timeout=5)
+        if out.returncode == 0 and out.stdout.strip():
+            return "git " + out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        from importlib.metadata import version
+        return "tandem " + version("tandem")
+    except Exception:  # noqa: BLE001 - not installed: say so rather than fail a flight
+        return "tandem (unknown version)"
+
+
+class Recorder:
+    """Appends JSON messages to one MCAP file. `metadata` (JSON-able) is what replay rebuilds
+    the node from (onboard/recording/replay.py); it is written first, as an MCAP metadata
+    record named `tandem.recording`, so a truncated file still has it."""
+
+    def __init__(self, path, metadata: dict, *, flush_interval_s: float = FLUSH_INTERVAL_S,
+                 sync_interval_s: float = SYNC_INTERVAL_S, chunk_size: int = CHUNK_SIZE, clock=time.monotonic):
+        self.path = Path(path)
+        try:
+            if self.path.parent and not self.path.parent.exists():
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "wb")
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot write: {exc.strerror}") from None
+        # No message indexes: 16 uncompressed bytes per message beside each chunk, a third of a
+        # flight's file; readers find messages through the chunk index (and a crashed file has none)
+        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                              index_types=IndexType.ALL & ~IndexType.MESSAGE)
+        self._writer.start(profile="", library="tandem")
+        meta = dict(metadata)
+        meta.setdefault("format_version", schemas.FORMAT_VERSION)
+        meta.setdefault("software", software_version())
+        # MCAP metadata is a string map: the whole record as JSON under "json", and the plain
+        # fields a person looks for first beside it.
+        record = {"json": json.dumps(meta, sort_keys=True)}
+        for key in ("driver", "software", "scenario", "controller", "gains", "path", "vehicle_id"):
+            if key in meta:
+                record[key] = str(meta[key])
+        self._writer.add_metadata(schemas.METADATA_NAME, record)
+        self.metadata = meta
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence = 0
+        self._clock = clock
+        self._flush_interval_s = flush_interval_s
+        self._next_flush = clock() + flush_interval_s
+        self._writer.flush()
+        self._fsync = PeriodicFsync(self._fh.fileno(), sync_interval_s)
+        self._fsync.mark_dirty()
+        self.closed = False
+        self.messages = 0
+
+    def _channel(self, topic: str) -> int:
+        title = schemas.schema_of(topic)
+        sid = self._schema_ids.get(title)
+        if sid is None:
+            sid = self._schema_ids[title] = self._writer.register_schema(title, "jsonschema",
+                                                                         schemas.schema_bytes(title))
+        cid = self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+        return cid
+
+    def write(self, topic: str, t_s: float, message: dict) -> None:
+        """One message on `topic` at time `t_s` (the MCAP log and publish time, ns)."""
+        if self.closed:
+            return
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._channel(topic)
+        ns = int(t_s * 1e9) if t_s == t_s and t_s > 0.0 else 0
+        self._writer.add_message(cid, log_time=ns, data=_dumps(message).encode(), publish_time=ns,
+                                 sequence=self._sequence)
+        self._sequence = (self._sequence + 1) & 0xFFFFFFFF
+        self.messages += 1
+        now = self._clock()
+        if now >= self._next_flush:
+            self._next_flush = now + self._flush_interval_s
+            self.flush()
+
+    def flush(self) -> None:
+        """Finish the open chunk and hand it to the OS; the fsync thread makes it durable."""
+        if self.closed:
+            return
+        self._writer.flush()
+        self._fsync.mark_dirty()
+
+    def close(self) -> None:
+        """Write the summary and footer (a complete, indexed MCAP) and fsync."""
+        if self.closed:
+            return
+        self.closed = True
+        self._fsync.stop()
+        try:
+            self._writer.finish()
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+        finally:
+            self._fh.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
