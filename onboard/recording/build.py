@@ -43,7 +43,7 @@ def node_metadata(driver: str, vehicle_id: int, airframe_path, path_name: str, c
 
 def team_metadata(team, follower) -> dict:
     s = team.settings
-    out = {"own_id": team.own_id, "settings": dataclasses.asdict(s), "min_separation_m": team.min_separation_m,
+    out = {"own_id": team.own_id, "settings": dataclasses.asdict(s), "min_separation_m": team.guard.min_separation_m,
            "guard_margin_m": team.guard_margin_m, "guard_brake_accel_m_s2": team.guard_brake_accel_m_s2,
            "follower": None}
     if follower is not None:
@@ -59,7 +59,7 @@ def autopilot_metadata(autopilot, builder: str, **args) -> dict:
     (MavlinkAutopilot(core, sysid=...) with the default parameter table)."""
     params = autopilot.params
     return {"builder": builder, "sysid": autopilot.sysid, "compid": autopilot.compid, "args": args,
-            "params": {name: params.get(name) for name in params.names()}}
+            "params": {name: params.get(name) for name in params.names}}
 
 
 @dataclasses.dataclass

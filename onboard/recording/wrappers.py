@@ -91,6 +91,15 @@ class RecordingNode:
             for ev in events[self._n_events:]:
                 rec.write("/tandem/events", t_s, {"t_s": ev.t_s, "severity": ev.severity, "text": ev.text})
             self.__dict__["_n_events"] = len(events)
+        pose_tick = k % POSE_EVERY_TICKS == 0
+        stamp = {"sec": int(t_s), "nsec": int(round((t_s - int(t_s)) * 1e9)) % 1000000000}
+        if pose_tick and self._truth is not None:
+            x = _round(self._truth()[0:10], 7)   # plant state: p(3), v(3), q(4), ...
+            rec.write("/tandem/truth", t_s, {"t_s": t_s, "x_m": x[0], "y_m": x[1], "z_m": x[2],
+                                             "q0": x[6], "q1": x[7], "q2": x[8], "q3": x[9]})
+            rec.write("/tandem/truth_pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": {
+                "position": {"x": x[0], "y": x[1], "z": x[2]},
+                "orientation": {"x": x[7], "y": x[8], "z": x[9], "w": x[6]}}})
         st = core.last_state
         if st is None or st.t_s != t_s:
             return                      # the core did not fly this tick
@@ -110,9 +119,8 @@ class RecordingNode:
             tau = _round(cmd.torque_body_nm, 7)
             rec.write("/tandem/command", t_s, {"t_s": t_s, "thrust_n": round(float(cmd.thrust_n), 6), "tau_x_nm": tau[0],
                                                "tau_y_nm": tau[1], "tau_z_nm": tau[2]})
-        if k % POSE_EVERY_TICKS:
+        if not pose_tick:
             return
-        stamp = {"sec": int(t_s), "nsec": int(round((t_s - int(t_s)) * 1e9)) % 1000000000}
         # The mocap world is x north, y west, z up (right-handed, z up like Foxglove's);
         # the quaternion is scalar-first (q0 = w).
         pose = {"position": {"x": p[0], "y": p[1], "z": p[2]},
@@ -121,13 +129,6 @@ class RecordingNode:
         rec.write("/tf", t_s, {"transforms": [{"timestamp": stamp, "parent_frame_id": "world",
                                                "child_frame_id": self._frame,
                                                "translation": pose["position"], "rotation": pose["orientation"]}]})
-        if self._truth is not None:
-            x = _round(self._truth()[0:10], 7)   # plant state: p(3), v(3), q(4), ...
-            rec.write("/tandem/truth", t_s, {"t_s": t_s, "x_m": x[0], "y_m": x[1], "z_m": x[2],
-                                             "q0": x[6], "q1": x[7], "q2": x[8], "q3": x[9]})
-            rec.write("/tandem/truth_pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": {
-                "position": {"x": x[0], "y": x[1], "z": x[2]},
-                "orientation": {"x": x[7], "y": x[8], "z": x[9], "w": x[6]}}})
 
     def close(self) -> None:
         try:
