@@ -140,6 +140,10 @@ def rebuild(meta: dict, overrides: Overrides = Overrides()):
             if controller in FLIGHT_CONTROLLERS and "TDM_CTRL" in autopilot.params:
                 autopilot.params.set("TDM_CTRL", FLIGHT_CONTROLLERS.index(controller))
         _set_params(autopilot.params, overrides.params)
+        # The overrides are the boot-time values of this replay (PX4's replay applies the log's
+        # parameters before the modules start): not announced as PARAM_VALUE changes, which
+        # would be a difference on the MAVLink link at the first tick rather than the change's.
+        autopilot.param_service._changed.clear()
     elif overrides.params:
         # no autopilot in the recording: HINF_* act on the H∞ law's gain record as the
         # autopilot's parameters do (autopilot.hinf_gains_from_params); nothing else applies
