@@ -4,6 +4,7 @@
     sim_vehicle serve SCENARIO_OR_TOML [--condition C] [--link pty|udp:HOST:PORT] [--mocap-port P]
                       [--vehicle-id ID] [--position-m=X,Y,Z] [--speedup K]
     sim_vehicle run -n N [--scenario NAME] [--condition C] [--speedup K] [--work-dir DIR]
+    sim_vehicle refly FILE.mcap [--controller NAME] [--gains FAMILY] [--param NAME=VALUE ...] [--json FILE|-]
     sim_vehicle list
     sim_vehicle reproduce [--chapter 3|4|5|6|all] [--table T ...] [--scenario NAME ...] --out DIR [--json FILE]
 """
@@ -355,6 +356,22 @@ def main(argv=None) -> int:
                      help="a MAVLink parameter for every vehicle's autopilot at boot (repeatable)")
     add_impairment_arguments(run)      # the team radio between the vehicles (N > 1)
     run.set_defaults(func=cmd_run)
+
+    rf = sub.add_parser("refly", help="re-fly a recording closed-loop: a SITL vehicle at its initial state, its "
+                                      "ground-side inputs replayed against this code (docs/recording.md)")
+    rf.add_argument("recording", help="an MCAP recording (sim_vehicle fly --record, onboard --record)")
+    rf.add_argument("--controller", default=None, metavar="NAME", help="re-fly with this controller")
+    rf.add_argument("--gains", default=None, metavar="FAMILY", help="re-fly with this gain family")
+    rf.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="re-fly with this parameter changed (repeatable)")
+    rf.add_argument("--scenario", default=None, metavar="NAME",
+                    help="the vehicle to fly (default: the recording's scenario; a real flight's: sitl, at its "
+                         "first Vicon pose)")
+    rf.add_argument("--step-s", type=_positive, default=None, metavar="S", help="simulation step (default 1 ms)")
+    rf.add_argument("--tolerance-m", type=_positive, default=0.05, metavar="M",
+                    help="exit 0 when the 3-D RMSE is within this and the modes are the same (default 0.05)")
+    rf.add_argument("--json", default=None, metavar="FILE|-", help="write the report JSON")
+    rf.set_defaults(func=lambda a: __import__("sim_vehicle.flights.refly", fromlist=["main_refly"]).main_refly(a))
 
     lst = sub.add_parser("list", help="list the scenarios and their conditions")
     lst.set_defaults(func=cmd_list)

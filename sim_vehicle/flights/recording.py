@@ -16,10 +16,9 @@ from onboard.recording.writer import Recorder
 
 
 def scenario_metadata(scenario, condition: str, seed) -> dict:
-    from sim_vehicle.experiments.scenario import resolve_scenario_path
     try:
-        toml_text = resolve_scenario_path(scenario.name).read_text()
-    except Exception:  # noqa: BLE001 - a scenario not from a file: its name is still recorded
+        toml_text = Path(scenario.file).read_text()
+    except (OSError, TypeError, AttributeError):   # a scenario not from a file: its name is still recorded
         toml_text = None
     link = scenario.mavlink_link
     return {"scenario": scenario.name, "scenario_toml": toml_text, "condition": condition, "seed": seed,

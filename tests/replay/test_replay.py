@@ -234,3 +234,25 @@ def test_replay_dir_option_is_documented():
     text = (ROOT / "docs" / "recording.md").read_text()
     assert "--replay-dir" in text and "python -m tests.replay.regen" in text
     assert os.path.exists(ROOT / "tests" / "conftest.py")
+
+
+def test_refly_of_the_mavlink_session_follows_the_recording():
+    from sim_vehicle.flights.refly import refly
+    same = refly(SESSION)
+    assert same["same_modes"], (same["modes_recorded"], same["modes_reflown"])
+    assert same["rmse_3d_m"] <= 0.05 and same["samples"] > 200
+    assert {"takeoff", "mission", "landing"} <= set(same["modes_reflown"])
+    off = refly(SESSION, Overrides(params=("HINF_KP_XY=4.8", "HINF_KV_XY=4.8")))      # 20 % off
+    assert off["max_deviation_m"] > same["max_deviation_m"] and off["rmse_3d_m"] > 1e-4
+    for key in ("rmse_m", "max_deviation_m", "modes_recorded", "modes_reflown"):
+        assert key in off
+
+
+def test_sim_vehicle_refly_cli(tmp_path, capsys):
+    from sim_vehicle.cli import main
+    out = tmp_path / "refly.json"
+    assert main(["refly", str(GOLDEN / "mocap-loss.mcap"), "--json", str(out), "--tolerance-m", "0.1"]) == 0
+    data = json.loads(out.read_text())
+    assert "mocap_lost_descent" in data["modes_reflown"] and data["mocap_outages_s"]
+    assert main(["refly", str(tmp_path / "nope.mcap")]) == 2
+    assert "cannot open" in capsys.readouterr().err
