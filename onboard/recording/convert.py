@@ -19,8 +19,10 @@ def capture_to_mcap(capture_path, out_path) -> int:
     try:
         header = read_capture_header(capture_path)
         records = list(read_capture(capture_path))
-    except (CaptureError, OSError) as exc:
+    except CaptureError as exc:
         raise RecordingError(str(exc)) from None
+    except OSError as exc:
+        raise RecordingError(f"{capture_path}: cannot open: {exc.strerror}") from None
     meta = {"driver": "capture-to-mcap", "source": str(capture_path), "capture_metadata": header.metadata,
             "capture_time_base": "unix" if header.time_base == 0 else "sim", "capture_start_us": header.start_us}
     with Recorder(out_path, meta) as rec:

@@ -17,7 +17,7 @@ import base64
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from onboard.recording.writer import Recorder
+from onboard.recording.writer import KICK_EVERY_TICKS, Recorder
 
 _b64 = base64.b64encode
 POSE_EVERY_TICKS = 5          # the Foxglove pose channels at 10 Hz of a 50 Hz loop: a 3D panel needs no more
@@ -54,11 +54,11 @@ class RecordingNode:
     # -- inputs
     def receive_vehicle(self, data: bytes, t_s: float) -> None:
         if data:
-            self.recorder.write("/asctec/downlink", t_s, {"t_s": t_s, "data": _b(data)})
+            self.recorder.write("/asctec/downlink", t_s, {"t_s": t_s, "data": bytes(data)})
         self._node.receive_vehicle(data, t_s)
 
     def receive_mocap(self, datagram: bytes, t_s: float) -> None:
-        self.recorder.write("/vicon/datagram", t_s, {"t_s": t_s, "data": _b(datagram)})
+        self.recorder.write("/vicon/datagram", t_s, {"t_s": t_s, "data": bytes(datagram)})
         self._node.receive_mocap(datagram, t_s)
 
     def tick(self, t_s: float, wall_time_s: float | None = None) -> bytes:
@@ -68,73 +68,49 @@ class RecordingNode:
         rec.write("/clock/tick", t_s, {"tick": k, "t_s": t_s, "wall_s": wall_time_s})
         out = self._node.tick(t_s, wall_time_s)
         if out:
-            rec.write("/asctec/uplink", t_s, {"tick": k, "t_s": t_s, "data": _b(out)})
+            rec.write("/asctec/uplink", t_s, {"tick": k, "t_s": t_s, "data": bytes(out)})
         self._decoded(k, t_s)
+        if k % KICK_EVERY_TICKS == 0:
+            rec.kick()
         return out
 
     # -- the in-process team link (sim_vehicle/flights/team.py): the datagrams a vehicle got and sent
     def record_team_rx(self, source: int, datagram: bytes, t_s: float) -> None:
-        self.recorder.write("/team/rx", t_s, {"t_s": t_s, "source": int(source), "data": _b(datagram)})
+        self.recorder.write("/team/rx", t_s, {"t_s": t_s, "source": int(source), "data": bytes(datagram)})
 
     def record_team_tx(self, wire: bytes, t_s: float) -> None:
-        self.recorder.write("/team/tx", t_s, {"t_s": t_s, "data": _b(wire)})
+        self.recorder.write("/team/tx", t_s, {"t_s": t_s, "data": bytes(wire)})
 
     # -- decoded channels, for people
     def _decoded(self, k: int, t_s: float) -> None:
-        rec, core = self.recorder, self._node.core
+        """A snapshot of what the tick flew with (copies: cheap, in the loop); the messages
+        are built by the recorder (`_decoded_messages`, in its writer thread when it has one)."""
+        core = self._node.core
         mode = core.mode.value
-        if mode != self._mode:
+        changed = mode != self._mode
+        if changed:
             self.__dict__["_mode"] = mode
-            rec.write("/tandem/mode", t_s, {"t_s": t_s, "mode": mode})
         events = core.events
+        new_events = None
         if len(events) > self._n_events:
-            for ev in events[self._n_events:]:
-                rec.write("/tandem/events", t_s, {"t_s": ev.t_s, "severity": ev.severity, "text": ev.text})
+            new_events = [(ev.t_s, ev.severity, ev.text) for ev in events[self._n_events:]]
             self.__dict__["_n_events"] = len(events)
         pose_tick = k % POSE_EVERY_TICKS == 0
-        stamp = {"sec": int(t_s), "nsec": int(round((t_s - int(t_s)) * 1e9)) % 1000000000}
-        if pose_tick and self._truth is not None:
-            x = _round(self._truth()[0:10], 7)   # plant state: p(3), v(3), q(4), ...
-            rec.write("/tandem/truth", t_s, {"t_s": t_s, "x_m": x[0], "y_m": x[1], "z_m": x[2],
-                                             "q0": x[6], "q1": x[7], "q2": x[8], "q3": x[9]})
-            rec.write("/tandem/truth_pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": {
-                "position": {"x": x[0], "y": x[1], "z": x[2]},
-                "orientation": {"x": x[7], "y": x[8], "z": x[9], "w": x[6]}}})
+        truth = self._truth()[0:10].copy() if pose_tick and self._truth is not None else None
         st = core.last_state
-        if st is None or st.t_s != t_s:
-            return                      # the core did not fly this tick
-        # rounded far below what the estimate resolves (µm, 1e-7): the low digits of a float64
-        # are noise that no compressor shrinks, and these channels are for plots only
-        p, v, q, w = (_round(st.position_m, 6), _round(st.velocity_m_s, 6), _round(st.quaternion, 7),
-                      _round(st.angular_velocity_rad_s, 6))
-        ref = core.last_reference
-        r = _round(ref.position_m, 6) if ref is not None else [None] * 3
-        rec.write("/tandem/state", t_s, {"t_s": t_s, "mode": mode, "x_m": p[0], "y_m": p[1], "z_m": p[2],
-                                         "vx_m_s": v[0], "vy_m_s": v[1], "vz_m_s": v[2],
-                                         "q0": q[0], "q1": q[1], "q2": q[2], "q3": q[3],
-                                         "wx_rad_s": w[0], "wy_rad_s": w[1], "wz_rad_s": w[2],
-                                         "ref_x_m": r[0], "ref_y_m": r[1], "ref_z_m": r[2]})
-        cmd = core.last_command
-        if cmd is not None:
-            tau = _round(cmd.torque_body_nm, 7)
-            rec.write("/tandem/command", t_s, {"t_s": t_s, "thrust_n": round(float(cmd.thrust_n), 6), "tau_x_nm": tau[0],
-                                               "tau_y_nm": tau[1], "tau_z_nm": tau[2]})
-        if not pose_tick:
-            return
-        # The mocap world is x north, y west, z up (right-handed, z up like Foxglove's);
-        # the quaternion is scalar-first (q0 = w).
-        pose = {"position": {"x": p[0], "y": p[1], "z": p[2]},
-                "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
-        rec.write("/tandem/pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": pose})
-        rec.write("/tf", t_s, {"transforms": [{"timestamp": stamp, "parent_frame_id": "world",
-                                               "child_frame_id": self._frame,
-                                               "translation": pose["position"], "rotation": pose["orientation"]}]})
+        # FlightCore replaces its last state, reference and command every step and never
+        # changes them in place (the estimator hands out copies): holding them is a snapshot
+        flown = (st, core.last_reference, core.last_command) if st is not None and st.t_s == t_s else None
+        self.recorder.defer(_decoded_messages, k, t_s, mode, changed, new_events, truth, flown, pose_tick, self._frame)
 
     def close(self) -> None:
         try:
             self._node.close()
         finally:
             self.recorder.close()
+            if self.recorder.error is not None:
+                import sys
+                print(f"onboard: {self.recorder.error}", file=sys.stderr)
 
 
 class RecordingAutopilot:
@@ -169,7 +145,7 @@ class RecordingAutopilot:
 
     def handle(self, msg, link_id: int, t_s: float, wall_s: float) -> list:
         self.recorder.write(f"/mavlink/{link_id}/rx", t_s, {"link": int(link_id), "t_s": t_s, "wall_s": wall_s,
-                                                            "data": _b(bytes(msg.get_msgbuf())),
+                                                            "data": bytes(msg.get_msgbuf()),
                                                             "msg": msg.get_type()})
         out = self._ap.handle(msg, link_id, t_s, wall_s)
         self._sent(out, t_s)
@@ -189,7 +165,50 @@ class RecordingAutopilot:
                 if mav is None:
                     continue
                 buf = pack_as_link(msg, mav)
-                rec.write(f"/mavlink/{i}/tx", t_s, {"link": i, "t_s": t_s, "data": _b(buf), "msg": msg.get_type()})
+                rec.write(f"/mavlink/{i}/tx", t_s, {"link": i, "t_s": t_s, "data": buf, "msg": msg.get_type()})
+
+
+def _decoded_messages(k, t_s, mode, changed, new_events, truth, flown, pose_tick, frame):
+    """The decoded channels of one tick from RecordingNode._decoded's snapshot."""
+    out = []
+    if changed:
+        out.append(("/tandem/mode", t_s, {"t_s": t_s, "mode": mode}))
+    for ev_t, severity, text in new_events or ():
+        out.append(("/tandem/events", t_s, {"t_s": ev_t, "severity": severity, "text": text}))
+    stamp = {"sec": int(t_s), "nsec": int(round((t_s - int(t_s)) * 1e9)) % 1000000000}
+    if truth is not None:
+        x = _round(truth, 7)       # plant state: p(3), v(3), q(4)
+        out.append(("/tandem/truth", t_s, {"t_s": t_s, "x_m": x[0], "y_m": x[1], "z_m": x[2],
+                                           "q0": x[6], "q1": x[7], "q2": x[8], "q3": x[9]}))
+        out.append(("/tandem/truth_pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": {
+            "position": {"x": x[0], "y": x[1], "z": x[2]}, "orientation": {"x": x[7], "y": x[8], "z": x[9], "w": x[6]}}}))
+    if flown is None:
+        return out                  # the core did not fly this tick
+    st, ref, command = flown
+    # rounded far below what the estimate resolves (µm, 1e-7): the low digits of a float64
+    # are noise that no compressor shrinks, and these channels are for plots only
+    p, v, q, w = (_round(st.position_m, 6), _round(st.velocity_m_s, 6), _round(st.quaternion, 7),
+                  _round(st.angular_velocity_rad_s, 6))
+    r = _round(ref.position_m, 6) if ref is not None else [None] * 3
+    cmd = None if command is None else (float(command.thrust_n), *(float(x) for x in command.torque_body_nm))
+    out.append(("/tandem/state", t_s, {"t_s": t_s, "mode": mode, "x_m": p[0], "y_m": p[1], "z_m": p[2],
+                                       "vx_m_s": v[0], "vy_m_s": v[1], "vz_m_s": v[2],
+                                       "q0": q[0], "q1": q[1], "q2": q[2], "q3": q[3],
+                                       "wx_rad_s": w[0], "wy_rad_s": w[1], "wz_rad_s": w[2],
+                                       "ref_x_m": r[0], "ref_y_m": r[1], "ref_z_m": r[2]}))
+    if cmd is not None:
+        c = _round(cmd, 7)
+        out.append(("/tandem/command", t_s, {"t_s": t_s, "thrust_n": round(cmd[0], 6), "tau_x_nm": c[1],
+                                             "tau_y_nm": c[2], "tau_z_nm": c[3]}))
+    if pose_tick:
+        # The mocap world is x north, y west, z up (right-handed, z up like Foxglove's);
+        # the quaternion is scalar-first (q0 = w).
+        pose = {"position": {"x": p[0], "y": p[1], "z": p[2]},
+                "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
+        out.append(("/tandem/pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": pose}))
+        out.append(("/tf", t_s, {"transforms": [{"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": frame,
+                                                 "translation": pose["position"], "rotation": pose["orientation"]}]}))
+    return out
 
 
 def pack_as_link(msg, mav) -> bytes:
@@ -216,5 +235,5 @@ def record_onboard(node, autopilot, args):
         meta["autopilot"] = autopilot_metadata(autopilot, "build_autopilot", path_name=args.path, gains=args.gains,
                                                origin=args.origin, param_overrides=list(args.param),
                                                follower_from_params=not args.mavlink)
-    recorder = Recorder(args.record, meta)
+    recorder = Recorder(args.record, meta, threaded=True)     # the real-time loop only queues
     return RecordingNode(node, recorder), (RecordingAutopilot(autopilot, recorder) if autopilot is not None else None)
