@@ -85,10 +85,6 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in ("replay", "capture-to-mcap"):     # docs/recording.md
-        from onboard.recording import cli as recording_cli
-        return (recording_cli.replay_main if argv[0] == "replay" else recording_cli.capture_to_mcap_main)(argv[1:])
     ap = argparse.ArgumentParser(prog="onboard", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--vehicle", required=True, help="vehicle link: serial:PATH:BAUD or udp:HOST:PORT")

@@ -52,7 +52,7 @@ def summary_line(report: dict) -> str:
 
 
 def replay_main(argv) -> int:
-    from onboard.recording.build import Overrides
+    from onboard.recording.rebuild import Overrides
     from onboard.recording.reader import read_recording
     from onboard.recording.replay import Replay, write_plots
 

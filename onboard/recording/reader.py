@@ -20,6 +20,8 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from onboard.recording import schemas
 from onboard.recording.writer import RecordingError
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
 
 @dataclasses.dataclass
 class RecordedMessage:
@@ -58,6 +60,9 @@ def read_recording(path, *, require_tandem: bool = True) -> Recording:
     with fh:
         if fh.seek(0, 2) == 0:
             raise RecordingError(f"{path}: empty file, not a recording")
+        fh.seek(0)
+        if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)")
         fh.seek(0)
         reader = StreamReader(fh, validate_crcs=True, record_size_limit=256 * 2**20)
         meta_raw = None

@@ -20,7 +20,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.links.asctec import protocol as hl
-from onboard.recording.build import Overrides, rebuild
+from onboard.recording.rebuild import Overrides, rebuild
 from onboard.recording.reader import Recording, b64, read_recording
 from onboard.recording.wrappers import pack_as_link
 

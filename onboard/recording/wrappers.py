@@ -224,7 +224,7 @@ def record_onboard(node, autopilot, args):
     and autopilot onboard/cli.py built from `args`, with the metadata to rebuild them."""
     import sys
 
-    from onboard.recording.build import autopilot_metadata, node_metadata
+    from onboard.recording.metadata import autopilot_metadata, node_metadata
     meta = node_metadata("onboard", args.id, args.airframe, args.path, args.controller, args.gains,
                          rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, mocap_object=args.mocap_object,
                          auto_start=not args.mavlink,

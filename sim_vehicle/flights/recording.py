@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from onboard.recording.build import node_metadata
+from onboard.recording.metadata import node_metadata
 from onboard.recording.wrappers import RecordingNode
 from onboard.recording.writer import Recorder
 

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from onboard.recording.build import Overrides, rebuild
+from onboard.recording.rebuild import Overrides, rebuild
 from onboard.recording.reader import b64, read_recording
 from onboard.recording.writer import RecordingError
 

@@ -61,7 +61,7 @@ def record_mavlink_session(out: Path) -> None:
     from pymavlink.dialects.v20 import common as M
 
     from onboard.flight import Mode
-    from onboard.recording.build import autopilot_metadata, node_metadata
+    from onboard.recording.metadata import autopilot_metadata, node_metadata
     from onboard.recording.wrappers import RecordingAutopilot, RecordingNode
     from onboard.recording.writer import Recorder
     from sim_vehicle.experiments.scenario import load_scenario

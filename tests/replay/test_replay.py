@@ -22,8 +22,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from onboard.links.mavlink.params import tandem_parameters
-from onboard.recording import schemas
-from onboard.recording.build import Overrides
+from onboard.recording.rebuild import Overrides
 from onboard.recording.cli import replay_main
 from onboard.recording.reader import read_recording
 from onboard.recording.replay import Replay, replay_file
@@ -64,7 +63,7 @@ def test_the_goldens_are_the_four_the_issue_names_each_under_a_megabyte():
 @pytest.mark.parametrize("path", [PATH1, SESSION], ids=["path1", "mavlink-session"])
 def test_onboard_replay_in_a_fresh_process_exits_0(path, tmp_path):
     report = tmp_path / "r.json"
-    p = subprocess.run([sys.executable, "-m", "onboard.cli", "replay", str(path), "--report", str(report)],
+    p = subprocess.run([sys.executable, "-m", "onboard.entry", "replay", str(path), "--report", str(report)],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "identical" in p.stdout
@@ -210,7 +209,7 @@ def test_replay_at_a_rate_keeps_to_the_clock():
 
 
 def test_capture_to_mcap_converts_a_tndmcap_capture(tmp_path, capsys):
-    from onboard.cli import main
+    from onboard.entry import main
     from onboard.links.capture import DOWNLINK, UPLINK, CaptureWriter, TIME_BASE_SIM
     clock = iter([0.0, 0.01, 0.02, 0.03])
     cap = tmp_path / "link.cap"
