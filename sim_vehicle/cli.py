@@ -186,7 +186,8 @@ def cmd_run(args) -> int:
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle run: {exc}") from None
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
-                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment)
+                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment,
+                        record_dir=args.record)
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -354,6 +355,8 @@ def main(argv=None) -> int:
                      help="... from onboard's local port P+i (default 18570)")
     run.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                      help="a MAVLink parameter for every vehicle's autopilot at boot (repeatable)")
+    run.add_argument("--record", default=None, metavar="DIR",
+                     help="each onboard autopilot records its flight to DIR/vehicle<ID>.mcap (docs/recording.md)")
     add_impairment_arguments(run)      # the team radio between the vehicles (N > 1)
     run.set_defaults(func=cmd_run)
 

@@ -93,7 +93,7 @@ def serve_command(scenario: Scenario, condition: str, v: VehiclePlan, speedup: f
 
 
 def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: float, work: Path,
-                    params: tuple[str, ...] = (), team: str | None = None) -> list[str]:
+                    params: tuple[str, ...] = (), team: str | None = None, record_dir=None) -> list[str]:
     spec = next((s for s in scenario.vehicles if s.id == v.sysid), scenario.vehicles[0])
     cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:{HOST}:{v.mocap_port}",
            "--id", str(v.sysid), "--gains", spec.gains, "--path", scenario.path,
@@ -109,6 +109,8 @@ def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: floa
         cmd += ["--team", team]
     for p in params:
         cmd += ["--param", p]
+    if record_dir is not None:                  # `run --record DIR`: docs/recording.md
+        cmd += ["--record", str(Path(record_dir) / f"vehicle{v.sysid}.mcap")]
     return cmd
 
 
@@ -173,7 +175,7 @@ def _say(text: str) -> None:
 
 def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", speedup: float = 1.0,
                  work_dir: str | Path | None = None, ports: PortPlan = PortPlan(), out=None,
-                 params: tuple[str, ...] = (), impairment=None) -> int:
+                 params: tuple[str, ...] = (), impairment=None, record_dir=None) -> int:
     """Start N vehicles, print their endpoints and READY, supervise until a signal; the
     exit status (0 after a signal, 1 when a child died, 2 when nothing could start).
     With N > 1 the vehicles share a team radio (a TeamHub on a free loopback port, each
@@ -216,7 +218,8 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
             onboards = [sup.start(f"onboard{v.sysid}",
                                   onboard_command(scenario, v, links[v.sysid], speedup, work, params,
                                                   team=None if hub is None else
-                                                  f"udp:{HOST}:{hub.address[1]}/{free_udp_port(HOST)}"),
+                                                  f"udp:{HOST}:{hub.address[1]}/{free_udp_port(HOST)}",
+                                                  record_dir=record_dir),
                                   tier=1)
                         for v in plans]
             ptys = {f"onboard{v.sysid}": links[v.sysid].split(":")[1] for v in plans

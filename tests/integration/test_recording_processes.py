@@ -137,3 +137,23 @@ def test_kill_9_of_a_recording_onboard_loses_at_most_a_second(tmp_path):
     half.write_bytes(rec.read_bytes()[: rec.stat().st_size // 2])
     report = replay_file(half)
     assert report["identical"] and report["truncated"] and report["ticks_compared"] > 20
+
+
+def test_sim_vehicle_run_record_dir_records_each_autopilot(tmp_path):
+    """`sim_vehicle run -n 2 --record DIR`: one recording per onboard autopilot (their team
+    link included), each replaying identical."""
+    from tests.support.sitl_run import start_sitl, stop_sitl
+    rec_dir = tmp_path / "rec"
+    sitl = start_sitl(tmp_path / "sitl", 2, "--record", str(rec_dir))
+    try:
+        time.sleep(4.0)
+    finally:
+        stop_sitl(sitl)
+    for vid in (1, 2):
+        path = rec_dir / f"vehicle{vid}.mcap"
+        report = replay_file(path)
+        assert report["identical"], (path, report["first_divergence"])
+        ch = report["channels"]
+        assert ch["/mavlink/0/tx"]["recorded"] == ch["/mavlink/0/tx"]["replayed"] > 20
+        assert ch["/mavlink/2/rx"]["recorded"] > 20           # the other vehicle heard on the team link
+        assert report["ticks_compared"] > 100
