@@ -77,7 +77,7 @@ def replay_main(argv) -> int:
         return 2
     try:
         replay = Replay(rec, Overrides(args.controller, args.gains, tuple(args.param)), until_s=args.until,
-                        rate=args.rate)
+                        rate=args.rate, keep_series=bool(args.plot))
     except (ConfigError, KeyError, ValueError, RecordingError) as exc:
         print(f"onboard replay: {args.recording}: cannot rebuild the node: {exc}", file=sys.stderr)
         return 2

@@ -89,7 +89,8 @@ class Replay:
     """One replay of `recording` (see the module docstring); `run()` returns the report."""
 
     def __init__(self, recording: Recording, overrides: Overrides = Overrides(), *, until_s: float | None = None,
-                 rate: float | None = None):
+                 rate: float | None = None, keep_series: bool = False):
+        """`keep_series`: keep every tick's recorded and replayed command (for --plot)."""
         self.rec = recording
         self.overrides = overrides
         self.until_s = until_s
@@ -99,6 +100,7 @@ class Replay:
         self.mismatches = 0
         self.max_abs = {k: 0.0 for k in COMMAND_FIELDS}
         self.ticks = 0
+        self.keep_series = keep_series
         self.series = {"t_s": [], "recorded": [], "replayed": []}       # commands, for --plot
         self._last_input = max((i for i, m in enumerate(recording.messages) if _is_input(m.topic)), default=-1)
 
@@ -153,6 +155,7 @@ class Replay:
                     topic = f"/mavlink/{i}/tx"
                     self._compare(topic, tx.setdefault(topic, _Compare([])), t_s, pack_as_link(msg, mav), index, "mavlink")
 
+        node.warm_up()          # compiled kernels loaded before the clock starts, as the process does
         wall0 = time.perf_counter()
         t_first = t_last = None
         n_inputs = 0
@@ -191,7 +194,8 @@ class Replay:
                 elif recorded != out:
                     field, a, b = _uplink_difference(recorded, out)
                     self._diverged("/asctec/uplink", t, field, a, b)
-                if recorded is not None or out:
+                if (recorded is not None or out) and (self.keep_series or recorded != out):
+                    # equal bytes: equal commands, nothing to decode unless plotting
                     a, b = _command(recorded or b""), _command(out)
                     if a is not None and b is not None:
                         for name, x, y in zip(COMMAND_FIELDS, a, b):
