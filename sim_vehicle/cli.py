@@ -409,6 +409,10 @@ def main(argv=None) -> int:
         if isinstance(exc, FlightError):
             print(f"sim_vehicle: flight failed: {exc}", file=sys.stderr)
             return 1
+        from onboard.recording.writer import RecordingError
+        if isinstance(exc, RecordingError):
+            print(f"sim_vehicle: {exc.reason}", file=sys.stderr)
+            return 2
         raise
 
 

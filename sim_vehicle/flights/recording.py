@@ -31,6 +31,8 @@ def record_vehicle(sim, path, scenario, condition: str, seed=None, *, team=None,
     """Wrap `sim.node` (a runner.VehicleSim) in a RecordingNode writing `path`; returns it.
     `scenario_source`: the name or file the scenario was loaded from (default its name)."""
     spec = scenario.vehicles[[v.id for v in scenario.vehicles].index(sim.spec.id)]
+    if Path(path).is_dir():
+        path = team_paths(path, [spec.id])[spec.id]          # --record DIR of one vehicle
     meta = node_metadata("sim_vehicle fly", spec.id, spec.airframe_path, scenario.path, spec.controller, spec.gains,
                          rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms,
                          controller_options=scenario.options_for(spec), team=team, follower=follower,

@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.guidance.follower import FollowerGuidance, Team, TrackerSettings
 from onboard.guidance.formation import FormationGeometry
-from onboard.links.mavlink.leader_link import deliver_team_datagram, team_broadcast_wire
+from onboard.links.mavlink.leader_link import deliver_team_datagram, flown_reference, team_broadcast_wire
 from sim_vehicle.links.impairment import ImpairedChannel
 from sim_vehicle.experiments import metrics
 from sim_vehicle.experiments.metrics import CAUGHT_POSITION_M, FlightRecord
@@ -122,6 +122,11 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
                                               for vid, f in form.followers.items()}, extra)
     ordered = [results[v.id] for v in scenario.vehicles]
     return FlightResult(scenario, condition, ordered, wall, "in-process")
+
+
+def _flown_reference(sim: VehicleSim, t_s: float):
+    """The reference a vehicle broadcasts after its tick at `t_s` (leader_link.flown_reference)."""
+    return flown_reference(sim.core, t_s)
 
 
 def add_formation_figures(scenario: Scenario, results: dict, leader_timeouts: dict, extra: dict | None = None) -> None:

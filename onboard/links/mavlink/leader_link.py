@@ -122,12 +122,12 @@ def team_broadcast_wire(core, t_s: float, packer) -> bytes | None:
     """What an in-process vehicle broadcasts to its team after a control tick at `t_s`: its
     ODOMETRY and, when it planned a reference this tick, its POSITION_TARGET_LOCAL_NED, in one
     datagram packed by `packer` (the vehicle's pymavlink MAVLink); None when it has no state."""
-    st = _broadcast_state(core, t_s)
+    st = broadcast_state(core, t_s)
     if st is None:
         return None
     wire = leader_state_message(st.t_s, st.position_m, st.velocity_m_s, st.quaternion,
                                 st.angular_velocity_rad_s).pack(packer)
-    ref = _flown_reference(core, t_s)
+    ref = flown_reference(core, t_s)
     if ref is not None:
         # the acceleration this vehicle means to have (its reference's feed-forward), as the
         # autopilot streams POSITION_TARGET_LOCAL_NED; same datagram
@@ -136,7 +136,7 @@ def team_broadcast_wire(core, t_s: float, packer) -> bytes | None:
     return wire
 
 
-def _flown_reference(core, t_s: float):
+def flown_reference(core, t_s: float):
     """The reference guidance planned in this tick, else None: the core's `planned_reference`,
     BEFORE the separation guard and the avoidance (docs/formation.md §3.2) — the autopilot's
     POSITION_TARGET_LOCAL_NED takes the same, so both paths broadcast the same plan."""
@@ -145,7 +145,7 @@ def _flown_reference(core, t_s: float):
     return core.planned_reference
 
 
-def _broadcast_state(core, t_s: float):
+def broadcast_state(core, t_s: float):
     """The state a vehicle broadcasts at a control tick: the estimate the core flew with in
     that tick, or — on the floor, landed — the estimator's current one."""
     st = core.last_state
