@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from onboard.links.mavlink.params import tandem_parameters
-from onboard.recording.rebuild import Overrides
+from onboard.recording.rebuild import Overrides, rebuild
 from onboard.recording.cli import replay_main
 from onboard.recording.reader import read_recording
 from onboard.recording.replay import Replay, replay_file
@@ -96,7 +96,7 @@ def test_a_one_percent_gain_change_is_caught_within_a_second(path1, name):
 
 
 def test_an_unchanged_parameter_value_changes_nothing(path1):
-    value = float(path1.metadata and 0.5)       # HINF_KQ_XY of the path1 family, as flown
+    value = float(rebuild(path1.metadata)[0].core.controller.gains.k_q[0])     # HINF_KQ_XY as flown
     report = Replay(path1, Overrides(params=(f"HINF_KQ_XY={value!r}",)), until_s=3.0).run()
     assert report["identical"], report["first_divergence"]
 
