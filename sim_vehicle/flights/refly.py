@@ -74,6 +74,25 @@ def _first_pose(rec, object_name: str):
     return None
 
 
+def _rotors_turning(rec) -> bool:
+    from onboard.links.asctec import protocol as hl
+    parser = hl.FrameParser("downlink")
+    for m in rec.messages:
+        if m.topic == "/asctec/downlink":
+            for pkt in parser.feed(b64(m.data["data"])):
+                if type(pkt) is hl.Imu:
+                    return max(pkt.rotor_speed_rad_s) > 100.0
+    return False
+
+
+def _first_control_t(messages) -> float | None:
+    from onboard.recording.replay import _command
+    for t, data in messages:
+        if _command(data) is not None:
+            return t
+    return None
+
+
 def _outages(rec, t_end: float) -> list[tuple[float, float]]:
     ts = [m.data["t_s"] for m in rec.messages if m.topic == "/vicon/datagram"]
     if not ts:
@@ -103,11 +122,12 @@ def refly(path, overrides: Overrides = Overrides(), *, scenario: str | None = No
     vid = meta.get("vehicle_id", sc.vehicles[0].id)
     spec = next((v for v in sc.vehicles if v.id == vid), sc.vehicles[0])
     if not meta.get("scenario_toml") and not meta.get("scenario"):
-        # a real flight: start where its first Vicon frame saw the vehicle
+        # a real flight: start where its first Vicon frame saw the vehicle, rotors turning if
+        # its first IMU frame says so
         pose = _first_pose(rec, meta.get("mocap_object") or f"hummingbird{vid}")
         if pose is not None:
             spec = dataclasses.replace(spec, id=vid, position_m=pose[0], quaternion=pose[1],
-                                       start="airborne" if pose[0][2] > 0.05 else "ground")
+                                       start="airborne" if _rotors_turning(rec) else "ground")
     setup = vehicle_setup(sc, cond, spec)
     sd = seeds(sc, spec.id, meta.get("seed"))
     vehicle = make_vehicle(setup, sd["firmware"])
@@ -162,6 +182,7 @@ def refly(path, overrides: Overrides = Overrides(), *, scenario: str | None = No
         return any(a <= t < b for a, b in outages)
 
     flown_t, flown_truth, flown_est, modes = [], [], [], [core.mode.value]
+    uplinks = []                                  # (t, bytes) of the re-flight, to align on its first command
     gi = 0
     t = 0.0
     next_ctrl = 0.0
@@ -184,6 +205,8 @@ def refly(path, overrides: Overrides = Overrides(), *, scenario: str | None = No
             out = node.tick(t)
             if out:
                 link.uplink.write(out, t)
+                if len(uplinks) < 200:
+                    uplinks.append((t, out))
             if ap is not None:
                 ap.tick(t, t)
             modes.append(core.mode.value)
@@ -210,7 +233,14 @@ def refly(path, overrides: Overrides = Overrides(), *, scenario: str | None = No
         rt = np.array([d["t_s"] for d in states])
         rp = np.array([[d["x_m"], d["y_m"], d["z_m"]] for d in states]).reshape(-1, 3)
         fp = np.array(flown_est)
-    ft = np.array(flown_t)
+    # The re-flight's clock starts with its plant; a real flight's onboard clock with its
+    # process, seconds earlier. Set the two side by side at their first control command
+    # (a session's commands are replayed at their recorded times, so there the shift is ~0).
+    t_rec0 = _first_control_t((m.data["t_s"], b64(m.data["data"])) for m in rec.messages
+                              if m.topic == "/asctec/uplink")
+    t_fly0 = _first_control_t(uplinks)
+    shift = (t_fly0 - t_rec0) if t_rec0 is not None and t_fly0 is not None else 0.0
+    ft = np.array(flown_t) - shift
     inside = (rt >= ft[0]) & (rt <= ft[-1]) if len(ft) else np.zeros(len(rt), bool)
     rt, rp = rt[inside], rp[inside]
     fi = np.column_stack([np.interp(rt, ft, fp[:, i]) for i in range(3)]) if len(rt) else np.zeros((0, 3))
@@ -228,7 +258,7 @@ def refly(path, overrides: Overrides = Overrides(), *, scenario: str | None = No
         "max_deviation_t_s": float(rt[ok][int(dev.argmax())]) if len(dev) else None,
         "modes_recorded": rec_modes, "modes_reflown": flown_modes, "same_modes": rec_modes == flown_modes,
         "ground_inputs": len(ground), "mocap_outages_s": [[a, b if math.isfinite(b) else None] for a, b in outages],
-        "step_s": dt, "wall_s": wall, "truncated": rec.truncated,
+        "step_s": dt, "time_shift_s": shift, "wall_s": wall, "truncated": rec.truncated,
         "scenario": sc.name, "controller": overrides.controller or meta.get("controller"),
         "params": list(overrides.params), "gains": overrides.gains or meta.get("gains"),
     }

@@ -67,6 +67,11 @@ def test_onboard_record_of_a_flight_replays_identical(tmp_path):
     ch = report["channels"]
     assert ch["/asctec/uplink"]["recorded"] == ch["/asctec/uplink"]["replayed"] > 100
     assert ch["/asctec/downlink"]["recorded"] > 200 and ch["/vicon/datagram"]["recorded"] > 100
+    # and re-flown in SITL from its first Vicon pose, rotors turning as its first IMU frame said
+    from sim_vehicle.flights.refly import refly
+    again = refly(rec)
+    assert again["compared"] == "estimate" and again["same_modes"], again
+    assert again["rmse_3d_m"] < 0.05, again["rmse_m"]
 
 
 def test_onboard_record_of_a_mavlink_session_replays_identical(tmp_path):
