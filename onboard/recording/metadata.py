@@ -23,7 +23,7 @@ def node_metadata(driver: str, vehicle_id: int, airframe_path, path_name: str, c
         airframe_toml = Path(airframe_path).read_text()
     except OSError as exc:
         raise RecordingError(f"{airframe_path}: cannot read the airframe file: {exc.strerror}") from None
-    meta = {"driver": driver, "vehicle_id": int(vehicle_id), "airframe_path": str(airframe_path),
+    meta = {"driver": driver, "vehicle_id": int(vehicle_id), "airframe_path": _portable(airframe_path),
             "airframe_toml": airframe_toml, "path": path_name, "controller": controller_name, "gains": gains,
             "rate_hz": float(rate_hz), "imu_period_ms": int(imu_period_ms), "mocap_object": mocap_object,
             "auto_start": bool(auto_start), "controller_options": dict(controller_options or {}),
@@ -51,3 +51,14 @@ def autopilot_metadata(autopilot, builder: str, **args) -> dict:
     params = autopilot.params
     return {"builder": builder, "sysid": autopilot.sysid, "compid": autopilot.compid, "args": args,
             "params": {name: params.get(name) for name in params.names}}
+
+
+def _portable(path) -> str:
+    """A path inside the source tree relative to it (a recording made here names the same file
+    on any checkout); any other path as given. Replay uses the recorded content anyway."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return str(path)
+
