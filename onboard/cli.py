@@ -146,6 +146,9 @@ def main(argv=None) -> int:
     ap.add_argument("--mavlink-unsigned", action="append", default=[], metavar="URL",
                     help="with --signing-key: a MAVLink link (like --mavlink) that also accepts unsigned "
                          "messages — a local serial/USB link (serial:...) or a loopback UDP link only")
+    ap.add_argument("--record", default=None, metavar="FILE.mcap",
+                    help="record every input and output of the flight software (vehicle link bytes, mocap, "
+                         "MAVLink, control ticks) to an MCAP file for `onboard replay` (docs/recording.md)")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="run the control loop at SCHED_FIFO priority N (1..99) once it starts, where "
                          "the system allows it (CAP_SYS_NICE); 0 = normal scheduling (default)")
@@ -187,6 +190,9 @@ def main(argv=None) -> int:
                 node.core.follower = autopilot.follower_guidance()
         elif args.param:
             ap.error("--param needs --mavlink or --team (the parameters are the autopilot's)")
+        if args.record:
+            from onboard.recording.wrappers import record_onboard
+            node, autopilot = record_onboard(node, autopilot, args)
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 2

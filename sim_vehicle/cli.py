@@ -4,6 +4,7 @@
     sim_vehicle serve SCENARIO_OR_TOML [--condition C] [--link pty|udp:HOST:PORT] [--mocap-port P]
                       [--vehicle-id ID] [--position-m=X,Y,Z] [--speedup K]
     sim_vehicle run -n N [--scenario NAME] [--condition C] [--speedup K] [--work-dir DIR]
+    sim_vehicle refly FILE.mcap [--controller NAME] [--gains FAMILY] [--param NAME=VALUE ...] [--json FILE|-]
     sim_vehicle list
     sim_vehicle reproduce [--chapter 3|4|5|6|all] [--table T ...] [--scenario NAME ...] --out DIR [--json FILE]
 """
@@ -112,6 +113,9 @@ def cmd_fly(args) -> int:
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: {exc}") from None
     show = not args.quiet and sys.stderr.isatty()
+    if args.record and args.processes:
+        raise SystemExit("sim_vehicle fly: --record with --processes is not available yet; record the onboard "
+                         "process itself with `onboard ... --record FILE.mcap` (docs/recording.md)")
     if args.processes:
         from sim_vehicle.flights.processes import fly_processes, fly_team_processes
         update, close = _progress_bar(scenario.duration_s + 5, f"{scenario.name} (processes, wall s)", show)
@@ -129,9 +133,10 @@ def cmd_fly(args) -> int:
         try:
             if scenario.formation is not None:
                 from sim_vehicle.flights.team import fly_team_in_process
-                result = fly_team_in_process(scenario, args.condition, seed=args.seed, progress=update)
+                result = fly_team_in_process(scenario, args.condition, seed=args.seed, progress=update,
+                                             record=args.record)
             else:
-                result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update)
+                result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update, record=args.record)
         finally:
             close()
     data = result.to_json()
@@ -195,7 +200,7 @@ def cmd_run(args) -> int:
         return 2
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
                         work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment,
-                        signing_key=signing_key, unsigned_api=args.unsigned_api)
+                        signing_key=signing_key, unsigned_api=args.unsigned_api, record_dir=args.record)
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -316,6 +321,9 @@ def main(argv=None) -> int:
     fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")
     fly.add_argument("--capture", action="store_true", help="--processes: record the serial link at both ends")
     fly.add_argument("--quiet", action="store_true", help="no progress bar")
+    fly.add_argument("--record", default=None, metavar="FILE.mcap|DIR",
+                     help="record the onboard node's every input and output to an MCAP file (a team: DIR, one "
+                          "vehicle<ID>.mcap per vehicle); replay it with `onboard replay` (docs/recording.md)")
     fly.set_defaults(func=cmd_fly)
 
     srv = sub.add_parser("serve", help="run one simulated vehicle in real time behind a pty and a Vicon stream")
@@ -366,8 +374,26 @@ def main(argv=None) -> int:
     run.add_argument("--unsigned-api", action="store_true",
                      help="with --signing-key: the API links (P+i, MAVSDK's) also accept unsigned messages — "
                           "the local-link exception; the ground-station links stay signed-only")
+    run.add_argument("--record", default=None, metavar="DIR",
+                     help="each onboard autopilot records its flight to DIR/vehicle<ID>.mcap (docs/recording.md)")
     add_impairment_arguments(run)      # the team radio between the vehicles (N > 1)
     run.set_defaults(func=cmd_run)
+
+    rf = sub.add_parser("refly", help="re-fly a recording closed-loop: a SITL vehicle at its initial state, its "
+                                      "ground-side inputs replayed against this code (docs/recording.md)")
+    rf.add_argument("recording", help="an MCAP recording (sim_vehicle fly --record, onboard --record)")
+    rf.add_argument("--controller", default=None, metavar="NAME", help="re-fly with this controller")
+    rf.add_argument("--gains", default=None, metavar="FAMILY", help="re-fly with this gain family")
+    rf.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="re-fly with this parameter changed (repeatable)")
+    rf.add_argument("--scenario", default=None, metavar="NAME",
+                    help="the vehicle to fly (default: the recording's scenario; a real flight's: sitl, at its "
+                         "first Vicon pose)")
+    rf.add_argument("--step-s", type=_positive, default=None, metavar="S", help="simulation step (default 1 ms)")
+    rf.add_argument("--tolerance-m", type=_positive, default=0.05, metavar="M",
+                    help="exit 0 when the 3-D RMSE is within this and the modes are the same (default 0.05)")
+    rf.add_argument("--json", default=None, metavar="FILE|-", help="write the report JSON")
+    rf.set_defaults(func=lambda a: __import__("sim_vehicle.flights.refly", fromlist=["main_refly"]).main_refly(a))
 
     lst = sub.add_parser("list", help="list the scenarios and their conditions")
     lst.set_defaults(func=cmd_list)
@@ -402,6 +428,10 @@ def main(argv=None) -> int:
         if isinstance(exc, FlightError):
             print(f"sim_vehicle: flight failed: {exc}", file=sys.stderr)
             return 1
+        from onboard.recording.writer import RecordingError
+        if isinstance(exc, RecordingError):
+            print(f"sim_vehicle: {exc.reason}", file=sys.stderr)
+            return 2
         raise
 
 
