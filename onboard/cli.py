@@ -11,6 +11,7 @@ stream is the Vicon Tracker UDP object stream.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 from onboard.config import ConfigError
@@ -36,6 +37,10 @@ def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: 
     lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
     settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands,
                               auto_start=auto_start)
+    if auto_start:
+        # a scenario run flies the thesis' experiment as written: its follower takes off and
+        # lands with its leader (docs/formation.md §5; SCENARIO_PARAMS for --team runs)
+        settings = dataclasses.replace(settings, min_altitude_m=0.0, leader_landing_action=2, disarm_land_s=-1.0)
     return OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
                        descent_controller=descent, log_path=log_path, mocap_object=mocap_object,
                        team=team, follower=follower)
@@ -49,10 +54,18 @@ def descent_gains(controller_name: str, gains: str) -> str:
     return gains if controller_name.startswith("hinf-quat") and gains in FAMILIES else "attitude"
 
 
+# The parameters of a scenario run (no pilot, `onboard --team` without --mavlink: `sim_vehicle fly
+# --processes`): the thesis' formation experiments take the follower off and land it with its
+# leader, so it follows the landing down, has no floor and no disarm on the floor while it waits
+# there for the leader's climb (docs/formation.md §5). --param overrides them.
+SCENARIO_PARAMS = (("TDM_FOL_MIN_ALT", 0.0), ("TDM_FOL_LDG_ACT", 2), ("COM_DISARM_LAND", -1.0))
+
+
 def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | None = None,
-                    param_overrides=()):
+                    param_overrides=(), scenario_run: bool = False):
     """The MAVLink autopilot around a node; `origin` "LAT,LON,ALT" or None (PX4's SITL home);
-    `param_overrides` "NAME=VALUE" strings, checked like a PARAM_SET (ValueError says why)."""
+    `param_overrides` "NAME=VALUE" strings, checked like a PARAM_SET (ValueError says why).
+    `scenario_run`: no pilot (SCENARIO_PARAMS before the overrides)."""
     from onboard.guidance.paths import PATHS
     from onboard.links.mavlink.autopilot import DEFAULT_ORIGIN, MavlinkAutopilot
     from onboard.links.mavlink.frames import GeodeticOrigin
@@ -73,6 +86,9 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
     params.set("MAV_SYS_ID", sysid)                 # before the overrides: their checks may use it
     if node.core.controller.name in FLIGHT_CONTROLLERS:
         params.set("TDM_CTRL", FLIGHT_CONTROLLERS.index(node.core.controller.name))
+    if scenario_run:
+        for name, value in SCENARIO_PARAMS:
+            params.set(name, value)
     for item in param_overrides:
         name, sep, text = item.partition("=")
         if not sep or name not in params:
@@ -139,7 +155,8 @@ def main(argv=None) -> int:
                           mocap_object=args.mocap_object, auto_start=not args.mavlink,
                           controller_options={} if args.iterations is None else {"iterations": args.iterations})
         if args.mavlink or args.team:
-            autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param)
+            autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param,
+                                        scenario_run=not args.mavlink)
             if not args.mavlink and autopilot.params.get("TDM_FOL_LEAD"):
                 # a scenario run of a follower (no pilot): it follows from the start (FOLLOWING)
                 node.core.follower = autopilot.follower_guidance()

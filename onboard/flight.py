@@ -33,6 +33,12 @@ Failsafe choices (documented in onboard/README.md):
 * Offboard set-points lost (none for `offboard_loss_s`): hold the last position.
 * Ground-station loss is the autopilot's business (it sees the heartbeats); it calls
   `hold` and `land` with its reason.
+* Team safety (docs/formation.md §5): a follower whose leader lands, has landed, is disarmed
+  or in a failsafe descent holds at a safe altitude (or lands, or follows a commanded landing
+  down: `leader_landing_action`); references from outside (FOLLOWING, OFFBOARD, MISSION,
+  HOLDING) stay above the floor + `min_altitude_m` once the vehicle was above it, except in a
+  landing; on the floor in those modes with the reference at the floor the motors stop after
+  `disarm_land_s`.
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ import numpy as np
 
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.estimation.estimator import StateEstimator
+from onboard.guidance.leader_state import LeaderActivity
 from onboard.guidance.paths import SegmentTrajectory
 from onboard.model import quaternion as quat
 from onboard.model.airframe import Airframe
@@ -121,6 +128,18 @@ class FlightSettings:
     motor_start_timeout_s: float = 3.0    # STARTING gives up after this
     disarm_preflight_s: float = 10.0      # COM_DISARM_PRFLT: armed on the floor without a take-off
     path_start_tolerance_m: float = 0.2   # closer than this to a path's start: start it at once
+    # references from outside (another vehicle, a ground station; docs/formation.md §5):
+    # FOLLOWING, OFFBOARD, MISSION and HOLDING never fly a reference below the floor + this once
+    # the vehicle has been above it, except in a landing (TDM_FOL_MIN_ALT; 0: no floor)
+    min_altitude_m: float = 0.5
+    # what a follower does while its leader lands, has landed, is disarmed or in a failsafe
+    # descent (TDM_FOL_LDG_ACT): 0 hold at a safe altitude, 1 land, 2 follow the landing down
+    # to a stop with motors off (a failsafe descent is held: its position is the leader's guess)
+    leader_landing_action: int = 0
+    # on the floor in FOLLOWING / OFFBOARD / MISSION / HOLDING with the reference at the floor
+    # this long: motors stopped (PX4's COM_DISARM_LAND; < 0 never) — never armed on the floor
+    # pushing against it
+    disarm_land_s: float = 2.0
 
 
 @dataclasses.dataclass
@@ -248,6 +267,9 @@ class FlightCore:
         self.team = team
         self.follower = follower
         self._rejoin_follow = False             # HOLDING because the leader fell silent: follow again when back
+        self._following_landing = False         # FOLLOWING the leader's landing down (leader_landing_action 2)
+        self._cleared_min_alt = False           # above floor + min_altitude_m since the arming: the floor applies
+        self._t_on_floor: float | None = None   # since when on the floor with the reference at the floor
         self.last_command: Command | None = None
         self.last_reference: Reference | None = None
         # the reference guidance planned in the last control step, before the separation guard
@@ -284,9 +306,15 @@ class FlightCore:
         return None
 
     @property
+    def waiting_for_leader(self) -> bool:
+        """HOLDING because the leader fell silent or stopped flying: it rejoins when the leader flies."""
+        return self.mode is Mode.HOLDING and self._rejoin_follow
+
+    @property
     def in_landing(self) -> bool:
         return self.mode in (Mode.LANDING, Mode.MOCAP_LOST_DESCENT) or \
-            (self.mode is Mode.RETURNING and self._landing_phase)
+            (self.mode is Mode.RETURNING and self._landing_phase) or \
+            (self.mode is Mode.FOLLOWING and self._following_landing)
 
     # -- pilot commands --------------------------------------------------------------------
     def arm(self, t_s: float) -> None:
@@ -303,6 +331,7 @@ class FlightCore:
         self.home_yaw_rad = float(quat.to_euler(state.quaternion)[2])
         self._after_start = None
         self._t_last_motor_cmd = -np.inf
+        self._cleared_min_alt = False
         self._set_mode(t_s, Mode.STARTING, "info", None if quiet else "arming: starting the motors")
 
     def disarm(self, t_s: float, force: bool = False) -> None:
@@ -336,6 +365,10 @@ class FlightCore:
         if self.mode in (Mode.MOCAP_LOST_DESCENT, Mode.LINK_LOST):
             raise FlightCommandError(f"hold refused: failsafe {self.mode.value} in progress")
         if self.mode is Mode.HOLDING:
+            if self._rejoin_follow:
+                # a follower waiting for its leader: a pilot's (or a failsafe's) hold ends the wait
+                self._rejoin_follow = False
+                self.events.append(Event(t_s, severity, reason or "holding position"))
             return
         self._start_hold(t_s, reason or "holding position", severity)
 
@@ -349,6 +382,10 @@ class FlightCore:
             age = follower.leader.age_s(t_s)
             raise FlightCommandError(f"follow refused: no state from vehicle {follower.leader_id}"
                                      + (f" for {age:.1f} s" if math.isfinite(age) else ""), temporary=True)
+        stopping = follower.leader_stopping()
+        if stopping is not None:
+            raise FlightCommandError(f"follow refused: vehicle {follower.leader_id} is {stopping.value}",
+                                     temporary=True)
         self.follower = follower
         self._rejoin_follow = False
         self._move = None
@@ -524,7 +561,10 @@ class FlightCore:
                                f"mocap lost ({self.estimator.mocap_age_s(t_s) * 1000:.0f} ms without a frame): "
                                f"descending level at {s.descent_speed_m_s:g} m/s")
             else:
-                actions.extend(self._guided(t_s))
+                guided = self._guided(t_s)
+                if self._pushing_the_floor(t_s):
+                    guided = [Action("motors", start=False)]
+                actions.extend(guided)
         if self.mode is Mode.MOCAP_LOST_DESCENT:
             actions.extend(self._descend(t_s))
         if self.mode is Mode.LANDED:
@@ -569,12 +609,16 @@ class FlightCore:
     def _guided(self, t_s: float) -> list[Action]:
         state = self.estimator.estimate(t_s)
         m = self.mode
+        s = self.settings
+        if not self._cleared_min_alt and s.min_altitude_m > 0.0 and \
+                state.position_m[2] - self._floor_m() >= s.min_altitude_m:
+            self._cleared_min_alt = True
         if m is Mode.FLYING:
             return self._fly(t_s, state)
         if m is Mode.OFFBOARD:
             return self._fly_offboard(t_s, state)
         if m is Mode.FOLLOWING or (m is Mode.HOLDING and self._rejoin_follow
-                                   and not self.follower.leader_lost(t_s)):
+                                   and not self.follower.leader_lost(t_s) and self.follower.leader_flying()):
             return self._follow(t_s, state)
         if m is Mode.HOLDING:
             if self._move is not None:               # a reposition on its way
@@ -619,16 +663,90 @@ class FlightCore:
                              "warning" if math.isfinite(age) else "info")
             self._rejoin_follow = True
             return self._guided(t_s)
+        stopping = f.leader_stopping()
+        if stopping is not None:
+            # Never follow a vehicle into the ground or into its landing (docs/formation.md §5,
+            # team safety): hold (default), land, or follow a commanded landing down to a stop.
+            act = self.settings.leader_landing_action
+            if act == 2 and stopping is LeaderActivity.LANDING:
+                if not self._following_landing:
+                    self._following_landing = True
+                    self.events.append(Event(t_s, "warning", f"leader {f.leader_id} landing: following it down"))
+                if self._on_floor_now(state) and ref.position_m[2] - self._floor_m() < self.settings.landed_height_m:
+                    self._stop_motors(t_s, f"landed with leader {f.leader_id}: motors stopped")
+                    return [Action("motors", start=False)]
+                return [self._control(state, ref)]
+            self._following_landing = False
+            if act == 1 or (act == 2 and stopping is not LeaderActivity.FAILSAFE):
+                self._start_landing(t_s, Mode.LANDING, f"leader {f.leader_id} {stopping.value}: landing", "warning")
+                return self._guided(t_s)
+            self._start_hold(t_s, None)
+            self.events.append(Event(t_s, "warning", f"leader {f.leader_id} {stopping.value}: holding at "
+                                     f"{self._hold_m[2] - self._floor_m():.2f} m"))
+            self._rejoin_follow = True          # back when the leader flies again
+            return self._guided(t_s)
+        self._following_landing = False
         if self.mode is not Mode.FOLLOWING:
             self._rejoin_follow = False
             self._set_mode(t_s, Mode.FOLLOWING, "info", f"leader {f.leader_id} back: rejoining the formation")
         return [self._control(state, ref)]
+
+    # -- the floor of references from outside (docs/formation.md §5) -------------------
+    FLOORED_MODES = (Mode.FOLLOWING, Mode.OFFBOARD, Mode.MISSION, Mode.HOLDING)
+
+    def _floor_applies(self) -> bool:
+        return (self.settings.min_altitude_m > 0.0 and self._cleared_min_alt and self.mode in self.FLOORED_MODES
+                and not self._settling and not self._following_landing)
+
+    def _min_z_m(self) -> float:
+        return self._floor_m() + self.settings.min_altitude_m
+
+    def _floored(self, ref: Reference) -> Reference:
+        """`ref` with its z no lower than the floor + min_altitude_m (and no z feed-forward
+        where it was lowered), when the floor applies; else `ref` itself."""
+        if not self._floor_applies() or ref.position_m[2] >= self._min_z_m():
+            return ref
+        zero_z = np.array([1.0, 1.0, 0.0])
+        pos = np.array(ref.position_m, float)
+        pos[2] = self._min_z_m()
+        return dataclasses.replace(ref, position_m=pos, velocity_m_s=np.asarray(ref.velocity_m_s, float) * zero_z,
+                                   acceleration_m_s2=np.asarray(ref.acceleration_m_s2, float) * zero_z,
+                                   jerk_m_s3=np.asarray(ref.jerk_m_s3, float) * zero_z)
+
+    def _on_floor_now(self, state: VehicleState) -> bool:
+        """Down on the floor: low and not moving vertically (a vehicle skidding on the floor
+        under hover thrust moves sideways, so the horizontal speed is not asked)."""
+        s = self.settings
+        return bool(state.position_m[2] - self._floor_m() < s.landed_height_m and
+                    abs(state.velocity_m_s[2]) < s.landed_speed_m_s)
+
+    def _pushing_the_floor(self, t_s: float) -> bool:
+        """On the floor in a mode flying a reference from outside, the reference at the floor,
+        for disarm_land_s: stop the motors (True). Never armed on the floor pushing against it."""
+        s = self.settings
+        st, ref = self.last_state, self.last_reference
+        if s.disarm_land_s < 0 or self.mode not in self.FLOORED_MODES or self._settling or st is None \
+                or ref is None or (self.mode is Mode.OFFBOARD and self._offboard_ref is None):
+            self._t_on_floor = None
+            return False
+        if not (self._on_floor_now(st) and ref.position_m[2] - self._floor_m() < s.landed_height_m):
+            self._t_on_floor = None
+            return False
+        if self._t_on_floor is None:
+            self._t_on_floor = t_s
+        if t_s - self._t_on_floor < s.disarm_land_s:
+            return False
+        self._t_on_floor = None
+        # short: a STATUSTEXT carries 50 characters
+        self._stop_motors(t_s, f"on the floor {s.disarm_land_s:g} s in {self.mode.value}: motors stopped", "warning")
+        return True
 
     def _control(self, state: VehicleState, ref: Reference) -> Action:
         # What the vehicle broadcasts as its plan (its POSITION_TARGET_LOCAL_NED, the others'
         # feed-forward a_L) is guidance's reference BEFORE the separation guard and the
         # avoidance: one vehicle's evasive manoeuvre fed forward into another's reference
         # cancelled that one's own avoidance (docs/formation.md §3.2).
+        ref = self._floored(ref)
         self.planned_reference = ref
         if self.team is not None:
             # A follower yields (the avoidance on its actual state); the head — a vehicle that
@@ -794,7 +912,13 @@ class FlightCore:
         yaw = step.yaw_rad if step.yaw_rad is not None else self._yaw(state)
         if step.kind == "waypoint" or (step.kind == "loiter_time" and step.position_m is not None):
             traj = SegmentTrajectory("leg", start, self._speed_m_s, s.max_accel_m_s2, s.vertical_speed_m_s)
-            self._move = _Move(traj.line_to(step.position_m), t_s, yaw)
+            target = np.array(step.position_m, float)
+            if s.min_altitude_m > 0.0 and self._cleared_min_alt and target[2] < self._min_z_m():
+                # the floor of references from outside: the leg ends at the minimum altitude
+                target[2] = self._min_z_m()
+                self.events.append(Event(t_s, "warning", f"mission item {step.seq} below TDM_FOL_MIN_ALT: "
+                                         f"at {s.min_altitude_m:g} m"))
+            self._move = _Move(traj.line_to(target), t_s, yaw)
         elif step.kind == "takeoff":
             alt = step.position_m[2] if step.position_m is not None else self.home_m[2] + s.takeoff_altitude_m
             if self._on_floor(t_s):
@@ -907,6 +1031,8 @@ class FlightCore:
             brake = v * (np.linalg.norm(v) / (2.0 * self.settings.max_accel_m_s2))
             n = np.linalg.norm(brake)
             point = state.position_m + (brake if n < 1.0 else brake / n)
+            if self.settings.min_altitude_m > 0.0 and self._cleared_min_alt:
+                point[2] = max(point[2], self._min_z_m())     # a hold is at a safe altitude
         self._move = None
         self._hold_m = np.asarray(point, float).copy()
         self._hold_yaw = self._yaw(state) if yaw is None else yaw
@@ -975,6 +1101,8 @@ class FlightCore:
             return
         if self._rejoin_follow and mode is not Mode.FOLLOWING:
             self._rejoin_follow = False          # a pilot's command ends the wait for the leader
+        if mode is not Mode.FOLLOWING:
+            self._following_landing = False
         self.mode = mode
         self._t_mode = t_s
         if mode is not Mode.HOLDING:

@@ -20,7 +20,8 @@ import numpy as np
 
 from onboard.control.types import Reference
 from onboard.guidance.formation import FormationGeometry, follower_reference, predecessor_leader_reference
-from onboard.guidance.leader_state import ACCEL_FILTER_TAU_S, LeaderState, LeaderTracker, SeparationGuard, _clamp_norm
+from onboard.guidance.leader_state import (ACCEL_FILTER_TAU_S, STOPPING, LeaderActivity, LeaderState, LeaderTracker,
+                                           SeparationGuard, _clamp_norm)
 
 # The separation guard's allowance (docs/formation.md §3.1): the set-point is kept
 # r + GUARD_MARGIN_M + v_c²/(2 GUARD_BRAKE_ACCEL_M_S2) from every other vehicle. 0.15 m covers
@@ -86,6 +87,12 @@ class Team:
         if state.source_id == self.own_id:
             return False
         return self.tracker(state.source_id).receive(state, t_rx_s)
+
+    def receive_activity(self, source_id: int, activity: LeaderActivity, t_rx_s: float) -> bool:
+        """Another vehicle's own status (flying, landing, landed, disarmed, failsafe descent)."""
+        if int(source_id) == self.own_id:
+            return False
+        return self.tracker(int(source_id)).receive_activity(activity, t_rx_s)
 
     def receive_planned_acceleration(self, source_id: int, acceleration_m_s2, t_rx_s: float) -> bool:
         """Another vehicle's planned (feed-forward) acceleration (its POSITION_TARGET_LOCAL_NED)."""
@@ -192,6 +199,23 @@ class FollowerGuidance:
     def leader_lost(self, t_s: float) -> bool:
         return self.leader.timed_out(t_s)
 
+    @property
+    def leader_activity(self) -> LeaderActivity | None:
+        """What the leader says it is doing (None: it never said; a team without status messages,
+        as the in-process formation scenarios fly)."""
+        return self.leader.activity
+
+    def leader_stopping(self) -> LeaderActivity | None:
+        """The leader's activity when it is landing, landed, disarmed or in a failsafe descent —
+        a vehicle a follower must not follow into the ground (docs/formation.md §5) — else None."""
+        act = self.leader.activity
+        return act if act in STOPPING else None
+
+    def leader_flying(self) -> bool:
+        """True unless the leader said it is doing something other than flying: a follower that
+        held for its leader's landing rejoins only once it flies again."""
+        return self.leader.activity in (None, LeaderActivity.FLYING)
+
     def reference(self, t_s: float) -> Reference | None:
         """p_Fd and its feed-forward, the leader's (head's) yaw; None while the leader is lost."""
         self.head_used = False
@@ -208,5 +232,5 @@ class FollowerGuidance:
         return follower_reference(est, self.geometry, t_s)
 
 
-__all__ = ["TrackerSettings", "Team", "FollowerGuidance", "GUARD_MARGIN_M", "GUARD_BRAKE_ACCEL_M_S2",
+__all__ = ["TrackerSettings", "Team", "FollowerGuidance", "LeaderActivity", "STOPPING", "GUARD_MARGIN_M", "GUARD_BRAKE_ACCEL_M_S2",
            "AVOID_RAMP_M", "AVOID_HYSTERESIS_M", "AVOID_MAX_ACCEL_M_S2"]

@@ -22,6 +22,7 @@ Pure code: no I/O, no clock — every time is passed in.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from typing import Hashable, Mapping
 
@@ -64,6 +65,21 @@ def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
 def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
     n = float(np.linalg.norm(v))
     return v * (limit / n) if n > limit else v
+
+
+class LeaderActivity(enum.Enum):
+    """What a vehicle of the team is doing, as its own status says (its HEARTBEAT and
+    EXTENDED_SYS_STATE, decoded by the MAVLink layer). A follower never follows a vehicle that
+    is not flying into the ground (docs/formation.md §5): the last four are STOPPING."""
+    FLYING = "flying"
+    TAKING_OFF = "taking off"
+    LANDING = "landing"
+    LANDED = "landed"
+    DISARMED = "disarmed"
+    FAILSAFE = "in a failsafe descent"
+
+
+STOPPING = (LeaderActivity.LANDING, LeaderActivity.LANDED, LeaderActivity.DISARMED, LeaderActivity.FAILSAFE)
 
 
 @dataclasses.dataclass
@@ -141,6 +157,8 @@ class LeaderTracker:
         self.planned_accepted = 0
         self.planned_rejected = 0
         self._was_timed_out = False
+        self.activity: LeaderActivity | None = None   # the source's own status; None: never heard
+        self.activity_t_rx_s: float | None = None
 
     # -- bookkeeping -----------------------------------------------------------------
     def _rx_time(self, t_source_s: float) -> float:
@@ -215,6 +233,15 @@ class LeaderTracker:
         self._was_timed_out = False
         self._newest = clean
         self.accepted += 1
+        return True
+
+    def receive_activity(self, activity: LeaderActivity, t_rx_s: float) -> bool:
+        """The source's own status (what it says it is doing), arriving at t_rx_s. Kept until
+        the next one: a status is a state, not a sample, and a leader that said it landed has
+        landed until it says otherwise. Not a LeaderActivity: refused (False)."""
+        if not isinstance(activity, LeaderActivity) or not math.isfinite(t_rx_s):
+            return False
+        self.activity, self.activity_t_rx_s = activity, float(t_rx_s)
         return True
 
     def receive_planned_acceleration(self, acceleration_m_s2, t_rx_s: float) -> bool:

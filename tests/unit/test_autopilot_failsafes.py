@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import common as M
 from onboard.flight import Mode
 from onboard.guidance.paths import PATHS
 from tests.support.inprocess_autopilot import Sim
+from onboard.links.mavlink.params import encode_int32
 from tests.unit.test_autopilot import ACCEPTED, local_ned_sp, mode_cmd, set_param, stream
 
 PERIOD = 0.02
@@ -78,8 +79,32 @@ def silence_gcs(s: Sim) -> float:
     return s.ap.gcs_heartbeat_wall_s
 
 
+def enable_gcs_failsafe(s: Sim, action: int = 1) -> None:
+    """NAV_DLL_ACT (off by default, as PX4 and ArduPilot ship it): 1 = hold, then land."""
+    pv, texts = set_param(s, "NAV_DLL_ACT", encode_int32(action), M.MAV_PARAM_TYPE_INT32)
+    assert pv and pv[0].param_value == encode_int32(action), texts
+    assert s.core.settings is not None and s.ap.params.get("NAV_DLL_ACT") == action
+
+
+def test_gcs_heartbeat_loss_is_off_by_default():
+    """PX4 ships NAV_DLL_ACT = 0 and ArduPilot FS_GCS_ENABLE = 0: a silent ground station
+    (a CLI between two commands) changes nothing, with the hold / land timers as they are."""
+    s = Sim()
+    assert s.ap.params.get("NAV_DLL_ACT") == 0
+    assert s.ap.params.get("COM_DL_LOSS_T") == 5.0 and s.ap.params.get("TDM_DL_LAND_T") == 15.0
+    s.fly_to_hold()
+    z = s.position_m[2]
+    silence_gcs(s)
+    seen = sample_modes(s, 20.0)
+    assert all(m is Mode.HOLDING for _, m in seen)
+    assert not any("ground station lost" in x for x in s.texts())
+    assert abs(s.position_m[2] - z) < 0.05
+    assert s.next_msg("HEARTBEAT").system_status == M.MAV_STATE_ACTIVE
+
+
 def test_gcs_heartbeat_loss_holds_then_lands():
     s = Sim()
+    enable_gcs_failsafe(s)
     s.fly_to_hold()
     assert s.ack(31010, list(PATHS).index("path1"))[0] == ACCEPTED      # 40 s: hold is visible
     s.run(1.0)
@@ -107,6 +132,7 @@ def test_gcs_heartbeat_loss_holds_then_lands():
 
 def test_gcs_heartbeat_loss_disabled_with_minus_one():
     s = Sim()
+    enable_gcs_failsafe(s)
     s.fly_to_hold()
     pv, texts = set_param(s, "COM_DL_LOSS_T", -1.0)
     assert pv[0].param_value == -1.0, texts
@@ -120,8 +146,23 @@ def test_gcs_heartbeat_loss_disabled_with_minus_one():
     assert not any("ground station lost" in x for x in s.texts())
 
 
+@pytest.mark.parametrize("action, mode", [(2, Mode.RETURNING), (3, Mode.LANDING)])
+def test_gcs_heartbeat_loss_return_or_land_at_com_dl_loss_t(action, mode):
+    s = Sim()
+    enable_gcs_failsafe(s, action)
+    s.fly_to_hold()
+    s.run(1.0)
+    t_last = silence_gcs(s)
+    seen = sample_modes(s, 5.5)
+    t_act = first(seen, mode)
+    assert t_act is not None, seen[-1]
+    assert 5.0 - EPS <= t_act - t_last <= 5.0 + PERIOD + EPS, t_act - t_last
+    assert any("ground station lost" in x for x in s.texts())
+
+
 def test_gcs_loss_on_the_floor_does_nothing():
     s = Sim()
+    enable_gcs_failsafe(s)
     s.run(1.5)
     silence_gcs(s)
     seen = sample_modes(s, 16.0)

@@ -61,6 +61,11 @@ ID_ODOMETRY = M.MAVLINK_MSG_ID_ODOMETRY
 # station forwards when it relays at that rate; SET_MESSAGE_INTERVAL changes it).
 RATES_HZ[ID_ODOMETRY] = 10.0
 TEAM_ODOMETRY_HZ = 50.0
+# What this vehicle is doing, for the others of a team (a follower must not follow it into a
+# landing, docs/formation.md §5): HEARTBEAT (armed bit, custom mode, system status) and
+# EXTENDED_SYS_STATE (landed state) — both also at once whenever one of them changes, so a
+# follower learns of a landing within a control period and its link delay, not a second later.
+TEAM_STATUS_HZ = 2.0
 
 PX4_MODE_OF = {
     Mode.WAITING: PX4Mode.AUTO_LOITER, Mode.ON_GROUND: PX4Mode.AUTO_LOITER,
@@ -76,9 +81,36 @@ _SEVERITY = {"info": M.MAV_SEVERITY_INFO, "warning": M.MAV_SEVERITY_WARNING,
              "critical": M.MAV_SEVERITY_CRITICAL}
 
 
+def vehicle_activity(armed: bool, custom_mode: int, system_status: int, landed_state: int | None = None):
+    """What another vehicle is doing (onboard.guidance.leader_state.LeaderActivity), from its
+    HEARTBEAT (armed bit, PX4 custom mode, system status) and EXTENDED_SYS_STATE (landed state;
+    None before one arrived). A critical or emergency vehicle that is coming down (AUTO.LAND or
+    a landing / unknown landed state: Tandem's mocap-loss descent, its vehicle-link loss, a
+    ground-station-loss landing) is in a failsafe descent; AUTO.RTL counts as landing."""
+    from onboard.guidance.leader_state import LeaderActivity as A
+    try:
+        mode = px4_modes.decode(int(custom_mode))
+    except ModeError:
+        mode = None
+    if not armed:
+        return A.DISARMED
+    coming_down = mode is PX4Mode.AUTO_LAND or landed_state in (M.MAV_LANDED_STATE_LANDING,
+                                                                 M.MAV_LANDED_STATE_UNDEFINED)
+    if system_status in (M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY) and coming_down:
+        return A.FAILSAFE
+    if landed_state == M.MAV_LANDED_STATE_ON_GROUND:
+        return A.LANDED
+    if coming_down or mode is PX4Mode.AUTO_RTL:
+        return A.LANDING
+    if landed_state == M.MAV_LANDED_STATE_TAKEOFF or mode is PX4Mode.AUTO_TAKEOFF:
+        return A.TAKING_OFF
+    return A.FLYING
+
+
 @dataclasses.dataclass
 class _Link:
     scheduler: StreamScheduler
+    team: bool = False
 
 
 def _ok() -> CommandResult:
@@ -142,6 +174,8 @@ class MavlinkAutopilot:
         self.team_states_bad = 0
         self.time_scale = 1.0                    # control clock / wall clock (the SITL's --speedup)
         self._wall_now = 0.0
+        self._status_sent = None                 # (mode, armed, system status, landed state) last announced
+        self._others: dict[int, dict] = {}       # another vehicle's HEARTBEAT / EXTENDED_SYS_STATE fields
         self._register_commands()
         self._next_controller = None             # built by the TDM_CTRL check, installed on change
         self.params.add_check(self._check_param)
@@ -159,11 +193,12 @@ class MavlinkAutopilot:
             # stays available on request (SET_MESSAGE_INTERVAL).
             rates = {msg_id: 0.0 for msg_id in rates}
             rates[ID["HEARTBEAT"]] = 1.0
+            rates[ID["EXTENDED_SYS_STATE"]] = TEAM_STATUS_HZ
             rates[ID_ODOMETRY] = TEAM_ODOMETRY_HZ
             # the reference flown, for its planned acceleration: the others' feed-forward
             # (docs/formation.md §2.1)
             rates[ID_POSITION_TARGET] = TEAM_ODOMETRY_HZ
-        self.links[link_id] = _Link(StreamScheduler(rates, extra_supported=()))
+        self.links[link_id] = _Link(StreamScheduler(rates, extra_supported=()), team)
 
     # -- input ------------------------------------------------------------------------------
     def handle(self, msg, link_id: int, t_s: float, wall_s: float) -> list:
@@ -177,6 +212,10 @@ class MavlinkAutopilot:
         try:
             if kind == "HEARTBEAT":
                 self._on_heartbeat(msg, wall_s)
+                self._on_vehicle_status(msg, t_s)
+                return []
+            if kind == "EXTENDED_SYS_STATE":
+                self._on_vehicle_status(msg, t_s)
                 return []
             if kind in ("COMMAND_LONG", "COMMAND_INT"):
                 return here(self.commands.handle(msg, t_s))
@@ -230,6 +269,7 @@ class MavlinkAutopilot:
         self._wall_now = wall_s
         self._gcs_failsafe(t_s, wall_s)
         self._follow_home(t_s)
+        self._status_on_change()
         for ev in core.events[self._n_events:]:
             out.append((None, self.telemetry.statustext(_SEVERITY.get(ev.severity, M.MAV_SEVERITY_INFO), ev.text)))
         self._n_events = len(core.events)
@@ -356,15 +396,29 @@ class MavlinkAutopilot:
         self.core.announce(severity, text)
 
     def _gcs_failsafe(self, t_s: float, wall_s: float) -> None:
-        """Ground station heartbeat lost: hold after COM_DL_LOSS_T, land after TDM_DL_LAND_T
-        (wall-clock seconds; < 0 disables). Only in the air, and only once a GCS was heard."""
-        if self.gcs_heartbeat_wall_s is None:
+        """Ground station heartbeat lost, as NAV_DLL_ACT says (0, the default: nothing, as PX4 and
+        ArduPilot ship it — a CLI whose every command is its own process leaves gaps between
+        them; docs/mavlink.md "Failsafes"): 1 hold after COM_DL_LOSS_T, then land after
+        TDM_DL_LAND_T; 2 return, 3 land, at COM_DL_LOSS_T (wall-clock seconds; < 0 disables a
+        stage). Every vehicle the same way, a follower included. Only in the air, and only once
+        a GCS was heard."""
+        action = int(self.params.get("NAV_DLL_ACT")) if "NAV_DLL_ACT" in self.params else 1
+        if self.gcs_heartbeat_wall_s is None or action == 0:
             return
         silent = wall_s - self.gcs_heartbeat_wall_s
         core = self.core
         airborne = core.mode in (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.HOLDING,
-                                 Mode.RETURNING)
+                                 Mode.RETURNING, Mode.FOLLOWING)
         hold_s, land_s = self.params.get("COM_DL_LOSS_T"), self.params.get("TDM_DL_LAND_T")
+        if action in (2, 3):
+            if self._gcs_stage < 2 and hold_s >= 0 and silent > hold_s and airborne:
+                self._gcs_stage = 2
+                if action == 2 and core.mode is not Mode.RETURNING:
+                    core.return_home(t_s)
+                    self._announce("critical", f"ground station lost ({silent:.1f} s): returning")
+                elif action == 3:
+                    core.land(t_s, f"ground station lost ({silent:.1f} s): landing", "critical")
+            return
         if self._gcs_stage < 2 and land_s >= 0 and silent > land_s and (airborne or core.mode is Mode.LANDING):
             self._gcs_stage = 2
             if core.mode is not Mode.LANDING:
@@ -372,9 +426,42 @@ class MavlinkAutopilot:
         elif self._gcs_stage < 1 and hold_s >= 0 and silent > hold_s and airborne:
             self._gcs_stage = 1
             if core.mode is Mode.HOLDING:
-                self._announce("critical", f"ground station lost ({silent:.1f} s): holding")
+                n = len(core.events)
+                core.hold(t_s, f"ground station lost ({silent:.1f} s): holding", "critical")   # ends a wait to rejoin
+                if len(core.events) == n:
+                    self._announce("critical", f"ground station lost ({silent:.1f} s): holding")
             else:
                 core.hold(t_s, f"ground station lost ({silent:.1f} s): holding", "critical")
+
+    # -- the others' status (team safety) ---------------------------------------------------------
+    def _status_on_change(self) -> None:
+        """HEARTBEAT and EXTENDED_SYS_STATE at once on the team links when what they say changes."""
+        now = (self.px4_mode, self.core.armed, self.system_status(), self.landed_state())
+        if now == self._status_sent:
+            return
+        self._status_sent = now
+        for link in self.links.values():
+            if link.team:
+                link.scheduler.request_once(ID["HEARTBEAT"])
+                link.scheduler.request_once(ID["EXTENDED_SYS_STATE"])
+
+    def _on_vehicle_status(self, msg, t_s: float) -> None:
+        """Another vehicle's HEARTBEAT or EXTENDED_SYS_STATE: what it says it is doing goes to its
+        tracker (a follower holds while its leader lands, onboard/flight.py)."""
+        sysid = msg.get_srcSystem()
+        if sysid == self.sysid or msg.get_srcComponent() != 1:
+            return
+        if msg.get_type() == "HEARTBEAT":
+            if msg.type == M.MAV_TYPE_GCS or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+                return
+            fields = self._others.setdefault(sysid, {})
+            fields.update(armed=bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED),
+                          custom_mode=int(msg.custom_mode), system_status=int(msg.system_status))
+        else:
+            if sysid not in self._others:
+                return                            # a vehicle's status starts with its heartbeat
+            self._others[sysid]["landed_state"] = int(msg.landed_state)
+        self._team().receive_activity(sysid, vehicle_activity(**self._others[sysid]), t_s)
 
     # -- offboard -------------------------------------------------------------------------------
     def _on_setpoint(self, msg, t_s: float) -> list:
@@ -460,7 +547,9 @@ class MavlinkAutopilot:
         try:
             # FLYING (a named path) shows as AUTO.MISSION too: asking for AUTO.MISSION then
             # means "fly the uploaded mission" (MAVSDK's start_mission), not "stay"
-            if mode is self.px4_mode and not (mode is PX4Mode.AUTO_MISSION and core.mode is Mode.FLYING):
+            if mode is self.px4_mode and not (mode is PX4Mode.AUTO_MISSION and core.mode is Mode.FLYING) \
+                    and not (mode is PX4Mode.AUTO_LOITER and core.waiting_for_leader):
+                # (Hold asked of a follower holding for its leader: stay, do not rejoin — core.hold)
                 return _ok()
             if mode is PX4Mode.AUTO_LOITER:
                 core.hold(t_s)
@@ -625,11 +714,15 @@ class MavlinkAutopilot:
         "MPC_LAND_SPEED": "landing_speed_m_s", "NAV_ACC_RAD": "acceptance_radius_m",
         "COM_OF_LOSS_T": "offboard_loss_s", "COM_DISARM_PRFLT": "disarm_preflight_s",
         "TDM_MOCAP_TO_S": "mocap_timeout_s", "TDM_LINK_TO_S": "link_timeout_s",
+        "TDM_FOL_MIN_ALT": "min_altitude_m", "TDM_FOL_LDG_ACT": "leader_landing_action",
+        "COM_DISARM_LAND": "disarm_land_s",
     }
 
     def _apply_settings(self) -> None:
         values = {field: float(self.params.get(name)) for name, field in self._SETTING_OF.items()
                   if name in self.params}
+        if "leader_landing_action" in values:
+            values["leader_landing_action"] = int(values["leader_landing_action"])
         self.core.settings = dataclasses.replace(self.core.settings, **values)
 
     # -- formation --------------------------------------------------------------------------------

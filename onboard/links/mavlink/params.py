@@ -599,6 +599,19 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
                   "k_iz z integral (must be < k_pz k_vz)"),
         ParamSpec("HINF_TILT_MAX", REAL32, math.degrees(g.max_tilt_rad), 5.0, 60.0, "deg",
                   "largest commanded tilt"),
+        # team safety (docs/mavlink.md "Failsafes"), after the others: the indices above stay
+        ParamSpec("NAV_DLL_ACT", INT32, 0, 0, 3, "",
+                  "ground-station heartbeat loss: 0 off (PX4's default), 1 Hold after COM_DL_LOSS_T then land "
+                  "after TDM_DL_LAND_T, 2 Return, 3 Land (at COM_DL_LOSS_T); every vehicle, followers included"),
+        ParamSpec("TDM_FOL_MIN_ALT", REAL32, 0.5, 0.0, 10.0, "m",
+                  "floor of references from another vehicle or a GCS (follow, offboard, mission, hold) above "
+                  "home once flown above it, except in a landing (0: none)"),
+        ParamSpec("TDM_FOL_LDG_ACT", INT32, 0, 0, 2, "",
+                  "follower, leader landing/landed/disarmed/failsafe: 0 hold at a safe altitude, 1 land, "
+                  "2 follow a commanded landing down to a stop (motors off)"),
+        ParamSpec("COM_DISARM_LAND", REAL32, 2.0, -1.0, 20.0, "s",
+                  "on the floor in follow/offboard/mission/hold with the reference at the floor: motors "
+                  "stopped after this (-1 never)"),
     )
 
 
