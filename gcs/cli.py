@@ -135,6 +135,15 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("value", metavar="VALUE")
 
     _formation_parser(sub)
+    se = sub.add_parser("session", help="a ground station that stays between commands: start / status / stop")
+    sesub = se.add_subparsers(dest="session_command", metavar="ACTION", required=True)
+    st = sesub.add_parser("start", help="start the background session (heartbeats; the other commands use it)")
+    st.add_argument("--port", type=int, default=0, metavar="N",
+                    help="loopback UDP port for the commands (default: a free one)")
+    sesub.add_parser("status", help="the session's pid, links and the vehicles it hears")
+    sesub.add_parser("stop", help="stop the session (by its pid)")
+    sv = sesub.add_parser("serve", help=argparse.SUPPRESS)
+    sv.add_argument("--port", type=int, default=0)
 
     lg = sub.add_parser("log", help="telemetry logs (.tlog)")
     lsub = lg.add_subparsers(dest="log_command", metavar="ACTION", required=True)
@@ -286,7 +295,27 @@ def _fmt_value(v) -> str:
 
 def _open_team(args):
     from gcs.team import Team
-    return Team(args.connect or [DEFAULT_URL], source_system=args.source_system).open()
+    urls = args.connect
+    if not urls:
+        # a running `gcs session` holds the ground-station port and keeps the heartbeat going:
+        # go through it (gcs/session.py)
+        from gcs.session import running_session
+        session = running_session()
+        urls = [session["client_url"]] if session is not None else [DEFAULT_URL]
+    return Team(urls, source_system=args.source_system).open()
+
+
+def _cmd_session(args) -> int:
+    from gcs import session
+    sc = args.session_command
+    if sc == "start":
+        return session.start(args.connect or [DEFAULT_URL], port=args.port, source_system=args.source_system)
+    if sc == "stop":
+        return session.stop()
+    if sc == "status":
+        return session.status()
+    return session.serve(args.connect or [DEFAULT_URL], session.session_file(), port=args.port,
+                         source_system=args.source_system)
 
 
 def _select(team, args):
@@ -626,6 +655,8 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     try:
         _validate(args)
+        if args.command == "session":
+            return _cmd_session(args)
         if args.command == "log":
             code = _cmd_log(args)
             if code is not None:

@@ -495,7 +495,8 @@ def cmd_stop(args, team) -> int:
 
 def cmd_relay(args, team) -> int:
     """Forward every ODOMETRY of the leader(s) to every other vehicle heard, byte for byte,
-    at most ``rate_hz`` per leader, until Ctrl-C (or ``--duration-s``)."""
+    at most ``rate_hz`` per leader, and its HEARTBEAT and EXTENDED_SYS_STATE, until Ctrl-C
+    (or ``--duration-s``)."""
     leaders = args.relay_leaders
     team.wait_for_vehicles(leaders, timeout_s=args.timeout_s)
     try:                                   # the others: their heartbeats come within 1 s
@@ -519,13 +520,23 @@ def cmd_relay(args, team) -> int:
     def pump(leader):
         v = team.vehicle(leader)
         t_next = 0.0
-        with v.subscribe("ODOMETRY") as sub:
+        # the leader's HEARTBEAT and EXTENDED_SYS_STATE too, as they come (a few a second): what
+        # it is doing, so that a relayed follower holds while it lands (docs/formation.md §5)
+        with v.subscribe("ODOMETRY", "HEARTBEAT", "EXTENDED_SYS_STATE") as sub:
             while not stop.is_set():
                 got = sub.get(time.monotonic() + 0.2)
                 if got is None:
                     continue
                 t, msg = got
                 if msg.get_srcComponent() != v.compid:
+                    continue
+                if msg.get_type() != "ODOMETRY":
+                    for sysid, other in team.vehicles.items():
+                        if sysid != leader and other.route is not None:
+                            try:
+                                team.forward(msg, other)
+                            except GcsError:
+                                pass
                     continue
                 with lock:
                     received[leader] += 1

@@ -179,6 +179,7 @@ class Team:
         self._vehicles_lock = threading.Lock()
         self._vehicle_added = threading.Condition(self._vehicles_lock)
         self._listeners: list[PacketListener] = []
+        self._receivers: list[Callable] = []       # (msg, link index, address) of every message received
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.packets_received = 0
@@ -296,6 +297,11 @@ class Team:
     def remove_packet_listener(self, listener: PacketListener) -> None:
         self._listeners.remove(listener)
 
+    def add_receive_listener(self, listener: Callable) -> None:
+        """``listener(msg, link_index, address)`` for every message received, from any system,
+        on the reader threads (``gcs session`` passes them on to its command processes)."""
+        self._receivers.append(listener)
+
     def _notify(self, buf: bytes) -> None:
         if self._listeners:
             t = time.time()
@@ -372,6 +378,11 @@ class Team:
         t_unix = time.time()
         msg._timestamp = t_unix
         self._notify(msg.get_msgbuf())
+        for receiver in self._receivers:
+            try:
+                receiver(msg, link.index, address)
+            except Exception:
+                pass
         sysid = msg.get_srcSystem()
         vehicle = self._vehicles.get(sysid)
         if vehicle is None:

@@ -181,7 +181,8 @@ def cmd_run(args) -> int:
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle run: {exc}") from None
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
-                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment)
+                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment,
+                        keep_going=args.keep_going)
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -346,6 +347,8 @@ def main(argv=None) -> int:
                      help="... from onboard's local port P+i (default 18570)")
     run.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                      help="a MAVLink parameter for every vehicle's autopilot at boot (repeatable)")
+    run.add_argument("--keep-going", action="store_true",
+                     help="a process that dies is reported and the others run on (default: stop them all)")
     add_impairment_arguments(run)      # the team radio between the vehicles (N > 1)
     run.set_defaults(func=cmd_run)
 

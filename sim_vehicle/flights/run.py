@@ -173,9 +173,11 @@ def _say(text: str) -> None:
 
 def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", speedup: float = 1.0,
                  work_dir: str | Path | None = None, ports: PortPlan = PortPlan(), out=None,
-                 params: tuple[str, ...] = (), impairment=None) -> int:
+                 params: tuple[str, ...] = (), impairment=None, keep_going: bool = False) -> int:
     """Start N vehicles, print their endpoints and READY, supervise until a signal; the
     exit status (0 after a signal, 1 when a child died, 2 when nothing could start).
+    `keep_going`: a child that dies is reported and the others fly on (what a team does when
+    one vehicle's process crashes), until a signal or until none is left.
     With N > 1 the vehicles share a team radio (a TeamHub on a free loopback port, each
     onboard's `--team` link; `impairment` applies to it) so that they hear each other's
     ODOMETRY: formations and the separation guard."""
@@ -231,15 +233,18 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
         out("READY")
         _say(f"{n} vehicle(s) up at {speedup:g}x, logs in {work}; Ctrl-C to stop"
              + ("" if hub is None else f"; team radio udp:{HOST}:{hub.address[1]}"))
+        reported: set[int] = set()
         while True:
             sup.pump(0.2)
-            dead = sup.exited()
+            dead = [c for c in sup.exited() if c.pid not in reported]
             if dead:
                 for child in dead:
                     _say(f"{child.name} (pid {child.pid}) died: {describe_returncode(child.returncode)} "
-                         f"(log {child.log_path})")
+                         f"(log {child.log_path})" + ("; the others fly on (--keep-going)" if keep_going else ""))
+                    reported.add(child.pid)
                 status = 1
-                return status
+                if not keep_going or not sup.running():
+                    return status
     except _Shutdown as sig:
         _say(f"{sig}: stopping")
         return status

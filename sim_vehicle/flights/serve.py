@@ -131,6 +131,14 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    # SIGUSR1 cuts the Vicon stream, the next one restores it: the markers covered, the
+    # tracking PC stopped — the mocap-loss failsafe of one vehicle of a team, on demand
+    mocap_cut = {"on": False}
+
+    def _toggle_mocap(signum, frame):
+        mocap_cut["on"] = not mocap_cut["on"]
+
+    signal.signal(signal.SIGUSR1, _toggle_mocap)
 
     out(f"LINK {endpoint.spec}")
     out(f"MOCAP udp:{mocap_host}:{mocap_port}")
@@ -161,7 +169,8 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
             endpoint.flush(now)
             x = vehicle.plant.x_view
             for _, datagram in vicon.sample(now, x):
-                sender.send(datagram)
+                if not mocap_cut["on"]:
+                    sender.send(datagram)
             if log is not None and now >= next_truth:
                 log.write([time.time(), vehicle.t_s] + [float(v) for v in x])
                 next_truth += TRUTH_PERIOD_S
