@@ -76,6 +76,16 @@ def _source_system(text: str) -> int:
     return v
 
 
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a UDP port 0..65535, got {text!r}")
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be 0..65535 (0: a free one), got {v}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gcs", description="Ground station for a team of Tandem (PX4-like) vehicles.",
@@ -138,12 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
     se = sub.add_parser("session", help="a ground station that stays between commands: start / status / stop")
     sesub = se.add_subparsers(dest="session_command", metavar="ACTION", required=True)
     st = sesub.add_parser("start", help="start the background session (heartbeats; the other commands use it)")
-    st.add_argument("--port", type=int, default=0, metavar="N",
+    st.add_argument("--port", type=_port, default=0, metavar="N",
                     help="loopback UDP port for the commands (default: a free one)")
     sesub.add_parser("status", help="the session's pid, links and the vehicles it hears")
     sesub.add_parser("stop", help="stop the session (by its pid)")
-    sv = sesub.add_parser("serve", help=argparse.SUPPRESS)
-    sv.add_argument("--port", type=int, default=0)
+    sv = sesub.add_parser("serve", help="the session process itself (what start runs in the background)")
+    sv.add_argument("--port", type=_port, default=0)
 
     lg = sub.add_parser("log", help="telemetry logs (.tlog)")
     lsub = lg.add_subparsers(dest="log_command", metavar="ACTION", required=True)

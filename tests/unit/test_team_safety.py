@@ -286,6 +286,23 @@ def test_offboard_and_mission_references_keep_the_floor_too():
     assert sim.run(15.0, until=lambda s: not s.core.armed)
 
 
+def test_a_mission_leg_below_the_minimum_altitude_ends_at_it_and_a_land_item_still_lands():
+    from tests.unit.test_autopilot import wp
+    sim = Sim()
+    sim.fly_to_hold()
+    p = sim.position_m
+    items = [wp(sim, 0, p[0] + 0.5, p[1], 0.2, p1=2.0),                 # 20 cm above home
+             wp(sim, 1, p[0] + 0.5, p[1], 0.0, command=M.MAV_CMD_NAV_LAND)]
+    assert sim.upload_mission(items) == M.MAV_MISSION_ACCEPTED
+    assert sim.ack(M.MAV_CMD_MISSION_START, 0)[0] == ACCEPTED
+    log: list = []
+    assert sim.run(12.0, until=lambda s: recorder(log)(s) or s.core.mode is Mode.LANDING)
+    assert any("mission item 0 below TDM_FOL_MIN_ALT: at 0.5 m" in x for x in sim.texts())
+    assert min(r[2] for r in log if r[1] is Mode.MISSION) >= 0.5 - 1e-9
+    assert abs(sim.position_m[2] - sim.core._floor_m() - 0.5) < 0.1
+    assert sim.run(10.0, until=lambda s: not s.core.armed)
+
+
 def test_gcs_failsafe_holds_then_lands_a_follower_too():
     from tests.unit.test_autopilot_failsafes import EPS, enable_gcs_failsafe, first, silence_gcs
     sim = Sim()
