@@ -89,6 +89,10 @@ DISARMED_MODES = (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED)
 BUMPLESS_THRUST_N = 0.5
 BUMPLESS_TORQUE_NM = 0.02
 CONTROLLER_BLEND_S = 0.5
+# The floor of references from outside (FlightSettings.min_altitude_m) is raised by the distance
+# to stop the vehicle's sink at this deceleration: half the trackers' acceleration bound, the
+# separation guard's braking allowance (onboard/guidance/follower.py GUARD_BRAKE_ACCEL_M_S2).
+FLOOR_BRAKE_M_S2 = 2.5
 
 
 class FlightCommandError(Exception):
@@ -701,14 +705,20 @@ class FlightCore:
     def _min_z_m(self) -> float:
         return self._floor_m() + self.settings.min_altitude_m
 
-    def _floored(self, ref: Reference) -> Reference:
-        """`ref` with its z no lower than the floor + min_altitude_m (and no z feed-forward
-        where it was lowered), when the floor applies; else `ref` itself."""
-        if not self._floor_applies() or ref.position_m[2] >= self._min_z_m():
+    def _floored(self, ref: Reference, state: VehicleState) -> Reference:
+        """`ref` with its z no lower than the floor + min_altitude_m — plus, coming down, the
+        distance to stop from the vehicle's sink rate at FLOOR_BRAKE_M_S2, so that the vehicle,
+        not only its set-point, stays above it — and no z feed-forward where it was raised, when
+        the floor applies; else `ref` itself."""
+        if not self._floor_applies():
+            return ref
+        sink = max(-float(state.velocity_m_s[2]), 0.0)
+        z_min = self._min_z_m() + min(sink * sink / (2.0 * FLOOR_BRAKE_M_S2), 1.0)
+        if ref.position_m[2] >= z_min:
             return ref
         zero_z = np.array([1.0, 1.0, 0.0])
         pos = np.array(ref.position_m, float)
-        pos[2] = self._min_z_m()
+        pos[2] = z_min
         return dataclasses.replace(ref, position_m=pos, velocity_m_s=np.asarray(ref.velocity_m_s, float) * zero_z,
                                    acceleration_m_s2=np.asarray(ref.acceleration_m_s2, float) * zero_z,
                                    jerk_m_s3=np.asarray(ref.jerk_m_s3, float) * zero_z)
@@ -746,7 +756,7 @@ class FlightCore:
         # feed-forward a_L) is guidance's reference BEFORE the separation guard and the
         # avoidance: one vehicle's evasive manoeuvre fed forward into another's reference
         # cancelled that one's own avoidance (docs/formation.md §3.2).
-        ref = self._floored(ref)
+        ref = self._floored(ref, state)
         self.planned_reference = ref
         if self.team is not None:
             # A follower yields (the avoidance on its actual state); the head — a vehicle that

@@ -26,6 +26,7 @@ from tests.unit.test_autopilot_formation import FOLLOW, LEADER, formation, set_p
 
 ACCEPTED, TEMP = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED
 PERIOD = 0.02
+MIN_ALT_M = 0.5                  # TDM_FOL_MIN_ALT's default
 ON_GROUND, IN_AIR, LANDING_S = M.MAV_LANDED_STATE_ON_GROUND, M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_LANDING
 ACTIVE, CRITICAL, EMERGENCY = M.MAV_STATE_ACTIVE, M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY
 
@@ -252,6 +253,18 @@ def test_no_follower_reference_below_the_minimum_altitude_whatever_the_leader_do
         assert sim.core.planned_reference.position_m[2] - sim.core._floor_m() >= floor - 1e-9
 
 
+def test_a_falling_leader_takes_the_follower_no_lower_than_the_minimum_altitude():
+    """The leader drops at 1.5 m/s (its process starved, its HLP's timeout) while it still says
+    it is flying: the floor, raised by the distance to stop the follower's sink, keeps the
+    follower itself — not only its set-point — above TDM_FOL_MIN_ALT."""
+    sim, leader = following()
+    log: list = []
+    leader.fly(4.0, until=recorder(log), descend_m_s=1.5)
+    floor = sim.core._floor_m()
+    assert min(r[4] for r in log) - floor > MIN_ALT_M - 0.05, min(r[4] for r in log)
+    assert abs(sim.position_m[2] - floor - MIN_ALT_M) < 0.05
+
+
 def test_never_armed_on_the_floor_pushing_against_it():
     """Without the floor (TDM_FOL_MIN_ALT 0) and without the leader's status (a relay that
     forwards only ODOMETRY), the follower at ρ = 0 follows its leader onto the floor — the
@@ -279,7 +292,7 @@ def test_offboard_and_mission_references_keep_the_floor_too():
     assert mode_cmd(sim, 6)[0] == ACCEPTED and sim.core.mode is Mode.OFFBOARD
     stream(sim, low, 6.0)
     floor = sim.core._floor_m()
-    assert sim.core.last_reference.position_m[2] - floor == pytest.approx(0.5)
+    assert sim.core.last_reference.position_m[2] - floor == pytest.approx(0.5, abs=0.01)
     assert abs(sim.position_m[2] - floor - 0.5) < 0.1
     # a landing is the way down, and it still gets there
     assert sim.ack(M.MAV_CMD_NAV_LAND)[0] == ACCEPTED
