@@ -27,6 +27,7 @@ from tests.unit.test_autopilot_formation import FOLLOW, LEADER, formation, set_p
 ACCEPTED, TEMP = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED
 PERIOD = 0.02
 MIN_ALT_M = 0.5                  # TDM_FOL_MIN_ALT's default
+MEASURED: dict[str, float] = {}  # printed with -s (docs/results.md)
 ON_GROUND, IN_AIR, LANDING_S = M.MAV_LANDED_STATE_ON_GROUND, M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_LANDING
 ACTIVE, CRITICAL, EMERGENCY = M.MAV_STATE_ACTIVE, M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY
 
@@ -150,6 +151,7 @@ def test_the_follower_holds_at_a_safe_altitude_for_every_stopping_leader_state(n
     log: list = []
     assert leader.fly(1.0, until=lambda s: recorder(log)(s) or s.core.mode is Mode.HOLDING)
     assert sim.t - t_said <= PERIOD + 0.002 + 1e-6                   # within one control period
+    MEASURED[f"leader {name} → follower HOLDING (s)"] = sim.t - t_said
     text = f"leader {LEADER} {expected.value}: holding at"
     assert any(text in x for x in sim.texts()), sim.texts()[-3:]
     # the leader comes down (its state still arriving) and the follower stays where it was
@@ -157,6 +159,7 @@ def test_the_follower_holds_at_a_safe_altitude_for_every_stopping_leader_state(n
     assert sim.core.mode is Mode.HOLDING and sim.core.armed
     assert abs(sim.position_m[2] - z0) < 0.1, sim.position_m
     assert min(r[2] for r in log if r[2] is not None) > z0 - 0.05
+    MEASURED[f"leader {name}: follower's lowest reference (m above home)"] = min(r[2] for r in log if r[2] is not None)
     hb = sim.next_msg("HEARTBEAT")
     assert hb.custom_mode == px4_modes.encode(PX4Mode.AUTO_LOITER)
 
@@ -261,6 +264,7 @@ def test_a_falling_leader_takes_the_follower_no_lower_than_the_minimum_altitude(
     log: list = []
     leader.fly(4.0, until=recorder(log), descend_m_s=1.5)
     floor = sim.core._floor_m()
+    MEASURED["falling leader (1.5 m/s): follower's lowest altitude (m)"] = min(r[4] for r in log) - floor
     assert min(r[4] for r in log) - floor > MIN_ALT_M - 0.05, min(r[4] for r in log)
     assert abs(sim.position_m[2] - floor - MIN_ALT_M) < 0.05
 
@@ -277,6 +281,7 @@ def test_never_armed_on_the_floor_pushing_against_it():
     assert on_floor, "the follower never reached the floor"
     t_floor = on_floor[0][0]
     assert log[-1][0] - t_floor <= sim.ap.params.get("COM_DISARM_LAND") + 1.0
+    MEASURED["no floor, no status: on the floor → motors stopped (s)"] = log[-1][0] - t_floor
     assert any("on the floor 2 s in following: motors stopped" in x for x in sim.texts())
     assert max(r[3] for r in on_floor) > 0.5 * hover_n       # it was pushing: the backstop was needed
     assert sim.run(2.0, until=lambda s: not s.core.telemetry.motors_running)     # the HLP says: stopped
@@ -339,6 +344,8 @@ def test_gcs_failsafe_holds_then_lands_a_follower_too():
     assert 5.0 - EPS <= t_hold - t_last <= 5.0 + PERIOD + EPS
     assert 15.0 - EPS <= t_land - t_last <= 15.0 + PERIOD + EPS
     assert any("ground station lost" in x and "holding" in x for x in sim.texts())
+    MEASURED["follower, GCS loss (NAV_DLL_ACT 1) → HOLDING (s)"] = t_hold - t_last
+    MEASURED["follower, GCS loss (NAV_DLL_ACT 1) → LANDING (s)"] = t_land - t_last
 
 
 # -- what the vehicle tells the others ----------------------------------------------------------------
@@ -363,3 +370,7 @@ def test_a_team_link_carries_the_status_and_a_change_goes_out_at_once():
     sim.run(0.1)
     first_after = next(types for t, types in out if t > t_cmd)
     assert "HEARTBEAT" in first_after and "EXTENDED_SYS_STATE" in first_after
+
+
+def test_report_measured():
+    print("\nteam safety, measured:", {k: round(v, 4) for k, v in MEASURED.items()})
