@@ -41,6 +41,8 @@ LEADER_TIMEOUT_S, PERIOD_S = 1.0, 0.02
 HOVER_N = 0.5 * 9.81
 # sim time at K × wall (sim_vehicle run --speedup); < 1 gives a starved host's control loops slack
 SPEEDUP = ("--speedup", os.environ["TANDEM_SITL_SPEEDUP"]) if os.environ.get("TANDEM_SITL_SPEEDUP") else ()
+# the leader timeout and the control period are control-clock (sim) seconds: on the wall clock / K
+WALL_PER_SIM = 1.0 / float(SPEEDUP[1]) if SPEEDUP else 1.0
 
 
 def gcs(s, *args, timeout=90) -> subprocess.CompletedProcess:
@@ -179,7 +181,7 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         held = first_wall(flight(s, 2), "holding", t_land)
         began = first_wall(flight(s, 1), "landing", t_land)
         print(f"leader landing at wall {began:.3f}, follower holding {held - began:.3f} s later")
-        assert held - began <= LEADER_TIMEOUT_S + PERIOD_S
+        assert held - began <= (LEADER_TIMEOUT_S + PERIOD_S) * WALL_PER_SIM
 
         # the leader flies again: the follower rejoins on its own
         ok(gcs(s, "--sysid", "1", "arm"))
@@ -197,7 +199,7 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         held = first_wall(flight(s, 2), "holding", t_cut)
         began = first_wall(flight(s, 1), "mocap_lost_descent", t_cut)
         print(f"leader mocap lost: follower holding {held - began:.3f} s after the leader's descent began, {fig}")
-        assert held - began <= LEADER_TIMEOUT_S + PERIOD_S
+        assert held - began <= (LEADER_TIMEOUT_S + PERIOD_S) * WALL_PER_SIM
 
         # 3b. the leader flies again, the follower rejoins; then the leader's process is killed
         time.sleep(1.0)
@@ -214,5 +216,5 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         t_last_state = float(log1["wall_s"][-1])             # its last control step (and ODOMETRY)
         held = first_wall(flight(s, 2), "holding", t_kill)
         print(f"leader killed: follower holding {held - t_last_state:.3f} s after the leader's last control step, {fig}")
-        assert held - t_last_state <= LEADER_TIMEOUT_S + PERIOD_S
+        assert held - t_last_state <= (LEADER_TIMEOUT_S + PERIOD_S) * WALL_PER_SIM
         assert "onboard1" in s.stderr() and "the others fly on" in s.stderr()
