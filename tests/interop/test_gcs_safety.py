@@ -5,7 +5,8 @@ process per command as a user types them (loopback UDP, free ports).
    status — then a gap with no ground station at all, then `gcs status`: both still hover at
    1.5 m (the ground-station failsafe is off by default). With it on (NAV_DLL_ACT 1) and the
    ground station silent: both hold at COM_DL_LOSS_T and land at TDM_DL_LAND_T, the follower
-   included, read from each onboard's log.
+   included, read from each onboard's log — after a `gcs session` kept the ground station
+   alive past both timers (nothing happened then).
 2. The leader lands (`gcs --sysid 1 land --wait`) while the follower follows at ρ = 0: the
    follower's reference never below TDM_FOL_MIN_ALT, it holds, never armed on the floor
    pushing against it (its onboard CSV log); it rejoins when the leader flies again.
@@ -149,9 +150,21 @@ def test_the_issue_sequence_failsafe_off_by_default_then_on_for_both(tmp_path):
         for sysid in (1, 2):
             assert "ground station lost" not in onboard_log(s, sysid)
 
-        # the failsafe on (the previous behaviour, one parameter away), then silence
-        ok(gcs(s, "--sysid", "all", "params", "set", "NAV_DLL_ACT", "1"))
+        # a `gcs session` keeps the ground station alive; through it, the failsafe on (the previous
+        # behaviour, one parameter away), and nothing happens past both timers ...
+        env = dict(os.environ, TANDEM_GCS_SESSION=str(tmp_path / "gcs-session.json"))
+
+        def via_session(*args):
+            return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True, text=True,
+                                  timeout=60, env=env)
+        ok(via_session("--connect", s.gcs_url, "session", "start"))
+        ok(via_session("--sysid", "all", "params", "set", "NAV_DLL_ACT", "1"))      # no --connect: the session
         t_on = time.time()
+        time.sleep(LAND_S + 1.0)
+        for sysid in (1, 2):
+            assert "ground station lost" not in onboard_log(s, sysid), onboard_log(s, sysid)[-1500:]
+        assert "stopped" in ok(via_session("session", "stop"))
+        # ... and then silence
         for sysid in (1, 2):
             hold = wait_log(s, sysid, r"ground station lost \((\d+\.\d) s\): holding", HOLD_S + 10.0)
             land = wait_log(s, sysid, r"ground station lost \((\d+\.\d) s\): landing", LAND_S + 10.0)
