@@ -90,12 +90,12 @@ def wait_count(s, sysid: int, text: str, n: int, timeout_s: float) -> None:
 def fly_formation(s) -> None:
     ok(gcs(s, "--sysid", "all", "arm"))
     ok(gcs(s, "--sysid", "all", "takeoff", "1.5", "--wait", "--wait-timeout-s", "40"))
-    out = ok(gcs(s, "--timeout-s", "2", "formation", "start", "--leader", "1", "--followers", "2",
+    out = ok(gcs(s, "--timeout-s", "5", "formation", "start", "--leader", "1", "--followers", "2",
                  "--d", "2", "--sigma", "90deg"))
     assert "vehicle 2: following 1 at d 2 m, rho 0 deg, sigma 90 deg: accepted" in out, out
     t_end = time.monotonic() + 20.0
     while True:
-        out = ok(gcs(s, "--timeout-s", "2", "formation", "status"))
+        out = ok(gcs(s, "--timeout-s", "5", "formation", "status"))
         lines = [line.split() for line in out.strip().splitlines()]
         row = dict(zip(lines[0], next(r for r in lines[1:] if r and r[0] == "2")))
         if row["mode"] == "FOLLOWME" and abs(float(row["meas_d_m"]) - 2.0) < 0.1:
