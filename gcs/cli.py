@@ -76,6 +76,16 @@ def _source_system(text: str) -> int:
     return v
 
 
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a UDP port 0..65535, got {text!r}")
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be 0..65535 (0: a free one), got {v}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gcs", description="Ground station for a team of Tandem (PX4-like) vehicles.",
@@ -138,6 +148,15 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("value", metavar="VALUE")
 
     _formation_parser(sub)
+    se = sub.add_parser("session", help="a ground station that stays between commands: start / status / stop")
+    sesub = se.add_subparsers(dest="session_command", metavar="ACTION", required=True)
+    st = sesub.add_parser("start", help="start the background session (heartbeats; the other commands use it)")
+    st.add_argument("--port", type=_port, default=0, metavar="N",
+                    help="loopback UDP port for the commands (default: a free one)")
+    sesub.add_parser("status", help="the session's pid, links and the vehicles it hears")
+    sesub.add_parser("stop", help="stop the session (by its pid)")
+    sv = sesub.add_parser("serve", help="the session process itself (what start runs in the background)")
+    sv.add_argument("--port", type=_port, default=0)
 
     sg = sub.add_parser("signing", help="MAVLink 2 signing keys (docs/signing.md)")
     sgsub = sg.add_subparsers(dest="signing_command", metavar="ACTION", required=True)
@@ -300,7 +319,14 @@ def _fmt_value(v) -> str:
 
 def _open_team(args):
     from gcs.team import Team
-    return Team(args.connect or [DEFAULT_URL], source_system=args.source_system,
+    urls = args.connect
+    if not urls:
+        # a running `gcs session` holds the ground-station port and keeps the heartbeat going:
+        # go through it (gcs/session.py)
+        from gcs.session import running_session
+        session = running_session()
+        urls = [session["client_url"]] if session is not None else [DEFAULT_URL]
+    return Team(urls, source_system=args.source_system,
                 signing_key=getattr(args, "signing_key_obj", None)).open()
 
 
@@ -335,6 +361,19 @@ def _cmd_signing(args) -> int:
     print(f"{args.file}: signing key {key.fingerprint} written (mode 0600)"
           + (" from the passphrase (MAVProxy: signing key PASSPHRASE)" if args.passphrase else ""))
     return EXIT_OK
+
+
+def _cmd_session(args) -> int:
+    from gcs import session
+    sc = args.session_command
+    if sc == "start":
+        return session.start(args.connect or [DEFAULT_URL], port=args.port, source_system=args.source_system)
+    if sc == "stop":
+        return session.stop()
+    if sc == "status":
+        return session.status()
+    return session.serve(args.connect or [DEFAULT_URL], session.session_file(), port=args.port,
+                         source_system=args.source_system)
 
 
 def _select(team, args):
@@ -679,6 +718,8 @@ def main(argv=None) -> int:
         _validate(args)
         if args.command == "signing":
             return _cmd_signing(args)
+        if args.command == "session":
+            return _cmd_session(args)
         _load_signing_key(args)
         if args.command == "log":
             code = _cmd_log(args)

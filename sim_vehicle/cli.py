@@ -200,7 +200,8 @@ def cmd_run(args) -> int:
         return 2
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
                         work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment,
-                        signing_key=signing_key, unsigned_api=args.unsigned_api, record_dir=args.record)
+                        signing_key=signing_key, unsigned_api=args.unsigned_api, record_dir=args.record,
+                        keep_going=args.keep_going)
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -376,6 +377,8 @@ def main(argv=None) -> int:
                           "the local-link exception; the ground-station links stay signed-only")
     run.add_argument("--record", default=None, metavar="DIR",
                      help="each onboard autopilot records its flight to DIR/vehicle<ID>.mcap (docs/recording.md)")
+    run.add_argument("--keep-going", action="store_true",
+                     help="a process that dies is reported and the others run on (default: stop them all)")
     add_impairment_arguments(run)      # the team radio between the vehicles (N > 1)
     run.set_defaults(func=cmd_run)
 
