@@ -25,6 +25,7 @@ from onboard.flight import Mode
 from onboard.guidance.paths import PATHS
 from onboard.links.mavlink.autopilot import REFUSAL_TEXT_PERIOD_S
 from onboard.links.mavlink.signing import SigningKey, SigningState, VehicleSigning, signing_timestamp
+from onboard.links.mavlink.params import encode_int32
 from tests.support.inprocess_autopilot import Sim
 from tests.unit.test_autopilot import ACCEPTED, set_param
 
@@ -225,6 +226,8 @@ def test_forged_gcs_heartbeats_do_not_stop_the_gcs_loss_failsafe():
     s = Sim(signing_key=KEY)
     s.fly_to_hold()
     # the failsafe is enabled explicitly (whatever the defaults become): hold after 2 s, land after 6 s
+    # NAV_DLL_ACT 1 (off by default, docs/mavlink.md): hold, then land
+    assert set_param(s, "NAV_DLL_ACT", encode_int32(1), M.MAV_PARAM_TYPE_INT32)[0]
     assert set_param(s, "COM_DL_LOSS_T", 2.0)[0] and set_param(s, "TDM_DL_LAND_T", 6.0)[0]
     assert s.ack(31010, list(PATHS).index("path1"))[0] == ACCEPTED
     s.run(1.0)
