@@ -21,10 +21,12 @@ from onboard.model.airframe import DEFAULT_AIRFRAME, load_airframe
 def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: str, gains: str,
                rate_hz: float = 50.0, imu_period_ms: int = 10, log_path: str | None = None,
                mocap_object: str | None = None, auto_start: bool = True, controller_options: dict | None = None,
-               team=None, follower=None):
+               team=None, follower=None, command_mode: str = "thrust-torque"):
     """Everything one vehicle flies with; shared by the process and the in-process runner.
 
-    `controller_options` replace fields of the gain record (e.g. {"iterations": 5} for iLQR)."""
+    `controller_options` replace fields of the gain record (e.g. {"iterations": 5} for iLQR).
+    `command_mode`: "thrust-torque" or "attitude" (onboard.control.attitude_mode)."""
+    from onboard.control.attitude_mode import check_command_mode
     from onboard.control import make_controller
     from onboard.guidance.paths import make_path
     from onboard.node import OnboardNode
@@ -35,7 +37,7 @@ def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: 
     descent = make_controller("hinf-quat-attitude", airframe, descent_gains(controller_name, gains))
     lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
     settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands,
-                              auto_start=auto_start)
+                              auto_start=auto_start, command_mode=check_command_mode(command_mode))
     return OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
                        descent_controller=descent, log_path=log_path, mocap_object=mocap_object,
                        team=team, follower=follower)
@@ -73,6 +75,8 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
     params.set("MAV_SYS_ID", sysid)                 # before the overrides: their checks may use it
     if node.core.controller.name in FLIGHT_CONTROLLERS:
         params.set("TDM_CTRL", FLIGHT_CONTROLLERS.index(node.core.controller.name))
+    from onboard.control.attitude_mode import COMMAND_MODES
+    params.set("TDM_CMD_MODE", COMMAND_MODES.index(node.core.command_mode))
     for item in param_overrides:
         name, sep, text = item.partition("=")
         if not sep or name not in params:
@@ -114,6 +118,10 @@ def main(argv=None) -> int:
     ap.add_argument("--gains", required=True, help="gain table, e.g. path1")
     ap.add_argument("--iterations", type=int, default=None, metavar="N",
                     help="iLQR iterations per control step (the thesis flies 1 and 5; default: the gain table's)")
+    ap.add_argument("--command-mode", default="thrust-torque", choices=("thrust-torque", "attitude"),
+                    help="what goes to the HLP: thrust-torque (CONTROL_THRUST_TORQUE, Tandem's extension "
+                         "packet, the thesis' architecture) or attitude (CONTROL_LL to the LLP's own attitude "
+                         "controller: the stock ETH asctec_hl firmware); parameter TDM_CMD_MODE in flight")
     ap.add_argument("--rate-hz", type=float, default=50.0, help="control-loop rate")
     ap.add_argument("--imu-period-ms", type=int, default=10, help="IMU stream period to subscribe")
     ap.add_argument("--duration-s", type=float, default=None,
@@ -137,7 +145,8 @@ def main(argv=None) -> int:
         node = build_node(args.id, args.airframe, args.path, args.controller, args.gains,
                           rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
                           mocap_object=args.mocap_object, auto_start=not args.mavlink,
-                          controller_options={} if args.iterations is None else {"iterations": args.iterations})
+                          controller_options={} if args.iterations is None else {"iterations": args.iterations},
+                          command_mode=args.command_mode)
         if args.mavlink or args.team:
             autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param)
             if not args.mavlink and autopilot.params.get("TDM_FOL_LEAD"):

@@ -82,6 +82,12 @@ DISARMED_MODES = (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED)
 BUMPLESS_THRUST_N = 0.5
 BUMPLESS_TORQUE_NM = 0.02
 CONTROLLER_BLEND_S = 0.5
+# A command-mode switch in the air (TDM_CMD_MODE) hands the attitude loop between the law's
+# torques and the LLP's controller; the thrust is the same either way. It is bumpless when
+# the vehicle is at the law's desired attitude and nearly still in rotation, so neither loop
+# takes over an error it must first remove.
+BUMPLESS_ATTITUDE_RAD = 0.05          # ≈ 3°
+BUMPLESS_RATE_RAD_S = 0.2
 
 
 class FlightCommandError(Exception):
@@ -121,6 +127,10 @@ class FlightSettings:
     motor_start_timeout_s: float = 3.0    # STARTING gives up after this
     disarm_preflight_s: float = 10.0      # COM_DISARM_PRFLT: armed on the floor without a take-off
     path_start_tolerance_m: float = 0.2   # closer than this to a path's start: start it at once
+    # what the onboard sends the HLP (onboard.control.attitude_mode, TDM_CMD_MODE):
+    # "thrust-torque" (CONTROL_THRUST_TORQUE, the thesis' architecture) or "attitude"
+    # (CONTROL_LL to the LLP's own attitude controller, the stock ETH firmware's packet)
+    command_mode: str = "thrust-torque"
 
 
 @dataclasses.dataclass
@@ -244,6 +254,7 @@ class FlightCore:
         self._implicit_takeoff = False          # MISSION: climbing before the first item
         self._settling = False                  # HOLDING at the end of a ground path: land there
         self.pending_gains = False              # new gains wait for the next arming
+        self.command_mode = settings.command_mode   # "thrust-torque" or "attitude" (switch_command_mode)
         self._blend_from = None                 # (previous controller, switch time): bumpless blend
         self.team = team
         self.follower = follower
@@ -689,6 +700,44 @@ class FlightCore:
         self.controller = controller
         self.events.append(Event(t_s, "info", f"controller {controller.name!r}" +
                                  (f" (bumpless, blended over {CONTROLLER_BLEND_S:g} s)" if airborne else "")))
+
+    def command_mode_refusal(self, mode: str, allow_in_air: bool = False) -> str | None:
+        """None when `switch_command_mode(mode, allow_in_air)` would be accepted now, else why
+        not: on the floor always; in the air only when allowed (TDM_CTRL_AIRSW, the rule of
+        TDM_CTRL) and bumpless — the attitude within BUMPLESS_ATTITUDE_RAD of the law's q_d
+        and the body rates below BUMPLESS_RATE_RAD_S. Changes nothing."""
+        if mode not in ("thrust-torque", "attitude"):
+            return f"unknown command mode {mode!r}"
+        if mode == self.command_mode:
+            return None
+        if self.mode not in AIRBORNE_MODES:
+            return "vehicle link lost" if self.mode is Mode.LINK_LOST else None
+        if not allow_in_air:
+            return "in the air (TDM_CTRL_AIRSW is 0)"
+        st, cmd = self.last_state, self.last_command
+        if st is None or cmd is None:
+            return "no control step flown yet"
+        q_d = cmd.desired_quaternion
+        if q_d is None and self.last_reference is not None:
+            q_d = self.last_reference.quaternion
+        if q_d is None:
+            return "the law gives no desired attitude"
+        e = quat.error(np.asarray(q_d, float), np.asarray(st.quaternion, float))
+        angle = 2.0 * math.atan2(float(np.linalg.norm(e[1:])), abs(float(e[0])))
+        rate = float(np.linalg.norm(st.angular_velocity_rad_s))
+        if angle > BUMPLESS_ATTITUDE_RAD or rate > BUMPLESS_RATE_RAD_S:
+            return f"not bumpless: attitude error {math.degrees(angle):.1f} deg, rate {rate:.2f} rad/s"
+        return None
+
+    def switch_command_mode(self, mode: str, allow_in_air: bool = False) -> None:
+        """Send `mode`'s packets from the next control step; FlightCommandError(reason) and no
+        change when command_mode_refusal says so."""
+        why = self.command_mode_refusal(mode, allow_in_air)
+        if why is not None:
+            raise FlightCommandError(f"command mode switch refused: {why}")
+        if mode != self.command_mode:
+            self.command_mode = mode
+            self.events.append(Event(self._t_last_step or 0.0, "info", f"command mode {mode!r}"))
 
     def _fly(self, t_s: float, state: VehicleState) -> list[Action]:
         s = self.settings

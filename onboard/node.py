@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from onboard.control.attitude_mode import AttitudeCommander, AttitudeSetpoint
 from onboard.flight import Action, FlightCore, FlightSettings, Mode
 from onboard.flightlog import CsvLog
 from onboard.estimation.estimator import EstimatorSettings, StateEstimator
@@ -48,6 +49,8 @@ class OnboardNode:
         self.last_status: hl.Status | None = None
         self.deadline_misses = 0
         self._sequence = 0
+        self.attitude_commander = AttitudeCommander()   # the `attitude` command mode's mapping
+        self.last_attitude_setpoint = None              # what the last CONTROL_LL carried
         self._pending: list[bytes] = []
         self._log = CsvLog(log_path, LOG_COLUMNS) if log_path else None
 
@@ -95,6 +98,18 @@ class OnboardNode:
 
     def _encode(self, action: Action) -> bytes:
         s = self.core.settings
+        if action.kind == "control" and self.core.command_mode == "attitude":
+            # CONTROL_LL (stock ETH firmware): the law's q_d and f for the LLP's own attitude
+            # controller; no Tandem extension packet goes up in this mode.
+            core = self.core
+            state, ref, cmd = core.last_state, core.last_reference, action.command
+            if state is None or cmd.thrust_n <= 0.0:
+                # idle on the floor (ARMED): level, no yaw rate, minimum thrust
+                sp = AttitudeSetpoint(0.0, 0.0, 0.0, 0.0)
+            else:
+                sp = self.attitude_commander.from_command(cmd, state, None if ref is None else ref.quaternion)
+            self.last_attitude_setpoint = sp
+            return hl.encode_uplink(sp.packet())
         if action.kind == "control":
             cmd = action.command
             self._sequence = (self._sequence + 1) & 0xFFFF
@@ -133,6 +148,7 @@ class OnboardNode:
         self.core.controller.reset()
         hl.FrameParser("downlink").feed(hl.encode_downlink(hl.Imu()))
         hl.encode_uplink(hl.ControlThrustTorque(0, 1.0, (0.0, 0.0, 0.0)))
+        hl.encode_uplink(self.attitude_commander.setpoint(state.quaternion, state.quaternion, 1.0).packet())
 
     # -- reporting ---------------------------------------------------------------------------
     def finished(self, t_s: float, duration_s: float) -> bool:

@@ -106,6 +106,7 @@ def cmd_fly(args) -> int:
         scenario = scenario.with_iterations(args.iterations)
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: --iterations: {exc}") from None
+    scenario = scenario.with_command_mode(args.command_mode)
     from sim_vehicle.impairment import impairment_from_args
     try:
         scenario = dataclasses.replace(scenario, mavlink_link=impairment_from_args(args, base=scenario.mavlink_link))
@@ -297,6 +298,10 @@ def main(argv=None) -> int:
     fly.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     fly.add_argument("--iterations", type=_iterations, default=None, metavar="N",
                      help="iLQR iterations per control step (the thesis flies 1 and 5)")
+    fly.add_argument("--command-mode", default=None, choices=("thrust-torque", "attitude"),
+                     help="every vehicle's command mode (default: the scenario's [controller] command_mode): "
+                          "thrust-torque (CONTROL_THRUST_TORQUE) or attitude (CONTROL_LL, the LLP's own "
+                          "attitude controller)")
     from sim_vehicle.impairment import add_impairment_arguments
     add_impairment_arguments(fly)      # --link-delay-ms ... : the MAVLink links between the vehicles
     fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")

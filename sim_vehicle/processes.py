@@ -82,6 +82,8 @@ def _start_onboard(scenario: Scenario, spec, link: str, port: int, f: dict, extr
         cmd += ["--duration-s", str(scenario.duration_s)]
     for name, value in scenario.options_for(spec).items():
         cmd += [f"--{name}", str(value)]
+    if scenario.command_mode_for(spec) != "thrust-torque":
+        cmd += ["--command-mode", scenario.command_mode_for(spec)]
     return subprocess.Popen(cmd + ["--rt-priority", str(ONBOARD_RT_PRIORITY)] + list(extra),
                             stderr=open(f["onboard_err"], "wb"))
 

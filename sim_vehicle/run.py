@@ -105,6 +105,8 @@ def onboard_command(scenario: Scenario, v: VehiclePlan, link: str, speedup: floa
            "--rate-hz", f"{scenario.control_rate_hz:g}", "--imu-period-ms", str(scenario.imu.period_ms)]
     for name, value in scenario.options_for(spec).items():
         cmd += [f"--{name}", str(value)]
+    if scenario.command_mode_for(spec) != "thrust-torque":
+        cmd += ["--command-mode", scenario.command_mode_for(spec)]
     if team is not None:
         cmd += ["--team", team]
     for p in params:

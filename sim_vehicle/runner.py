@@ -93,6 +93,7 @@ class FlightResult:
             "realtime_factor": sc.duration_s / self.wall_s if self.wall_s > 0 else float("inf"),
             "vehicles": {},
             "run": self.mode,
+            "command_mode": sc.command_mode,
         }
         if sc.iterations is not None:
             out["iterations"] = sc.iterations
@@ -100,7 +101,8 @@ class FlightResult:
         for v in self.vehicles:
             spec = next(s for s in sc.vehicles if s.id == v.vehicle_id)
             entry = {"role": v.role or ("single" if len(self.vehicles) == 1 else "vehicle"),
-                     "controller": spec.controller, "gains": spec.gains}
+                     "controller": spec.controller, "gains": spec.gains,
+                     "command_mode": sc.command_mode_for(spec)}
             if v.formation is not None:
                 entry["formation"] = v.formation
             entry.update(metrics.summary(v.record, sc.capture_s, yaw=metrics.is_euler_form(spec.controller)))
@@ -155,7 +157,8 @@ class VehicleSim:
         self.link = LinkPair(link_params(scenario), seed=sd["link"])
         self.node = build_node(spec.id, spec.airframe_path, scenario.path, spec.controller, spec.gains,
                                rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms,
-                               controller_options=scenario.options_for(spec), team=team, follower=follower)
+                               controller_options=scenario.options_for(spec), team=team, follower=follower,
+                               command_mode=scenario.command_mode_for(spec))
         self.core = self.node.core
         self.period = 1.0 / scenario.control_rate_hz
         self.builder = FlightRecordBuilder()

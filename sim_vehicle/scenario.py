@@ -15,6 +15,7 @@ import dataclasses
 from pathlib import Path
 
 from onboard.config import ConfigError, ConfigReader, load_toml
+from onboard.control.attitude_mode import COMMAND_MODES
 from onboard.model.airframe import CONFIG_DIR
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
@@ -108,6 +109,7 @@ class VehicleSpec:
     start: str                               # "airborne" (rotors at hover) or "ground"
     controller: str = ""                     # this vehicle's law; the scenario's [controller] when unset
     gains: str = ""
+    command_mode: str = ""                   # "thrust-torque" | "attitude"; the scenario's [controller] when unset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,6 +160,7 @@ class Scenario:
     iterations: int | None = None             # iLQR iterations per control step ([controller] iterations)
     formation: FormationSpec | None = None    # [formation]: a leader–follower team
     mavlink_link: object = None               # [mavlink_link]: sim_vehicle.impairment.Impairment between vehicles
+    command_mode: str = "thrust-torque"       # [controller] command_mode (onboard.control.attitude_mode)
 
     @property
     def controller_options(self) -> dict:
@@ -168,6 +171,20 @@ class Scenario:
         """The [controller] options apply to the vehicles that fly the scenario's controller;
         a vehicle with a controller of its own takes that controller's defaults."""
         return self.controller_options if spec.controller == self.controller else {}
+
+    def command_mode_for(self, spec: VehicleSpec) -> str:
+        """A vehicle's command mode: its own [[vehicles]] command_mode, else the [controller]'s."""
+        return spec.command_mode or self.command_mode
+
+    def with_command_mode(self, mode: str | None) -> "Scenario":
+        """The same scenario with every vehicle in command mode `mode` (sim_vehicle fly
+        --command-mode); ValueError for an unknown mode."""
+        if mode is None:
+            return self
+        from onboard.control.attitude_mode import check_command_mode
+        check_command_mode(mode)
+        return dataclasses.replace(self, command_mode=mode,
+                                   vehicles=tuple(dataclasses.replace(v, command_mode="") for v in self.vehicles))
 
     def with_iterations(self, iterations: int | None) -> "Scenario":
         """The same scenario with another iLQR iteration count (checked like the file's)."""
@@ -247,6 +264,7 @@ def _read_vehicle(cfg: ConfigReader, index: int, controller: str, gains: str, op
         start=cfg.string("start", "airborne", choices=list(START_MODES)),
         controller=cfg.string("controller", controller),
         gains=cfg.string("gains", gains if not cfg.has("controller") else ""),
+        command_mode=cfg.string("command_mode", "", choices=list(COMMAND_MODES)) if cfg.has("command_mode") else "",
     )
     if (spec.controller, spec.gains) != (controller, gains):
         if not spec.gains:
@@ -266,6 +284,7 @@ def load_scenario(name_or_path: str) -> Scenario:
     gains = controller.string("gains")
     rate = controller.number("rate_hz", 50.0, min=1.0, max=1000.0)
     iterations = controller.integer("iterations", min=1, max=50) if controller.has("iterations") else None
+    command_mode = controller.string("command_mode", "thrust-torque", choices=list(COMMAND_MODES))
     options = {} if iterations is None else {"iterations": iterations}
     controller.reject_unknown()
     _check_controller(controller, ctrl_name, gains, options, key="iterations" if options else "gains")
@@ -356,6 +375,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         iterations=iterations,
         formation=formation,
         mavlink_link=mavlink_link,
+        command_mode=command_mode,
     )
     cfg.reject_unknown()
     return scenario

@@ -100,9 +100,16 @@ STICK_ANGLE_RAD_PER_COUNT = math.radians(0.025)     # ETH k_stick = 25: 2047 cou
 STICK_YAW_RATE_RAD_S_PER_COUNT = math.radians(0.12)  # ETH k_stick_yaw = 120: 2047 = 245.6 °/s
 STICK_MAX = 2047
 STICK_YAW_CMD_MAX = 1700       # ETH clamps yaw to ±1700 so that a command cannot toggle motors
-THRUST_COUNTS_MAX = 4095
-THRUST_FULL_SCALE_N = 20.0     # SDK3: 4095 counts = 20 N (asctec_protocol.md §3)
+# Thrust: ETH hl_interface.cpp sendAccCommandLL sends z·4096 for z = 0..1 and clamps to
+# 0..4096, so 4096 counts are full scale (the LLP's CTRL_INPUT reads 0..4095 = 0..100 %);
+# full scale is 20 N (SDK3, asctec_protocol.md §3).
+THRUST_COUNTS_MAX = 4096
+THRUST_FULL_SCALE_N = 20.0
 THRUST_N_PER_COUNT = THRUST_FULL_SCALE_N / THRUST_COUNTS_MAX
+# ETH's k_stick / k_stick_yaw defaults (hl_interface.cpp: pnh_.param("k_stick", k_stick_, 25),
+# ("k_stick_yaw", k_stick_yaw_, 120)): count = angle_deg·1000/k_stick, rate_deg_s·1000/k_stick_yaw.
+ETH_K_STICK = 25
+ETH_K_STICK_YAW = 120
 
 # Direct motor command bytes (asctec_protocol.md §5, SDK3): byte = (8 rpm − 8600) / 301,
 # 1..200 ↔ 1112.6..8600 rpm, 0 = off. Telemetry reports a rotor below 1000 rpm as 0 ("off",
@@ -156,6 +163,25 @@ def _clamp_int(v: float, lo: int, hi: int) -> int:
     return lo if i < lo else hi if i > hi else int(i)
 
 
+_F32 = struct.Struct("<f")
+
+
+def _f32(v: float) -> float:
+    """`v` rounded to float32 (saturating at the float32 range), as a ROS float32 field holds it."""
+    if abs(v) > 3.4e38:
+        v = math.copysign(3.4e38, v)
+    return _F32.unpack(_F32.pack(v))[0]
+
+
+def _trunc_clamp(v: float, lo: int, hi: int) -> int:
+    # C's (short) conversion truncates toward zero; saturate in float first, never wrap.
+    if v <= lo:
+        return lo
+    if v >= hi:
+        return hi
+    return int(v)
+
+
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -174,11 +200,11 @@ class ControlLL:
     """0x06 CONTROL_LL (ETH HLI_CMD_LL): attitude command through the LLP's own controller.
 
     Wire: i16 pitch, i16 roll, i16 yaw, i16 thrust. Angles 0.025°/count (±2047 ≈ ±51.2°),
-    yaw *rate* 0.12 °/s per count (±2047 ≈ ±245.6 °/s), thrust 0..4095 = 0..20 N. Signs:
+    yaw *rate* 0.12 °/s per count (±2047 ≈ ±245.6 °/s), thrust 0..4096 = 0..20 N. Signs:
     right-hand rule about Tandem body axes (positive pitch = nose down, positive yaw rate =
     counter-clockwise seen from above); roll/pitch as in quaternion.from_euler.
     Encoding clamps to the ranges (the yaw rate to ±1700 counts, ETH's guard against
-    toggling the motors by a stick command); decoding rejects counts outside ±2047 / 0..4095.
+    toggling the motors by a stick command); decoding rejects counts outside ±2047 / 0..4096.
     """
     TYPE: ClassVar[int] = TYPE_CONTROL_LL
     LENGTHS: ClassVar[tuple[int, ...]] = (8,)
@@ -190,14 +216,19 @@ class ControlLL:
     _S: ClassVar[struct.Struct] = struct.Struct("<hhhh")
 
     def counts(self) -> tuple[int, int, int, int]:
-        """(pitch, roll, yaw, thrust) wire counts."""
+        """(pitch, roll, yaw, thrust) wire counts, computed as ETH's asctec_hl_interface
+        computes them (hl_interface.cpp ``sendAccCommandLL``): the value as the float32 of the
+        ROS message, then ``(short)(v·180/π·1000/k)`` — truncation toward zero, in double
+        precision — and the clamp. Unlike ETH, which casts to short before clamping (an
+        angle beyond ±819° wraps) and drops a thrust above full scale, this saturates."""
         if not _finite(self.roll_rad, self.pitch_rad, self.yaw_rate_rad_s, self.thrust_n):
             raise ValueError(f"CONTROL_LL values must be finite: {self}")
-        return (_clamp_int(self.pitch_rad / STICK_ANGLE_RAD_PER_COUNT, -STICK_MAX, STICK_MAX),
-                _clamp_int(self.roll_rad / STICK_ANGLE_RAD_PER_COUNT, -STICK_MAX, STICK_MAX),
-                _clamp_int(self.yaw_rate_rad_s / STICK_YAW_RATE_RAD_S_PER_COUNT,
-                           -STICK_YAW_CMD_MAX, STICK_YAW_CMD_MAX),
-                _clamp_int(self.thrust_n / THRUST_N_PER_COUNT, 0, THRUST_COUNTS_MAX))
+        k = 180.0 / math.pi * 1000.0
+        return (_trunc_clamp(_f32(self.pitch_rad) * k / ETH_K_STICK, -STICK_MAX, STICK_MAX),
+                _trunc_clamp(_f32(self.roll_rad) * k / ETH_K_STICK, -STICK_MAX, STICK_MAX),
+                _trunc_clamp(_f32(self.yaw_rate_rad_s) * k / ETH_K_STICK_YAW,
+                             -STICK_YAW_CMD_MAX, STICK_YAW_CMD_MAX),
+                _trunc_clamp(_f32(self.thrust_n / THRUST_FULL_SCALE_N) * 4096.0, 0, THRUST_COUNTS_MAX))
 
     def payload(self) -> bytes:
         return self._S.pack(*self.counts())

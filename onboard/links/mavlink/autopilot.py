@@ -147,6 +147,10 @@ class MavlinkAutopilot:
         self.params.add_check(self._check_param)
         self.params.on_change(self._on_param)
         self._apply_settings()
+        if "TDM_CMD_MODE" in self.params:
+            # the table's value (a boot --param) is the mode flown; on the floor it always takes
+            from onboard.control.attitude_mode import COMMAND_MODES
+            self.core.switch_command_mode(COMMAND_MODES[int(self.params.get("TDM_CMD_MODE"))])
 
     # -- links ------------------------------------------------------------------------------
     def add_link(self, link_id: int, team: bool = False) -> None:
@@ -692,6 +696,10 @@ class MavlinkAutopilot:
 
     def _check_param(self, table, name: str, value) -> str | None:
         """State-dependent refusals: a controller switch the flight core would not take now."""
+        if name == "TDM_CMD_MODE":
+            from onboard.control.attitude_mode import COMMAND_MODES
+            return self.core.command_mode_refusal(COMMAND_MODES[int(value)],
+                                                  allow_in_air=table.get("TDM_CTRL_AIRSW") == 1)
         if name != "TDM_CTRL":
             return None
         from onboard.control import make_controller
@@ -712,6 +720,9 @@ class MavlinkAutopilot:
     def _on_param(self, name: str, old, new) -> None:
         if name in ("TDM_FOL_TO_S", "TDM_SEP_MIN") and self.core.team is not None:
             self.core.team.configure(self.params.get("TDM_FOL_TO_S"), self.params.get("TDM_SEP_MIN"))
+        if name == "TDM_CMD_MODE":
+            from onboard.control.attitude_mode import COMMAND_MODES
+            self.core.switch_command_mode(COMMAND_MODES[int(new)], allow_in_air=self.params.get("TDM_CTRL_AIRSW") == 1)
         if name == "TDM_CTRL" and self._next_controller is not None:
             ctrl, self._next_controller = self._next_controller, None
             self.core.switch_controller(ctrl, allow_in_air=self.params.get("TDM_CTRL_AIRSW") == 1)
