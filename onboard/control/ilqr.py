@@ -75,6 +75,7 @@ from onboard.control.base import Controller
 from onboard.control.types import Command, Reference, VehicleState
 from onboard.model import dynamics as dyn
 from onboard.model.airframe import CONFIG_DIR, Airframe
+from onboard.model.quaternion import from_euler as _from_euler, to_euler as _to_euler
 
 GAINS_FILE = CONFIG_DIR / "gains" / "ilqr.toml"
 FAMILIES = ("path", "attitude", "thesis")
@@ -903,6 +904,19 @@ class Ilqr(Controller):
             self._t_prev = None
             u0 = self._ur[0]
         thrust = min(max(float(u0[0]), self._f_min), self._f_max)
+        # What it aims for: the attitude and rates of its own plan one step ahead (the
+        # solved trajectory xs of u*), not the reference's — this is what the attitude command
+        # mode hands the LLP; with the fall-back above, the reference's.
+        # The plan's tilt with the reference's heading and yaw rate: the plan starts at the
+        # present yaw, so its yaw one step ahead hardly differs from it and would not pull a
+        # heading error in, and its yaw rate (planned for torques) made a yaw-rate loop
+        # oscillate (±40° on ilqr-path1 in the attitude command mode).
+        if np.all(np.isfinite(self._xs[1])) and self._t_prev is not None:
+            roll, pitch, _ = _to_euler(self._xs[1, 6:10])
+            yaw_ref = _to_euler(self._xr[1, 6:10])[2]
+            q_aim, w_aim = _from_euler(roll, pitch, yaw_ref), self._xs[1, 10:13].copy()
+            w_aim[2] = self._xr[1, 12]      # and the reference's yaw rate: the plan's fights a yaw-rate loop
+        else:
+            q_aim, w_aim = self._xr[0, 6:10].copy(), self._xr[0, 10:13].copy()
         return Command(thrust_n=float(thrust), torque_body_nm=np.array(u0[1:4]),
-                       desired_quaternion=self._xr[0, 6:10].copy(),
-                       desired_angular_velocity_rad_s=self._xr[0, 10:13].copy())
+                       desired_quaternion=q_aim, desired_angular_velocity_rad_s=w_aim)

@@ -181,4 +181,18 @@ class LqrHover(Controller):
         du = -(self.k @ dx)
         thrust = min(max(self._f_hover + f_ff + float(du[0]), self._f_min), self._f_max)
         return Command(thrust_n=float(thrust), torque_body_nm=np.ascontiguousarray(du[1:4]),
-                       desired_quaternion=q_ref, desired_angular_velocity_rad_s=w_ref)
+                       desired_quaternion=self._aimed_attitude(q_ref, dx),
+                       desired_angular_velocity_rad_s=w_ref)
+
+    def _aimed_attitude(self, q_ref: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """The attitude this law drives towards: where its torque (6.22) vanishes with the
+        rates on the reference, K_τq δq* = −(K_τp δp + K_τv δv), so q* = q_ref ⊗ [·, δq*].
+        This is the LQR's translational part as an attitude set-point (the attitude command
+        mode sends it to the LLP); at the reference it is q_ref."""
+        k = self.k
+        dq = -np.linalg.solve(k[1:4, 6:9], k[1:4, 0:6] @ dx[0:6])
+        n2 = float(dq @ dq)
+        if n2 > 0.25:                     # more than 60° away: keep the direction, cap the size
+            dq *= 0.5 / math.sqrt(n2)
+            n2 = 0.25
+        return normalize(multiply(q_ref, np.array([math.sqrt(1.0 - n2), dq[0], dq[1], dq[2]])))
