@@ -107,6 +107,13 @@ def test_uplink_round_trip(pkt):
         assert got.velocity_m_s == pytest.approx(pkt.velocity_m_s, abs=1e-3)
         assert got.heading_rad == pytest.approx(pkt.heading_rad, abs=1e-4)
         assert (got.bitfield, got.quality, got.count) == (pkt.bitfield, pkt.quality, pkt.count)
+    elif isinstance(pkt, P.ControlLL):
+        # ETH's encoder truncates the float32 of the value toward zero, so a value exactly on
+        # a count may come back one count nearer zero (tests/unit/test_attitude_mode.py)
+        assert all(abs(a - b) <= 1 and abs(a) <= abs(b) for a, b in zip(got.counts(), pkt.counts())) or \
+            got.counts() == pkt.counts()
+        assert got.roll_rad == pytest.approx(pkt.roll_rad, abs=1.01 * P.STICK_ANGLE_RAD_PER_COUNT)
+        assert got.thrust_n == pytest.approx(pkt.thrust_n, abs=1.01 * P.THRUST_N_PER_COUNT)
     else:
         assert got == pkt
 
@@ -158,10 +165,10 @@ def test_control_ll_scaling_and_clamping():
     c = P.ControlLL(roll_rad=math.radians(51.175), pitch_rad=-math.radians(10.0),
                     yaw_rate_rad_s=math.radians(1000.0), thrust_n=10.0)
     pitch, roll, yaw, thrust = c.counts()
-    assert roll == 2047 and pitch == -400
+    assert roll == 2047 and pitch in (-400, -399)     # ETH truncates the float32 toward zero
     assert yaw == P.STICK_YAW_CMD_MAX            # clamped: a command cannot toggle the motors
-    assert thrust == round(10.0 / 20.0 * 4095)
-    assert P.ControlLL(thrust_n=50.0).counts()[3] == 4095
+    assert thrust == 2048                         # ETH: z·4096, 20 N full scale
+    assert P.ControlLL(thrust_n=50.0).counts()[3] == 4096
     assert P.ControlLL(thrust_n=-1.0).counts()[3] == 0
     with pytest.raises(ValueError):
         P.ControlLL(thrust_n=float("nan")).payload()
