@@ -82,4 +82,8 @@ class AutopilotBoard:
                 **{f"rx_{k}": v for k, v in p.stats().items()},
                 "control_packets": h.control_packets, "command_timeouts": h.command_timeouts,
                 "motor_starts": l.motor_starts, "motor_stops": l.motor_stops,
-                "emergencies": l.emergencies, "touchdowns": l.touchdowns}
+                "emergencies": l.emergencies, "touchdowns": l.touchdowns,
+                # CONTROL_LL (0x06) and CONTROL_THRUST_TORQUE (0x30) frames taken: which
+                # command mode flew (the attitude mode must send no 0x30)
+                "control_ll_packets": h.packets_by_type.get(0x06, 0),
+                "thrust_torque_packets": h.packets_by_type.get(0x30, 0)}

@@ -116,7 +116,8 @@ def test_mavsdk_sees_a_healthy_px4_multicopter(sitl):
     _run(sitl, body, 40.0)
 
 
-def test_mavsdk_flies_takeoff_offboard_mission_and_return(sitl):
+def _takeoff_offboard_mission_and_return(sitl):
+    """The flight of the interop test, as a body for _run (any command mode)."""
     async def body(d: Drone):
         t0 = time.monotonic()
         laps = []
@@ -189,7 +190,30 @@ def test_mavsdk_flies_takeoff_offboard_mission_and_return(sitl):
         pos = await _t(d.telemetry.position_velocity_ned())
         lap(f"landed at {pos.position.north_m:.2f}, {pos.position.east_m:.2f}, {pos.position.down_m:.2f}")
         assert math.hypot(pos.position.north_m - home.local_north_m, pos.position.east_m - home.local_east_m) < 0.3
-    _run(sitl, body, 150.0)
+    return body
+
+
+def test_mavsdk_flies_takeoff_offboard_mission_and_return(sitl):
+    _run(sitl, _takeoff_offboard_mission_and_return(sitl), 150.0)
+
+
+def test_mavsdk_flies_the_same_flight_in_the_attitude_command_mode(tmp_path):
+    """The same flight with TDM_CMD_MODE = 1: CONTROL_LL to the LLP's own attitude
+    controller, the packet of the stock ETH firmware; the vehicle took no Tandem
+    thrust/torque packet."""
+    import json
+    from tests.support.sitl_run import sitl as start
+    with start(1, "--param", "TDM_CMD_MODE=1", tmp=tmp_path) as s:
+        inner = _takeoff_offboard_mission_and_return(s)
+
+        async def body(d: Drone):
+            assert await _t(d.param.get_param_int("TDM_CMD_MODE")) == 1
+            await inner(d)
+        _run(s, body, 150.0)
+        work = s.work
+    summary = next(work.glob("vehicle*.json"))     # written when the launcher stopped its vehicle
+    counters = json.loads(summary.read_text())
+    assert counters["thrust_torque_packets"] == 0 and counters["control_ll_packets"] > 1000, counters
 
 
 def test_mavsdk_parameters_round_trip(sitl):
