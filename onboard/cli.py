@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mocap-object", default=None, help="Vicon object name (default hummingbirdN)")
     ap.add_argument("--id", type=int, default=1, help="vehicle id (1..254)")
     ap.add_argument("--airframe", default=str(DEFAULT_AIRFRAME), help="airframe TOML file")
-    ap.add_argument("--path", required=True,
+    ap.add_argument("--path", default=None,
                     help="path or experiment to fly (onboard.guidance.paths); with --mavlink, the "
                          "default of parameter TDM_PATH, flown when a pilot says so")
     ap.add_argument("--mavlink", action="append", default=[], metavar="URL",
@@ -115,7 +115,16 @@ def main(argv=None) -> int:
     ap.add_argument("--time-scale", type=float, default=1.0,
                     help="run the control clock this many times faster than the wall clock (SITL speed-up)")
     ap.add_argument("--controller", default="hinf-quat", help="controller name")
-    ap.add_argument("--gains", required=True, help="gain table, e.g. path1")
+    ap.add_argument("--gains", default=None, help="gain table, e.g. path1 (required unless --bench)")
+    ap.add_argument("--bench", action="store_true",
+                    help="the bench check before a first real flight (motors never started): link (ACKs, "
+                         "IMU/STATUS rates, timesync, CRC errors), the IMU's signs by tilting the vehicle by "
+                         "hand as prompted (against the Vicon pose with --mocap), the Vicon object; prints a "
+                         "pass/fail table, exit 0 when all pass (docs/hardware.md)")
+    ap.add_argument("--bench-no-signs", action="store_true", help="--bench without the hand-tilt sign test")
+    ap.add_argument("--bench-no-mocap", action="store_true", help="--bench without a mocap stream")
+    ap.add_argument("--bench-step-timeout-s", type=float, default=20.0, metavar="S",
+                    help="--bench: how long to wait for each hand tilt (default 20 s)")
     ap.add_argument("--iterations", type=int, default=None, metavar="N",
                     help="iLQR iterations per control step (the thesis flies 1 and 5; default: the gain table's)")
     ap.add_argument("--command-mode", default="thrust-torque", choices=("thrust-torque", "attitude"),
@@ -134,6 +143,11 @@ def main(argv=None) -> int:
                          "the system allows it (CAP_SYS_NICE); 0 = normal scheduling (default)")
     args = ap.parse_args(argv)
 
+    if args.bench:
+        return _bench(args)
+    if args.path is None or args.gains is None:
+        ap.error("the following arguments are required: " + ", ".join(
+            n for n, v in (("--path", args.path), ("--gains", args.gains)) if v is None))
     if not 1 <= args.id <= 254:
         ap.error("--id must be 1..254")
     if not 0.1 <= args.time_scale <= 20.0:
@@ -164,6 +178,26 @@ def main(argv=None) -> int:
                    log=lambda s: print(s, file=sys.stderr, flush=True), autopilot=autopilot,
                    mavlink_urls=tuple(args.mavlink), tlog=args.tlog, time_scale=args.time_scale,
                    team_urls=tuple(args.team), rt_priority=args.rt_priority)
+    except (TransportError, OSError, ValueError) as exc:
+        print(f"onboard: {exc}", file=sys.stderr)
+        return 1
+
+
+def _bench(args) -> int:
+    import dataclasses
+
+    from onboard.bench import BenchSettings, run_bench
+    from onboard.links.transport import TransportError
+    from onboard.node import mocap_object_name
+    if not 0.5 <= args.bench_step_timeout_s <= 600:
+        print("onboard: --bench-step-timeout-s must be 0.5..600", file=sys.stderr)
+        return 2
+    settings = dataclasses.replace(BenchSettings(), imu_period_ms=args.imu_period_ms,
+                                   signs=not args.bench_no_signs, step_timeout_s=args.bench_step_timeout_s)
+    try:
+        return run_bench(args.vehicle, None if args.bench_no_mocap else args.mocap,
+                         args.mocap_object or mocap_object_name(args.id), settings,
+                         out=lambda s: print(s, flush=True))
     except (TransportError, OSError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 1

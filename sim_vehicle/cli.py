@@ -159,12 +159,18 @@ def cmd_serve(args) -> int:
     from sim_vehicle.scenario import load_scenario
     from sim_vehicle.serve import serve
 
+    from sim_vehicle.serve import parse_faults
     scenario = load_scenario(args.scenario)
     scenario.condition(args.condition)
+    try:
+        faults = parse_faults(args.fault)
+    except ValueError as exc:
+        raise SystemExit(f"sim_vehicle serve: {exc}") from None
     return serve(scenario, args.condition, link=args.link, mocap_host=args.mocap_host, mocap_port=args.mocap_port,
                  truth_log=args.truth_log, capture=args.capture, summary=args.summary, seed=args.seed,
                  duration_s=args.duration_s, out=lambda s: print(s, flush=True),
-                 vehicle_id=args.vehicle_id, position_m=args.position_m, speedup=args.speedup)
+                 vehicle_id=args.vehicle_id, position_m=args.position_m, speedup=args.speedup,
+                 faults=faults, hand_tilt=args.hand_tilt)
 
 
 def cmd_run(args) -> int:
@@ -328,6 +334,12 @@ def main(argv=None) -> int:
                           "write --position-m=X,Y,Z when X is negative")
     srv.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
                      help="run plant, firmware, link and Vicon at K times wall time (default 1)")
+    srv.add_argument("--fault", action="append", default=[], metavar="FAULT",
+                     help="test aid for the bench check (onboard --bench), repeatable: swap-roll-pitch, "
+                          "no-imu-subscription, crc-errors=RATE, vicon-name=NAME")
+    srv.add_argument("--hand-tilt", action="store_true",
+                     help="test aid for the bench check: while resting with the motors off, a scripted hand "
+                          "tilts the vehicle 25 deg right side down, nose down and nose left, 4 s apart from 3 s on")
     srv.set_defaults(func=cmd_serve)
 
     run = sub.add_parser("run", help="multi-vehicle SITL: N simulated vehicles with their onboard autopilots, "

@@ -379,6 +379,19 @@ class Plant:
     def on_ground(self) -> bool:
         return self._buf[_B_GROUND] != 0.0
 
+    def hold_by_hand(self, quaternion, angular_velocity_rad_s) -> bool:
+        """Test aid (`sim_vehicle serve --hand-tilt`): while the vehicle rests on the floor,
+        a hand tilts it — the attitude and body rates are set, the position stays. The
+        resting model keeps them (its IMU reads the tilted gravity). False, and nothing
+        changed, when the vehicle is not resting."""
+        if not self.on_ground:
+            return False
+        q = np.asarray(quaternion, dtype=float)
+        x = self._buf[_B_X:_B_X + dyn.STATE_SIZE]
+        x[dyn.IDX_Q:dyn.IDX_Q + 4] = q / float(np.linalg.norm(q))
+        x[dyn.IDX_W:dyn.IDX_W + 3] = np.asarray(angular_velocity_rad_s, dtype=float)
+        return True
+
     # ---------------------------------------------------------------- simulation
 
     def advance(self, n_steps: int, rotor_cmd_rad_s) -> None:

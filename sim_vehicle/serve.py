@@ -30,6 +30,8 @@ import selectors
 import signal
 import time
 
+import numpy as np
+
 from onboard.flightlog import CsvLog
 from sim_vehicle.link import PtyEndpoint, UdpEndpoint
 from sim_vehicle.scenario import Scenario, VehicleSpec
@@ -38,6 +40,64 @@ from sim_vehicle.world import link_params, make_vehicle, make_vicon, seeds, vehi
 
 TRUTH_COLUMNS = ["wall_s", "t_s"] + [f"x{i}" for i in range(17)]
 TRUTH_PERIOD_S = 0.01
+
+
+# The scripted hand of `serve --hand-tilt` (sim time from the first uplink byte): three tilts
+# of 25° — right side down (+roll), nose down (+pitch), nose left (+yaw) — each 1 s out, 1 s
+# held, 1 s back, with 1 s level between them; then level. The bench check's sign test asks
+# for exactly these (onboard/bench.py).
+HAND_TILT_SCRIPT = ((3.0, 0), (7.0, 1), (11.0, 2))     # (start s, axis 0 roll / 1 pitch / 2 yaw)
+HAND_TILT_RAD = math.radians(25.0)
+
+
+def hand_pose(t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(quaternion, body rates) of the scripted hand at `t_s`."""
+    from onboard.model.quaternion import from_euler
+    angles = [0.0, 0.0, 0.0]
+    rates = np.zeros(3)
+    for start, axis in HAND_TILT_SCRIPT:
+        u = t_s - start
+        if 0.0 <= u < 3.0:
+            # smooth ramps: a = A (1 − cos πu)/2 out, hold, back
+            if u < 1.0:
+                angles[axis] = HAND_TILT_RAD * 0.5 * (1.0 - math.cos(math.pi * u))
+                w = HAND_TILT_RAD * 0.5 * math.pi * math.sin(math.pi * u)
+            elif u < 2.0:
+                angles[axis], w = HAND_TILT_RAD, 0.0
+            else:
+                v = u - 2.0
+                angles[axis] = HAND_TILT_RAD * 0.5 * (1.0 + math.cos(math.pi * v))
+                w = -HAND_TILT_RAD * 0.5 * math.pi * math.sin(math.pi * v)
+            rates[axis] = w          # one axis at a time from level: Euler rate = body rate
+    return from_euler(*angles), rates
+
+
+FAULTS = {"swap-roll-pitch": "the IMU reports roll as pitch and pitch as roll (and their rates)",
+          "no-imu-subscription": "the HLP ignores SUBSCRIPTION's IMU period (the IMU stays at 20 ms)",
+          "crc-errors=RATE": "this fraction of downlink frames goes out with a corrupted CRC",
+          "vicon-name=NAME": "the Vicon stream names the vehicle's object NAME"}
+
+
+def parse_faults(items) -> dict:
+    """`--fault` strings → {name: value}; ValueError naming the bad one."""
+    out: dict = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if name in ("swap-roll-pitch", "no-imu-subscription") and not sep:
+            out[name] = True
+        elif name == "crc-errors" and sep:
+            try:
+                rate = float(value)
+            except ValueError:
+                rate = -1.0
+            if not 0.0 <= rate <= 1.0:
+                raise ValueError(f"--fault {item!r}: the rate must be a number in [0, 1]")
+            out[name] = rate
+        elif name == "vicon-name" and sep and value:
+            out[name] = value
+        else:
+            raise ValueError(f"--fault {item!r}: expected one of {', '.join(FAULTS)}")
+    return out
 
 
 def served_vehicle(scenario: Scenario, *, vehicle_index: int = 0, vehicle_id: int | None = None,
@@ -88,11 +148,21 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
           mocap_host: str = "127.0.0.1", mocap_port: int = 51001, truth_log: str | None = None,
           capture: str | None = None, summary: str | None = None, seed: int | None = None,
           duration_s: float | None = None, out=print, vehicle_id: int | None = None,
-          position_m=None, speedup: float = 1.0) -> int:
+          position_m=None, speedup: float = 1.0, faults: dict | None = None, hand_tilt: bool = False) -> int:
+    """`faults` (test aids of the bench check, parse_faults): injected vehicle faults;
+    `hand_tilt`: while the vehicle rests on the floor with its motors off, a scripted hand
+    tilts it (HAND_TILT_SCRIPT) — the operator of the bench check's sign test."""
     spec = served_vehicle(scenario, vehicle_index=vehicle_index, vehicle_id=vehicle_id, position_m=position_m)
     sim_clock = SimClock(speedup)
     cond = scenario.condition(condition)
     setup = vehicle_setup(scenario, cond, spec)
+    faults = dict(faults or {})
+    if faults:
+        hlp = dataclasses.replace(setup.firmware.hlp,
+                                  fault_swap_roll_pitch=bool(faults.get("swap-roll-pitch", False)),
+                                  fault_ignore_imu_subscription=bool(faults.get("no-imu-subscription", False)),
+                                  fault_crc_error_rate=float(faults.get("crc-errors", 0.0)))
+        setup = dataclasses.replace(setup, firmware=dataclasses.replace(setup.firmware, hlp=hlp))
     sd = seeds(scenario, spec.id, seed)
     # Load every compiled kernel on a throw-away copy first, so the real clock never waits
     # for numba once it runs.
@@ -101,6 +171,8 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
     make_vicon(scenario, spec, sd["vicon"]).sample(0.05, spare.plant.x_view)
     vehicle = make_vehicle(setup, sd["firmware"])
     vicon = make_vicon(scenario, spec, sd["vicon"])
+    if "vicon-name" in faults:
+        vicon.object_name = str(faults["vicon-name"])
     # as onboard/process.py: what lives for the whole run leaves the collector's reach, so a
     # full collection does not hold the plant's clock for tens of ms
     gc.collect()
@@ -149,6 +221,8 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
                     clock["t0_wall"] = time.time()
                 continue
             now = sim_clock()
+            if hand_tilt and not vehicle.motors_on:
+                vehicle.plant.hold_by_hand(*hand_pose(now))
             up = endpoint.poll(now)
             if up:
                 if writer:

@@ -86,4 +86,6 @@ class AutopilotBoard:
                 # CONTROL_LL (0x06) and CONTROL_THRUST_TORQUE (0x30) frames taken: which
                 # command mode flew (the attitude mode must send no 0x30)
                 "control_ll_packets": h.packets_by_type.get(0x06, 0),
-                "thrust_torque_packets": h.packets_by_type.get(0x30, 0)}
+                "thrust_torque_packets": h.packets_by_type.get(0x30, 0),
+                "motors_packets": h.packets_by_type.get(0x09, 0),
+                "downlink_frames_corrupted": h.frames_corrupted}

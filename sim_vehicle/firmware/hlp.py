@@ -65,6 +65,9 @@ class Hlp:
         self.clock_offset_us = 0          # HLP clock = tick·1000 µs + offset
         self.timesync_offset_us = 0
         self.packets_by_type: dict[int, int] = {}
+        # injected CRC errors (HlpSettings.fault_crc_error_rate): their own seeded stream
+        self._fault_rng = np.random.default_rng(0x0BAD) if s.fault_crc_error_rate > 0.0 else None
+        self.frames_corrupted = 0
         if in_control and hover_command:
             # airborne start: hold a hover command until the ground's first packet
             self._set_thrust_torque(0, airframe.mass_kg * airframe.gravity_m_s2, (0.0, 0.0, 0.0))
@@ -120,7 +123,16 @@ class Hlp:
             out.append(proto.encode_downlink(proto.TimeSync(self.clock_us(tick), 0)))
         if not out:
             return b""
+        if self._fault_rng is not None:
+            out = [self._corrupt(f) for f in out]
         return out[0] if len(out) == 1 else b"".join(out)
+
+    def _corrupt(self, frame: bytes) -> bytes:
+        """With probability fault_crc_error_rate, the frame with its CRC's low byte flipped."""
+        if self._fault_rng.random() >= self.settings.fault_crc_error_rate:
+            return frame
+        self.frames_corrupted += 1
+        return frame[:-2] + bytes((frame[-2] ^ 0xFF,)) + frame[-1:]
 
     def next_event_tick(self, tick: int) -> int:
         """The first tick after `tick` at which this HLP may change anything.
@@ -177,7 +189,8 @@ class Hlp:
             self.motor_state = proto.MotorState.STARTING if pkt.start else proto.MotorState.STOPPING
             self._sequence_start = tick
         elif t == proto.TYPE_SUBSCRIPTION:
-            self.imu_period_ms = pkt.imu_period_ms
+            if not self.settings.fault_ignore_imu_subscription:
+                self.imu_period_ms = pkt.imu_period_ms
             if pkt.status_period_ms is not None:
                 self.status_period_ms = pkt.status_period_ms
         elif t == proto.TYPE_TIMESYNC:
@@ -250,6 +263,8 @@ class Hlp:
     def _imu(self, tick: int, x: np.ndarray, specific_force) -> proto.Imu:
         sf = specific_force() if callable(specific_force) else specific_force
         roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.llp.fusion_values(x, sf)
+        if self.settings.fault_swap_roll_pitch:
+            roll, pitch, p, q = pitch, roll, q, p
         return proto.Imu(self.clock_us(tick), (ax, ay, az), (p, q, r), roll, pitch, yaw, h, climb,
                          (float(x[13]), float(x[14]), float(x[15]), float(x[16])))
 

@@ -133,11 +133,20 @@ class HlpSettings:
     motor_sequence_timeout_s: float = 1.5
     quantize_motor_commands: bool = True      # direct motor bytes 1..200 (≈ 37.6 rpm steps)
     cpu_load_percent: int = 20
+    # Injected faults (test aids for the bench check, `sim_vehicle serve --fault`; all off on
+    # a healthy vehicle): IMU packets with roll/pitch (and their rates) swapped; the IMU
+    # period of SUBSCRIPTION ignored (the IMU stays at its default period); this fraction of
+    # downlink frames sent with a corrupted CRC.
+    fault_swap_roll_pitch: bool = False
+    fault_ignore_imu_subscription: bool = False
+    fault_crc_error_rate: float = 0.0
 
     def __post_init__(self):
         for name in ("imu_period_ms", "status_period_ms", "timesync_period_ms"):
             v = getattr(self, name)
             _check(isinstance(v, int) and 0 <= v <= 0xFFFF, f"HlpSettings.{name}", v, "must be 0..65535 ms")
+        _check(math.isfinite(self.fault_crc_error_rate) and 0.0 <= self.fault_crc_error_rate <= 1.0,
+               "HlpSettings.fault_crc_error_rate", self.fault_crc_error_rate, "must be in [0, 1]")
         for name in ("command_timeout_s", "resume_after_s", "resume_max_gap_s", "motor_sequence_timeout_s"):
             v = getattr(self, name)
             _check(math.isfinite(v) and v >= 0.001, f"HlpSettings.{name}", v, "must be >= 0.001 s")
