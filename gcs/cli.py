@@ -113,10 +113,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("mission", help="mission upload / download / clear / start")
     msub = m.add_subparsers(dest="mission_command", metavar="ACTION", required=True)
-    mu = msub.add_parser("upload", help="upload a QGC WPL 110 or TOML mission")
+    mu = msub.add_parser("upload", help="upload a QGC .plan, QGC WPL 110 or TOML mission")
     mu.add_argument("file", metavar="FILE")
-    md = msub.add_parser("download", help="print or write the mission as QGC WPL 110")
+    md = msub.add_parser("download", help="print or write the mission as QGC WPL 110 or a QGC .plan")
     md.add_argument("file", nargs="?", metavar="FILE")
+    md.add_argument("--format", choices=("wpl", "plan"), default=None,
+                    help="wpl (QGC WPL 110 text) or plan (QGC .plan JSON); default: plan for a FILE "
+                         "ending in .plan, else wpl")
     msub.add_parser("clear", help="MISSION_CLEAR_ALL")
     ms = msub.add_parser("start", help="fly the uploaded mission from its first item (MISSION_START)")
     waitable(ms, "the mission is over (back in AUTO.LOITER)")
@@ -510,7 +513,9 @@ def _cmd_mission(args, team) -> int:
             close()
         return _print_results(results, lambda s, n: f"vehicle {s}: mission of {n} items uploaded")
     # download
-    from gcs.mission_file import format_qgc_wpl
+    from gcs.mission_file import format_qgc_plan, format_qgc_wpl
+    fmt = args.format or ("plan" if args.file and str(args.file).lower().endswith(".plan") else "wpl")
+    writer = format_qgc_plan if fmt == "plan" else format_qgc_wpl
     progress_for, close = _progress_bars(vehicles, "item") if args.file else (lambda s: None, lambda: None)
 
     def download(v):
@@ -520,7 +525,7 @@ def _cmd_mission(args, team) -> int:
             home = (h.lat_deg, h.lon_deg, h.alt_amsl_m)
         except GcsError:
             home = None
-        return items, format_qgc_wpl(items, home)
+        return items, writer(items, home)
     try:
         results = _for_each(vehicles, download)
     finally:

@@ -1,4 +1,4 @@
-"""Mission files: QGC WPL 110 text and Tandem's TOML schema (gcs/README.md, "Missions").
+"""Mission files: QGC WPL 110 text, QGC .plan JSON and Tandem's TOML schema (gcs/README.md, "Missions").
 
 ``load_mission(path)`` → ``MissionPlan``; ``MissionPlan.resolve(home)`` → the
 ``MissionItem`` list to upload (seq 0 = first real item, PX4 convention);
@@ -17,8 +17,27 @@ items 1..n become seq 0..n−1 and DO_JUMP targets are decremented, exactly as Q
 MissionManager does for PX4. A download is written with the vehicle's HOME_POSITION as line 0
 and DO_JUMP targets incremented, so download → upload is the identity.
 
+QGroundControl's own "Save" format is the ``.plan`` JSON file (QGC developer guide, "Plan File
+Format"): ``{"fileType": "Plan", "version": 1, "groundStation", "mission": {"items": [...],
+"plannedHomePosition": [lat, lon, alt AMSL], "firmwareType", "vehicleType", "cruiseSpeed",
+"hoverSpeed", "version": 2}, "geoFence": {"circles", "polygons", "version": 2},
+"rallyPoints": {"points", "version": 2}}``. A mission item is ``{"type": "SimpleItem",
+"command", "frame", "params": [p1..p4, x/lat, y/lon, z] (null = NaN), "autoContinue",
+"doJumpId"}``; ``doJumpId`` numbers the items from 1 (home is 0) and a DO_JUMP's param1 names
+the target's doJumpId. ``parse_qgc_plan`` reads it (a ComplexItem — survey, corridor scan,
+structure scan — is refused with the item and its kind: QGC expands it into simple items only
+when it uploads; a geofence or rally points are refused because Tandem's vehicles answer
+MAV_MISSION_UNSUPPORTED for those mission types), ``format_qgc_plan`` writes a download.
+
+WPL 110 is read and written here and not with pymavlink's ``mavwp`` (MAVWPLoader), which
+falls short in two ways a lab would meet: ``save`` writes latitude and longitude with ``%f``
+— six decimals, up to 0.056 m off in latitude, so a download → upload of a Vicon-room
+mission moves its waypoints (tests/unit/test_gcs_plan.py shows it) — and ``load`` reports a bad
+line without its line number (``invalid waypoint line with 11 values``) and checks no frame,
+command or index. The text format itself is the same (mavlink.io "File Formats").
+
 Errors are GcsError(code "USAGE") whose reason names the file, the line (QGC) or the item
-and key (TOML), and what is wrong.
+and key (TOML, .plan), and what is wrong.
 """
 
 from __future__ import annotations
@@ -37,7 +56,7 @@ from onboard.links.mavlink.missions import MissionItem
 
 __all__ = [
     "PlanItem", "MissionPlan", "load_mission", "parse_qgc_wpl", "parse_toml",
-    "format_qgc_wpl", "TOML_COMMANDS",
+    "format_qgc_wpl", "parse_qgc_plan", "format_qgc_plan", "TOML_COMMANDS",
 ]
 
 M = mavlink2
@@ -154,10 +173,12 @@ def load_mission(path) -> MissionPlan:
     first = text.lstrip().split("\n", 1)[0].strip()
     if first.startswith("QGC WPL"):
         return parse_qgc_wpl(text, str(p))
+    if p.suffix.lower() == ".plan" or first.startswith("{"):
+        return parse_qgc_plan(text, str(p))
     if p.suffix.lower() == ".toml":
         return parse_toml(text, str(p))
-    raise GcsError(f"{p}: neither a QGC WPL 110 file (first line {first[:30]!r}) nor a .toml "
-                   "mission", code="USAGE")
+    raise GcsError(f"{p}: neither a QGC WPL 110 file (first line {first[:30]!r}), a QGC .plan "
+                   "nor a .toml mission", code="USAGE")
 
 
 # --------------------------------------------------------------------------------------
@@ -281,6 +302,157 @@ def format_qgc_wpl(items: Sequence[MissionItem], home: tuple[float, float, float
                               _fmt_xy(it.frame, it.x), _fmt_xy(it.frame, it.y), _fmt(it.z),
                               str(int(it.autocontinue))]))
     return "\n".join(out) + "\n"
+
+
+# --------------------------------------------------------------------------------------
+# QGC .plan (JSON)
+
+_PLAN_ALT_MODE = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT: 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: 1,
+                  M.MAV_FRAME_GLOBAL: 2, M.MAV_FRAME_GLOBAL_INT: 2}   # QGC AltitudeMode: 1 relative, 2 AMSL
+
+
+def _plan_number(v, where: str, key: str) -> float:
+    if v is None:
+        return math.nan                          # QGC writes NaN as null
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise GcsError(f"{where}: {key} must be a number or null, got {v!r}", code="USAGE")
+    if math.isinf(v):
+        raise GcsError(f"{where}: {key} must not be infinite", code="USAGE")
+    return float(v)
+
+
+def parse_qgc_plan(text: str, source: str = "<text>") -> MissionPlan:
+    import json
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise GcsError(f"{source}:{e.lineno}: not JSON: {e.msg}", code="USAGE") from None
+    if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
+        got = doc.get("fileType") if isinstance(doc, dict) else type(doc).__name__
+        raise GcsError(f"{source}: fileType: expected \"Plan\" (a QGroundControl .plan), got {got!r}",
+                       code="USAGE")
+    if doc.get("version") != 1:
+        raise GcsError(f"{source}: version: expected 1 (the QGC plan format), got {doc.get('version')!r}",
+                       code="USAGE")
+    fence = doc.get("geoFence") or {}
+    n_fence = len(fence.get("polygons") or []) + len(fence.get("circles") or []) if isinstance(fence, dict) else 1
+    if n_fence:
+        raise GcsError(f"{source}: geoFence: {n_fence} fence shape(s): the vehicle does not support geofence "
+                       "missions (MAV_MISSION_TYPE_FENCE is answered MAV_MISSION_UNSUPPORTED); delete them "
+                       "in QGC's Plan view (GeoFence) and save again", code="USAGE")
+    rally = doc.get("rallyPoints") or {}
+    n_rally = len(rally.get("points") or []) if isinstance(rally, dict) else 1
+    if n_rally:
+        raise GcsError(f"{source}: rallyPoints: {n_rally} rally point(s): the vehicle does not support rally "
+                       "missions (MAV_MISSION_TYPE_RALLY is answered MAV_MISSION_UNSUPPORTED); delete them "
+                       "in QGC's Plan view (Rally) and save again", code="USAGE")
+    mission = doc.get("mission")
+    if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
+        raise GcsError(f"{source}: mission.items: missing (a plan must contain at least one mission item)",
+                       code="USAGE")
+    home = None
+    hp = mission.get("plannedHomePosition")
+    if hp is not None:
+        if not (isinstance(hp, list) and len(hp) == 3):
+            raise GcsError(f"{source}: mission.plannedHomePosition: expected [lat, lon, alt], got {hp!r}",
+                           code="USAGE")
+        lat, lon, alt = (_plan_number(v, f"{source}: mission.plannedHomePosition", "value") for v in hp)
+        home = PlanItem(command=M.MAV_CMD_NAV_WAYPOINT, frame=M.MAV_FRAME_GLOBAL, x=lat, y=lon, z=alt,
+                        current=1, where=f"{source}: plannedHomePosition")
+    rows: list[PlanItem] = []
+    jump_ids: dict[int, int] = {}
+    for i, it in enumerate(mission["items"]):
+        where = f"{source}: mission.items[{i}]"
+        if not isinstance(it, dict):
+            raise GcsError(f"{where}: expected an object, got {it!r}", code="USAGE")
+        kind = it.get("type")
+        if kind == "ComplexItem":
+            raise GcsError(f"{where}: a ComplexItem ({it.get('complexItemType', '?')}) is not supported: "
+                           "QGC expands it only when it uploads; fly it from QGC, or plan it as simple "
+                           "waypoints", code="USAGE")
+        if kind != "SimpleItem":
+            raise GcsError(f"{where}: type: expected \"SimpleItem\", got {kind!r}", code="USAGE")
+        cmd, frame = it.get("command"), it.get("frame")
+        if not isinstance(cmd, int) or isinstance(cmd, bool) or cmd not in _MAV_CMDS:
+            raise GcsError(f"{where}: command: unknown MAV_CMD {cmd!r}", code="USAGE")
+        if not isinstance(frame, int) or isinstance(frame, bool) or frame not in _MAV_FRAMES:
+            raise GcsError(f"{where}: frame: unknown MAV_FRAME {frame!r}", code="USAGE")
+        params = it.get("params")
+        if not isinstance(params, list) or len(params) != 7:
+            raise GcsError(f"{where}: params: expected 7 values (param1..4, x/lat, y/lon, z), got {params!r}",
+                           code="USAGE")
+        p = [_plan_number(v, where, f"params[{k}]") for k, v in enumerate(params)]
+        auto = it.get("autoContinue", True)
+        if not isinstance(auto, bool):
+            raise GcsError(f"{where}: autoContinue must be true or false, got {auto!r}", code="USAGE")
+        jid = it.get("doJumpId")
+        if jid is not None:
+            if not isinstance(jid, int) or isinstance(jid, bool) or jid in jump_ids:
+                raise GcsError(f"{where}: doJumpId {jid!r} is not a unique integer", code="USAGE")
+            jump_ids[jid] = len(rows)
+        for k, scale_name in ((4, "x"), (5, "y")):
+            if not math.isnan(p[k]):
+                scale = 1e7 if frame in _GLOBAL_FRAMES else (1e4 if frame in _LOCAL_FRAMES else 1.0)
+                if not _INT32[0] <= round(p[k] * scale) <= _INT32[1]:
+                    raise GcsError(f"{where}: params[{k}] ({scale_name}) = {p[k]} out of range for frame {frame}",
+                                   code="USAGE")
+        rows.append(PlanItem(command=cmd, frame=frame, param1=p[0], param2=p[1], param3=p[2], param4=p[3],
+                             x=p[4], y=p[5], z=p[6], autocontinue=int(auto), where=where))
+    if not rows:
+        raise GcsError(f"{source}: mission.items: no items (a plan must contain at least one mission item)",
+                       code="USAGE")
+    out = []
+    for it in rows:
+        if it.command == M.MAV_CMD_DO_JUMP:
+            target = it.param1
+            if not float(target).is_integer() or int(target) not in jump_ids:
+                raise GcsError(f"{it.where}: DO_JUMP target {target:g} is no item's doJumpId "
+                               f"(have {sorted(jump_ids)})", code="USAGE")
+            it = dataclasses.replace(it, param1=float(jump_ids[int(target)]))
+        out.append(it)
+    return MissionPlan(source=source, format="qgc-plan", items=tuple(out), home=home)
+
+
+def _plan_value(v: float):
+    v = float(v)
+    if math.isnan(v):
+        return None
+    return int(v) if v.is_integer() and abs(v) < 1e15 else v
+
+
+def format_qgc_plan(items: Sequence[MissionItem], home: tuple[float, float, float] | None = None) -> str:
+    """A vehicle's mission as a QGC .plan (JSON): doJumpId = position + 1, DO_JUMP targets
+    as doJumpIds, plannedHomePosition = the vehicle's home (zeros when unknown)."""
+    import json
+    lat, lon, alt = home if home is not None else (0.0, 0.0, 0.0)
+    out_items = []
+    for i, it in enumerate(items):
+        if it.frame in _GLOBAL_FRAMES:
+            x, y = it.x / 1e7, it.y / 1e7
+        elif it.frame in _LOCAL_FRAMES:
+            x, y = it.x / 1e4, it.y / 1e4
+        else:
+            x, y = float(it.x), float(it.y)
+        p1 = it.param1 + 1 if it.command == M.MAV_CMD_DO_JUMP else it.param1
+        entry = {"autoContinue": bool(it.autocontinue), "command": int(it.command), "doJumpId": i + 1,
+                 "frame": int(it.frame),
+                 "params": [_plan_value(v) for v in (p1, it.param2, it.param3, it.param4)] + [
+                     _plan_value(round(x, 7)), _plan_value(round(y, 7)), _plan_value(it.z)],
+                 "type": "SimpleItem"}
+        if it.frame in _PLAN_ALT_MODE:
+            entry.update({"AMSLAltAboveTerrain": None, "Altitude": _plan_value(it.z),
+                          "AltitudeMode": _PLAN_ALT_MODE[it.frame]})
+        out_items.append(entry)
+    doc = {"fileType": "Plan",
+           "geoFence": {"circles": [], "polygons": [], "version": 2},
+           "groundStation": "Tandem gcs",
+           "mission": {"cruiseSpeed": 0.5, "firmwareType": M.MAV_AUTOPILOT_PX4, "globalPlanAltitudeMode": 1,
+                       "hoverSpeed": 0.5, "items": out_items,
+                       "plannedHomePosition": [round(lat, 7), round(lon, 7), _plan_value(alt)],
+                       "vehicleType": M.MAV_TYPE_QUADROTOR, "version": 2},
+           "rallyPoints": {"points": [], "version": 2},
+           "version": 1}
+    return json.dumps(doc, indent=4) + "\n"
 
 
 # --------------------------------------------------------------------------------------
