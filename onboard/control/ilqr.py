@@ -77,6 +77,12 @@ from onboard.model import dynamics as dyn
 from onboard.model.airframe import CONFIG_DIR, Airframe
 from onboard.model.quaternion import from_euler as _from_euler, to_euler as _to_euler
 
+# The attitude the law "aims for" (Command.desired_quaternion, what the attitude command mode
+# hands the LLP, docs/control.md §9): its own plan this far ahead. Of 1, 3, 6 and 10 steps of
+# 20 ms, 6 gave the lowest after-capture RMSE on both ilqr-path1 and ilqr-path2 in attitude
+# mode (x 0.0009 / 0.0036 m; one step ahead: 0.0057 / 0.0249 m) — the LLP's loop lags the plan.
+AIM_AHEAD_S = 0.12
+
 GAINS_FILE = CONFIG_DIR / "gains" / "ilqr.toml"
 FAMILIES = ("path", "attitude", "thesis")
 REFERENCE_MODES = ("path", "attitude")
@@ -904,18 +910,19 @@ class Ilqr(Controller):
             self._t_prev = None
             u0 = self._ur[0]
         thrust = min(max(float(u0[0]), self._f_min), self._f_max)
-        # What it aims for: the attitude and rates of its own plan one step ahead (the
+        # What it aims for: the attitude and rates of its own plan AIM_AHEAD_S ahead (the
         # solved trajectory xs of u*), not the reference's — this is what the attitude command
         # mode hands the LLP; with the fall-back above, the reference's.
         # The plan's tilt with the reference's heading and yaw rate: the plan starts at the
         # present yaw, so its yaw one step ahead hardly differs from it and would not pull a
         # heading error in, and its yaw rate (planned for torques) made a yaw-rate loop
         # oscillate (±40° on ilqr-path1 in the attitude command mode).
-        if np.all(np.isfinite(self._xs[1])) and self._t_prev is not None:
-            roll, pitch, _ = _to_euler(self._xs[1, 6:10])
-            yaw_ref = _to_euler(self._xr[1, 6:10])[2]
-            q_aim, w_aim = _from_euler(roll, pitch, yaw_ref), self._xs[1, 10:13].copy()
-            w_aim[2] = self._xr[1, 12]      # and the reference's yaw rate: the plan's fights a yaw-rate loop
+        k = min(self._n, max(1, int(round(AIM_AHEAD_S / self._dt))))
+        if np.all(np.isfinite(self._xs[k])) and self._t_prev is not None:
+            roll, pitch, _ = _to_euler(self._xs[k, 6:10])
+            yaw_ref = _to_euler(self._xr[k, 6:10])[2]
+            q_aim, w_aim = _from_euler(roll, pitch, yaw_ref), self._xs[k, 10:13].copy()
+            w_aim[2] = self._xr[k, 12]      # and the reference's yaw rate: the plan's fights a yaw-rate loop
         else:
             q_aim, w_aim = self._xr[0, 6:10].copy(), self._xr[0, 10:13].copy()
         return Command(thrust_n=float(thrust), torque_body_nm=np.array(u0[1:4]),
