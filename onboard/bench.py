@@ -333,6 +333,25 @@ class BenchCheck:
                 self.rows.setdefault(name, Row(name, False, "not run"))
         self.done = True
 
+    @property
+    def in_sign_test(self) -> bool:
+        return self.s.signs and self._step_t0 is not None and self._step < len(SIGN_STEPS)
+
+    def live_line(self) -> str | None:
+        """What the operator sees while tilting: the IMU's roll, pitch, yaw and rates against
+        the asked sign, the Vicon pose beside them."""
+        if not self._imu:
+            return None
+        _, r, p, y, wp, wq, wr = self._imu[-1]
+        d = math.degrees
+        want = f"asked +{_AXES[SIGN_STEPS[self._step][1]]}" if self._step < len(SIGN_STEPS) else ""
+        line = (f"IMU roll {d(r):+6.1f} pitch {d(p):+6.1f} yaw {d(y):+7.1f} deg, "
+                f"p {d(wp):+6.1f} q {d(wq):+6.1f} r {d(wr):+6.1f} deg/s")
+        if self._vicon:
+            _, vr, vp, vy = self._vicon[-1]
+            line += f" | Vicon roll {d(vr):+6.1f} pitch {d(vp):+6.1f} yaw {d(vy):+7.1f} deg"
+        return f"{line}  ({want})" if want else line
+
     # -- the result ----------------------------------------------------------------------
     @property
     def passed(self) -> bool:
@@ -370,8 +389,8 @@ def run_bench(vehicle_url: str, mocap_url: str | None, mocap_object: str | None,
     t0 = time.monotonic()
     out(f"bench check on {vehicle_url}" + (f", Vicon {mocap_url} object {mocap_object!r}" if mocap else "")
         + ": the motors are never started")
-    shown = 0
-    next_tick = t0
+    shown = judged = 0
+    next_tick = next_live = t0
     try:
         while not check.done and time.monotonic() - t0 < limit:
             for key, _ in sel.select(max(0.0, next_tick - time.monotonic())):
@@ -392,6 +411,16 @@ def run_bench(vehicle_url: str, mocap_url: str | None, mocap_object: str | None,
                 for p in check.prompts[shown:]:
                     out(f">>> {p}")
                 shown = len(check.prompts)
+                for name in list(check.rows)[judged:]:
+                    if name.startswith("IMU "):
+                        r = check.rows[name]
+                        out(f"    {name}: {'PASS' if r.ok else 'FAIL'} — {r.detail}")
+                judged = len(check.rows)
+                if check.in_sign_test and now >= next_live:
+                    line = check.live_line()
+                    if line:
+                        out(f"    {line}")
+                    next_live = now + 0.5
     finally:
         sel.close()
         link.close()
