@@ -21,11 +21,12 @@ from onboard.model.airframe import DEFAULT_AIRFRAME, load_airframe
 def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: str, gains: str,
                rate_hz: float = 50.0, imu_period_ms: int = 10, log_path: str | None = None,
                mocap_object: str | None = None, auto_start: bool = True, controller_options: dict | None = None,
-               team=None, follower=None, command_mode: str = "thrust-torque"):
+               team=None, follower=None, command_mode: str = "thrust-torque", attitude_lead_s: float | None = None):
     """Everything one vehicle flies with; shared by the process and the in-process runner.
 
     `controller_options` replace fields of the gain record (e.g. {"iterations": 5} for iLQR).
-    `command_mode`: "thrust-torque" or "attitude" (onboard.control.attitude_mode)."""
+    `command_mode`: "thrust-torque" or "attitude" (onboard.control.attitude_mode);
+    `attitude_lead_s`: the attitude mode's lead on the LLP's lag (default AttitudeCommander's)."""
     from onboard.control.attitude_mode import check_command_mode
     from onboard.control import make_controller
     from onboard.guidance.paths import make_path
@@ -38,9 +39,13 @@ def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: 
     lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
     settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands,
                               auto_start=auto_start, command_mode=check_command_mode(command_mode))
-    return OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
+    node = OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
                        descent_controller=descent, log_path=log_path, mocap_object=mocap_object,
                        team=team, follower=follower)
+    if attitude_lead_s is not None:
+        from onboard.control.attitude_mode import AttitudeCommander
+        node.attitude_commander = AttitudeCommander(lead_s=attitude_lead_s)
+    return node
 
 
 def descent_gains(controller_name: str, gains: str) -> str:
@@ -131,6 +136,9 @@ def main(argv=None) -> int:
                     help="what goes to the HLP: thrust-torque (CONTROL_THRUST_TORQUE, Tandem's extension "
                          "packet, the thesis' architecture) or attitude (CONTROL_LL to the LLP's own attitude "
                          "controller: the stock ETH asctec_hl firmware); parameter TDM_CMD_MODE in flight")
+    ap.add_argument("--attitude-lead-s", type=float, default=None, metavar="S",
+                    help="attitude mode: lead on the law's planned roll/pitch rates, 2*zeta/omega_n of the "
+                         "LLP's attitude loop (default 0.2 s, the emulated LLP's; measure a real one, docs/hardware.md)")
     ap.add_argument("--rate-hz", type=float, default=50.0, help="control-loop rate")
     ap.add_argument("--imu-period-ms", type=int, default=10, help="IMU stream period to subscribe")
     ap.add_argument("--duration-s", type=float, default=None,
@@ -160,7 +168,7 @@ def main(argv=None) -> int:
                           rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
                           mocap_object=args.mocap_object, auto_start=not args.mavlink,
                           controller_options={} if args.iterations is None else {"iterations": args.iterations},
-                          command_mode=args.command_mode)
+                          command_mode=args.command_mode, attitude_lead_s=args.attitude_lead_s)
         if args.mavlink or args.team:
             autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param)
             if not args.mavlink and autopilot.params.get("TDM_FOL_LEAD"):

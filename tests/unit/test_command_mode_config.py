@@ -87,3 +87,13 @@ def test_build_node_refuses_an_unknown_mode():
         build_node(1, DEFAULT_AIRFRAME, "path1", "hinf-quat", "path1", command_mode="ll")
     node = build_node(1, DEFAULT_AIRFRAME, "path1", "hinf-quat", "path1", command_mode="attitude")
     assert node.core.command_mode == "attitude"
+
+
+def test_the_attitude_lead_is_settable_and_checked():
+    from onboard.cli import build_node
+    from onboard.model.airframe import DEFAULT_AIRFRAME
+    node = build_node(1, DEFAULT_AIRFRAME, "path1", "hinf-quat", "path1", command_mode="attitude",
+                      attitude_lead_s=0.05)
+    assert node.attitude_commander.lead_s == 0.05
+    with pytest.raises(ValueError, match="lead_s"):
+        build_node(1, DEFAULT_AIRFRAME, "path1", "hinf-quat", "path1", attitude_lead_s=float("nan"))
