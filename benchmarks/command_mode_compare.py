@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_vehicle.runner import fly_in_process  # noqa: E402
-from sim_vehicle.scenario import available_scenarios, load_scenario  # noqa: E402
+from sim_vehicle.flights.runner import fly_in_process  # noqa: E402
+from sim_vehicle.experiments.scenario import available_scenarios, load_scenario  # noqa: E402
 
 MODES = ("thrust-torque", "attitude")
 

@@ -37,7 +37,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim_vehicle.supervisor import free_udp_port, read_endpoints, stop_process  # noqa: E402
+from sim_vehicle.flights.supervisor import free_udp_port, read_endpoints, stop_process  # noqa: E402
 
 MODES = ("thrust-torque", "attitude")
 HOVER_WAIT_S = 16.0        # onboard start → hovering at 1.5 m for several seconds (exp-hover)

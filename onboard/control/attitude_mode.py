@@ -62,7 +62,7 @@ class AttitudeCommander:
     """(q_d, f, ω_d) of a law's Command → (roll, pitch, yaw rate, thrust) for the LLP.
 
     `yaw_gain_1_s`: the heading loop, ψ̇_cmd = ψ̇_ff + k_ψ wrap(ψ_d − ψ). 2 1/s sits below
-    the emulated LLP's yaw-rate loop (4 1/s, sim_vehicle/firmware/settings.py) so the two do
+    the emulated LLP's yaw-rate loop (4 1/s, sim_vehicle/vehicle/firmware/settings.py) so the two do
     not fight, and turns a 10° heading error into 20 °/s.
     """
 

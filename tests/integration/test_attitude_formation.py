@@ -4,8 +4,8 @@ firmware, byte links and the MAVLink leader link between the vehicles."""
 
 from __future__ import annotations
 
-from sim_vehicle.scenario import load_scenario
-from sim_vehicle.team import fly_team_in_process
+from sim_vehicle.experiments.scenario import load_scenario
+from sim_vehicle.flights.team import fly_team_in_process
 
 
 def test_exp_formation_helix_in_attitude_mode_holds_the_formation():

@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from sim_vehicle.supervisor import free_udp_port, read_endpoints, stop_process
+from sim_vehicle.flights.supervisor import free_udp_port, read_endpoints, stop_process
 
 pytestmark = pytest.mark.processes
 

@@ -168,8 +168,8 @@ def test_an_attitude_mode_flight_sends_only_eth_frames_and_the_hlp_flies_control
     is ETH's frame for the set-point it computed, no Tandem extension packet goes up, and
     the HLP hands the LLP attitude commands (llp_mode ATTITUDE) and is never timed out."""
     import onboard.node as nodemod
-    from sim_vehicle.runner import fly_in_process
-    from sim_vehicle.scenario import load_scenario
+    from sim_vehicle.flights.runner import fly_in_process
+    from sim_vehicle.experiments.scenario import load_scenario
 
     sent: list[tuple] = []
     orig = nodemod.OnboardNode._encode
@@ -212,7 +212,7 @@ def _set_int(sim, name: str, value: int):
 
 
 def test_tdm_cmd_mode_on_the_floor_then_flies_control_ll_on_the_hlp():
-    from sim_vehicle.firmware.llp import LlpMode
+    from sim_vehicle.vehicle.firmware.llp import LlpMode
     from tests.support.inprocess_autopilot import Sim
     sim = Sim()
     sim.run(1.0)

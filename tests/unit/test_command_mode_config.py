@@ -11,7 +11,7 @@ import textwrap
 import pytest
 
 from onboard.config import ConfigError
-from sim_vehicle.scenario import load_scenario
+from sim_vehicle.experiments.scenario import load_scenario
 
 BASE = """
 name = "t"
@@ -59,7 +59,7 @@ def test_bad_command_modes_are_refused_naming_the_key(tmp_path, controller, v1, 
 
 
 def test_the_process_command_lines_carry_the_mode(tmp_path):
-    from sim_vehicle.run import onboard_command, plan_vehicles
+    from sim_vehicle.flights.run import onboard_command, plan_vehicles
     sc = scenario(tmp_path, controller='command_mode = "attitude"')
     v = plan_vehicles(sc, 1)[0]
     cmd = onboard_command(sc, v, "serial:/dev/null:57600", 1.0, tmp_path)

@@ -1,4 +1,4 @@
-"""The emulated LLP's own attitude controller (sim_vehicle/firmware/llp.py; docs/control.md,
+"""The emulated LLP's own attitude controller (sim_vehicle/vehicle/firmware/llp.py; docs/control.md,
 "Command modes"): what the attitude command mode hands the vehicle to. Its figures, flown on
 the full plant (rotor lag K_m = 20 1/s included) through the real HLP codec path:
 
@@ -18,10 +18,10 @@ import pytest
 from onboard.links.asctec import protocol as P
 from onboard.model import quaternion as quat
 from onboard.model.airframe import DEFAULT_AIRFRAME, load_airframe
-from sim_vehicle.firmware import FirmwareSettings
-from sim_vehicle.firmware.settings import LlpSettings, SensorSettings
-from sim_vehicle.plant import initial_state
-from sim_vehicle.vehicle import SimulatedHummingbird
+from sim_vehicle.vehicle.firmware import FirmwareSettings
+from sim_vehicle.vehicle.firmware.settings import LlpSettings, SensorSettings
+from sim_vehicle.vehicle.plant import initial_state
+from sim_vehicle.vehicle.hummingbird import SimulatedHummingbird
 
 
 def fly_step(roll_deg=10.0, pitch_deg=0.0, yaw_rate=0.5, seconds=2.0):
