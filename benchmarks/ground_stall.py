@@ -6,7 +6,7 @@
 Per (mode, stall) one flight with real processes on the wall clock: `sim_vehicle serve
 exp-hover` (pseudo-terminal link, Vicon UDP on a free port, truth log) and `onboard --path
 exp-hover --command-mode MODE` (take-off to 1.5 m and hover). Once the vehicle has hovered
-for a while, the onboard process is stopped with SIGSTOP for the stall and continued with
+steadily for 3 s (truth within 0.05 m of 1.5 m and 3° of level), the onboard process is stopped with SIGSTOP for the stall and continued with
 SIGCONT — the ground computer freezing, as this host's 200–440 ms stalls do. The HLP holds
 the last command until its 300 ms timeout, then hands the vehicle to the LLP's level descent
 and takes commands back after 300 ms of good packets. In thrust-torque mode the last command
@@ -14,7 +14,8 @@ is a torque (held, it spins the vehicle up); in attitude mode an attitude (held,
 it).
 
 Figures, from the vehicle's truth log (plant state at 100 Hz, wall-clock stamped), over the
-stall and the `--after-s` (default 8 s) that follow it: the largest tilt (deg), the largest
+stall and the `--after-s` (default 8 s) that follow it: the largest tilt (deg; also over the
+stall alone, `max_tilt_during_stall_deg`), the largest
 distance from the pre-stall hover point (m), the lowest height (m), the LLP's emergencies and
 the HLP's command timeouts (vehicle summary), and the recovery time: from SIGCONT until the
 vehicle is back within 0.1 m of the hover point and stays there (null: not recovered).
@@ -40,8 +41,31 @@ sys.path.insert(0, str(ROOT))
 from sim_vehicle.flights.supervisor import free_udp_port, read_endpoints, stop_process  # noqa: E402
 
 MODES = ("thrust-torque", "attitude")
-HOVER_WAIT_S = 16.0        # onboard start → hovering at 1.5 m for several seconds (exp-hover)
+HOVER_TIMEOUT_S = 60.0     # onboard start → a steady hover at 1.5 m (exp-hover), at most
+STEADY_S = 3.0             # the stall comes after this long within STEADY_M and STEADY_TILT_DEG of 1.5 m
+STEADY_M = 0.05
+STEADY_TILT_DEG = 3.0
 RECOVERED_M = 0.1
+
+
+def _wait_steady_hover(truth_path: Path, proc, timeout_s: float) -> float:
+    """Poll the truth log until the vehicle has hovered steadily at 1.5 m for STEADY_S (a
+    fixed wait was not enough on a loaded host: the onboard's start-up took seconds longer);
+    the wall time waited. RuntimeError when it never does."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        time.sleep(0.5)
+        if proc.poll() is not None:
+            raise RuntimeError("onboard exited before hovering")
+        rows = _truth(truth_path) if truth_path.exists() else []
+        if not rows:
+            continue
+        t_end = rows[-1][0]
+        recent = [r for r in rows if r[0] >= t_end - STEADY_S]
+        if rows[0][0] < t_end - STEADY_S and all(abs(r[3] - 1.5) < STEADY_M and abs(r[1]) < 0.2 and abs(r[2]) < 0.2
+                                                  and math.degrees(r[4]) < STEADY_TILT_DEG for r in recent):
+            return time.monotonic() - t0
+    raise RuntimeError(f"no steady hover at 1.5 m within {timeout_s:g} s (host overloaded?)")
 
 
 def _truth(path: Path) -> list[tuple[float, float, float, float, float]]:
@@ -49,7 +73,9 @@ def _truth(path: Path) -> list[tuple[float, float, float, float, float]]:
     rows = []
     with open(path) as fh:
         r = csv.reader(fh)
-        header = next(r)
+        header = next(r, None)
+        if header is None:
+            return rows                   # not written yet
         i = {k: header.index(k) for k in ("wall_s", "x0", "x1", "x2", "x7", "x8")}
         for row in r:
             try:
@@ -68,6 +94,7 @@ def figures(truth, stop_wall: float, cont_wall: float, after_s: float) -> dict:
         raise RuntimeError("no truth samples before the stall")
     p0 = [sum(r[k] for r in pre) / len(pre) for k in (1, 2, 3)]
     win = [r for r in truth if stop_wall <= r[0] <= cont_wall + after_s]
+    during = [r for r in win if r[0] <= cont_wall]
     dist = [math.dist(p0, r[1:4]) for r in win]
     recovered = None
     for k, r in enumerate(win):
@@ -76,6 +103,7 @@ def figures(truth, stop_wall: float, cont_wall: float, after_s: float) -> dict:
             break
     return {"hover_point_m": [round(v, 3) for v in p0],
             "max_tilt_deg": round(math.degrees(max(r[4] for r in win)), 2),
+            "max_tilt_during_stall_deg": round(math.degrees(max(r[4] for r in during)), 2),
             "max_distance_m": round(max(dist), 3),
             "min_height_m": round(min(r[3] for r in win), 3),
             "recovery_s": None if recovered is None else round(recovered, 2),
@@ -100,9 +128,10 @@ def fly_stall(mode: str, stall_s: float, work: Path, *, after_s: float = 8.0,
              "--path", scenario, "--controller", "hinf-quat", "--gains", "experiments",
              "--command-mode", mode, "--summary", str(osum), "--log", str(work / "onboard.csv")],
             stderr=open(work / "onboard.err", "wb"), cwd=ROOT)
-        time.sleep(HOVER_WAIT_S)
-        if onboard.poll() is not None:
-            raise RuntimeError(f"onboard exited early: {(work / 'onboard.err').read_text()[-2000:]}")
+        try:
+            _wait_steady_hover(truth, onboard, HOVER_TIMEOUT_S)
+        except RuntimeError as exc:
+            raise RuntimeError(f"{exc}: {(work / 'onboard.err').read_text()[-2000:]}") from None
         stop_wall = time.time()
         os.kill(onboard.pid, signal.SIGSTOP)
         time.sleep(stall_s)

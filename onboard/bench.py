@@ -108,7 +108,10 @@ class BenchCheck:
     def receive_vehicle(self, data: bytes, t_s: float) -> None:
         for pkt, _ in self.parser.feed_frames(data):
             if type(pkt) is hl.Imu:
-                self._imu.append((t_s, pkt.roll_rad, pkt.pitch_rad, pkt.yaw_rad, *pkt.angular_velocity_body_rad_s))
+                # the HLP's own timestamp for the gyro integral: frames read in one batch (a late
+                # wake-up of the ground computer) arrive with one arrival time
+                self._imu.append((t_s, pkt.roll_rad, pkt.pitch_rad, pkt.yaw_rad, *pkt.angular_velocity_body_rad_s,
+                                  pkt.timestamp_us * 1e-6))
                 self._imu_t.append(t_s)
             elif type(pkt) is hl.Status:
                 self._status.append(pkt)
@@ -289,7 +292,9 @@ class BenchCheck:
         samples = self._imu[max(k0 - 1, 0):]
         gyro = [0.0, 0.0, 0.0]
         for a, b in zip(samples, samples[1:]):
-            dt = b[0] - a[0]
+            dt = b[7] - a[7]
+            if not 0.0 < dt < 0.5:            # a clock jump of the HLP (timesync reset): skip it
+                continue
             for i in range(3):
                 gyro[i] += 0.5 * (a[4 + i] + b[4 + i]) * dt
         moved = int(np.argmax(np.abs(d_ref)))
@@ -342,7 +347,7 @@ class BenchCheck:
         the asked sign, the Vicon pose beside them."""
         if not self._imu:
             return None
-        _, r, p, y, wp, wq, wr = self._imu[-1]
+        _, r, p, y, wp, wq, wr, _ = self._imu[-1]
         d = math.degrees
         want = f"asked +{_AXES[SIGN_STEPS[self._step][1]]}" if self._step < len(SIGN_STEPS) else ""
         line = (f"IMU roll {d(r):+6.1f} pitch {d(p):+6.1f} yaw {d(y):+7.1f} deg, "

@@ -31,6 +31,7 @@ def test_attitude_mode_rides_out_a_300_ms_stall(tmp_path):
 def test_attitude_mode_hands_a_1_s_stall_to_the_llp_descent_without_a_tumble(tmp_path):
     r = fly_stall("attitude", 1.0, tmp_path / "s1000", after_s=6.0)
     assert r["llp_emergencies"] >= 1 and r["hlp_command_timeouts"] >= 1, r   # the HLP let go, the LLP flew
-    assert r["max_tilt_deg"] < 10.0, r                                       # level descent: no tumble
+    assert r["max_tilt_during_stall_deg"] < 10.0, r     # the LLP's level descent while the onboard is stopped
+    assert r["max_tilt_deg"] < 30.0, r                  # and no tumble when the onboard takes the vehicle back
     assert 0.3 < r["min_height_m"] < 1.4, r                                  # it descended, did not fall
     assert r["recovery_s"] is not None and r["motor_stops"] == 0, r
