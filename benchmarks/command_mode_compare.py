@@ -8,7 +8,8 @@ thrust-torque (CONTROL_THRUST_TORQUE, the law's torques mixed by the HLP) and at
 the markdown table of docs/results.md ("Command modes"): per scenario and mode, whether the
 flight was caught (`caught_s` not null), the capture time and the after-capture RMSE of x,
 y, z (m). The scenarios default to every single-vehicle `kind = "path"` scenario in
-configs/scenarios. Deterministic (seeded); one flight per cell.
+configs/scenarios. Deterministic (seeded); one flight per cell. `--link-latency-s L` flies
+them with the serial link's latency replaced by L (each way): how much delay each mode takes.
 """
 
 from __future__ import annotations
@@ -35,8 +36,11 @@ def path_scenarios() -> list[str]:
     return out
 
 
-def fly(name: str, mode: str, condition: str) -> dict:
+def fly(name: str, mode: str, condition: str, link_latency_s: float | None = None) -> dict:
     sc = load_scenario(name).with_command_mode(mode)
+    if link_latency_s is not None:
+        import dataclasses
+        sc = dataclasses.replace(sc, link=dataclasses.replace(sc.link, latency_s=link_latency_s))
     d = fly_in_process(sc, condition).to_json()
     v = d["vehicles"]["1"]
     r = v["rmse_after_capture"]
@@ -49,6 +53,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", action="append", default=None)
     ap.add_argument("--condition", default="nominal")
+    ap.add_argument("--link-latency-s", type=float, default=None,
+                    help="replace the scenario's serial-link latency (each way), e.g. 0.04")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     names = args.scenario or path_scenarios()
@@ -56,7 +62,7 @@ def main(argv=None) -> int:
     print("| scenario | law | thrust-torque caught (s) | x / y / z RMSE (m) | attitude caught (s) | x / y / z RMSE (m) |")
     print("|---|---|---|---|---|---|")
     for name in names:
-        cells = {m: fly(name, m, args.condition) for m in MODES}
+        cells = {m: fly(name, m, args.condition, args.link_latency_s) for m in MODES}
         rows += list(cells.values())
 
         def fmt(c):
