@@ -575,10 +575,6 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
         ParamSpec("TDM_CTRL", INT32, 0, 0, len(FLIGHT_CONTROLLERS) - 1, "",
                   "controller: index into (" + ", ".join(FLIGHT_CONTROLLERS) + "); on the floor, "
                   "or in the air when TDM_CTRL_AIRSW allows and the switch is bumpless"),
-        ParamSpec("TDM_CMD_MODE", INT32, 0, 0, 1, "",
-                  "command mode: 0 thrust-torque (CONTROL_THRUST_TORQUE), 1 attitude (CONTROL_LL to the "
-                  "LLP's attitude controller); on the floor, or in the air when TDM_CTRL_AIRSW allows and "
-                  "the switch is bumpless"),
         ParamSpec("TDM_CTRL_AIRSW", INT32, 0, 0, 1, "",
                   "1: allow a bumpless controller switch in the air (0: on the floor only)"),
         ParamSpec("TDM_FOL_LEAD", INT32, 0, 0, 254, "",
@@ -603,6 +599,11 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
                   "k_iz z integral (must be < k_pz k_vz)"),
         ParamSpec("HINF_TILT_MAX", REAL32, math.degrees(g.max_tilt_rad), 5.0, 60.0, "deg",
                   "largest commanded tilt"),
+        # appended, not inserted: a parameter's index is what PARAM_VALUE counts
+        ParamSpec("TDM_CMD_MODE", INT32, 0, 0, 1, "",
+                  "command mode: 0 thrust-torque (CONTROL_THRUST_TORQUE), 1 attitude (CONTROL_LL to the "
+                  "LLP's attitude controller); on the floor, or in the air when TDM_CTRL_AIRSW allows and "
+                  "the switch is bumpless"),
     )
 
 
