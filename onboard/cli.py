@@ -22,10 +22,13 @@ from onboard.model.airframe import DEFAULT_AIRFRAME, load_airframe
 def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: str, gains: str,
                rate_hz: float = 50.0, imu_period_ms: int = 10, log_path: str | None = None,
                mocap_object: str | None = None, auto_start: bool = True, controller_options: dict | None = None,
-               team=None, follower=None):
+               team=None, follower=None, command_mode: str = "thrust-torque", attitude_lead_s: float | None = None):
     """Everything one vehicle flies with; shared by the process and the in-process runner.
 
-    `controller_options` replace fields of the gain record (e.g. {"iterations": 5} for iLQR)."""
+    `controller_options` replace fields of the gain record (e.g. {"iterations": 5} for iLQR).
+    `command_mode`: "thrust-torque" or "attitude" (onboard.control.attitude_mode);
+    `attitude_lead_s`: the attitude mode's lead on the LLP's lag (default AttitudeCommander's)."""
+    from onboard.control.attitude_mode import check_command_mode
     from onboard.control import make_controller
     from onboard.guidance.paths import make_path
     from onboard.node import OnboardNode
@@ -36,14 +39,18 @@ def build_node(vehicle_id: int, airframe_path, path_name: str, controller_name: 
     descent = make_controller("hinf-quat-attitude", airframe, descent_gains(controller_name, gains))
     lands = float(path.reference(path.duration_s).position_m[2]) <= 0.02
     settings = FlightSettings(control_rate_hz=rate_hz, imu_period_ms=imu_period_ms, land_at_end=lands,
-                              auto_start=auto_start)
+                              auto_start=auto_start, command_mode=check_command_mode(command_mode))
     if auto_start:
         # a scenario run flies the thesis' experiment as written: its follower takes off and
         # lands with its leader (docs/formation.md §5; SCENARIO_PARAMS for --team runs)
         settings = dataclasses.replace(settings, min_altitude_m=0.0, leader_landing_action=2, disarm_land_s=-1.0)
-    return OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
+    node = OnboardNode(vehicle_id, airframe, controller, path, flight_settings=settings,
                        descent_controller=descent, log_path=log_path, mocap_object=mocap_object,
                        team=team, follower=follower)
+    if attitude_lead_s is not None:
+        from onboard.control.attitude_mode import AttitudeCommander
+        node.attitude_commander = AttitudeCommander(lead_s=attitude_lead_s)
+    return node
 
 
 def descent_gains(controller_name: str, gains: str) -> str:
@@ -89,6 +96,8 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
     if scenario_run:
         for name, value in SCENARIO_PARAMS:
             params.set(name, value)
+    from onboard.control.attitude_mode import COMMAND_MODES
+    params.set("TDM_CMD_MODE", COMMAND_MODES.index(node.core.command_mode))
     for item in param_overrides:
         name, sep, text = item.partition("=")
         if not sep or name not in params:
@@ -123,7 +132,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mocap-object", default=None, help="Vicon object name (default hummingbirdN)")
     ap.add_argument("--id", type=int, default=1, help="vehicle id (1..254)")
     ap.add_argument("--airframe", default=str(DEFAULT_AIRFRAME), help="airframe TOML file")
-    ap.add_argument("--path", required=True,
+    ap.add_argument("--path", default=None,
                     help="path or experiment to fly (onboard.guidance.paths); with --mavlink, the "
                          "default of parameter TDM_PATH, flown when a pilot says so")
     ap.add_argument("--mavlink", action="append", default=[], metavar="URL",
@@ -142,9 +151,25 @@ def main(argv=None) -> int:
     ap.add_argument("--time-scale", type=float, default=1.0,
                     help="run the control clock this many times faster than the wall clock (SITL speed-up)")
     ap.add_argument("--controller", default="hinf-quat", help="controller name")
-    ap.add_argument("--gains", required=True, help="gain table, e.g. path1")
+    ap.add_argument("--gains", default=None, help="gain table, e.g. path1 (required unless --bench)")
+    ap.add_argument("--bench", action="store_true",
+                    help="the bench check before a first real flight (motors never started): link (ACKs, "
+                         "IMU/STATUS rates, timesync, CRC errors), the IMU's signs by tilting the vehicle by "
+                         "hand as prompted (against the Vicon pose with --mocap), the Vicon object; prints a "
+                         "pass/fail table, exit 0 when all pass (docs/hardware.md)")
+    ap.add_argument("--bench-no-signs", action="store_true", help="--bench without the hand-tilt sign test")
+    ap.add_argument("--bench-no-mocap", action="store_true", help="--bench without a mocap stream")
+    ap.add_argument("--bench-step-timeout-s", type=float, default=20.0, metavar="S",
+                    help="--bench: how long to wait for each hand tilt (default 20 s)")
     ap.add_argument("--iterations", type=int, default=None, metavar="N",
                     help="iLQR iterations per control step (the thesis flies 1 and 5; default: the gain table's)")
+    ap.add_argument("--command-mode", default="thrust-torque", choices=("thrust-torque", "attitude"),
+                    help="what goes to the HLP: thrust-torque (CONTROL_THRUST_TORQUE, Tandem's extension "
+                         "packet, the thesis' architecture) or attitude (CONTROL_LL to the LLP's own attitude "
+                         "controller: the stock ETH asctec_hl firmware); parameter TDM_CMD_MODE in flight")
+    ap.add_argument("--attitude-lead-s", type=float, default=None, metavar="S",
+                    help="attitude mode: lead on the law's planned roll/pitch rates, 2*zeta/omega_n of the "
+                         "LLP's attitude loop (default 0.2 s, the emulated LLP's; measure a real one, docs/hardware.md)")
     ap.add_argument("--rate-hz", type=float, default=50.0, help="control-loop rate")
     ap.add_argument("--imu-period-ms", type=int, default=10, help="IMU stream period to subscribe")
     ap.add_argument("--duration-s", type=float, default=None,
@@ -170,6 +195,11 @@ def main(argv=None) -> int:
                          "the system allows it (CAP_SYS_NICE); 0 = normal scheduling (default)")
     args = ap.parse_args(argv)
 
+    if args.bench:
+        return _bench(args)
+    if args.path is None or args.gains is None:
+        ap.error("the following arguments are required: " + ", ".join(
+            n for n, v in (("--path", args.path), ("--gains", args.gains)) if v is None))
     if not 1 <= args.id <= 254:
         ap.error("--id must be 1..254")
     if not 0.1 <= args.time_scale <= 20.0:
@@ -198,7 +228,8 @@ def main(argv=None) -> int:
         node = build_node(args.id, args.airframe, args.path, args.controller, args.gains,
                           rate_hz=args.rate_hz, imu_period_ms=args.imu_period_ms, log_path=args.log,
                           mocap_object=args.mocap_object, auto_start=not (args.mavlink or args.mavlink_unsigned),
-                          controller_options={} if args.iterations is None else {"iterations": args.iterations})
+                          controller_options={} if args.iterations is None else {"iterations": args.iterations},
+                          command_mode=args.command_mode, attitude_lead_s=args.attitude_lead_s)
         if args.mavlink or args.team or args.mavlink_unsigned:
             piloted = bool(args.mavlink or args.mavlink_unsigned)
             autopilot = build_autopilot(node, args.id, args.path, args.gains, args.origin, args.param,
@@ -222,6 +253,26 @@ def main(argv=None) -> int:
                    mavlink_urls=tuple(args.mavlink) + tuple(args.mavlink_unsigned), tlog=args.tlog,
                    time_scale=args.time_scale, team_urls=tuple(args.team), rt_priority=args.rt_priority,
                    signing=signing, unsigned_urls=tuple(args.mavlink_unsigned))
+    except (TransportError, OSError, ValueError) as exc:
+        print(f"onboard: {exc}", file=sys.stderr)
+        return 1
+
+
+def _bench(args) -> int:
+    import dataclasses
+
+    from onboard.bench import BenchSettings, run_bench
+    from onboard.links.transport import TransportError
+    from onboard.node import mocap_object_name
+    if not 0.5 <= args.bench_step_timeout_s <= 600:
+        print("onboard: --bench-step-timeout-s must be 0.5..600", file=sys.stderr)
+        return 2
+    settings = dataclasses.replace(BenchSettings(), imu_period_ms=args.imu_period_ms,
+                                   signs=not args.bench_no_signs, step_timeout_s=args.bench_step_timeout_s)
+    try:
+        return run_bench(args.vehicle, None if args.bench_no_mocap else args.mocap,
+                         args.mocap_object or mocap_object_name(args.id), settings,
+                         out=lambda s: print(s, flush=True))
     except (TransportError, OSError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 1

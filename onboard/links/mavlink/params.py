@@ -612,6 +612,11 @@ def tandem_param_specs(gain_family: str = "path1") -> tuple[ParamSpec, ...]:
         ParamSpec("COM_DISARM_LAND", REAL32, 2.0, -1.0, 20.0, "s",
                   "on the floor in follow/offboard/mission/hold with the reference at the floor: motors "
                   "stopped after this (-1 never)"),
+        # appended, not inserted: a parameter's index is what PARAM_VALUE counts
+        ParamSpec("TDM_CMD_MODE", INT32, 0, 0, 1, "",
+                  "command mode: 0 thrust-torque (CONTROL_THRUST_TORQUE), 1 attitude (CONTROL_LL to the "
+                  "LLP's attitude controller); on the floor, or in the air when TDM_CTRL_AIRSW allows and "
+                  "the switch is bumpless"),
     )
 
 
