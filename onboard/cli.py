@@ -124,8 +124,16 @@ def main(argv=None) -> int:
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="run the control loop at SCHED_FIFO priority N (1..99) once it starts, where "
                          "the system allows it (CAP_SYS_NICE); 0 = normal scheduling (default)")
+    ap.add_argument("--clock", default="wall", metavar="wall|lockstep:PATH",
+                    help="wall: the host's clock (default); lockstep:PATH: take simulated time from the "
+                         "lock-step clock master listening on the Unix socket PATH (sim_vehicle clock)")
     args = ap.parse_args(argv)
 
+    from onboard.links.simclock import parse_clock
+    try:
+        parse_clock(args.clock)
+    except ValueError as exc:
+        ap.error(str(exc))
     if not 1 <= args.id <= 254:
         ap.error("--id must be 1..254")
     if not 0.1 <= args.time_scale <= 20.0:
@@ -148,14 +156,16 @@ def main(argv=None) -> int:
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 2
+    from onboard.links.simclock import SimClockError
     from onboard.links.transport import TransportError
     from onboard.process import run
     try:
         return run(node, args.vehicle, args.mocap, duration_s=args.duration_s, capture=args.capture, summary=args.summary,
                    log=lambda s: print(s, file=sys.stderr, flush=True), autopilot=autopilot,
                    mavlink_urls=tuple(args.mavlink), tlog=args.tlog, time_scale=args.time_scale,
-                   team_urls=tuple(args.team), rt_priority=args.rt_priority)
-    except (TransportError, OSError, ValueError) as exc:
+                   team_urls=tuple(args.team), rt_priority=args.rt_priority,
+                   clock=args.clock)
+    except (TransportError, OSError, ValueError, SimClockError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 1
 

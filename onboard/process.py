@@ -78,7 +78,8 @@ def current_cpu() -> int:
 def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: float | None = None,
         capture: str | None = None, summary: str | None = None, log=print,
         autopilot=None, mavlink_urls: tuple[str, ...] = (), tlog: str | None = None,
-        time_scale: float = 1.0, team_urls: tuple[str, ...] = (), rt_priority: int = 0) -> int:
+        time_scale: float = 1.0, team_urls: tuple[str, ...] = (), rt_priority: int = 0,
+        clock: str = "wall") -> int:
     """Run the loop until SIGTERM/SIGINT (or `duration_s` of path time).
 
     `autopilot` (a MavlinkAutopilot) speaks on every `mavlink_urls` link
@@ -90,7 +91,12 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     only now, after start-up: the imports and kernel loading before it are heavy, and at
     real-time priority they starved the simulators sharing the machine (a SITL team lost its
     vehicle links in its first second).
+    `clock`: "wall" (the host's monotonic clock) or "lockstep:ADDRESS" (onboard/links/simclock.py):
+    the same body — node feeding, control step, autopilot, logs, events, summary — driven by
+    the wall clock or by the grants of a lock-step clock master.
     """
+    from onboard.links.simclock import parse_clock
+    clock_kind, clock_address = parse_clock(clock)
     node.warm_up()
     # Everything alive now (modules, compiled kernels, pymavlink's tables, the node) lives as
     # long as the process: moved out of the collector's reach, a full collection in flight
@@ -153,14 +159,23 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     scale = float(time_scale)
     period = 1.0 / (node.control_rate_hz * scale)           # wall seconds per control period
     next_tick = t0
-    n_events = 0
     late_s: list[tuple] = []    # (due, ran, cpu) of each missed deadline: CLOCK_MONOTONIC s, the CPU it woke on
-    first_uplink = None
 
-    def read_link(i: int, wall: float) -> None:
-        t = (wall - t0) * scale
+    # The feeding points: one function per input kind, the only places the node and the
+    # autopilot get input — a recorder or a replay driver wraps exactly these.
+    def feed_vehicle(data: bytes, t: float) -> None:
+        node.receive_vehicle(data, t)
+
+    def feed_mocap(datagram: bytes, t: float) -> None:
+        node.receive_mocap(datagram, t)
+
+    def feed_mavlink(i: int, msg, t: float, wall: float) -> None:
+        send(autopilot.handle(msg, i, t, wall))
+
+    def read_link(i: int, wall: float, t: float | None = None) -> None:
+        t = (wall - t0) * scale if t is None else t
         for msg in endpoints[i].read():
-            send(autopilot.handle(msg, i, t, wall))
+            feed_mavlink(i, msg, t, wall)
 
     def service(timeout_s: float) -> None:
         for key, _ in sel.select(timeout_s):
@@ -169,16 +184,39 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
             if key.data == "vehicle":
                 data = link.read()
                 if data:
-                    node.receive_vehicle(data, t)
+                    feed_vehicle(data, t)
             elif key.data == "mocap":
                 for datagram in mocap.read_all():
-                    node.receive_mocap(datagram, t)
+                    feed_mocap(datagram, t)
             else:
                 read_link(key.data, wall)
 
     step_s: list[float] = []        # compute time of each control step (estimate, guidance, law)
+    state = {"n_events": 0, "first_uplink": None}
+
+    def control_step(t: float, now: float) -> bytes:
+        """The control instant t (`now` the monotonic wall clock): node tick, uplink write,
+        autopilot streams, events to the log."""
+        c0 = time.perf_counter()
+        out = node.tick(t, wall_time_s=time.time())
+        step_s.append(time.perf_counter() - c0)
+        if out:
+            if state["first_uplink"] is None:
+                state["first_uplink"] = now - t0
+            link.write(out)
+        if autopilot is not None:
+            send(autopilot.tick(t, now))
+        for ev in node.core.events[state["n_events"]:]:
+            log(f"onboard[{node.vehicle_id}] t={ev.t_s:7.3f} {ev.severity.upper()}: {ev.text}")
+        state["n_events"] = len(node.core.events)
+        return out
+
     try:
-        while not stopping["flag"]:
+        if clock_kind == "lockstep":
+            state["first_uplink"] = 0.0          # the plant's clock is the simulated clock: no offset
+            _lockstep_loop(node, clock_address, link, mocap, endpoints, team_links, stopping, duration_s,
+                           feed_vehicle, feed_mocap, read_link, control_step)
+        while clock_kind == "wall" and not stopping["flag"]:
             service(max(0.0, next_tick - time.monotonic()))
             now = time.monotonic()
             if now >= next_tick:
@@ -195,19 +233,8 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                 for i in team_links:
                     read_link(i, now)
                 t = (now - t0) * scale
-                c0 = time.perf_counter()
-                out = node.tick(t, wall_time_s=time.time())
-                step_s.append(time.perf_counter() - c0)
-                if out:
-                    if first_uplink is None:
-                        first_uplink = now - t0
-                    link.write(out)
-                if autopilot is not None:
-                    send(autopilot.tick(t, now))
+                control_step(t, now)
                 next_tick += period
-                for ev in node.core.events[n_events:]:
-                    log(f"onboard[{node.vehicle_id}] t={ev.t_s:7.3f} {ev.severity.upper()}: {ev.text}")
-                n_events = len(node.core.events)
                 if duration_s is not None and node.finished(t, duration_s):
                     break
     finally:
@@ -217,7 +244,8 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
             if autopilot is not None:        # MAVLink counters: rx_packets, rx_bad, rx_unknown, ...
                 extra["mavlink"] = {"links": {str(i): {"url": ep.url, **ep.stats} for i, ep in endpoints.items()},
                                     "messages_in": autopilot.messages_in}
-            write_summary(node, summary, first_uplink_s=first_uplink, control_step_ms=step_stats_ms(step_s),
+            extra["clock"] = clock_kind
+            write_summary(node, summary, first_uplink_s=state["first_uplink"], control_step_ms=step_stats_ms(step_s),
                           control_period_s=period, late_ticks_s=late_s, **extra)
         node.close()
         for ep in endpoints.values():
@@ -229,6 +257,62 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         mocap.close()
     log(f"onboard[{node.vehicle_id}] stopped: {node.summary_line()}; missed control deadlines: {len(late_s)}")
     return 0
+
+
+FENCE_TIMEOUT_S = 10.0      # fenced bytes are in the kernel before the grant names them: only a bug waits this long
+
+
+def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict, team_links: list, stopping: dict,
+                   duration_s: float | None, feed_vehicle, feed_mocap, read_link, control_step) -> None:
+    """The lock-step driver: each GRANT of the clock master (sim_vehicle/flights/lockstep.py)
+    is one control tick at its `t_s`, fenced by what the vehicle delivered before it — per
+    downlink chunk and Vicon datagram, in order, its delivery instant and length. Exactly
+    those are read from the serial port and the mocap socket (they are in the kernel: the
+    serve wrote them before it said DONE) and fed with those stamps; then the tick, whose
+    uplink write is reported back (t, length) for the serve to ingest before it runs past t.
+    The next tick is k·period, as the in-process runner counts them."""
+    from onboard.links.simclock import ClockClient, SimClockError, read_exactly, recv_datagram
+
+    client = ClockClient(address, "onboard", node.vehicle_id)
+    period = 1.0 / node.control_rate_hz
+    fd = link.fileno()
+    gcs_links = [i for i in endpoints if i not in team_links]
+    k = 0
+    try:
+        while not stopping["flag"]:
+            msg = client.receive()
+            if msg["op"] == "stop":
+                break
+            if msg["op"] != "grant":
+                continue
+            t = float(msg["t_s"])
+            inputs = msg.get("inputs", ())
+            nbytes = sum(int(n) for kind, _, n in inputs if kind == "v")
+            data = read_exactly(fd, nbytes, FENCE_TIMEOUT_S, f"onboard {node.vehicle_id} downlink") if nbytes else b""
+            pos = 0
+            for kind, t_in, n in inputs:
+                n = int(n)
+                if kind == "v":
+                    feed_vehicle(data[pos:pos + n], float(t_in))
+                    pos += n
+                else:
+                    datagram = recv_datagram(mocap.sock, FENCE_TIMEOUT_S, f"onboard {node.vehicle_id} mocap")
+                    if len(datagram) != n:
+                        raise SimClockError(f"onboard {node.vehicle_id} mocap: a {len(datagram)}-byte datagram "
+                                            f"where the fence says {n}")
+                    feed_mocap(datagram, float(t_in))
+            now = time.monotonic()
+            for i in gcs_links:              # wall-paced peers (ground stations): what is there now
+                read_link(i, now, t)
+            for i in team_links:
+                read_link(i, now, t)
+            out = control_step(t, now)
+            k += 1
+            finished = duration_s is not None and node.finished(t, duration_s)
+            client.send({"op": "done", "t_s": t, "uplink": [[t, len(out)]] if out else [],
+                         "next_s": k * period, "finished": bool(finished)})
+    finally:
+        client.close()
 
 
 def step_stats_ms(step_s) -> dict:

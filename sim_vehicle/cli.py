@@ -112,7 +112,18 @@ def cmd_fly(args) -> int:
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: {exc}") from None
     show = not args.quiet and sys.stderr.isatty()
-    if args.processes:
+    speedup = args.speedup
+    if args.processes and args.clock == "lockstep":
+        if args.capture:
+            raise SystemExit("sim_vehicle fly: --capture records the wall-clock links: use it with --clock wall")
+        from sim_vehicle.flights.processes import fly_lockstep
+        update, close = _progress_bar(scenario.duration_s, f"{scenario.name} (lock-step processes, sim s)", show)
+        try:
+            result = fly_lockstep(scenario, args.condition, seed=args.seed, progress=update, work_dir=args.work_dir,
+                                  speedup=speedup, max_stall_s=args.max_stall_s)
+        finally:
+            close()
+    elif args.processes:
         from sim_vehicle.flights.processes import fly_processes, fly_team_processes
         update, close = _progress_bar(scenario.duration_s + 5, f"{scenario.name} (processes, wall s)", show)
         try:
@@ -160,6 +171,15 @@ def cmd_serve(args) -> int:
 
     scenario = load_scenario(args.scenario)
     scenario.condition(args.condition)
+    kind, address = args.clock
+    if kind == "lockstep":
+        if args.link != "pty":
+            raise SystemExit("sim_vehicle serve: --clock lockstep serves a pty link (--link pty)")
+        from sim_vehicle.flights.serve import serve_lockstep
+        return serve_lockstep(scenario, args.condition, address, mocap_host=args.mocap_host,
+                              mocap_port=args.mocap_port, truth_log=args.truth_log, summary=args.summary,
+                              seed=args.seed, out=lambda s: print(s, flush=True), vehicle_id=args.vehicle_id,
+                              position_m=args.position_m)
     return serve(scenario, args.condition, link=args.link, mocap_host=args.mocap_host, mocap_port=args.mocap_port,
                  truth_log=args.truth_log, capture=args.capture, summary=args.summary, seed=args.seed,
                  duration_s=args.duration_s, out=lambda s: print(s, flush=True),
@@ -192,6 +212,24 @@ def _position(text: str) -> tuple[float, float, float]:
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres (got {text!r})")
     return values
+
+
+def _speedup(text: str):
+    """--speedup: "max" (None: as fast as the processes allow) or a finite K > 0."""
+    from onboard.links.simclock import parse_speedup
+    try:
+        return parse_speedup(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _clock(text: str):
+    """--clock: ("wall", None) or ("lockstep", ADDRESS)."""
+    from onboard.links.simclock import parse_clock
+    try:
+        return parse_clock(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _positive(text: str) -> float:
@@ -302,6 +340,15 @@ def main(argv=None) -> int:
     fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")
     fly.add_argument("--capture", action="store_true", help="--processes: record the serial link at both ends")
     fly.add_argument("--quiet", action="store_true", help="no progress bar")
+    fly.add_argument("--clock", default="lockstep", choices=["lockstep", "wall"],
+                     help="--processes: lockstep (default: every process on one simulated clock, "
+                          "deterministic, stalls only pause time) or wall (real time, with the stall probe)")
+    fly.add_argument("--speedup", type=_speedup, default="max", metavar="K|max",
+                     help="--processes --clock lockstep: max (default: as fast as the processes allow) or "
+                          "K > 0 (simulated time paced at K times wall time)")
+    fly.add_argument("--max-stall-s", type=_positive, default=30.0, metavar="S",
+                     help="--clock lockstep: abort when a process has not answered for S s of wall time "
+                          "(default 30; a warning after 2 s)")
     fly.set_defaults(func=cmd_fly)
 
     srv = sub.add_parser("serve", help="run one simulated vehicle in real time behind a pty and a Vicon stream")
@@ -323,6 +370,9 @@ def main(argv=None) -> int:
                           "write --position-m=X,Y,Z when X is negative")
     srv.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
                      help="run plant, firmware, link and Vicon at K times wall time (default 1)")
+    srv.add_argument("--clock", type=_clock, default="wall", metavar="wall|lockstep:PATH",
+                     help="wall: real time (default); lockstep:PATH: run on the simulated time granted by the "
+                          "lock-step clock master listening on the Unix socket PATH (sim_vehicle clock)")
     srv.set_defaults(func=cmd_serve)
 
     run = sub.add_parser("run", help="multi-vehicle SITL: N simulated vehicles with their onboard autopilots, "

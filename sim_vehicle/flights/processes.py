@@ -285,3 +285,226 @@ def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: 
     if tmp is not None:
         tmp.cleanup()
     return result
+
+
+# -- lock-step ---------------------------------------------------------------------------------
+CLOCK_STOP_TIMEOUT_S = 10.0
+
+
+def _serve_cmd(scenario: Scenario, condition: str, port: int, f: dict, address: str, *,
+               vehicle_id: int | None = None, seed: int | None = None) -> list[str]:
+    cmd = [sys.executable, "-m", "sim_vehicle.cli", "serve", str(scenario.file), "--condition", condition,
+           "--mocap-port", str(port), "--truth-log", str(f["truth"]), "--summary", str(f["vehicle"]),
+           "--clock", f"lockstep:{address}"]
+    if vehicle_id is not None:
+        cmd += ["--vehicle-id", str(vehicle_id)]
+    if seed is not None:
+        cmd += ["--seed", str(seed)]
+    return cmd
+
+
+def _onboard_cmd(scenario: Scenario, spec, link: str, port: int, f: dict, address: str, extra=(), *,
+                 until_stopped: bool = False) -> list[str]:
+    cmd = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:127.0.0.1:{port}",
+           "--id", str(spec.id), "--airframe", str(spec.airframe_path), "--path", scenario.path,
+           "--controller", spec.controller, "--gains", spec.gains,
+           "--rate-hz", str(scenario.control_rate_hz), "--imu-period-ms", str(scenario.imu.period_ms),
+           "--log", str(f["onboard"]), "--summary", str(f["summary"]), "--clock", f"lockstep:{address}"]
+    if not until_stopped:
+        cmd += ["--duration-s", str(scenario.duration_s)]
+    for name, value in scenario.options_for(spec).items():
+        cmd += [f"--{name}", str(value)]
+    return cmd + list(extra)
+
+
+class _Children:
+    """The processes of a lock-step flight, by role and vehicle id: started, watched, stopped."""
+
+    def __init__(self):
+        self.procs: dict[tuple[str, int], tuple[subprocess.Popen, Path]] = {}
+
+    def start(self, role: str, vid: int, cmd: list[str], err: Path, stdout=None) -> subprocess.Popen:
+        p = subprocess.Popen(cmd, stdout=stdout, stderr=open(err, "wb"))
+        self.procs[(role, vid)] = (p, err)
+        return p
+
+    def name(self, role: str, vid: int) -> str:
+        p, _ = self.procs[(role, vid)]
+        what = "sim_vehicle serve" if role == "vehicle" else "onboard"
+        return f"{what} of vehicle {vid} (pid {p.pid})"
+
+    def check_alive(self) -> None:
+        for (role, vid), (p, err) in self.procs.items():
+            if p.poll() is not None:
+                raise FlightError(f"{self.name(role, vid)} exited with {p.returncode}: "
+                                  f"{err.read_text()[-2000:] if err.exists() else ''}")
+
+    def wait_all(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        for p, _ in self.procs.values():
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+    def stop_all(self) -> None:
+        for p, _ in self.procs.values():
+            if p.poll() is None:
+                p.kill()          # SIGKILL also ends a stopped (SIGSTOP) process
+        for p, _ in self.procs.values():
+            p.wait()
+
+
+def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
+                 work_dir: str | Path | None = None, progress=None, speedup: float | None = None,
+                 max_stall_s: float = 30.0, log=None) -> FlightResult:
+    """`fly --processes` on the lock-step clock (sim_vehicle/flights/lockstep.py): one `serve`
+    and one `onboard` per vehicle, every one of them on one simulated clock; as fast as the
+    processes allow (`speedup` None) or paced at K × wall time. The same flight as in
+    process, step for step. A [formation] scenario flies its team over the lock-step team
+    radio (sim_vehicle/links/team_hub.py LockstepHub)."""
+    from sim_vehicle.flights.lockstep import ClockMaster, LockstepError
+
+    scenario.condition(condition)
+    if log is None:
+        def log(s):
+            print(s, file=sys.stderr, flush=True)
+    work, tmp = _work_dir(work_dir, "tandem-lockstep-")
+    address = str(work / "clock.sock")
+    form = scenario.formation
+    specs = list(scenario.vehicles)
+    if form is None and len(specs) != 1:
+        raise FlightError(f"{scenario.name}: fly --processes takes one vehicle (got {len(specs)})")
+    files = {spec.id: _files(work, "" if form is None else str(spec.id)) for spec in specs}
+    master = ClockMaster(address, speedup=speedup, max_stall_s=max_stall_s, log=log)
+    children = _Children()
+    hub = None
+    wall0 = time.perf_counter()
+    try:
+        ports = {spec.id: free_udp_port() for spec in specs}
+        for spec in specs:
+            children.start("vehicle", spec.id, _serve_cmd(scenario, condition, ports[spec.id], files[spec.id], address,
+                                                          vehicle_id=None if form is None else spec.id, seed=seed),
+                           files[spec.id]["serve_err"], stdout=subprocess.PIPE)
+        if form is not None:
+            from sim_vehicle.links.team_hub import LockstepHub
+            hub = LockstepHub(impairment=scenario.mavlink_link, seed=scenario.seed if seed is None else seed,
+                              members=[spec.id for spec in specs])
+        for spec in specs:
+            serve_p = children.procs[("vehicle", spec.id)][0]
+            endpoints = _read_endpoints(serve_p, STARTUP_TIMEOUT_S)
+            extra = []
+            if form is not None:
+                extra = _team_args(form, spec, hub)
+            children.start("onboard", spec.id,
+                           _onboard_cmd(scenario, spec, endpoints["LINK"], ports[spec.id], files[spec.id], address,
+                                        extra, until_stopped=form is not None and spec.id == form.leader),
+                           files[spec.id]["onboard_err"])
+        expected = {(r, spec.id) for spec in specs for r in ("vehicle", "onboard")}
+        master.accept(expected, STARTUP_TIMEOUT_S, alive=children.check_alive)
+        if hub is not None:
+            hub.bind_members(master)
+        t_start = time.perf_counter()
+        done = None
+        if form is not None:
+            followers = set(form.followers)
+
+            def done(finished, active):
+                return followers <= finished
+        try:
+            master.run(done=done, progress=progress, team=hub)
+        except LockstepError as exc:
+            who = exc.who
+            raise FlightError(f"lock-step flight aborted: {exc}") from None
+        run_wall = time.perf_counter() - t_start
+        master.close()
+        children.wait_all(CLOCK_STOP_TIMEOUT_S)
+        for (role, vid), (p, err) in children.procs.items():
+            if p.returncode != 0:
+                raise FlightError(f"{children.name(role, vid)} exited with {p.returncode}: "
+                                  f"{err.read_text()[-2000:]}")
+    finally:
+        master.close()
+        children.stop_all()
+        if hub is not None:
+            hub.close()
+    stats = master.stats()
+    results = {}
+    for spec in specs:
+        f = files[spec.id]
+        results[spec.id] = assemble_vehicle_lockstep(scenario, spec, f["truth"], f["onboard"], f["vehicle"],
+                                                     f["summary"], follower=form is not None and spec.id in form.followers)
+    if form is not None:
+        from sim_vehicle.flights.team import add_formation_figures
+        summaries = {vid: json.loads(files[vid]["summary"].read_text()) for vid in form.followers}
+        add_formation_figures(scenario, results, {vid: summaries[vid].get("leader_timeouts", 0) for vid in summaries})
+    result = FlightResult(scenario, condition, [results[s.id] for s in specs], run_wall, "processes")
+    result.clock = {"clock": "lockstep", "speedup_requested": "max" if speedup is None else speedup,
+                    "paused_s": stats["paused_s"], "pauses": stats["pauses"], "sim_s": stats["sim_s"],
+                    "startup_s": t_start - wall0}
+    if tmp is not None:
+        tmp.cleanup()
+    return result
+
+
+def _team_args(form, spec, hub) -> list[str]:
+    extra = ["--team", hub.member_url(spec.id),
+             "--param", f"TDM_FOL_TO_S={form.timeout_s}", "--param", f"TDM_SEP_MIN={form.min_separation_m}"]
+    if spec.id in form.followers:
+        fs = form.followers[spec.id]
+        extra += ["--param", f"TDM_FOL_LEAD={fs.follows}", "--param", f"TDM_FOL_HEAD={form.leader}",
+                  "--param", f"TDM_FOL_D={fs.distance_m}",
+                  "--param", f"TDM_FOL_RHO={math.degrees(fs.incidence_rad)}",
+                  "--param", f"TDM_FOL_SIG={math.degrees(fs.bearing_rad)}"]
+    return extra
+
+
+def assemble_vehicle_lockstep(scenario: Scenario, spec, truth_log: Path, flight_log: Path,
+                              vehicle_summary: Path, onboard_summary: Path, follower: bool = False) -> VehicleResult:
+    """One vehicle's FlightRecord from a lock-step flight's logs, joined on simulated time —
+    the serve writes one truth row per control tick, stamped with the tick's exact t — and
+    sampled as the in-process runner samples it (runner.VehicleSim.record_tick): every tick
+    from the path's start in a recorded mode, up to path start + duration (or a second after
+    landing)."""
+    truth = read_csv_log(truth_log)
+    flight = read_csv_log(flight_log)
+    onboard = json.loads(onboard_summary.read_text())
+    vehicle = json.loads(vehicle_summary.read_text())
+    path_t0 = onboard.get("path_t0_s")
+    if path_t0 is None:
+        raise FlightError(f"the onboard process never started the path (events: {onboard.get('events')})")
+    path_t0 = float(path_t0)
+    truth_at = {float(t): i for i, t in enumerate(truth["t_s"])}
+    x_cols = np.column_stack([truth[f"x{i}"] for i in range(17)])
+    path = make_path(scenario.path)
+    builder = FlightRecordBuilder()
+    t_end = path_t0 + scenario.duration_s
+    for i, (t, mode) in enumerate(zip(flight["t_s"], flight["mode"])):
+        t = float(t)
+        if t < path_t0:
+            continue
+        if t >= t_end:
+            break
+        if mode in FLYING_MODES:
+            j = truth_at.get(t)
+            if j is None:
+                continue
+            tp = t - path_t0
+            ref = path.reference(min(tp, path.duration_s))
+            ref_p = (np.array([flight["ref_x_m"][i], flight["ref_y_m"][i], flight["ref_z_m"][i]])
+                     if scenario.kind != "attitude" else reference_position(scenario, ref))
+            builder.append(tp, x_cols[j], ref_p, reference_quaternion(scenario, ref), flight["thrust_n"][i],
+                           [flight["tau_x_nm"][i], flight["tau_y_nm"][i], flight["tau_z_nm"][i]],
+                           [flight["x_m"][i], flight["y_m"][i], flight["z_m"][i]])
+        elif mode in ("landed", "link_lost"):
+            t_end = min(t_end, t + 1.0)
+    if len(builder) == 0:
+        raise FlightError("no overlapping samples between the vehicle and onboard logs")
+    link = dict(onboard["link"])
+    link["frames_bad"] = link["frames_bad_downlink"] + sum(
+        vehicle.get(k, 0) for k in ("rx_bad_crc", "rx_bad_length", "rx_unknown_type", "rx_bad_value"))
+    link["command_timeouts"] = vehicle.get("command_timeouts", 0)
+    events = [Event(**e) for e in onboard.get("events", [])]
+    return VehicleResult(spec.id, builder.build(), link, events, path_t0, deadline_misses=0,
+                         control_step_ms=onboard.get("control_step_ms"), late_ticks_s=None,
+                         onboard_scheduling=onboard.get("scheduling"))

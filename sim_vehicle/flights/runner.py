@@ -66,6 +66,7 @@ class FlightResult:
     wall_s: float
     mode: str                # "in-process" or "processes"
     host_stalls: dict | None = None          # --processes: the stall probe's summary (sim_vehicle/flights/stall_probe.py)
+    clock: dict | None = None                # --processes on the lock-step clock: its figures (flights/lockstep.py)
 
     def attribute_deadline_misses(self, probe: dict | None) -> None:
         """Set each vehicle's deadline_misses_host_stall and host_stalls from the probe's JSON."""
@@ -121,6 +122,11 @@ class FlightResult:
             out["vehicles"][str(v.vehicle_id)] = entry
         if self.host_stalls is not None:
             out["host_stalls"] = self.host_stalls
+        if self.clock is not None:
+            out.update(self.clock)
+        elif self.mode == "processes":
+            out["clock"] = "wall"
+            out["speedup_requested"] = 1.0
         return out
 
 
@@ -139,43 +145,39 @@ def reference_quaternion(scenario: Scenario, ref) -> np.ndarray:
     return quat.from_euler(0.0, 0.0, ref.yaw_rad)
 
 
-class VehicleSim:
-    """One vehicle of an in-process flight: its plant and firmware, serial-link emulation,
-    Vicon emulator and onboard node, serviced only at its own instants (firmware events, link
-    deliveries, Vicon frames, control ticks). `next_event_s()` says when it next has
-    something to do; `step(t)` does everything due at t. A team flight interleaves several.
+class VehicleSide:
+    """The vehicle side of one vehicle's flight: plant and firmware, both directions of the
+    serial link (BytePipes) and the Vicon emulator — what `sim_vehicle serve` runs. Its
+    instants are the firmware's events, the link deliveries, the Vicon frames and the onboard
+    node's control ticks; `step(t, tick_due, ...)` does everything due at t, in this order:
+    vehicle advance, downlink chunks to the node, uplink chunks to the vehicle, Vicon datagrams
+    to the node. The two deliveries to the node are the only outputs (`deliver_vehicle(data,
+    t)`, `deliver_mocap(datagram, t)`): the in-process runner calls the node's inputs with
+    them, a lock-step `serve` writes them to the pty and the UDP socket and reports (t, length)
+    of each (sim_vehicle/flights/lockstep.py), so both give the node the same calls.
+
+    Bytes are handed over in whole chunks (`BytePipe.read_chunks`): one written frame arrives
+    at once, as an XBee and a USB-serial adapter hand them to the host — the parser acts only
+    on whole frames, so a frame's stamp is its last byte's arrival either way.
     """
 
-    def __init__(self, scenario: Scenario, cond, spec, seed: int | None, team=None, follower=None):
-        self.scenario, self.spec = scenario, spec
+    def __init__(self, scenario: Scenario, cond, spec, seed: int | None):
         setup = vehicle_setup(scenario, cond, spec)
         sd = seeds(scenario, spec.id, seed)
         self.vehicle = make_vehicle(setup, sd["firmware"])
         self.vicon = make_vicon(scenario, spec, sd["vicon"])
         self.link = LinkPair(link_params(scenario), seed=sd["link"])
-        self.node = build_node(spec.id, spec.airframe_path, scenario.path, spec.controller, spec.gains,
-                               rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms,
-                               controller_options=scenario.options_for(spec), team=team, follower=follower)
-        self.core = self.node.core
-        self.period = 1.0 / scenario.control_rate_hz
-        self.builder = FlightRecordBuilder()
-        self.k_ctrl = 0
-        self.t_end = math.inf                   # path start + duration (or a second after landing)
         self.x_view = self.vehicle.plant.x_view
         self.up_due = self.down_due = math.inf  # completion times of chunks in the two pipes
         self.up_q: list[float] = []
         self.down_q: list[float] = []
-        self.ticked = False                     # the last step ran a control tick
 
     def next_event_s(self) -> float:
-        return min(self.k_ctrl * self.period, self.vehicle.next_event_s(), self.vicon.next_event_s(),
-                   self.up_due, self.down_due)
+        return min(self.vehicle.next_event_s(), self.vicon.next_event_s(), self.up_due, self.down_due)
 
-    def step(self, t: float) -> None:
-        vehicle, link, node, core = self.vehicle, self.link, self.node, self.core
-        t_ctrl = self.k_ctrl * self.period
-        self.ticked = False
-        if t >= vehicle.next_event_s() or t >= self.vicon.next_event_s() or t >= self.up_due or t >= t_ctrl - 1e-12:
+    def step(self, t: float, tick_due: bool, deliver_vehicle, deliver_mocap) -> None:
+        vehicle, link = self.vehicle, self.link
+        if tick_due or t >= vehicle.next_event_s() or t >= self.vicon.next_event_s() or t >= self.up_due:
             for t_emit, data in vehicle.advance_to(t):
                 link.downlink.write(data, t_emit)
                 heapq.heappush(self.down_q, link.downlink.last_delivery_s())
@@ -184,40 +186,96 @@ class VehicleSim:
             while self.down_q and self.down_q[0] <= t + 1e-12:
                 heapq.heappop(self.down_q)
             self.down_due = self.down_q[0] if self.down_q else math.inf
-            node.receive_vehicle(link.downlink.read(t), t)
+            data = link.downlink.read_chunks(t)
+            if data:
+                deliver_vehicle(data, t)
         if t >= self.up_due:
             while self.up_q and self.up_q[0] <= t + 1e-12:
                 heapq.heappop(self.up_q)
             self.up_due = self.up_q[0] if self.up_q else math.inf
-            vehicle.receive(link.uplink.read(t), t)
+            vehicle.receive(link.uplink.read_chunks(t), t)
         if t >= self.vicon.next_event_s():
             for t_deliver, datagram in self.vicon.sample(t, self.x_view):
-                node.receive_mocap(datagram, t_deliver)
+                deliver_mocap(datagram, t_deliver)
 
-        if t >= t_ctrl - 1e-12:
+    def uplink(self, data: bytes, t: float) -> None:
+        """What the node wrote at its control tick t."""
+        if data:
+            self.link.uplink.write(data, t)
+            heapq.heappush(self.up_q, self.link.uplink.last_delivery_s())
+            self.up_due = self.up_q[0]
+
+    def step_until(self, t_from: float, t_tick: float, deliver_vehicle, deliver_mocap) -> float:
+        """Every instant from `t_from` (the last one run) up to and including the node's next
+        control tick `t_tick`, exactly as the in-process loop visits them; returns the instant
+        the tick runs at (the loop's tolerance can make it a hair before `t_tick`)."""
+        t = t_from
+        while True:
+            t = max(t, min(self.next_event_s(), t_tick))
+            tick_due = t >= t_tick - 1e-12
+            self.step(t, tick_due, deliver_vehicle, deliver_mocap)
+            if tick_due:
+                return t
+
+
+class VehicleSim:
+    """One vehicle of an in-process flight: its vehicle side (plant, firmware, serial-link
+    emulation, Vicon emulator: VehicleSide) and onboard node, joined by direct calls and
+    serviced only at its own instants (firmware events, link deliveries, Vicon frames,
+    control ticks). `next_event_s()` says when it next has something to do; `step(t)` does
+    everything due at t. A team flight interleaves several.
+    """
+
+    def __init__(self, scenario: Scenario, cond, spec, seed: int | None, team=None, follower=None):
+        self.scenario, self.spec = scenario, spec
+        self.side = VehicleSide(scenario, cond, spec, seed)
+        self.vehicle, self.vicon, self.link = self.side.vehicle, self.side.vicon, self.side.link
+        self.node = build_node(spec.id, spec.airframe_path, scenario.path, spec.controller, spec.gains,
+                               rate_hz=scenario.control_rate_hz, imu_period_ms=scenario.imu.period_ms,
+                               controller_options=scenario.options_for(spec), team=team, follower=follower)
+        self.core = self.node.core
+        self.period = 1.0 / scenario.control_rate_hz
+        self.builder = FlightRecordBuilder()
+        self.k_ctrl = 0
+        self.t_end = math.inf                   # path start + duration (or a second after landing)
+        self.x_view = self.side.x_view
+        self.ticked = False                     # the last step ran a control tick
+
+    def next_event_s(self) -> float:
+        return min(self.k_ctrl * self.period, self.side.next_event_s())
+
+    def step(self, t: float) -> None:
+        node, core = self.node, self.core
+        t_ctrl = self.k_ctrl * self.period
+        self.ticked = False
+        tick_due = t >= t_ctrl - 1e-12
+        self.side.step(t, tick_due, node.receive_vehicle, node.receive_mocap)
+        if tick_due:
             out = node.tick(t)
             self.ticked = True
-            if out:
-                link.uplink.write(out, t)
-                heapq.heappush(self.up_q, link.uplink.last_delivery_s())
-                self.up_due = self.up_q[0]
+            self.side.uplink(out, t)
             self.k_ctrl += 1
-            sc = self.scenario
-            if core.path_t0_s is not None:
-                if math.isinf(self.t_end):
-                    self.t_end = core.path_t0_s + sc.duration_s
-                ref = core.last_reference
-                if ref is not None and core.mode in RECORDED_MODES:
-                    cmd = core.last_command
-                    self.builder.append(t - core.path_t0_s, self.x_view, reference_position(sc, ref),
-                                        reference_quaternion(sc, ref),
-                                        cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m,
-                                        cmd.desired_quaternion)
-                elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
-                    self.t_end = min(self.t_end, t + 1.0)       # down and done: a second more for the record
-            elif t > START_TIMEOUT_S:
-                raise FlightError(f"{sc.name}: the onboard node of vehicle {self.spec.id} was not flying after "
-                                  f"{START_TIMEOUT_S:g} s (mode {core.mode.value}; events: {[e.text for e in core.events]})")
+            self.record_tick(t)
+
+    def record_tick(self, t: float) -> None:
+        """The flight record's sample of the control tick at t (and the end of the flight)."""
+        core = self.core
+        sc = self.scenario
+        if core.path_t0_s is not None:
+            if math.isinf(self.t_end):
+                self.t_end = core.path_t0_s + sc.duration_s
+            ref = core.last_reference
+            if ref is not None and core.mode in RECORDED_MODES:
+                cmd = core.last_command
+                self.builder.append(t - core.path_t0_s, self.x_view, reference_position(sc, ref),
+                                    reference_quaternion(sc, ref),
+                                    cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m,
+                                    cmd.desired_quaternion)
+            elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
+                self.t_end = min(self.t_end, t + 1.0)       # down and done: a second more for the record
+        elif t > START_TIMEOUT_S:
+            raise FlightError(f"{sc.name}: the onboard node of vehicle {self.spec.id} was not flying after "
+                              f"{START_TIMEOUT_S:g} s (mode {core.mode.value}; events: {[e.text for e in core.events]})")
 
     def result(self) -> VehicleResult:
         core = self.core

@@ -26,6 +26,8 @@ import dataclasses
 import gc
 import json
 import math
+import os
+import select
 import selectors
 import signal
 import time
@@ -199,4 +201,99 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
         sender.close()
         endpoint.close()
         sel.close()
+    return 0
+
+
+FENCE_TIMEOUT_S = 10.0      # fenced bytes are in the kernel before the grant names them: only a bug waits this long
+
+
+def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
+                   mocap_host: str = "127.0.0.1", mocap_port: int = 51001, truth_log: str | None = None,
+                   summary: str | None = None, seed: int | None = None, out=print,
+                   vehicle_id: int | None = None, position_m=None) -> int:
+    """`serve --clock lockstep:ADDRESS`: the vehicle side of a lock-step flight.
+
+    Runs exactly the in-process runner's vehicle side (runner.VehicleSide: plant, firmware,
+    both BytePipes, the Vicon emulator) on the simulated time the clock master grants
+    (sim_vehicle/flights/lockstep.py). Each GRANT names the onboard's next control tick and
+    the uplink bytes it wrote at its last one ((t, length) per write): those are read from the
+    pty and written into the uplink pipe at t, then every instant up to the tick is run; each
+    downlink chunk is written to the pty and each Vicon datagram sent when the model delivers
+    it, and the DONE reports both ((kind, t, length), in order) so that the onboard feeds its
+    node exactly those, with those stamps. The truth log gets one row per control tick,
+    stamped with simulated time only (wall_s NaN: two runs give byte-identical logs)."""
+    from onboard.links.simclock import ClockClient, read_exactly
+    from sim_vehicle.flights.runner import VehicleSide
+
+    spec = served_vehicle(scenario, vehicle_id=vehicle_id, position_m=position_m)
+    cond = scenario.condition(condition)
+    side = VehicleSide(scenario, cond, spec, seed)
+    gc.collect()
+    gc.freeze()
+    endpoint = PtyEndpoint(link_params(scenario))          # its fds only: the pipes are the side's
+    sender = ViconUdpSender(mocap_host, mocap_port)
+    log = CsvLog(truth_log, TRUTH_COLUMNS) if truth_log else None
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)           # Ctrl-C goes to the master, which stops us
+    out(f"LINK {endpoint.spec}")
+    out(f"MOCAP udp:{mocap_host}:{mocap_port}")
+    client = ClockClient(clock_address, "vehicle", spec.id)
+    out("READY")
+    fd = endpoint.master_fd
+    delivered: list = []
+
+    def to_pty(data: bytes, t: float) -> None:
+        view = memoryview(data)
+        while view:
+            try:
+                n = os.write(fd, view)
+            except BlockingIOError:
+                select.select([], [fd], [], 1.0)
+                continue
+            view = view[n:]
+        delivered.append(("v", t, len(data)))
+
+    def to_mocap(datagram: bytes, t: float) -> None:
+        before = sender.sent
+        sender.send(datagram)
+        if sender.sent > before:
+            delivered.append(("m", t, len(datagram)))
+
+    t = 0.0
+    reason = "stopped"
+    try:
+        while True:
+            msg = client.receive()
+            if msg["op"] == "stop":
+                reason = msg.get("reason", "stopped")
+                break
+            if msg["op"] != "grant":
+                continue
+            for t_w, n in msg.get("uplink", ()):
+                side.uplink(read_exactly(fd, int(n), FENCE_TIMEOUT_S, f"vehicle {spec.id} uplink"), float(t_w))
+            delivered = []
+            t = side.step_until(t, float(msg["t_s"]), to_pty, to_mocap)
+            if log is not None:
+                log.write([math.nan, t] + [float(v) for v in side.x_view])
+            client.send({"op": "done", "t_s": t, "inputs": delivered})
+    finally:
+        counters = dict(side.vehicle.counters)
+        counters["late_ticks"] = 0
+        counters["t_s"] = side.vehicle.t_s
+        counters["t0_wall_s"] = None
+        counters["clock"] = "lockstep"
+        counters["touchdowns"] = [list(td) for td in side.vehicle.plant.touchdowns]
+        counters["stop_reason"] = reason
+        if vehicle_id is not None:
+            counters["vehicle_id"] = spec.id
+        if summary:
+            with open(summary, "w") as fh:
+                json.dump(counters, fh, indent=1)
+                fh.flush()
+                os.fsync(fh.fileno())
+        if log is not None:
+            log.close()
+        sender.close()
+        endpoint.close()
+        client.close()
     return 0

@@ -1,0 +1,184 @@
+"""The lock-step clock's wire format and its participant end: the one codec both the clock
+master (sim_vehicle/flights/lockstep.py) and every participant (`sim_vehicle serve`,
+`onboard`) use. It lives here because onboard never imports sim_vehicle.
+
+A participant connects to the master's Unix stream socket (EOF on it = the participant
+died), says who it is, and then answers each GRANT with a DONE::
+
+    → {"op": "hello", "role": "vehicle"|"onboard", "id": 1, "pid": 1234}
+    ← {"op": "grant", "t_s": 0.02, ...fences...}
+    → {"op": "done", ...what it delivered or wrote...}
+    ← {"op": "stop"}
+
+One JSON object per line. Times travel as float64 exactly: Python's json writes a float as
+its repr, the shortest text that reads back as the same float, so a stamp the serve computed
+is the stamp the onboard feeds its node, bit for bit.
+
+`--clock` values (`parse_clock`): ``wall`` (the host's monotonic clock, today's real-time
+mode) or ``lockstep:PATH`` (join the master listening on the Unix socket PATH).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import time
+
+ROLES = ("vehicle", "onboard")
+CLOCK_KINDS = ("lockstep", "wall")
+
+
+class SimClockError(RuntimeError):
+    """The clock connection failed or said something this end does not understand."""
+
+
+def parse_clock(text: str) -> tuple[str, str | None]:
+    """("wall", None) or ("lockstep", ADDRESS) from a --clock value; ValueError with the reason."""
+    kind, sep, address = str(text).partition(":")
+    if kind == "wall" and not sep:
+        return "wall", None
+    if kind == "lockstep":
+        if not address:
+            raise ValueError(f"--clock lockstep needs the clock master's address: lockstep:PATH (got {text!r})")
+        return "lockstep", address
+    raise ValueError(f"--clock must be wall or lockstep:PATH (got {text!r}; kinds: {', '.join(CLOCK_KINDS)})")
+
+
+def parse_speedup(text) -> float | None:
+    """None for "max" (as fast as the machine allows), else a finite K > 0; ValueError with the reason."""
+    if isinstance(text, str) and text.strip().lower() == "max":
+        return None
+    try:
+        k = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"--speedup must be a number K > 0 or 'max' (got {text!r})") from None
+    if not (math.isfinite(k) and k > 0.0):
+        raise ValueError(f"--speedup must be a finite number K > 0 or 'max' (got {text!r})")
+    return k
+
+
+def encode(msg: dict) -> bytes:
+    return (json.dumps(msg, separators=(",", ":"), allow_nan=True) + "\n").encode()
+
+
+class LineReader:
+    """Messages out of a stream socket: one JSON object per line."""
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self._buf = b""
+
+    def pending(self) -> bool:
+        return b"\n" in self._buf
+
+    def feed(self) -> bool:
+        """Read what the socket has (blocking once); False at EOF."""
+        try:
+            data = self.sock.recv(1 << 16)
+        except ConnectionResetError:
+            data = b""
+        if not data:
+            return False
+        self._buf += data
+        return True
+
+    def take(self) -> dict:
+        line, _, self._buf = self._buf.partition(b"\n")
+        try:
+            msg = json.loads(line)
+        except ValueError as exc:
+            raise SimClockError(f"malformed clock message {line[:80]!r}: {exc}") from None
+        if not isinstance(msg, dict) or "op" not in msg:
+            raise SimClockError(f"clock message without an op: {line[:80]!r}")
+        return msg
+
+
+class ClockClient:
+    """A participant's end of the clock connection."""
+
+    def __init__(self, address: str, role: str, vehicle_id: int, timeout_s: float = 30.0):
+        if role not in ROLES:
+            raise SimClockError(f"unknown clock role {role!r} (roles: {', '.join(ROLES)})")
+        self.address, self.role, self.vehicle_id = address, role, int(vehicle_id)
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.sock.connect(address)
+                break
+            except (FileNotFoundError, ConnectionRefusedError) as exc:
+                if time.monotonic() > deadline:
+                    raise SimClockError(f"no lock-step clock at {address}: {exc}") from None
+                time.sleep(0.05)
+        self.reader = LineReader(self.sock)
+        self.send({"op": "hello", "role": role, "id": self.vehicle_id, "pid": os.getpid()})
+
+    def send(self, msg: dict) -> None:
+        try:
+            self.sock.sendall(encode(msg))
+        except OSError as exc:
+            raise SimClockError(f"the lock-step clock at {self.address} went away: {exc}") from None
+
+    def receive(self) -> dict:
+        """The next message from the master (blocks); {"op": "stop"} when the master is gone —
+        a participant without its clock has nothing left to do."""
+        while not self.reader.pending():
+            try:
+                alive = self.reader.feed()
+            except InterruptedError:
+                continue
+            if not alive:
+                return {"op": "stop", "reason": "clock connection closed"}
+        return self.reader.take()
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+
+def read_exactly(fd: int, n: int, timeout_s: float, what: str) -> bytes:
+    """Exactly n bytes from a (non-blocking) file descriptor: a fence says they were written
+    before the grant, so they are in the kernel or about to be; SimClockError after `timeout_s`."""
+    import select
+    out = bytearray()
+    deadline = time.monotonic() + timeout_s
+    while len(out) < n:
+        try:
+            chunk = os.read(fd, n - len(out))
+        except (BlockingIOError, InterruptedError):
+            chunk = None
+        if chunk:
+            out += chunk
+            continue
+        if chunk == b"":
+            raise SimClockError(f"{what}: end of file with {n - len(out)} of {n} fenced bytes unread")
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise SimClockError(f"{what}: {len(out)} of the {n} fenced bytes arrived within {timeout_s:g} s")
+        select.select([fd], [], [], min(left, 1.0))
+    return bytes(out)
+
+
+def recv_datagram(sock: socket.socket, timeout_s: float, what: str) -> bytes:
+    """One datagram from a (non-blocking) UDP socket, waiting up to `timeout_s` for it."""
+    import select
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return sock.recv(65535)
+        except (BlockingIOError, InterruptedError):
+            pass
+        except ConnectionRefusedError:
+            continue
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise SimClockError(f"{what}: a fenced datagram did not arrive within {timeout_s:g} s")
+        select.select([sock], [], [], min(left, 1.0))
+
+
+__all__ = ["ClockClient", "SimClockError", "parse_clock", "parse_speedup", "read_exactly", "recv_datagram",
+           "encode", "LineReader", "ROLES", "CLOCK_KINDS"]

@@ -1,0 +1,311 @@
+"""The lock-step clock master: one simulated clock for every process of a flight.
+
+Each `sim_vehicle serve` (role "vehicle") and each `onboard` (role "onboard") connects to the
+master's Unix stream socket, says who it is, and from then on runs only on the simulated
+time it is granted (the wire format: onboard/links/simclock.py). A vehicle pair is one
+in-process runner split at the link boundary (runner.VehicleSide | OnboardNode):
+
+1. GRANT the serve up to the onboard's next control tick T, with the uplink bytes the onboard
+   wrote at its last tick ((t, length) per write). The serve reads exactly those from the pty
+   and puts them into the uplink pipe at t, runs every instant up to and including T as the
+   in-process loop does, writes each downlink chunk to the pty and sends each Vicon datagram
+   as the link models deliver them, and says DONE with (kind, t, length) of each, in order.
+2. GRANT the onboard the tick T with those fences. It reads exactly those bytes and datagrams
+   (they are in the kernel already, so nothing a scheduler does can change what a step
+   sees), feeds its node with the recorded stamps in order, ticks, writes the uplink and says
+   DONE with (t, length) of the write and its next tick k·period.
+
+The onboard emits only at its ticks, so one grant covers a whole control period of the serve
+(conservative synchronisation with lookahead): two round trips per control period, whatever
+the plant's 1 kHz steps, link deliveries and Vicon frames in between. The calls the node
+gets are the in-process runner's, so the flights are the same by construction.
+
+N vehicles share the clock: every round grants each vehicle due at the earliest tick, all
+serves at once and then all onboards at once (the two cores work in parallel), and a slow
+one paces all. A participant that stops (SIGSTOP, a debugger, a host stall) only pauses
+time: a warning after `warn_after_s` of wall time, an abort after `max_stall_s`. One that
+dies (EOF on its connection) aborts the flight naming it, or — `on_death="remove"`, for
+`sim_vehicle run` — is removed with its vehicle while the others fly on.
+
+`speedup` None runs as fast as the participants allow; K paces simulated time at K × wall
+time (the master sleeps before a grant that would run ahead). `stats()` has the achieved
+realtime_factor (sim/wall), the pauses ridden out and their total wall time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import select
+import socket
+import time
+
+from onboard.links.simclock import LineReader, SimClockError, encode
+
+PAUSE_S = 0.25        # an answer this late (wall) is a stall ridden out, not a slow step
+
+
+class LockstepError(RuntimeError):
+    """The lock-step flight cannot go on; carries the reason (and who caused it)."""
+
+    def __init__(self, reason: str, who: str | None = None):
+        super().__init__(reason)
+        self.who = who
+
+
+@dataclasses.dataclass(eq=False)
+class Participant:
+    sock: socket.socket
+    reader: LineReader
+    role: str
+    vehicle_id: int
+    pid: int | None
+
+    @property
+    def name(self) -> str:
+        what = "sim_vehicle serve" if self.role == "vehicle" else "onboard"
+        return f"{what} of vehicle {self.vehicle_id} (pid {self.pid})"
+
+
+class ClockMaster:
+    def __init__(self, address: str, *, speedup: float | None = None, max_stall_s: float = 30.0,
+                 warn_after_s: float = 2.0, on_death: str = "abort", log=print):
+        if on_death not in ("abort", "remove"):
+            raise ValueError(f"on_death must be abort or remove (got {on_death!r})")
+        self.address = str(address)
+        self.speedup = speedup
+        self.max_stall_s = float(max_stall_s)
+        self.warn_after_s = float(warn_after_s)
+        self.on_death = on_death
+        self.log = log
+        self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            os.unlink(self.address)
+        except FileNotFoundError:
+            pass
+        self.server.bind(self.address)
+        self.server.listen(64)
+        self.participants: dict[tuple[str, int], Participant] = {}
+        self.removed: list[str] = []
+        self.sim_s = 0.0
+        self.pauses = 0
+        self.paused_s = 0.0
+        self.rounds = 0
+        self.wall0: float | None = None
+        self.wall_end: float | None = None
+        self._pace_anchor: tuple[float, float] | None = None     # (wall, sim) the pacing counts from
+
+    # -- registration ----------------------------------------------------------------------
+    def accept(self, expected: set[tuple[str, int]], timeout_s: float, alive=None) -> None:
+        """Wait until every (role, vehicle id) of `expected` has said hello. `alive()` is
+        called meanwhile and may raise (a child that exited before joining)."""
+        deadline = time.monotonic() + timeout_s
+        pending: list[tuple[socket.socket, LineReader]] = []
+        while not expected <= set(self.participants):
+            if time.monotonic() > deadline:
+                missing = sorted(expected - set(self.participants))
+                raise LockstepError(f"these did not join the lock-step clock within {timeout_s:g} s: "
+                                    + ", ".join(f"{r} {v}" for r, v in missing))
+            if alive is not None:
+                alive()
+            ready, _, _ = select.select([self.server] + [s for s, _ in pending], [], [], 0.2)
+            for s in ready:
+                if s is self.server:
+                    conn, _ = self.server.accept()
+                    pending.append((conn, LineReader(conn)))
+                    continue
+                reader = next(r for c, r in pending if c is s)
+                if not reader.feed():
+                    pending = [(c, r) for c, r in pending if c is not s]
+                    s.close()
+                    continue
+                while reader.pending():
+                    msg = reader.take()
+                    if msg.get("op") != "hello":
+                        raise LockstepError(f"a clock participant spoke before saying hello: {msg!r}")
+                    key = (str(msg.get("role")), int(msg.get("id", 0)))
+                    if key in self.participants:
+                        raise LockstepError(f"two participants say they are {key[0]} {key[1]}")
+                    self.participants[key] = Participant(s, reader, key[0], key[1], msg.get("pid"))
+                    pending = [(c, r) for c, r in pending if c is not s]
+                    break
+
+    # -- exchanges ------------------------------------------------------------------------
+    def _died(self, p: Participant) -> None:
+        """EOF on p's connection: abort, or remove its vehicle (both its processes)."""
+        if self.on_death == "abort":
+            raise LockstepError(f"{p.name} died (its clock connection closed)", p.name)
+        self.log(f"lockstep: {p.name} died: vehicle {p.vehicle_id} removed from the clock; the others fly on")
+        self.removed.append(p.name)
+        self.remove_vehicle(p.vehicle_id, reason=f"{p.name} died")
+
+    def remove_vehicle(self, vehicle_id: int, reason: str = "finished") -> None:
+        for role in ("vehicle", "onboard"):
+            p = self.participants.pop((role, vehicle_id), None)
+            if p is not None:
+                try:
+                    p.sock.sendall(encode({"op": "stop", "reason": reason}))
+                except OSError:
+                    pass
+                p.sock.close()
+
+    def exchange(self, grants: dict[tuple[str, int], dict]) -> dict[tuple[str, int], dict]:
+        """Send every grant, then wait for every answer (a participant removed meanwhile has
+        none). Watches every connection, so a death anywhere is seen at once."""
+        for key, msg in grants.items():
+            p = self.participants.get(key)
+            if p is None:
+                continue
+            try:
+                p.sock.sendall(encode(msg))
+            except OSError:
+                self._died(p)
+        replies: dict[tuple[str, int], dict] = {}
+        t_start = time.monotonic()
+        warned = False
+        while True:
+            waiting = [k for k in grants if k in self.participants and k not in replies]
+            if not waiting:
+                break
+            for k in list(waiting):
+                p = self.participants.get(k)
+                if p is not None and p.reader.pending():
+                    replies[k] = self._take(p)
+            waiting = [k for k in grants if k in self.participants and k not in replies]
+            if not waiting:
+                break
+            socks = {p.sock: p for p in self.participants.values()}
+            ready, _, _ = select.select(list(socks), [], [], 0.5)
+            for s in ready:
+                p = socks[s]
+                if (p.role, p.vehicle_id) not in self.participants:
+                    continue
+                if not p.reader.feed():
+                    self._died(p)
+            waited = time.monotonic() - t_start
+            if waited > self.warn_after_s and not warned:
+                who = ", ".join(self.participants[k].name for k in waiting if k in self.participants)
+                self.log(f"lockstep: waiting {waited:.1f} s (wall) for {who} at t = {self.sim_s:.3f} s: "
+                         f"simulated time is paused (abort after {self.max_stall_s:g} s)")
+                warned = True
+            if waited > self.max_stall_s:
+                who = ", ".join(self.participants[k].name for k in waiting if k in self.participants)
+                raise LockstepError(f"{who} did not answer within --max-stall-s {self.max_stall_s:g} s "
+                                    f"(t = {self.sim_s:.3f} s)", who)
+        waited = time.monotonic() - t_start
+        if waited > PAUSE_S:
+            self.pauses += 1
+            self.paused_s += waited
+            if warned:
+                self.log(f"lockstep: resumed after {waited:.1f} s")
+            self._pace_anchor = None          # paced runs do not race to catch a pause up
+        return replies
+
+    def _take(self, p: Participant) -> dict:
+        try:
+            msg = p.reader.take()
+        except SimClockError as exc:
+            raise LockstepError(f"{p.name}: {exc}", p.name) from None
+        if msg.get("op") == "error":
+            raise LockstepError(f"{p.name}: {msg.get('reason')}", p.name)
+        return msg
+
+    def _pace(self, t_s: float) -> None:
+        if self.speedup is None:
+            return
+        now = time.monotonic()
+        if self._pace_anchor is None:
+            self._pace_anchor = (now, t_s)
+            return
+        wall_a, sim_a = self._pace_anchor
+        due = wall_a + (t_s - sim_a) / self.speedup
+        if due > now:
+            time.sleep(due - now)
+        elif now - due > 0.5:
+            self._pace_anchor = (now, t_s)    # far behind (a slow machine): pace from here
+
+    # -- the flight -----------------------------------------------------------------------
+    def vehicles(self) -> list[int]:
+        return sorted({v for (r, v) in self.participants if r == "vehicle"}
+                      & {v for (r, v) in self.participants if r == "onboard"})
+
+    def run(self, done=None, progress=None, team=None) -> None:
+        """Fly until `done(finished_ids, active_ids)` says so (default: every vehicle finished)
+        or no vehicle is left. `team`, if given, is asked between the serves' and the onboards'
+        half of each round for the team radio's deliveries (sim_vehicle/links/team_hub.py)."""
+        next_s = {v: 0.0 for v in self.vehicles()}
+        uplink = {v: [] for v in next_s}
+        finished: set[int] = set()
+        self.wall0 = time.monotonic()
+        next_progress = 1.0
+        try:
+            while True:
+                active = [v for v in self.vehicles() if v not in finished or done is not None]
+                active = [v for v in active if v in next_s]
+                if not active:
+                    break
+                t = min(next_s[v] for v in active)
+                group = [v for v in active if next_s[v] == t]
+                self._pace(t)
+                self.sim_s = t
+                replies = self.exchange({("vehicle", v): {"op": "grant", "t_s": next_s[v], "uplink": uplink[v]}
+                                         for v in group})
+                grants = {}
+                for v in group:
+                    r = replies.get(("vehicle", v))
+                    if r is None or ("onboard", v) not in self.participants:
+                        continue
+                    grants[("onboard", v)] = {"op": "grant", "t_s": r["t_s"], "inputs": r["inputs"]}
+                if team is not None:
+                    team.before_ticks(t, grants)
+                replies = self.exchange(grants)
+                sent = {}
+                for (_, v), r in replies.items():
+                    uplink[v] = r.get("uplink", [])
+                    next_s[v] = float(r["next_s"])
+                    sent[v] = r
+                    if r.get("finished"):
+                        finished.add(v)
+                if team is not None:
+                    team.after_ticks(sent)
+                self.rounds += 1
+                for v in list(next_s):
+                    if v not in self.vehicles():
+                        next_s.pop(v)
+                if done is None:
+                    for v in list(finished):
+                        if ("vehicle", v) in self.participants:
+                            self.remove_vehicle(v)
+                    if not self.vehicles():
+                        break
+                elif done(finished, set(self.vehicles())):
+                    break
+                if progress is not None and t >= next_progress:
+                    progress(t)
+                    next_progress += 1.0
+        finally:
+            self.wall_end = time.monotonic()
+
+    def stats(self) -> dict:
+        wall = (self.wall_end or time.monotonic()) - (self.wall0 or time.monotonic())
+        return {"clock": "lockstep", "sim_s": self.sim_s, "clock_wall_s": wall,
+                "realtime_factor": self.sim_s / wall if wall > 0 else float("inf"),
+                "pauses": self.pauses, "paused_s": self.paused_s, "rounds": self.rounds,
+                "removed": list(self.removed)}
+
+    def close(self) -> None:
+        for key in list(self.participants):
+            p = self.participants.pop(key)
+            try:
+                p.sock.sendall(encode({"op": "stop", "reason": "the flight is over"}))
+            except OSError:
+                pass
+            p.sock.close()
+        self.server.close()
+        try:
+            os.unlink(self.address)
+        except OSError:
+            pass
+
+
+__all__ = ["ClockMaster", "LockstepError", "Participant", "PAUSE_S"]
