@@ -117,6 +117,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
     sel.register(mocap.fileno(), selectors.EVENT_READ, "mocap")
     endpoints = {}
     team_links: list[int] = []
+    team_sent = {"n": 0}
     tlog_writer = None
     if autopilot is not None:
         from onboard.links.mavlink.endpoints import open_endpoint
@@ -145,7 +146,9 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                 per_link.setdefault(i, []).append(msg)
         for i, msgs in per_link.items():
             if i in endpoints:
-                endpoints[i].send(msgs)
+                n = endpoints[i].send(msgs)
+                if n and i in team_links:      # datagrams on the team radio (the lock-step hub's fences)
+                    team_sent["n"] += 1 if endpoints[i].coalesce else len(msgs)
 
     stopping = {"flag": False}
 
@@ -215,7 +218,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         if clock_kind == "lockstep":
             state["first_uplink"] = 0.0          # the plant's clock is the simulated clock: no offset
             _lockstep_loop(node, clock_address, link, mocap, endpoints, team_links, stopping, duration_s,
-                           feed_vehicle, feed_mocap, read_link, control_step)
+                           feed_vehicle, feed_mocap, feed_mavlink, read_link, control_step, team_sent)
         while clock_kind == "wall" and not stopping["flag"]:
             service(max(0.0, next_tick - time.monotonic()))
             now = time.monotonic()
@@ -263,7 +266,8 @@ FENCE_TIMEOUT_S = 10.0      # fenced bytes are in the kernel before the grant na
 
 
 def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict, team_links: list, stopping: dict,
-                   duration_s: float | None, feed_vehicle, feed_mocap, read_link, control_step) -> None:
+                   duration_s: float | None, feed_vehicle, feed_mocap, feed_mavlink, read_link, control_step,
+                   team_sent: dict) -> None:
     """The lock-step driver: each GRANT of the clock master (sim_vehicle/flights/lockstep.py)
     is one control tick at its `t_s`, fenced by what the vehicle delivered before it — per
     downlink chunk and Vicon datagram, in order, its delivery instant and length. Exactly
@@ -301,16 +305,29 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
                         raise SimClockError(f"onboard {node.vehicle_id} mocap: a {len(datagram)}-byte datagram "
                                             f"where the fence says {n}")
                     feed_mocap(datagram, float(t_in))
-            now = time.monotonic()
+            # The autopilot's wall reading: the host's where a wall-paced peer (a ground station)
+            # is attached, else the shared simulated clock — the team's ODOMETRY is stamped and
+            # aged on it (autopilot._odometry / _on_odometry), exactly and the same in every run.
+            now = time.monotonic() if gcs_links else t
             for i in gcs_links:              # wall-paced peers (ground stations): what is there now
                 read_link(i, now, t)
-            for i in team_links:
-                read_link(i, now, t)
+            fence = msg.get("team", ())
+            if fence and team_links:
+                ep = endpoints[team_links[0]]
+                for t_in, n in fence:
+                    datagram = recv_datagram(ep._sock, FENCE_TIMEOUT_S, f"onboard {node.vehicle_id} team link")
+                    if len(datagram) != int(n):
+                        raise SimClockError(f"onboard {node.vehicle_id} team link: a {len(datagram)}-byte "
+                                            f"datagram where the fence says {n}")
+                    t_in = float(t_in)
+                    for m in ep.parse_datagram(datagram, ep.fixed_remote):
+                        feed_mavlink(team_links[0], m, t_in, t_in if not gcs_links else now)
+            team_sent["n"] = 0
             out = control_step(t, now)
             k += 1
             finished = duration_s is not None and node.finished(t, duration_s)
             client.send({"op": "done", "t_s": t, "uplink": [[t, len(out)]] if out else [],
-                         "next_s": k * period, "finished": bool(finished)})
+                         "next_s": k * period, "finished": bool(finished), "team_sent": team_sent["n"]})
     finally:
         client.close()
 

@@ -479,12 +479,16 @@ def assemble_vehicle_lockstep(scenario: Scenario, spec, truth_log: Path, flight_
     path = make_path(scenario.path)
     builder = FlightRecordBuilder()
     t_end = path_t0 + scenario.duration_s
+    past_end = False
     for i, (t, mode) in enumerate(zip(flight["t_s"], flight["mode"])):
         t = float(t)
         if t < path_t0:
             continue
-        if t >= t_end:
+        if past_end:
             break
+        # the in-process loop runs while t < t_end: its last step is the first tick at or past it
+        # (the vehicle side always has an instant in between: IMU frames every few ms)
+        past_end = t >= t_end
         if mode in FLYING_MODES:
             j = truth_at.get(t)
             if j is None:

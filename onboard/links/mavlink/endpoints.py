@@ -142,8 +142,16 @@ class Endpoint:
         """Everything received since the last call, as pymavlink messages (valid ones only)."""
         if self.closed:
             raise EndpointError(f"{self.url}: endpoint closed")
+        return self._parse(self._chunks())
+
+    def parse_datagram(self, data: bytes, source=None) -> list:
+        """The messages of one datagram the caller read itself (the lock-step driver reads
+        exactly the fenced datagrams, onboard/process.py), counted and logged as read() does."""
+        return self._parse([(data, source)])
+
+    def _parse(self, chunks) -> list:
         out = []
-        for data, source in self._chunks():
+        for data, source in chunks:
             valid = False
             try:
                 msgs = self.mav.parse_buffer(data) or []
