@@ -20,7 +20,7 @@ from onboard.links.vicon import ViconError, decode_frame, pose_from_object
 LOG_COLUMNS = ["t_s", "wall_s", "path_t_s", "mode",
                "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "q0", "q1", "q2", "q3",
                "wx_rad_s", "wy_rad_s", "wz_rad_s", "ref_x_m", "ref_y_m", "ref_z_m",
-               "thrust_n", "tau_x_nm", "tau_y_nm", "tau_z_nm"]
+               "thrust_n", "tau_x_nm", "tau_y_nm", "tau_z_nm", "ref_yaw_rad"]
 
 
 def mocap_object_name(vehicle_id: int) -> str:
@@ -119,6 +119,7 @@ class OnboardNode:
             if st is not None else nan3 + nan3 + nan4 + nan3
         row += list(ref.position_m) if ref is not None else nan3
         row += [cmd.thrust_n] + list(cmd.torque_body_nm) if cmd is not None else [np.nan] + nan3
+        row.append(ref.yaw_rad if ref is not None else np.nan)
         self._log.write([float(v) if not isinstance(v, str) else v for v in row])
 
     def warm_up(self) -> None:

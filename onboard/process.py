@@ -351,6 +351,11 @@ def write_summary(node: OnboardNode, path: str, **extra) -> None:
             "leader_timeouts": core.follower.leader.timeouts if core.follower is not None else 0,
             "scheduling": scheduling(),
             "events": [{"t_s": e.t_s, "severity": e.severity, "text": e.text} for e in core.events]}
+    if core.follower is not None:
+        tr = core.follower.leader
+        data["leader_states_rejected"] = int(tr.rejected_stale + tr.rejected_out_of_order + tr.rejected_invalid)
+    if core.team is not None:
+        data["separation_guard_steps"] = int(core.team.guard_limited)
     data.update(extra)
     tmp = f"{path}.tmp"
     with open(tmp, "w") as fh:

@@ -10,6 +10,7 @@ wall clock.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -437,7 +438,10 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
     if form is not None:
         from sim_vehicle.flights.team import add_formation_figures
         summaries = {vid: json.loads(files[vid]["summary"].read_text()) for vid in form.followers}
-        add_formation_figures(scenario, results, {vid: summaries[vid].get("leader_timeouts", 0) for vid in summaries})
+        extra = {vid: {k: int(s[k]) for k in ("leader_states_rejected", "separation_guard_steps") if k in s}
+                 for vid, s in summaries.items()}
+        add_formation_figures(scenario, results, {vid: summaries[vid].get("leader_timeouts", 0) for vid in summaries},
+                              extra)
     result = FlightResult(scenario, condition, [results[s.id] for s in specs], run_wall, "processes")
     result.clock = {"clock": "lockstep", "speedup_requested": "max" if speedup is None else speedup,
                     "paused_s": stats["paused_s"], "pauses": stats["pauses"], "sim_s": stats["sim_s"],
@@ -497,6 +501,9 @@ def assemble_vehicle_lockstep(scenario: Scenario, spec, truth_log: Path, flight_
             ref = path.reference(min(tp, path.duration_s))
             ref_p = (np.array([flight["ref_x_m"][i], flight["ref_y_m"][i], flight["ref_z_m"][i]])
                      if scenario.kind != "attitude" else reference_position(scenario, ref))
+            if scenario.kind != "attitude" and "ref_yaw_rad" in flight:
+                # the yaw the vehicle flew (a follower's is its own, not the path's)
+                ref = dataclasses.replace(ref, yaw_rad=float(flight["ref_yaw_rad"][i]))
             builder.append(tp, x_cols[j], ref_p, reference_quaternion(scenario, ref), flight["thrust_n"][i],
                            [flight["tau_x_nm"][i], flight["tau_y_nm"][i], flight["tau_z_nm"][i]],
                            [flight["x_m"][i], flight["y_m"][i], flight["z_m"][i]])
