@@ -275,6 +275,7 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
     serve wrote them before it said DONE) and fed with those stamps; then the tick, whose
     uplink write is reported back (t, length) for the serve to ingest before it runs past t.
     The next tick is k·period, as the in-process runner counts them."""
+    from onboard.flight import Mode
     from onboard.links.simclock import ClockClient, SimClockError, read_exactly, recv_datagram
 
     client = ClockClient(address, "onboard", node.vehicle_id)
@@ -282,6 +283,7 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
     fd = link.fileno()
     gcs_links = [i for i in endpoints if i not in team_links]
     k = 0
+    t_end = None
     try:
         while not stopping["flag"]:
             msg = client.receive()
@@ -326,8 +328,17 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
             out = control_step(t, now)
             k += 1
             finished = duration_s is not None and node.finished(t, duration_s)
+            # When the flight ends is the master's call, by the in-process runner's rule
+            # (runner.VehicleSim.record_tick): path start + duration, or a second after landing.
+            core = node.core
+            if core.path_t0_s is not None and duration_s is not None:
+                if t_end is None:
+                    t_end = core.path_t0_s + duration_s
+                if core.mode in (Mode.LANDED, Mode.LINK_LOST):
+                    t_end = min(t_end, t + 1.0)
             client.send({"op": "done", "t_s": t, "uplink": [[t, len(out)]] if out else [],
-                         "next_s": k * period, "finished": bool(finished), "team_sent": team_sent["n"]})
+                         "next_s": k * period, "finished": bool(finished), "team_sent": team_sent["n"],
+                         "t_end_s": t_end})
     finally:
         client.close()
 

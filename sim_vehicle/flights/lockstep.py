@@ -229,57 +229,66 @@ class ClockMaster:
         return sorted({v for (r, v) in self.participants if r == "vehicle"}
                       & {v for (r, v) in self.participants if r == "onboard"})
 
-    def run(self, done=None, progress=None, team=None) -> None:
-        """Fly until `done(finished_ids, active_ids)` says so (default: every vehicle finished)
-        or no vehicle is left. `team`, if given, is asked between the serves' and the onboards'
-        half of each round for the team radio's deliveries (sim_vehicle/links/team_hub.py)."""
+    def run(self, progress=None, team=None, on_round=None) -> None:
+        """Fly until the in-process runner's loop would have ended — it runs while any vehicle's
+        t_end (path start + duration, or a second after landing: runner.VehicleSim.record_tick,
+        which each onboard reports) is ahead of the last instant it visited — or until no
+        vehicle is left. `team`, if given, delivers the team radio's datagrams between the
+        serves' and the onboards' half of each round (sim_vehicle/links/team_hub.py);
+        `on_round()` is called after each round (a supervisor's log pump)."""
         next_s = {v: 0.0 for v in self.vehicles()}
         uplink = {v: [] for v in next_s}
-        finished: set[int] = set()
+        t_end: dict[int, float | None] = {v: None for v in next_s}
+        last_instant = None
         self.wall0 = time.monotonic()
         next_progress = 1.0
+
+        def over(instant) -> bool:
+            ends = [t_end[v] for v in next_s]
+            return (instant is not None and bool(ends) and all(e is not None for e in ends)
+                    and instant >= max(ends))
         try:
-            while True:
-                active = [v for v in self.vehicles() if v not in finished or done is not None]
-                active = [v for v in active if v in next_s]
-                if not active:
-                    break
-                t = min(next_s[v] for v in active)
-                group = [v for v in active if next_s[v] == t]
+            while next_s:
+                t = min(next_s.values())
+                group = [v for v in sorted(next_s) if next_s[v] == t]
                 self._pace(t)
                 self.sim_s = t
                 replies = self.exchange({("vehicle", v): {"op": "grant", "t_s": next_s[v], "uplink": uplink[v]}
                                          for v in group})
                 grants = {}
+                instants = [last_instant]
                 for v in group:
                     r = replies.get(("vehicle", v))
                     if r is None or ("onboard", v) not in self.participants:
                         continue
                     grants[("onboard", v)] = {"op": "grant", "t_s": r["t_s"], "inputs": r["inputs"]}
+                    instants.append(r.get("t_before_s"))
                 if team is not None:
                     team.before_ticks(t, grants)
+                    instants.append(team.last_delivery_s)
+                instants = [x for x in instants if x is not None]
+                if instants and over(max(instants)):
+                    break                        # in process, the loop ended before these ticks
                 replies = self.exchange(grants)
                 sent = {}
                 for (_, v), r in replies.items():
                     uplink[v] = r.get("uplink", [])
                     next_s[v] = float(r["next_s"])
+                    t_end[v] = r.get("t_end_s")
                     sent[v] = r
-                    if r.get("finished"):
-                        finished.add(v)
+                    last_instant = r["t_s"] if last_instant is None else max(last_instant, r["t_s"])
                 if team is not None:
                     team.after_ticks(sent)
                 self.rounds += 1
+                alive = set(self.vehicles())
                 for v in list(next_s):
-                    if v not in self.vehicles():
+                    if v not in alive:
                         next_s.pop(v)
-                if done is None:
-                    for v in list(finished):
-                        if ("vehicle", v) in self.participants:
-                            self.remove_vehicle(v)
-                    if not self.vehicles():
-                        break
-                elif done(finished, set(self.vehicles())):
+                        t_end.pop(v, None)
+                if over(last_instant):
                     break
+                if on_round is not None:
+                    on_round()
                 if progress is not None and t >= next_progress:
                     progress(t)
                     next_progress += 1.0

@@ -399,21 +399,15 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
                 extra = _team_args(form, spec, hub)
             children.start("onboard", spec.id,
                            _onboard_cmd(scenario, spec, endpoints["LINK"], ports[spec.id], files[spec.id], address,
-                                        extra, until_stopped=form is not None and spec.id == form.leader),
+                                        extra),
                            files[spec.id]["onboard_err"])
         expected = {(r, spec.id) for spec in specs for r in ("vehicle", "onboard")}
         master.accept(expected, STARTUP_TIMEOUT_S, alive=children.check_alive)
         if hub is not None:
             hub.bind_members(master)
         t_start = time.perf_counter()
-        done = None
-        if form is not None:
-            followers = set(form.followers)
-
-            def done(finished, active):
-                return followers <= finished
         try:
-            master.run(done=done, progress=progress, team=hub)
+            master.run(progress=progress, team=hub)
         except LockstepError as exc:
             who = exc.who
             raise FlightError(f"lock-step flight aborted: {exc}") from None
@@ -468,8 +462,8 @@ def assemble_vehicle_lockstep(scenario: Scenario, spec, truth_log: Path, flight_
     """One vehicle's FlightRecord from a lock-step flight's logs, joined on simulated time —
     the serve writes one truth row per control tick, stamped with the tick's exact t — and
     sampled as the in-process runner samples it (runner.VehicleSim.record_tick): every tick
-    from the path's start in a recorded mode, up to path start + duration (or a second after
-    landing)."""
+    from the path's start in a recorded mode (the master ended the flight where the in-process
+    loop ends)."""
     truth = read_csv_log(truth_log)
     flight = read_csv_log(flight_log)
     onboard = json.loads(onboard_summary.read_text())
@@ -482,17 +476,11 @@ def assemble_vehicle_lockstep(scenario: Scenario, spec, truth_log: Path, flight_
     x_cols = np.column_stack([truth[f"x{i}"] for i in range(17)])
     path = make_path(scenario.path)
     builder = FlightRecordBuilder()
-    t_end = path_t0 + scenario.duration_s
-    past_end = False
     for i, (t, mode) in enumerate(zip(flight["t_s"], flight["mode"])):
         t = float(t)
         if t < path_t0:
             continue
-        if past_end:
-            break
-        # the in-process loop runs while t < t_end: its last step is the first tick at or past it
-        # (the vehicle side always has an instant in between: IMU frames every few ms)
-        past_end = t >= t_end
+        # (the clock master ended the flight where the in-process loop ends: every tick counts)
         if mode in FLYING_MODES:
             j = truth_at.get(t)
             if j is None:
@@ -507,8 +495,6 @@ def assemble_vehicle_lockstep(scenario: Scenario, spec, truth_log: Path, flight_
             builder.append(tp, x_cols[j], ref_p, reference_quaternion(scenario, ref), flight["thrust_n"][i],
                            [flight["tau_x_nm"][i], flight["tau_y_nm"][i], flight["tau_z_nm"][i]],
                            [flight["x_m"][i], flight["y_m"][i], flight["z_m"][i]])
-        elif mode in ("landed", "link_lost"):
-            t_end = min(t_end, t + 1.0)
     if len(builder) == 0:
         raise FlightError("no overlapping samples between the vehicle and onboard logs")
     link = dict(onboard["link"])

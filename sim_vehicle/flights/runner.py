@@ -210,12 +210,14 @@ class VehicleSide:
         control tick `t_tick`, exactly as the in-process loop visits them; returns the instant
         the tick runs at (the loop's tolerance can make it a hair before `t_tick`)."""
         t = t_from
+        self.t_before_tick = None
         while True:
             t = max(t, min(self.next_event_s(), t_tick))
             tick_due = t >= t_tick - 1e-12
             self.step(t, tick_due, deliver_vehicle, deliver_mocap)
             if tick_due:
                 return t
+            self.t_before_tick = t      # the last instant before the tick (the in-process loop's end rule)
 
 
 class VehicleSim:

@@ -275,7 +275,7 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
             t = side.step_until(t, float(msg["t_s"]), to_pty, to_mocap)
             if log is not None:
                 log.write([math.nan, t] + [float(v) for v in side.x_view])
-            client.send({"op": "done", "t_s": t, "inputs": delivered})
+            client.send({"op": "done", "t_s": t, "inputs": delivered, "t_before_s": side.t_before_tick})
     finally:
         counters = dict(side.vehicle.counters)
         counters["late_ticks"] = 0

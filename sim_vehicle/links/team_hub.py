@@ -133,6 +133,7 @@ class LockstepHub:
                                                             seed=int(base.spawn(1)[0].generate_state(1)[0]))
         self.forwarded = 0
         self.master = None
+        self.last_delivery_s = None          # the last instant a channel delivered at
 
     def member_url(self, vehicle_id: int) -> str:
         """The --team URL of a member: the hub, from the member's own local port."""
@@ -148,6 +149,7 @@ class LockstepHub:
             due = min((ch.next_due_s() for ch in self.channels.values()), default=math.inf)
             if not due < t_s:
                 break
+            self.last_delivery_s = due
             for (a, b), ch in self.channels.items():
                 if ch.next_due_s() <= due:
                     for data in ch.deliver(due):

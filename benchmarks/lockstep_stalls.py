@@ -1,0 +1,107 @@
+"""Stop one process of a lock-step flight three times (SIGSTOP ... SIGCONT) and compare the
+results with an undisturbed flight: under lock-step they must be identical (a stop only
+pauses simulated time) with no HLP command timeout; under --clock wall the same stops show
+as missed control deadlines and command timeouts.
+
+    python benchmarks/lockstep_stalls.py [--scenario hinf-quat-path1] [--target serve|onboard]
+                                         [--clock lockstep|wall] [--stops 0.5,1.5,3.0]
+
+Prints one JSON line per flight and the comparison; exit 1 when lock-step results differ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+IGNORED = ("wall_s", "realtime_factor", "startup_s", "paused_s", "pauses", "host_stalls")
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as fh:
+            return [int(p) for p in fh.read().split()]
+    except OSError:
+        return []
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return fh.read().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def fly(scenario: str, clock: str, work: Path, target: str | None, stops: list[float]) -> dict:
+    out = work / "result.json"
+    cmd = [sys.executable, "-m", "sim_vehicle.cli", "fly", scenario, "--processes", "--clock", clock,
+           "--json", str(out), "--work-dir", str(work / "logs"), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(work / "fly.err", "wb"))
+    if target is not None:
+        key = "sim_vehicle.cli serve" if target == "serve" else "onboard.cli"
+        victim = None
+        deadline = time.monotonic() + 120
+        while victim is None and time.monotonic() < deadline and proc.poll() is None:
+            for c in _children(proc.pid):
+                if key in _cmdline(c):
+                    victim = c
+            time.sleep(0.1)
+        # let it fly a little first (the processes start up in a few seconds)
+        time.sleep(6.0)
+        for s in stops:
+            if proc.poll() is not None:
+                break
+            os.kill(victim, signal.SIGSTOP)
+            time.sleep(s)
+            os.kill(victim, signal.SIGCONT)
+            time.sleep(1.0)
+    proc.wait()
+    if proc.returncode != 0:
+        raise SystemExit(f"fly exited {proc.returncode}: {(work / 'fly.err').read_text()[-2000:]}")
+    return json.loads(out.read_text())
+
+
+def _strip(d: dict) -> dict:
+    d = {k: v for k, v in d.items() if k not in IGNORED}
+    for v in d["vehicles"].values():
+        v.pop("control_step_ms", None)
+        v.pop("onboard_scheduling", None)
+    return d
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="hinf-quat-path1")
+    ap.add_argument("--target", choices=["serve", "onboard"], default="onboard")
+    ap.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep")
+    ap.add_argument("--stops", default="0.5,1.5,3.0", help="seconds each stop lasts, comma-separated")
+    args = ap.parse_args()
+    stops = [float(s) for s in args.stops.split(",")]
+    with tempfile.TemporaryDirectory(prefix="tandem-stalls-") as tmp:
+        a, b = Path(tmp) / "undisturbed", Path(tmp) / "stopped"
+        a.mkdir()
+        b.mkdir()
+        base = fly(args.scenario, args.clock, a, None, [])
+        hit = fly(args.scenario, args.clock, b, args.target, stops)
+    for name, r in (("undisturbed", base), ("stopped", hit)):
+        print(json.dumps({"flight": name, "clock": r.get("clock"), "pauses": r.get("pauses"),
+                          "paused_s": r.get("paused_s"),
+                          "vehicles": {vid: {"command_timeouts": v["link"]["command_timeouts"],
+                                             "deadline_misses": v["deadline_misses"],
+                                             "rmse_after_capture": v["rmse_after_capture"]}
+                                       for vid, v in r["vehicles"].items()}}))
+    same = _strip(base) == _strip(hit)
+    print(json.dumps({"stopped": args.target, "stops_s": stops, "clock": args.clock, "identical": same}))
+    return 0 if same or args.clock == "wall" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
