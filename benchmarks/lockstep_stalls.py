@@ -4,7 +4,7 @@ pauses simulated time) with no HLP command timeout; under --clock wall the same 
 as missed control deadlines and command timeouts.
 
     python benchmarks/lockstep_stalls.py [--scenario hinf-quat-path1] [--target serve|onboard]
-                                         [--clock lockstep|wall] [--stops 0.5,1.5,3.0]
+                                         [--clock lockstep|wall] [--stops 0.5,1.5,3.0] [--speedup 1]
 
 Prints one JSON line per flight and the comparison; exit 1 when lock-step results differ.
 """
@@ -40,10 +40,20 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
-def fly(scenario: str, clock: str, work: Path, target: str | None, stops: list[float]) -> dict:
+def _rows(path: Path) -> int:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read().count(b"\n")
+    except OSError:
+        return 0
+
+
+def fly(scenario: str, clock: str, work: Path, target: str | None, stops: list[float], speedup: str) -> dict:
     out = work / "result.json"
     cmd = [sys.executable, "-m", "sim_vehicle.cli", "fly", scenario, "--processes", "--clock", clock,
            "--json", str(out), "--work-dir", str(work / "logs"), "--quiet"]
+    if clock == "lockstep":
+        cmd += ["--speedup", speedup]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(work / "fly.err", "wb"))
     if target is not None:
         key = "sim_vehicle.cli serve" if target == "serve" else "onboard.cli"
@@ -54,8 +64,10 @@ def fly(scenario: str, clock: str, work: Path, target: str | None, stops: list[f
                 if key in _cmdline(c):
                     victim = c
             time.sleep(0.1)
-        # let it fly a little first (the processes start up in a few seconds)
-        time.sleep(6.0)
+        # stop it in flight: once the onboard has logged 5 s of control ticks
+        logs = work / "logs"
+        while proc.poll() is None and max((_rows(p) for p in logs.glob("onboard*.csv")), default=0) < 250:
+            time.sleep(0.1)
         for s in stops:
             if proc.poll() is not None:
                 break
@@ -83,14 +95,15 @@ def main() -> int:
     ap.add_argument("--target", choices=["serve", "onboard"], default="onboard")
     ap.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep")
     ap.add_argument("--stops", default="0.5,1.5,3.0", help="seconds each stop lasts, comma-separated")
+    ap.add_argument("--speedup", default="1", help="lock-step pacing of both flights (default 1: the stops land in flight)")
     args = ap.parse_args()
     stops = [float(s) for s in args.stops.split(",")]
     with tempfile.TemporaryDirectory(prefix="tandem-stalls-") as tmp:
         a, b = Path(tmp) / "undisturbed", Path(tmp) / "stopped"
         a.mkdir()
         b.mkdir()
-        base = fly(args.scenario, args.clock, a, None, [])
-        hit = fly(args.scenario, args.clock, b, args.target, stops)
+        base = fly(args.scenario, args.clock, a, None, [], args.speedup)
+        hit = fly(args.scenario, args.clock, b, args.target, stops, args.speedup)
     for name, r in (("undisturbed", base), ("stopped", hit)):
         print(json.dumps({"flight": name, "clock": r.get("clock"), "pauses": r.get("pauses"),
                           "paused_s": r.get("paused_s"),

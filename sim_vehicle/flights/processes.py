@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -334,6 +335,19 @@ class _Children:
         what = "sim_vehicle serve" if role == "vehicle" else "onboard"
         return f"{what} of vehicle {vid} (pid {p.pid})"
 
+    def cpu_s(self) -> float:
+        """CPU seconds the children and this process have spent so far (/proc; 0 where unknown)."""
+        total = time.process_time()
+        tick = os.sysconf("SC_CLK_TCK")
+        for p, _ in self.procs.values():
+            try:
+                with open(f"/proc/{p.pid}/stat", "rb") as fh:
+                    fields = fh.read().rsplit(b")", 1)[1].split()
+                total += (int(fields[11]) + int(fields[12])) / tick
+            except (OSError, IndexError, ValueError):
+                pass
+        return total
+
     def check_alive(self) -> None:
         for (role, vid), (p, err) in self.procs.items():
             if p.poll() is not None:
@@ -406,12 +420,14 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
         if hub is not None:
             hub.bind_members(master)
         t_start = time.perf_counter()
+        cpu0 = children.cpu_s()
         try:
             master.run(progress=progress, team=hub)
         except LockstepError as exc:
             who = exc.who
             raise FlightError(f"lock-step flight aborted: {exc}") from None
         run_wall = time.perf_counter() - t_start
+        run_cpu = children.cpu_s() - cpu0
         master.close()
         children.wait_all(CLOCK_STOP_TIMEOUT_S)
         for (role, vid), (p, err) in children.procs.items():
@@ -439,7 +455,7 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
     result = FlightResult(scenario, condition, [results[s.id] for s in specs], run_wall, "processes")
     result.clock = {"clock": "lockstep", "speedup_requested": "max" if speedup is None else speedup,
                     "paused_s": stats["paused_s"], "pauses": stats["pauses"], "sim_s": stats["sim_s"],
-                    "startup_s": t_start - wall0}
+                    "startup_s": t_start - wall0, "cpu_s": run_cpu}
     if tmp is not None:
         tmp.cleanup()
     return result
