@@ -3,7 +3,7 @@ results with an undisturbed flight: under lock-step they must be identical (a st
 pauses simulated time) with no HLP command timeout; under --clock wall the same stops show
 as missed control deadlines and command timeouts.
 
-    python benchmarks/lockstep_stalls.py [--scenario hinf-quat-path1] [--target serve|onboard]
+    python benchmarks/lockstep_stalls.py [--scenario hinf-quat-path1] [--target serve|onboard|master]
                                          [--clock lockstep|wall] [--stops 0.5,1.5,3.0] [--speedup 1]
 
 Prints one JSON line per flight and the comparison; exit 1 when lock-step results differ.
@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-IGNORED = ("wall_s", "realtime_factor", "startup_s", "paused_s", "pauses", "host_stalls")
+IGNORED = ("wall_s", "realtime_factor", "startup_s", "paused_s", "pauses", "host_stalls", "cpu_s")
 
 
 def _children(pid: int) -> list[int]:
@@ -57,7 +57,7 @@ def fly(scenario: str, clock: str, work: Path, target: str | None, stops: list[f
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(work / "fly.err", "wb"))
     if target is not None:
         key = "sim_vehicle.cli serve" if target == "serve" else "onboard.cli"
-        victim = None
+        victim = proc.pid if target == "master" else None     # the fly process: clock master and team radio
         deadline = time.monotonic() + 120
         while victim is None and time.monotonic() < deadline and proc.poll() is None:
             for c in _children(proc.pid):
@@ -71,7 +71,10 @@ def fly(scenario: str, clock: str, work: Path, target: str | None, stops: list[f
         for s in stops:
             if proc.poll() is not None:
                 break
-            os.kill(victim, signal.SIGSTOP)
+            try:
+                os.kill(victim, signal.SIGSTOP)
+            except ProcessLookupError:
+                break
             time.sleep(s)
             os.kill(victim, signal.SIGCONT)
             time.sleep(1.0)
@@ -92,7 +95,9 @@ def _strip(d: dict) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="hinf-quat-path1")
-    ap.add_argument("--target", choices=["serve", "onboard"], default="onboard")
+    ap.add_argument("--target", choices=["serve", "onboard", "master"], default="onboard",
+                    help="the process to stop: a serve, an onboard, or the fly process itself (the clock "
+                         "master, which also carries the team radio)")
     ap.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep")
     ap.add_argument("--stops", default="0.5,1.5,3.0", help="seconds each stop lasts, comma-separated")
     ap.add_argument("--speedup", default="1", help="lock-step pacing of both flights (default 1: the stops land in flight)")

@@ -200,8 +200,13 @@ def cmd_run(args) -> int:
         impairment = impairment_from_args(args, base=scenario.mavlink_link)
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle run: {exc}") from None
+    if args.clock == "wall" and args.speedup is None:
+        print("sim_vehicle run: --speedup max needs --clock lockstep (a wall clock has no 'as fast as possible')",
+              file=sys.stderr)
+        return 2
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
-                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment)
+                        work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment,
+                        clock=args.clock, max_stall_s=args.max_stall_s)
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -380,8 +385,14 @@ def main(argv=None) -> int:
     run.add_argument("-n", type=_count, default=1, metavar="N", help="number of vehicles (default 1)")
     run.add_argument("--scenario", default="sitl", help="scenario name or TOML file (default sitl)")
     run.add_argument("--condition", default="nominal")
-    run.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
-                     help="simulated time runs at K times wall time (default 1)")
+    run.add_argument("--speedup", type=_speedup, default=1.0, metavar="K|max",
+                     help="simulated time runs at K times wall time (default 1); max: as fast as the "
+                          "processes go (lock-step only)")
+    run.add_argument("--clock", default="lockstep", choices=["lockstep", "wall"],
+                     help="lockstep (default): every process on one simulated clock paced at --speedup; "
+                          "wall: each process on the host's clock")
+    run.add_argument("--max-stall-s", type=_positive, default=30.0, metavar="S",
+                     help="--clock lockstep: stop when a process has not answered for S s of wall time")
     run.add_argument("--work-dir", default=None, metavar="DIR",
                      help="logs and flight logs here (default: a fresh temporary directory)")
     run.add_argument("--mocap-base-port", type=int, default=51001, metavar="P",

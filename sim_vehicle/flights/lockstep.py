@@ -45,6 +45,16 @@ from onboard.links.simclock import LineReader, SimClockError, encode
 PAUSE_S = 0.25        # an answer this late (wall) is a stall ridden out, not a slow step
 
 
+def socket_path(work_dir) -> str:
+    """The master's socket in `work_dir`, or in a fresh short temporary directory where that
+    path would be too long for a Unix socket (about 107 bytes)."""
+    import tempfile
+    path = os.path.join(str(work_dir), "clock.sock")
+    if len(path.encode()) > 100:
+        path = os.path.join(tempfile.mkdtemp(prefix="tandem-clock-"), "clock.sock")
+    return path
+
+
 class LockstepError(RuntimeError):
     """The lock-step flight cannot go on; carries the reason (and who caused it)."""
 
@@ -198,7 +208,9 @@ class ClockMaster:
             self.paused_s += waited
             if warned:
                 self.log(f"lockstep: resumed after {waited:.1f} s")
-            self._pace_anchor = None          # paced runs do not race to catch a pause up
+            if self._pace_anchor is not None:
+                # paced runs do not race to catch a pause up: the pause does not count
+                self._pace_anchor = (self._pace_anchor[0] + waited, self._pace_anchor[1])
         return replies
 
     def _take(self, p: Participant) -> dict:
@@ -221,8 +233,8 @@ class ClockMaster:
         due = wall_a + (t_s - sim_a) / self.speedup
         if due > now:
             time.sleep(due - now)
-        elif now - due > 0.5:
-            self._pace_anchor = (now, t_s)    # far behind (a slow machine): pace from here
+        # behind (a slow step, a busy host): no sleep until simulated time has caught up, so
+        # that over a minute the pace is K × wall time (ArduPilot's SIM_SPEEDUP sleep debt)
 
     # -- the flight -----------------------------------------------------------------------
     def vehicles(self) -> list[int]:
@@ -317,4 +329,4 @@ class ClockMaster:
             pass
 
 
-__all__ = ["ClockMaster", "LockstepError", "Participant", "PAUSE_S"]
+__all__ = ["ClockMaster", "LockstepError", "Participant", "PAUSE_S", "socket_path"]

@@ -378,14 +378,14 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
     processes allow (`speedup` None) or paced at K × wall time. The same flight as in
     process, step for step. A [formation] scenario flies its team over the lock-step team
     radio (sim_vehicle/links/team_hub.py LockstepHub)."""
-    from sim_vehicle.flights.lockstep import ClockMaster, LockstepError
+    from sim_vehicle.flights.lockstep import ClockMaster, LockstepError, socket_path
 
     scenario.condition(condition)
     if log is None:
         def log(s):
             print(s, file=sys.stderr, flush=True)
     work, tmp = _work_dir(work_dir, "tandem-lockstep-")
-    address = str(work / "clock.sock")
+    address = socket_path(work)
     form = scenario.formation
     specs = list(scenario.vehicles)
     if form is None and len(specs) != 1:

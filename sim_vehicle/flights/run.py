@@ -171,14 +171,24 @@ def _say(text: str) -> None:
     print(f"sim_vehicle run: {text}", file=sys.stderr, flush=True)
 
 
-def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", speedup: float = 1.0,
+def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", speedup: float | None = 1.0,
                  work_dir: str | Path | None = None, ports: PortPlan = PortPlan(), out=None,
-                 params: tuple[str, ...] = (), impairment=None) -> int:
+                 params: tuple[str, ...] = (), impairment=None, clock: str = "lockstep",
+                 max_stall_s: float = 30.0) -> int:
     """Start N vehicles, print their endpoints and READY, supervise until a signal; the
     exit status (0 after a signal, 1 when a child died, 2 when nothing could start).
     With N > 1 the vehicles share a team radio (a TeamHub on a free loopback port, each
     onboard's `--team` link; `impairment` applies to it) so that they hear each other's
-    ODOMETRY: formations and the separation guard."""
+    ODOMETRY: formations and the separation guard.
+
+    `clock` "lockstep" (default): every serve and onboard on one simulated clock
+    (sim_vehicle/flights/lockstep.py) paced at `speedup` × wall time (None: as fast as they
+    go), the team radio on it too; a vehicle whose process dies is removed from the clock
+    with a message while the others fly on. "wall": each process on the host's clock (K×)."""
+    if clock not in ("lockstep", "wall"):
+        raise ValueError(f"clock must be lockstep or wall (got {clock!r})")
+    if clock == "wall" and speedup is None:
+        raise ValueError("--speedup max needs the lock-step clock")
     out = out or (lambda s: print(s, flush=True))
     scenario.condition(condition)
     plans = plan_vehicles(scenario, n, ports)
@@ -199,12 +209,31 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
     sup = Supervisor(work)
     status = 0
     hub = None
-    if n > 1:
+    master = None
+    lockstep = clock == "lockstep"
+    clock_arg: list[str] = []
+    time_scale = 1.0 if speedup is None else speedup
+    if lockstep:
+        from sim_vehicle.flights.lockstep import ClockMaster, socket_path
+        master = ClockMaster(socket_path(work), speedup=speedup, max_stall_s=max_stall_s,
+                             on_death="remove", log=_say)
+        clock_arg = ["--clock", f"lockstep:{master.address}"]
+    if n > 1 and lockstep:
+        from sim_vehicle.links.team_hub import LockstepHub
+        hub = LockstepHub(HOST, impairment=impairment, seed=scenario.seed, members=[v.sysid for v in plans])
+    elif n > 1:
         from sim_vehicle.links.team_hub import TeamHub
         hub = TeamHub(HOST, 0, impairment=impairment).start()
+
+    def team_url(v: VehiclePlan) -> str | None:
+        if hub is None:
+            return None
+        if lockstep:
+            return hub.member_url(v.sysid)
+        return f"udp:{HOST}:{hub.address[1]}/{free_udp_port(HOST)}"
     try:
         try:
-            serves = [sup.start(f"serve{v.sysid}", serve_command(scenario, condition, v, speedup, work),
+            serves = [sup.start(f"serve{v.sysid}", serve_command(scenario, condition, v, time_scale, work) + clock_arg,
                                 pipe_stdout=True) for v in plans]
             links: dict[int, str] = {}
             for v, child in zip(plans, serves):
@@ -214,14 +243,27 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
                     raise StartupError(f"{child.name} (pid {child.pid}) reported no LINK")
                 links[v.sysid] = endpoints["LINK"]
             onboards = [sup.start(f"onboard{v.sysid}",
-                                  onboard_command(scenario, v, links[v.sysid], speedup, work, params,
-                                                  team=None if hub is None else
-                                                  f"udp:{HOST}:{hub.address[1]}/{free_udp_port(HOST)}"),
+                                  onboard_command(scenario, v, links[v.sysid], time_scale, work, params,
+                                                  team=team_url(v)) + clock_arg,
                                   tier=1)
                         for v in plans]
             ptys = {f"onboard{v.sysid}": links[v.sysid].split(":")[1] for v in plans
                     if links[v.sysid].startswith("serial:")}
             _wait_onboards_up(sup, onboards, ptys)
+            if master is not None:
+                from sim_vehicle.flights.lockstep import LockstepError
+
+                def _alive() -> None:
+                    sup.pump(0.0)
+                    dead = sup.exited()
+                    if dead:
+                        raise StartupError("; ".join(f"{c.name} (pid {c.pid}) exited with "
+                                                     f"{describe_returncode(c.returncode)} while starting" for c in dead))
+                try:
+                    master.accept({(r, v.sysid) for v in plans for r in ("vehicle", "onboard")},
+                                  ONBOARD_STARTUP_TIMEOUT_S, alive=_alive)
+                except LockstepError as exc:
+                    raise StartupError(str(exc)) from None
         except StartupError as exc:
             _say(f"could not start: {exc} (logs in {work})")
             status = 1
@@ -229,8 +271,24 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
         for v in plans:
             out(vehicle_line(v, links[v.sysid], work))
         out("READY")
-        _say(f"{n} vehicle(s) up at {speedup:g}x, logs in {work}; Ctrl-C to stop"
+        pace = "as fast as they go" if speedup is None else f"{speedup:g}x"
+        _say(f"{n} vehicle(s) up at {pace} ({clock} clock), logs in {work}; Ctrl-C to stop"
              + ("" if hub is None else f"; team radio udp:{HOST}:{hub.address[1]}"))
+        if master is not None:
+            pumped = {"t": time.monotonic()}
+
+            def _pump() -> None:
+                now = time.monotonic()
+                if now - pumped["t"] > 0.2:
+                    pumped["t"] = now
+                    sup.pump(0.0)
+            try:
+                master.run(team=hub, on_round=_pump)
+            except LockstepError as exc:
+                _say(f"the lock-step clock stopped: {exc}")
+                return 1
+            _say("no vehicle left on the clock")
+            return 1
         while True:
             sup.pump(0.2)
             dead = sup.exited()
@@ -247,8 +305,10 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
         # No second signal may cut the stop short; it takes at most the grace period.
         for s in old:
             signal.signal(s, signal.SIG_IGN)
+        if master is not None:
+            master.close()
         if hub is not None:
-            hub.stop()
+            hub.close() if lockstep else hub.stop()
         try:
             running = sup.running()
             sup.stop_all()
