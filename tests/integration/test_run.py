@@ -52,13 +52,13 @@ def _wait_gone(pids, timeout_s: float) -> list[int]:
 
 
 class Launch:
-    def __init__(self, tmp_path, n: int):
+    def __init__(self, tmp_path, n: int, extra: tuple[str, ...] = ()):
         self.work = tmp_path / "run"
         self.err_path = tmp_path / "launcher.err"
         self.n = n
         t0 = time.monotonic()
         self.proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "run", "-n", str(n),
-                                      "--work-dir", str(self.work), *_port_args(n)],
+                                      "--work-dir", str(self.work), *_port_args(n), *extra],
                                      stdout=subprocess.PIPE, stderr=open(self.err_path, "wb"))
         self.lines: list[str] = []
         self.children: dict[int, str] = {}
@@ -103,8 +103,8 @@ class Launch:
 def launch(tmp_path):
     started = []
 
-    def _launch(n: int) -> Launch:
-        run = Launch(tmp_path, n)
+    def _launch(n: int, *extra: str) -> Launch:
+        run = Launch(tmp_path, n, extra)
         started.append(run)
         return run
     yield _launch
@@ -156,7 +156,7 @@ def test_two_vehicles_report_their_endpoints_and_sigterm_stops_every_child(launc
 
 
 def test_a_killed_onboard_is_reported_and_the_others_are_stopped(launch):
-    run = launch(2)
+    run = launch(2, "--clock", "wall")
     _assert_ready(run)
     victim = next(pid for pid, cmd in run.children.items() if "onboard.cli" in cmd and " --id 2 " in cmd)
     t0 = time.monotonic()
@@ -167,6 +167,29 @@ def test_a_killed_onboard_is_reported_and_the_others_are_stopped(launch):
     err = run.stderr()
     assert f"onboard2 (pid {victim}) died: exit code -9 (killed by SIGKILL)" in err, err
     assert _wait_gone(run.children, 1.0) == [], {p: _state(p) for p in run.children}
+
+
+def test_lockstep_a_killed_onboard_is_removed_and_the_other_vehicle_flies_on(launch):
+    run = launch(2)                                   # the lock-step clock is the default
+    _assert_ready(run)
+    victim = next(pid for pid, cmd in run.children.items() if "onboard.cli" in cmd and " --id 2 " in cmd)
+    os.kill(victim, signal.SIGKILL)
+    deadline = time.monotonic() + 15
+    while "removed from the clock" not in run.stderr() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    err = run.stderr()
+    assert f"onboard of vehicle 2 (pid {victim}) died: vehicle 2 removed from the clock" in err, err
+    # vehicle 2's serve was told to stop; vehicle 1 keeps flying: its flight log grows
+    serve2 = next(pid for pid, cmd in run.children.items() if "serve" in cmd and "--vehicle-id 2 " in cmd)
+    assert _wait_gone([serve2], 10.0) == []
+    log1 = run.work / "onboard1.csv"
+    rows = log1.read_text().count("\n")
+    time.sleep(2.0)
+    assert log1.read_text().count("\n") > rows + 20
+    assert run.proc.poll() is None
+    run.proc.send_signal(signal.SIGTERM)
+    assert run.proc.wait(15) == 0, run.stderr()
+    assert _wait_gone(run.children, 2.0) == [], {p: _state(p) for p in run.children}
 
 
 def test_children_stop_by_themselves_when_the_launcher_is_killed(launch):

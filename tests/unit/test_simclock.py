@@ -1,0 +1,138 @@
+"""The lock-step clock's codec (onboard/links/simclock.py) and master (sim_vehicle/flights/lockstep.py)
+with participants on real Unix sockets, in threads."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from onboard.links.simclock import (ClockClient, LineReader, SimClockError, encode, parse_clock, parse_speedup)
+from sim_vehicle.flights.lockstep import ClockMaster, LockstepError
+
+
+def test_times_travel_as_exact_float64():
+    rng = np.random.default_rng(3)
+    values = list(rng.uniform(0, 1e4, 500)) + [0.1 + 0.2, 1e-300, 40.120000000000005, math.pi * 1e9]
+    a, b = socket.socketpair()
+    a.sendall(encode({"op": "done", "inputs": [["v", float(v), 7] for v in values]}))
+    r = LineReader(b)
+    while not r.pending():
+        assert r.feed()
+    got = [t for _, t, _ in r.take()["inputs"]]
+    assert got == [float(v) for v in values]          # bit for bit, not approximately
+    a.close()
+    b.close()
+
+
+def test_a_malformed_clock_message_is_refused_with_the_reason():
+    a, b = socket.socketpair()
+    a.sendall(b"{not json\n[1, 2]\n")
+    r = LineReader(b)
+    r.feed()
+    with pytest.raises(SimClockError, match="malformed"):
+        r.take()
+    with pytest.raises(SimClockError, match="without an op"):
+        r.take()
+
+
+@pytest.mark.parametrize("text, expect", [("wall", ("wall", None)), ("lockstep:/tmp/c.sock", ("lockstep", "/tmp/c.sock"))])
+def test_parse_clock(text, expect):
+    assert parse_clock(text) == expect
+
+
+@pytest.mark.parametrize("text", ["lockstep", "lockstep:", "sundial", "wall:x", ""])
+def test_parse_clock_refuses(text):
+    with pytest.raises(ValueError, match="--clock"):
+        parse_clock(text)
+
+
+def test_parse_speedup():
+    assert parse_speedup("max") is None and parse_speedup("MAX") is None
+    assert parse_speedup("4") == 4.0 and parse_speedup("0.5") == 0.5
+    for bad in ("0", "-1", "nan", "inf", "fast", ""):
+        with pytest.raises(ValueError, match="--speedup"):
+            parse_speedup(bad)
+
+
+def _participant(address, role, vid, behave):
+    c = ClockClient(address, role, vid, timeout_s=5)
+    try:
+        behave(c)
+    finally:
+        c.close()
+
+
+def _pair(tmp_path, onboard_behave, *, max_stall_s=30.0, warn_after_s=2.0, rounds_to_end=5):
+    """A master and one fake vehicle pair: the serve answers each grant at once; the onboard
+    as `onboard_behave` says. Returns (master, log lines, error or None)."""
+    address = str(tmp_path / "c.sock")
+    lines = []
+    master = ClockMaster(address, max_stall_s=max_stall_s, warn_after_s=warn_after_s, log=lines.append)
+
+    def serve(c):
+        while True:
+            m = c.receive()
+            if m["op"] == "stop":
+                return
+            c.send({"op": "done", "t_s": m["t_s"], "inputs": [["v", m["t_s"], 3]], "t_before_s": None})
+
+    threads = [threading.Thread(target=_participant, args=(address, "vehicle", 1, serve), daemon=True),
+               threading.Thread(target=_participant, args=(address, "onboard", 1, onboard_behave), daemon=True)]
+    for t in threads:
+        t.start()
+    master.accept({("vehicle", 1), ("onboard", 1)}, 10.0)
+    err = None
+    try:
+        master.run()
+    except LockstepError as exc:
+        err = exc
+    finally:
+        master.close()
+    for t in threads:
+        t.join(5)
+    return master, lines, err
+
+
+def test_the_master_runs_to_the_end_the_onboard_reports(tmp_path):
+    seen = []
+
+    def onboard(c):
+        k = 0
+        while True:
+            m = c.receive()
+            if m["op"] == "stop":
+                return
+            seen.append((m["t_s"], m["inputs"]))
+            k += 1
+            c.send({"op": "done", "t_s": m["t_s"], "uplink": [], "next_s": k * 0.02, "t_end_s": 0.1})
+    master, _, err = _pair(tmp_path, onboard)
+    assert err is None
+    # ticks 0, 0.02, ... 0.1: the in-process loop's last step is the first tick at or past t_end
+    assert [t for t, _ in seen] == [k * 0.02 for k in range(6)]
+    assert all(inputs == [["v", t, 3]] for t, inputs in seen)   # the serve's fences, passed on
+    assert master.stats()["rounds"] == 6
+
+
+def test_a_participant_that_dies_is_named(tmp_path):
+    def onboard(c):
+        c.receive()
+        c.sock.close()              # EOF on its connection, as when the process dies
+    _, _, err = _pair(tmp_path, onboard)
+    assert isinstance(err, LockstepError) and "onboard of vehicle 1" in str(err) and "died" in str(err)
+
+
+def test_a_silent_participant_pauses_time_warns_then_aborts(tmp_path):
+    release = threading.Event()
+
+    def onboard(c):
+        c.receive()
+        release.wait(5)             # stopped: no answer
+    _, lines, err = _pair(tmp_path, onboard, max_stall_s=0.8, warn_after_s=0.2)
+    release.set()
+    assert any("simulated time is paused" in line for line in lines), lines
+    assert isinstance(err, LockstepError) and "--max-stall-s" in str(err) and "onboard of vehicle 1" in str(err)
