@@ -151,7 +151,7 @@ def test_serve_and_onboard_refuse_a_bad_clock(cmd):
 
 def test_assembly_joins_on_simulated_time(tmp_path):
     # the truth log of a lock-step serve has one row per control tick, stamped with the tick
-    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 3.0)))
+    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 4.0)))
     work = tmp_path / "w"
     fly_lockstep(sc, work_dir=work)
     truth = (work / "truth.csv").read_text().splitlines()
