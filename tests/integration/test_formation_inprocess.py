@@ -107,30 +107,28 @@ def test_a_formation_scenario_is_refused_in_the_single_vehicle_runner_and_its_fi
 
 @pytest.mark.processes
 def test_the_formation_over_real_processes(tmp_path):
-    """Two `sim_vehicle serve` and two `onboard` processes, the leader's ODOMETRY through the
-    TeamHub over loopback UDP; 15 s of hinf-quat-formation1 in real time. A flight spoiled by
-    the host's stalls (docs/results.md) is flown again, up to three times, each printed."""
+    """Two `sim_vehicle serve` and two `onboard` processes on the lock-step clock, the leader's
+    ODOMETRY through the lock-step team radio over loopback UDP; 15 s of hinf-quat-formation1.
+    Every vehicle's figures are the in-process team flight's, and no deadline is missed."""
     import re
 
-    from sim_vehicle.flights.processes import fly_team_processes
+    from sim_vehicle.flights.processes import fly_lockstep
+    from sim_vehicle.flights.team import fly_team_in_process
     text = (SCENARIO_DIR / f"{SCENARIO}.toml").read_text()
     path = Path(tmp_path) / "formation-short.toml"
     path.write_text(re.sub(r"^duration_s = .*$", "duration_s = 15.0", text, flags=re.M))
     sc = load_scenario(str(path))
-    for attempt in range(1, 4):
-        result = fly_team_processes(sc, "nominal", work_dir=Path(tmp_path) / f"run{attempt}")
-        v = result.to_json()["vehicles"]
-        f = v["2"]["formation"]
-        print(f"attempt {attempt}: distance RMSE after capture {f['distance_rmse_after_capture_m']:.4f} m, "
-              f"max {f['distance_max_error_after_capture_m']:.3f} m, capture {f['capture_time_s']}, "
-              f"deadline misses {v['1']['deadline_misses']}/{v['2']['deadline_misses']}")
-        assert v["1"]["role"] == "leader" and v["2"]["role"] == "follower" and result.mode == "processes"
-        assert v["2"]["link"]["frames_bad"] == 0
-        assert f["min_separation_m"] >= sc.formation.min_separation_m
-        # every missed deadline was set beside the stall probe's record
-        assert all(0 <= v[i]["deadline_misses_host_stall"] <= v[i]["deadline_misses"] for i in ("1", "2"))
-        # the leader flies until its follower is done: no leader timeout at the end
-        if f["distance_rmse_after_capture_m"] <= 0.05 and f["capture_time_s"] is not None \
-                and f["capture_time_s"] <= 5.0 and f["leader_timeouts"] == 0:
-            return
-    pytest.fail(f"distance RMSE {f['distance_rmse_after_capture_m']:.4f} m in all three attempts")
+    result = fly_lockstep(sc, "nominal", work_dir=Path(tmp_path) / "run")
+    v = result.to_json()["vehicles"]
+    ref = fly_team_in_process(sc, "nominal").to_json()["vehicles"]
+    f = v["2"]["formation"]
+    print(f"distance RMSE after capture {f['distance_rmse_after_capture_m']:.4f} m, "
+          f"max {f['distance_max_error_after_capture_m']:.3f} m, capture {f['capture_time_s']}")
+    assert v["1"]["role"] == "leader" and v["2"]["role"] == "follower" and result.mode == "processes"
+    assert v["2"]["link"]["frames_bad"] == 0
+    assert f["min_separation_m"] >= sc.formation.min_separation_m
+    assert v["1"]["deadline_misses"] == v["2"]["deadline_misses"] == 0
+    assert f["distance_rmse_after_capture_m"] <= 0.05 and f["leader_timeouts"] == 0
+    for vid in ("1", "2"):
+        for key in ("rmse_after_capture", "link", "events", "formation"):
+            assert v[vid].get(key) == ref[vid].get(key), (vid, key)

@@ -21,35 +21,35 @@ import re
 
 import pytest
 
-from sim_vehicle.flights.processes import fly_processes
+from sim_vehicle.flights.processes import fly_lockstep
+from sim_vehicle.flights.runner import fly_in_process
 from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
 
 pytestmark = pytest.mark.processes
 
-ATTEMPTS = 3
 DURATION_S = 12.0
 
 
-def test_ilqr_five_iterations_in_the_onboard_process_misses_no_deadline(tmp_path):
+def test_ilqr_five_iterations_in_the_onboard_process_flies_the_in_process_flight(tmp_path):
+    """On the lock-step clock (sim_vehicle/flights/lockstep.py) no deadline can be missed and
+    the host's stalls cannot touch the flight: the processes fly exactly the in-process flight,
+    and the control step's own compute time — measured in the onboard process — shows the
+    law's ~1 ms (the real-time figures: benchmarks/ilqr_step.py, docs/results.md)."""
     text = (SCENARIO_DIR / "ilqr-path2.toml").read_text()
     text = re.sub(r"^duration_s = .*$", f"duration_s = {DURATION_S}", text, flags=re.M)
     path = tmp_path / "ilqr-path2-short.toml"
     path.write_text(text)
     sc = load_scenario(str(path)).with_iterations(5)
-    for attempt in range(1, ATTEMPTS + 1):
-        v = fly_processes(sc, "nominal", work_dir=tmp_path / f"run{attempt}").to_json()["vehicles"]["1"]
-        step = v["control_step_ms"]
-        after = v["rmse_after_capture"]
-        print(f"attempt {attempt}: deadline misses {v['deadline_misses']}, control step median "
-              f"{step['median']:.2f} ms p99 {step['p99']:.2f} ms max {step['max']:.2f} ms, "
-              f"after-capture RMSE x {after['x_m']:.4f} y {after['y_m']:.4f} z {after['z_m']:.4f} m")
-        assert step["steps"] > 0.9 * 50 * DURATION_S
-        assert max(after["x_m"], after["y_m"], after["z_m"]) < 0.15
-        assert v["link"]["frames_bad"] == 0
-        # The law itself takes ~1 ms (benchmarks/ilqr_step.py): the median step must show it,
-        # whatever the host's stalls do to the tail.
-        assert step["median"] < 5.0
-        if v["deadline_misses"] <= 0.05 * step["steps"]:
-            return
-    pytest.fail(f"more than 5 % missed control deadlines in all {ATTEMPTS} attempts "
-                f"(last: {v['deadline_misses']} misses, p99 {step['p99']:.2f} ms)")
+    v = fly_lockstep(sc, "nominal", work_dir=tmp_path / "run").to_json()["vehicles"]["1"]
+    ref = fly_in_process(sc, "nominal").to_json()["vehicles"]["1"]
+    step = v["control_step_ms"]
+    after = v["rmse_after_capture"]
+    print(f"control step median {step['median']:.2f} ms p99 {step['p99']:.2f} ms max {step['max']:.2f} ms, "
+          f"after-capture RMSE x {after['x_m']:.4f} y {after['y_m']:.4f} z {after['z_m']:.4f} m")
+    assert step["steps"] > 0.9 * 50 * DURATION_S
+    assert v["deadline_misses"] == 0 and v["link"]["command_timeouts"] == 0 and v["link"]["frames_bad"] == 0
+    assert max(after["x_m"], after["y_m"], after["z_m"]) < 0.15
+    for key in ("rmse", "rmse_after_capture", "max_abs_error_after_capture", "link", "caught_s", "events"):
+        assert v[key] == ref[key], key
+    # The law itself takes ~1 ms (benchmarks/ilqr_step.py): the median step must show it.
+    assert step["median"] < 5.0
