@@ -186,6 +186,40 @@ def cmd_serve(args) -> int:
                  vehicle_id=args.vehicle_id, position_m=args.position_m, speedup=args.speedup)
 
 
+def cmd_clock(args) -> int:
+    """`sim_vehicle clock --listen PATH`: the lock-step master alone; the vehicles' serve and
+    onboard processes join with --clock lockstep:PATH. A dead vehicle is removed; the clock
+    ends when none is left, or at Ctrl-C."""
+    from sim_vehicle.flights.lockstep import ClockMaster, LockstepError
+
+    def say(s: str) -> None:
+        print(f"sim_vehicle clock: {s}", file=sys.stderr, flush=True)
+    try:
+        master = ClockMaster(args.listen, speedup=args.speedup, max_stall_s=args.max_stall_s,
+                             on_death="remove", log=say)
+    except OSError as exc:
+        say(f"cannot listen on {args.listen}: {exc}")
+        return 2
+    try:
+        say(f"listening on {args.listen}; waiting for {args.n} vehicle(s)")
+        master.accept(args.n, args.join_timeout_s)
+        say(f"vehicles {master.vehicles()} joined; running "
+            + ("as fast as they go" if args.speedup is None else f"at {args.speedup:g}x"))
+        master.run()
+        st = master.stats()
+        say(f"done: {st['sim_s']:.2f} s simulated in {st['clock_wall_s']:.2f} s "
+            f"(x{st['realtime_factor']:.1f}), {st['pauses']} pause(s), {st['paused_s']:.1f} s paused")
+        return 0
+    except LockstepError as exc:
+        say(str(exc))
+        return 1
+    except KeyboardInterrupt:
+        say("interrupted: stopping the participants")
+        return 0
+    finally:
+        master.close()
+
+
 def cmd_run(args) -> int:
     from sim_vehicle.flights.run import PortPlan, run_vehicles
     from sim_vehicle.experiments.scenario import load_scenario
@@ -409,6 +443,19 @@ def main(argv=None) -> int:
                      help="a MAVLink parameter for every vehicle's autopilot at boot (repeatable)")
     add_impairment_arguments(run)      # the team radio between the vehicles (N > 1)
     run.set_defaults(func=cmd_run)
+
+    clk = sub.add_parser("clock", help="a lock-step clock master for hand-started serve/onboard processes "
+                                       "(each started with --clock lockstep:PATH)")
+    clk.add_argument("--listen", required=True, metavar="PATH", help="the Unix socket to listen on")
+    clk.add_argument("-n", type=_count, default=1, metavar="N",
+                     help="start once N vehicles (a serve and an onboard each) have joined (default 1)")
+    clk.add_argument("--speedup", type=_speedup, default=1.0, metavar="K|max",
+                     help="simulated time paced at K times wall time (default 1), or max")
+    clk.add_argument("--max-stall-s", type=_positive, default=30.0, metavar="S",
+                     help="give up when a process has not answered for S s of wall time (default 30)")
+    clk.add_argument("--join-timeout-s", type=_positive, default=300.0, metavar="S",
+                     help="how long to wait for the N vehicles to join (default 300)")
+    clk.set_defaults(func=cmd_clock)
 
     lst = sub.add_parser("list", help="list the scenarios and their conditions")
     lst.set_defaults(func=cmd_list)

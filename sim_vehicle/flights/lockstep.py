@@ -106,13 +106,23 @@ class ClockMaster:
         self._pace_anchor: tuple[float, float] | None = None     # (wall, sim) the pacing counts from
 
     # -- registration ----------------------------------------------------------------------
-    def accept(self, expected: set[tuple[str, int]], timeout_s: float, alive=None) -> None:
-        """Wait until every (role, vehicle id) of `expected` has said hello. `alive()` is
-        called meanwhile and may raise (a child that exited before joining)."""
+    def accept(self, expected: set[tuple[str, int]] | int, timeout_s: float, alive=None) -> None:
+        """Wait until every (role, vehicle id) of `expected` has said hello — or, given a
+        number N, until N vehicles have both their serve and their onboard joined (a clock
+        started by hand: `sim_vehicle clock`). `alive()` is called meanwhile and may raise (a
+        child that exited before joining)."""
         deadline = time.monotonic() + timeout_s
         pending: list[tuple[socket.socket, LineReader]] = []
-        while not expected <= set(self.participants):
+
+        def complete() -> bool:
+            if isinstance(expected, int):
+                return len(self.vehicles()) >= expected
+            return expected <= set(self.participants)
+        while not complete():
             if time.monotonic() > deadline:
+                if isinstance(expected, int):
+                    raise LockstepError(f"{len(self.vehicles())} of {expected} vehicle(s) joined the lock-step "
+                                        f"clock within {timeout_s:g} s (joined: {sorted(self.participants)})")
                 missing = sorted(expected - set(self.participants))
                 raise LockstepError(f"these did not join the lock-step clock within {timeout_s:g} s: "
                                     + ", ".join(f"{r} {v}" for r, v in missing))
