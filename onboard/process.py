@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from onboard.links.capture import CaptureTransport, CaptureWriter
+from onboard.links.capture import DOWNLINK, CaptureTransport, CaptureWriter
 from onboard.links.transport import open_transport
 from onboard.node import OnboardNode
 
@@ -295,6 +295,8 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
             inputs = msg.get("inputs", ())
             nbytes = sum(int(n) for kind, _, n in inputs if kind == "v")
             data = read_exactly(fd, nbytes, FENCE_TIMEOUT_S, f"onboard {node.vehicle_id} downlink") if nbytes else b""
+            if data and isinstance(link, CaptureTransport):
+                link.writer.write(DOWNLINK, data)      # read past the wrapper: record it here
             pos = 0
             for kind, t_in, n in inputs:
                 n = int(n)

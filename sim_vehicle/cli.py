@@ -174,7 +174,12 @@ def cmd_serve(args) -> int:
     kind, address = args.clock
     if kind == "lockstep":
         if args.link != "pty":
-            raise SystemExit("sim_vehicle serve: --clock lockstep serves a pty link (--link pty)")
+            print("sim_vehicle serve: --clock lockstep serves a pty link (--link pty)", file=sys.stderr)
+            return 2
+        if args.capture or args.duration_s is not None:
+            print("sim_vehicle serve: --capture and --duration-s are wall-clock options; on a lock-step clock "
+                  "the master says when the flight ends", file=sys.stderr)
+            return 2
         from sim_vehicle.flights.serve import serve_lockstep
         return serve_lockstep(scenario, args.condition, address, mocap_host=args.mocap_host,
                               mocap_port=args.mocap_port, truth_log=args.truth_log, summary=args.summary,
@@ -408,7 +413,8 @@ def main(argv=None) -> int:
                      help="start position in m (x north, y west, z up) instead of the scenario's; "
                           "write --position-m=X,Y,Z when X is negative")
     srv.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
-                     help="run plant, firmware, link and Vicon at K times wall time (default 1)")
+                     help="run plant, firmware, link and Vicon at K times wall time (default 1; on a "
+                          "lock-step clock the master paces)")
     srv.add_argument("--clock", type=_clock, default="wall", metavar="wall|lockstep:PATH",
                      help="wall: real time (default); lockstep:PATH: run on the simulated time granted by the "
                           "lock-step clock master listening on the Unix socket PATH (sim_vehicle clock)")
