@@ -415,16 +415,19 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
                            _onboard_cmd(scenario, spec, endpoints["LINK"], ports[spec.id], files[spec.id], address,
                                         extra),
                            files[spec.id]["onboard_err"])
+        from sim_vehicle.links.team_hub import HubError
         expected = {(r, spec.id) for spec in specs for r in ("vehicle", "onboard")}
-        master.accept(expected, STARTUP_TIMEOUT_S, alive=children.check_alive)
+        try:
+            master.accept(expected, STARTUP_TIMEOUT_S, alive=children.check_alive)
+        except LockstepError as exc:
+            raise FlightError(f"lock-step flight could not start: {exc}") from None
         if hub is not None:
             hub.bind_members(master)
         t_start = time.perf_counter()
         cpu0 = children.cpu_s()
         try:
             master.run(progress=progress, team=hub)
-        except LockstepError as exc:
-            who = exc.who
+        except (LockstepError, HubError) as exc:
             raise FlightError(f"lock-step flight aborted: {exc}") from None
         run_wall = time.perf_counter() - t_start
         run_cpu = children.cpu_s() - cpu0

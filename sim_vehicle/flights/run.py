@@ -282,9 +282,10 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
                 if now - pumped["t"] > 0.2:
                     pumped["t"] = now
                     sup.pump(0.0)
+            from sim_vehicle.links.team_hub import HubError
             try:
                 master.run(team=hub, on_round=_pump)
-            except LockstepError as exc:
+            except (LockstepError, HubError) as exc:
                 _say(f"the lock-step clock stopped: {exc}")
                 return 1
             _say("no vehicle left on the clock")

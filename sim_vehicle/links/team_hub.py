@@ -91,6 +91,10 @@ class TeamHub:
 
 
 
+class HubError(RuntimeError):
+    """The lock-step team radio cannot go on (a fenced datagram that never came); the reason."""
+
+
 class LockstepHub:
     """The team's radio on the lock-step clock (sim_vehicle/flights/lockstep.py): the same
     fan-out as TeamHub, but its ImpairedChannels send and deliver at simulated instants and
@@ -178,7 +182,7 @@ class LockstepHub:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"team hub: {left} fenced datagram(s) did not arrive within "
+                    raise HubError(f"team hub: {left} fenced datagram(s) did not arrive within "
                                        f"{self.FENCE_TIMEOUT_S:g} s") from None
                 select.select([self.sock], [], [], 0.5)
                 continue
@@ -210,4 +214,4 @@ class LockstepHub:
         self.sock.close()
 
 
-__all__ = ["TeamHub", "LockstepHub"]
+__all__ = ["TeamHub", "LockstepHub", "HubError"]
