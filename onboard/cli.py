@@ -193,6 +193,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="run the control loop at SCHED_FIFO priority N (1..99) once it starts, where "
                          "the system allows it (CAP_SYS_NICE); 0 = normal scheduling (default)")
+    ap.add_argument("--clock", default="wall", metavar="wall|lockstep:PATH",
+                    help="wall: the host's clock (default); lockstep:PATH: take simulated time from the "
+                         "lock-step clock master listening on the Unix socket PATH (sim_vehicle clock)")
     args = ap.parse_args(argv)
 
     if args.bench:
@@ -200,6 +203,11 @@ def main(argv=None) -> int:
     if args.path is None or args.gains is None:
         ap.error("the following arguments are required: " + ", ".join(
             n for n, v in (("--path", args.path), ("--gains", args.gains)) if v is None))
+    from onboard.links.simclock import parse_clock
+    try:
+        parse_clock(args.clock)
+    except ValueError as exc:
+        ap.error(str(exc))
     if not 1 <= args.id <= 254:
         ap.error("--id must be 1..254")
     if not 0.1 <= args.time_scale <= 20.0:
@@ -245,6 +253,7 @@ def main(argv=None) -> int:
     except (ConfigError, KeyError, ValueError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 2
+    from onboard.links.simclock import SimClockError
     from onboard.links.transport import TransportError
     from onboard.process import run
     try:
@@ -252,8 +261,8 @@ def main(argv=None) -> int:
                    log=lambda s: print(s, file=sys.stderr, flush=True), autopilot=autopilot,
                    mavlink_urls=tuple(args.mavlink) + tuple(args.mavlink_unsigned), tlog=args.tlog,
                    time_scale=args.time_scale, team_urls=tuple(args.team), rt_priority=args.rt_priority,
-                   signing=signing, unsigned_urls=tuple(args.mavlink_unsigned))
-    except (TransportError, OSError, ValueError) as exc:
+                   signing=signing, unsigned_urls=tuple(args.mavlink_unsigned), clock=args.clock)
+    except (TransportError, OSError, ValueError, SimClockError) as exc:
         print(f"onboard: {exc}", file=sys.stderr)
         return 1
 

@@ -114,10 +114,21 @@ def cmd_fly(args) -> int:
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: {exc}") from None
     show = not args.quiet and sys.stderr.isatty()
-    if args.record and args.processes:
-        raise SystemExit("sim_vehicle fly: --record with --processes is not available yet; record the onboard "
-                         "process itself with `onboard ... --record FILE.mcap` (docs/recording.md)")
-    if args.processes:
+    if args.record and args.processes and args.clock == "wall":
+        raise SystemExit("sim_vehicle fly: --record with --processes records on the lock-step clock (the "
+                         "default); on --clock wall record the onboard process itself with `onboard ... --record`")
+    speedup = args.speedup
+    if args.processes and args.clock == "lockstep":
+        if args.capture:
+            raise SystemExit("sim_vehicle fly: --capture records the wall-clock links: use it with --clock wall")
+        from sim_vehicle.flights.processes import fly_lockstep
+        update, close = _progress_bar(scenario.duration_s, f"{scenario.name} (lock-step processes, sim s)", show)
+        try:
+            result = fly_lockstep(scenario, args.condition, seed=args.seed, progress=update, work_dir=args.work_dir,
+                                  speedup=speedup, max_stall_s=args.max_stall_s, record=args.record)
+        finally:
+            close()
+    elif args.processes:
         from sim_vehicle.flights.processes import fly_processes, fly_team_processes
         update, close = _progress_bar(scenario.duration_s + 5, f"{scenario.name} (processes, wall s)", show)
         try:
@@ -171,11 +182,63 @@ def cmd_serve(args) -> int:
         faults = parse_faults(args.fault)
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle serve: {exc}") from None
+    kind, address = args.clock
+    if kind == "lockstep":
+        if args.link != "pty":
+            print("sim_vehicle serve: --clock lockstep serves a pty link (--link pty)", file=sys.stderr)
+            return 2
+        if args.capture or args.duration_s is not None:
+            print("sim_vehicle serve: --capture and --duration-s are wall-clock options; on a lock-step clock "
+                  "the master says when the flight ends", file=sys.stderr)
+            return 2
+        if faults or args.hand_tilt:
+            print("sim_vehicle serve: --fault and --hand-tilt are bench-check aids of the wall-clock serve",
+                  file=sys.stderr)
+            return 2
+        from sim_vehicle.flights.serve import serve_lockstep
+        return serve_lockstep(scenario, args.condition, address, mocap_host=args.mocap_host,
+                              mocap_port=args.mocap_port, truth_log=args.truth_log, summary=args.summary,
+                              seed=args.seed, out=lambda s: print(s, flush=True), vehicle_id=args.vehicle_id,
+                              position_m=args.position_m)
     return serve(scenario, args.condition, link=args.link, mocap_host=args.mocap_host, mocap_port=args.mocap_port,
                  truth_log=args.truth_log, capture=args.capture, summary=args.summary, seed=args.seed,
                  duration_s=args.duration_s, out=lambda s: print(s, flush=True),
                  vehicle_id=args.vehicle_id, position_m=args.position_m, speedup=args.speedup,
                  faults=faults, hand_tilt=args.hand_tilt)
+
+
+def cmd_clock(args) -> int:
+    """`sim_vehicle clock --listen PATH`: the lock-step master alone; the vehicles' serve and
+    onboard processes join with --clock lockstep:PATH. A dead vehicle is removed; the clock
+    ends when none is left, or at Ctrl-C."""
+    from sim_vehicle.flights.lockstep import ClockMaster, LockstepError
+
+    def say(s: str) -> None:
+        print(f"sim_vehicle clock: {s}", file=sys.stderr, flush=True)
+    try:
+        master = ClockMaster(args.listen, speedup=args.speedup, max_stall_s=args.max_stall_s,
+                             on_death="remove", log=say)
+    except OSError as exc:
+        say(f"cannot listen on {args.listen}: {exc}")
+        return 2
+    try:
+        say(f"listening on {args.listen}; waiting for {args.n} vehicle(s)")
+        master.accept(args.n, args.join_timeout_s)
+        say(f"vehicles {master.vehicles()} joined; running "
+            + ("as fast as they go" if args.speedup is None else f"at {args.speedup:g}x"))
+        master.run()
+        st = master.stats()
+        say(f"done: {st['sim_s']:.2f} s simulated in {st['clock_wall_s']:.2f} s "
+            f"(x{st['realtime_factor']:.1f}), {st['pauses']} pause(s), {st['paused_s']:.1f} s paused")
+        return 0
+    except LockstepError as exc:
+        say(str(exc))
+        return 1
+    except KeyboardInterrupt:
+        say("interrupted: stopping the participants")
+        return 0
+    finally:
+        master.close()
 
 
 def cmd_run(args) -> int:
@@ -205,10 +268,14 @@ def cmd_run(args) -> int:
     elif args.unsigned_api:
         print("sim_vehicle run: --unsigned-api needs --signing-key", file=sys.stderr)
         return 2
+    if args.clock == "wall" and args.speedup is None:
+        print("sim_vehicle run: --speedup max needs --clock lockstep (a wall clock has no 'as fast as possible')",
+              file=sys.stderr)
+        return 2
     return run_vehicles(scenario, args.n, condition=args.condition, speedup=args.speedup,
                         work_dir=args.work_dir, ports=ports, params=tuple(args.param), impairment=impairment,
                         signing_key=signing_key, unsigned_api=args.unsigned_api, record_dir=args.record,
-                        keep_going=args.keep_going)
+                        keep_going=args.keep_going, clock=args.clock, max_stall_s=args.max_stall_s)
 
 
 def _position(text: str) -> tuple[float, float, float]:
@@ -219,6 +286,24 @@ def _position(text: str) -> tuple[float, float, float]:
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres (got {text!r})")
     return values
+
+
+def _speedup(text: str):
+    """--speedup: "max" (None: as fast as the processes allow) or a finite K > 0."""
+    from onboard.links.simclock import parse_speedup
+    try:
+        return parse_speedup(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _clock(text: str):
+    """--clock: ("wall", None) or ("lockstep", ADDRESS)."""
+    from onboard.links.simclock import parse_clock
+    try:
+        return parse_clock(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _positive(text: str) -> float:
@@ -336,6 +421,15 @@ def main(argv=None) -> int:
     fly.add_argument("--record", default=None, metavar="FILE.mcap|DIR",
                      help="record the onboard node's every input and output to an MCAP file (a team: DIR, one "
                           "vehicle<ID>.mcap per vehicle); replay it with `onboard replay` (docs/recording.md)")
+    fly.add_argument("--clock", default="lockstep", choices=["lockstep", "wall"],
+                     help="--processes: lockstep (default: every process on one simulated clock, "
+                          "deterministic, stalls only pause time) or wall (real time, with the stall probe)")
+    fly.add_argument("--speedup", type=_speedup, default="max", metavar="K|max",
+                     help="--processes --clock lockstep: max (default: as fast as the processes allow) or "
+                          "K > 0 (simulated time paced at K times wall time)")
+    fly.add_argument("--max-stall-s", type=_positive, default=30.0, metavar="S",
+                     help="--clock lockstep: abort when a process has not answered for S s of wall time "
+                          "(default 30; a warning after 2 s)")
     fly.set_defaults(func=cmd_fly)
 
     srv = sub.add_parser("serve", help="run one simulated vehicle in real time behind a pty and a Vicon stream")
@@ -356,13 +450,17 @@ def main(argv=None) -> int:
                      help="start position in m (x north, y west, z up) instead of the scenario's; "
                           "write --position-m=X,Y,Z when X is negative")
     srv.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
-                     help="run plant, firmware, link and Vicon at K times wall time (default 1)")
+                     help="run plant, firmware, link and Vicon at K times wall time (default 1; on a "
+                          "lock-step clock the master paces)")
     srv.add_argument("--fault", action="append", default=[], metavar="FAULT",
                      help="test aid for the bench check (onboard --bench), repeatable: swap-roll-pitch, "
                           "no-imu-subscription, crc-errors=RATE, vicon-name=NAME")
     srv.add_argument("--hand-tilt", action="store_true",
                      help="test aid for the bench check: while resting with the motors off, a scripted hand "
                           "tilts the vehicle 25 deg right side down, nose down and nose left, 4 s apart from 3 s on")
+    srv.add_argument("--clock", type=_clock, default="wall", metavar="wall|lockstep:PATH",
+                     help="wall: real time (default); lockstep:PATH: run on the simulated time granted by the "
+                          "lock-step clock master listening on the Unix socket PATH (sim_vehicle clock)")
     srv.set_defaults(func=cmd_serve)
 
     run = sub.add_parser("run", help="multi-vehicle SITL: N simulated vehicles with their onboard autopilots, "
@@ -370,8 +468,14 @@ def main(argv=None) -> int:
     run.add_argument("-n", type=_count, default=1, metavar="N", help="number of vehicles (default 1)")
     run.add_argument("--scenario", default="sitl", help="scenario name or TOML file (default sitl)")
     run.add_argument("--condition", default="nominal")
-    run.add_argument("--speedup", type=_positive, default=1.0, metavar="K",
-                     help="simulated time runs at K times wall time (default 1)")
+    run.add_argument("--speedup", type=_speedup, default=1.0, metavar="K|max",
+                     help="simulated time runs at K times wall time (default 1); max: as fast as the "
+                          "processes go (lock-step only)")
+    run.add_argument("--clock", default="lockstep", choices=["lockstep", "wall"],
+                     help="lockstep (default): every process on one simulated clock paced at --speedup; "
+                          "wall: each process on the host's clock")
+    run.add_argument("--max-stall-s", type=_positive, default=30.0, metavar="S",
+                     help="--clock lockstep: stop when a process has not answered for S s of wall time")
     run.add_argument("--work-dir", default=None, metavar="DIR",
                      help="logs and flight logs here (default: a fresh temporary directory)")
     run.add_argument("--mocap-base-port", type=int, default=51001, metavar="P",
@@ -414,6 +518,18 @@ def main(argv=None) -> int:
                     help="exit 0 when the 3-D RMSE is within this and the modes are the same (default 0.05)")
     rf.add_argument("--json", default=None, metavar="FILE|-", help="write the report JSON")
     rf.set_defaults(func=lambda a: __import__("sim_vehicle.flights.refly", fromlist=["main_refly"]).main_refly(a))
+    clk = sub.add_parser("clock", help="a lock-step clock master for hand-started serve/onboard processes "
+                                       "(each started with --clock lockstep:PATH)")
+    clk.add_argument("--listen", required=True, metavar="PATH", help="the Unix socket to listen on")
+    clk.add_argument("-n", type=_count, default=1, metavar="N",
+                     help="start once N vehicles (a serve and an onboard each) have joined (default 1)")
+    clk.add_argument("--speedup", type=_speedup, default=1.0, metavar="K|max",
+                     help="simulated time paced at K times wall time (default 1), or max")
+    clk.add_argument("--max-stall-s", type=_positive, default=30.0, metavar="S",
+                     help="give up when a process has not answered for S s of wall time (default 30)")
+    clk.add_argument("--join-timeout-s", type=_positive, default=300.0, metavar="S",
+                     help="how long to wait for the N vehicles to join (default 300)")
+    clk.set_defaults(func=cmd_clock)
 
     lst = sub.add_parser("list", help="list the scenarios and their conditions")
     lst.set_defaults(func=cmd_list)
