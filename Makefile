@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv bench clean
+.PHONY: demo test venv bench fuzz clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# Every fuzz harness (fuzz/README.md) for FUZZ_S seconds each, from the committed seed
+# corpora; figures in out/fuzz/summary.json. The full run of issue 15: make fuzz FUZZ_S=1800
+FUZZ_S ?= 60
+fuzz: $(STAMP)
+	$(BIN)/python fuzz/run.py --seconds $(FUZZ_S)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/physics_speed.py

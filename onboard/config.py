@@ -34,6 +34,11 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(path, "", "file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "", f"not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        # tomllib decodes the bytes itself and lets this through (found by fuzz/fuzz_scenario.py)
+        raise ConfigError(path, "", f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+    except OSError as exc:
+        raise ConfigError(path, "", f"cannot read: {exc.strerror or exc}") from None
 
 
 class ConfigReader:

@@ -1,0 +1,92 @@
+"""What every harness of this folder shares: the import paths, atheris instrumentation of
+Tandem's own code, and the libFuzzer entry point.
+
+A harness is a file ``fuzz_<target>.py`` with a ``TestOneInput(data: bytes)`` that returns
+normally for every input — a documented error (the module's own error type, with a reason)
+counts as a normal return; any other exception escaping is a crash. Run as a script it is
+an atheris fuzzer (libFuzzer options pass through); imported (tests/unit/test_fuzz_smoke.py,
+tests/unit/test_fuzz_regressions.py) it is a plain function.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+for p in (str(ROOT), str(HERE)):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+CORPUS = HERE / "corpus"
+REGRESSIONS = HERE / "regressions"
+# Tandem's packages, instrumented for coverage when a harness runs as a fuzzer. numba-compiled
+# kernels are left alone (numba compiles from bytecode and must not see atheris' hooks).
+PACKAGES = ["onboard", "sim_vehicle", "gcs", "tests.support"]
+
+
+def _numba_modules() -> list[str]:
+    """Modules of PACKAGES that import numba (found by their source, so a new kernel
+    module is excluded without a list to keep up to date)."""
+    found = []
+    for top in ("onboard", "sim_vehicle", "gcs"):
+        for f in (ROOT / top).rglob("*.py"):
+            text = f.read_text(encoding="utf-8", errors="replace")
+            if "import numba" in text or "from numba" in text:
+                found.append(".".join(f.relative_to(ROOT).with_suffix("").parts))
+    return found
+
+
+def fuzzing(name: str) -> bool:
+    """True when the harness module `name` runs as the fuzzer (``python fuzz/fuzz_x.py``)."""
+    return name == "__main__"
+
+
+@contextlib.contextmanager
+def instrumented(name: str, extra: tuple[str, ...] = ()):
+    """Wrap the harness' imports of the code under test: instrumented when fuzzing."""
+    if not fuzzing(name):
+        yield
+        return
+    import atheris
+    with atheris.instrument_imports(include=PACKAGES + list(extra), exclude=_numba_modules()):
+        yield
+
+
+_TMP: tempfile.TemporaryDirectory | None = None
+
+
+def scratch_file(name: str, data: bytes) -> Path:
+    """`data` written to a file of this process' scratch directory (the loaders take paths)."""
+    global _TMP
+    if _TMP is None:
+        _TMP = tempfile.TemporaryDirectory(prefix="tandem-fuzz-")
+    path = Path(_TMP.name) / name
+    path.write_bytes(data)
+    return path
+
+
+def main(test_one_input, target: str) -> None:
+    """The fuzzer: ``python fuzz/fuzz_<target>.py [libFuzzer options] [corpus dirs]``.
+
+    With no corpus directory given, fuzzes from out/fuzz/corpus/<target> (new inputs go
+    there) seeded by the committed fuzz/corpus/<target>; crashes are written under
+    out/fuzz/ (libFuzzer's ``-artifact_prefix``).
+    """
+    import atheris
+    argv = list(sys.argv)
+    if not any(not a.startswith("-") for a in argv[1:]):
+        work = ROOT / "out" / "fuzz" / "corpus" / target
+        work.mkdir(parents=True, exist_ok=True)
+        argv += [str(work), str(CORPUS / target)]
+    if not any(a.startswith("-artifact_prefix=") for a in argv[1:]):
+        art = ROOT / "out" / "fuzz" / "artifacts"
+        art.mkdir(parents=True, exist_ok=True)
+        argv.append(f"-artifact_prefix={art}/{target}-")
+    os.environ.setdefault("PYTHONHASHSEED", "0")
+    atheris.Setup(argv, test_one_input)
+    atheris.Fuzz()

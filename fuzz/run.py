@@ -1,0 +1,77 @@
+"""``make fuzz``: every harness of this folder, one after the other, for FUZZ_S seconds each.
+
+    python fuzz/run.py [--seconds S] [--only TARGET ...]
+
+Each harness runs as its own process (``python fuzz/fuzz_<target>.py -max_total_time=S``)
+from out/fuzz/corpus/<target> (where it adds the inputs it finds) seeded by the committed
+fuzz/corpus/<target>. libFuzzer's last status line gives the figures reported here and in
+out/fuzz/summary.json: executions, ``cov`` (edges of the instrumented Tandem code reached)
+and ``ft`` (features), and the crash file if one was found (under out/fuzz/artifacts/). The
+exit status is 1 when any harness crashed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import time
+
+import _harness
+
+STATUS = re.compile(r"^#(\d+)\s+\w+\s+cov: (\d+) ft: (\d+).*?exec/s: (\d+)")
+CRASH = re.compile(r"Test unit written to (\S+)")
+
+
+def targets() -> list[str]:
+    return sorted(p.stem.removeprefix("fuzz_") for p in _harness.HERE.glob("fuzz_*.py"))
+
+
+def run_one(target: str, seconds: int) -> dict:
+    cmd = [sys.executable, str(_harness.HERE / f"fuzz_{target}.py"), f"-max_total_time={seconds}",
+           "-timeout=60", "-rss_limit_mb=4096", "-print_final_stats=1"]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, cwd=_harness.ROOT, capture_output=True, text=True)
+    log = proc.stdout + proc.stderr
+    (_harness.ROOT / "out" / "fuzz").mkdir(parents=True, exist_ok=True)
+    (_harness.ROOT / "out" / "fuzz" / f"{target}.log").write_text(log)
+    res = {"target": target, "seconds": round(time.monotonic() - t0, 1), "executions": 0,
+           "cov": 0, "ft": 0, "exec_per_s": 0, "crash": None, "returncode": proc.returncode}
+    for line in log.splitlines():
+        m = STATUS.match(line)
+        if m:
+            res["executions"], res["cov"], res["ft"], res["exec_per_s"] = map(int, m.groups())
+        m = CRASH.search(line)
+        if m:
+            res["crash"] = m.group(1)
+    m = re.search(r"stat::number_of_executed_units:\s+(\d+)", log)
+    if m:
+        res["executions"] = int(m.group(1))
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=int, default=60, help="per harness (default 60)")
+    ap.add_argument("--only", nargs="*", default=None, help="these targets only")
+    args = ap.parse_args(argv)
+    results = []
+    for t in args.only or targets():
+        print(f"fuzz {t}: {args.seconds} s ...", flush=True)
+        r = run_one(t, args.seconds)
+        results.append(r)
+        print(f"  {r['executions']} executions, cov {r['cov']}, ft {r['ft']}, "
+              f"{r['exec_per_s']} exec/s" + (f", CRASH {r['crash']}" if r["crash"] else ""), flush=True)
+    out = _harness.ROOT / "out" / "fuzz" / "summary.json"
+    out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"summary: {out.relative_to(_harness.ROOT)}")
+    bad = [r["target"] for r in results if r["crash"] or r["returncode"] not in (0,)]
+    if bad:
+        print("crashed: " + ", ".join(bad))
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
