@@ -119,10 +119,18 @@ def _read_header(fh, path: Path) -> CaptureHeader:
     meta_raw = fh.read(meta_len)
     if len(meta_raw) < meta_len:
         raise CaptureError(f"{path}: metadata truncated")
+    if base not in (TIME_BASE_UNIX, TIME_BASE_SIM):
+        raise CaptureError(f"{path}: unknown time base {base}")
     try:
         meta = json.loads(meta_raw.decode()) if meta_len else {}
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CaptureError(f"{path}: metadata is not JSON: {exc}") from None
+    except RecursionError:
+        # 64 KB of "[[[[..." (found by fuzz/fuzz_capture.py)
+        raise CaptureError(f"{path}: metadata is not JSON: nested too deeply") from None
+    if not isinstance(meta, dict):
+        # the writer writes an object; a number or a list is a damaged header (fuzz_capture.py)
+        raise CaptureError(f"{path}: metadata is not a JSON object (got {type(meta).__name__})")
     return CaptureHeader(version, base, start, meta)
 
 

@@ -36,3 +36,36 @@ def test_toml_that_is_not_utf8_is_a_config_error(tmp_path):
     assert "not UTF-8" in e.value.reason and str(p) in str(e.value)
     with pytest.raises(ConfigError):
         load_toml(tmp_path)          # a directory: OSError, not a traceback
+
+
+def _capture_with_metadata(tmp_path, meta: bytes, time_base: int = 1) -> Path:
+    import struct
+    p = tmp_path / "c.tndmcap"
+    p.write_bytes(b"TNDMCAP\0" + struct.pack("<HBBQH", 1, time_base, 0, 0, len(meta)) + meta)
+    return p
+
+
+@pytest.mark.parametrize("meta, words", [(b"1", "not a JSON object"), (b"[1, 2]", "not a JSON object"),
+                                         (b"[" * 60000, "nested too deeply")])
+def test_capture_metadata_must_be_a_json_object(tmp_path, meta, words):
+    # fuzz_capture: a number as metadata was accepted, 60 KB of "[" raised RecursionError
+    from onboard.links.capture import CaptureError, read_capture, read_capture_header
+    p = _capture_with_metadata(tmp_path, meta)
+    with pytest.raises(CaptureError, match=words):
+        read_capture_header(p)
+    with pytest.raises(CaptureError, match=words):
+        list(read_capture(p))
+
+
+def test_capture_unknown_time_base_is_refused(tmp_path):
+    from onboard.links.capture import CaptureError, read_capture_header
+    with pytest.raises(CaptureError, match="unknown time base 7"):
+        read_capture_header(_capture_with_metadata(tmp_path, b"{}", time_base=7))
+
+
+def test_a_quaternion_whose_norm_overflows_is_refused():
+    # tests/unit/test_properties_mavlink.py: [0, 0, 0, 1.34e154] normalised to a zero quaternion
+    from onboard.links.mavlink import frames
+    with pytest.raises(frames.FrameError, match="too large"):
+        frames.quaternion_from_ned_frd([0.0, 0.0, 0.0, 1.3407807929942597e154])
+    assert frames.quaternion_from_ned_frd([0.0, 0.0, 0.0, 3.4e38]).tolist() == [0.0, 0.0, -0.0, -1.0]

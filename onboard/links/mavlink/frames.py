@@ -178,6 +178,10 @@ def quaternion_from_ned_frd(q_ned_frd) -> np.ndarray:
     n = math.sqrt(float(a @ a))
     if n < 1e-6:
         raise FrameError(f"q_ned_frd: zero-norm quaternion {a.tolist()}")
+    if n == math.inf:
+        # components past 1e154: the norm overflows and a / n would be a zero quaternion
+        # (found by tests/unit/test_properties_mavlink.py)
+        raise FrameError(f"q_ned_frd: quaternion too large to normalise {a.tolist()}")
     a = a / n
     return np.array([a[0], a[1], -a[2], -a[3]])
 
