@@ -47,13 +47,17 @@ def fuzzing(name: str) -> bool:
 
 
 @contextlib.contextmanager
-def instrumented(name: str, extra: tuple[str, ...] = ()):
-    """Wrap the harness' imports of the code under test: instrumented when fuzzing."""
+def instrumented(name: str, extra: tuple[str, ...] = (), only: tuple[str, ...] | None = None):
+    """Wrap the harness' imports of the code under test: instrumented when fuzzing.
+    `only`: these packages instead of PACKAGES (a harness that drives a simulation
+    instruments the code under test, not the simulator around it: faster, and its coverage
+    is the signal that matters)."""
     if not fuzzing(name):
         yield
         return
     import atheris
-    with atheris.instrument_imports(include=PACKAGES + list(extra), exclude=_numba_modules()):
+    include = list(only) if only is not None else PACKAGES + list(extra)
+    with atheris.instrument_imports(include=include, exclude=_numba_modules()):
         yield
 
 

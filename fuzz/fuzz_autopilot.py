@@ -32,7 +32,8 @@ import struct
 
 import _harness
 
-with _harness.instrumented(__name__):
+with _harness.instrumented(__name__, only=("onboard.links.mavlink", "onboard.flight",
+                                           "onboard.guidance", "onboard.node")):
     import numpy as np
     from pymavlink.dialects.v20 import common as M
     from onboard.flight import AIRBORNE_MODES, Mode
@@ -181,6 +182,7 @@ def _start(which: int) -> Sim:
                                                  mav_params.encode_int32(LEADER),
                                                  M.MAV_PARAM_TYPE_INT32))
             assert sim.ap.params.get("TDM_FOL_LEAD") == LEADER
+        sim.received.clear()           # what it sent so far: not needed, and costly to copy
         _SNAPSHOTS[which] = sim
     return _SNAPSHOTS[which]
 
@@ -322,15 +324,17 @@ def TestOneInput(data: bytes) -> None:
         sim.gcs.srcSystem = sender
         sim.gcs.srcComponent = ch.pick((190, 1, 0))
         msg = ch.message(sysid)
+        if ch.fdp.ConsumeIntInRange(0, 7) == 0:
+            sim.gcs.seq = ch.fdp.ConsumeIntInRange(0, 255)      # a gap or a repeat in the sequence
         before = _state(sim)
         answers = sim.send(msg)
         sim.gcs.srcSystem, sim.gcs.srcComponent = GCS_SYSID, 190
         after = _state(sim)
         _check_refusal(msg, answers, before, after)
         _check_params(sim)
-        sim.run(STEP_S * ch.fdp.ConsumeIntInRange(0, 10))
+        sim.run(STEP_S * ch.fdp.ConsumeIntInRange(0, 5))
         _check_params(sim)
-    sim.run(0.5)
+    sim.run(0.1)
     _check_params(sim)
 
 

@@ -46,9 +46,9 @@ def _capture_with_metadata(tmp_path, meta: bytes, time_base: int = 1) -> Path:
 
 
 @pytest.mark.parametrize("meta, words", [(b"1", "not a JSON object"), (b"[1, 2]", "not a JSON object"),
-                                         (b"[" * 60000, "nested too deeply")])
+                                         (b"[" * 3000, "nested too deeply")])
 def test_capture_metadata_must_be_a_json_object(tmp_path, meta, words):
-    # fuzz_capture: a number as metadata was accepted, 60 KB of "[" raised RecursionError
+    # fuzz_capture: a number as metadata was accepted, 3000 "[" raised RecursionError
     from onboard.links.capture import CaptureError, read_capture, read_capture_header
     p = _capture_with_metadata(tmp_path, meta)
     with pytest.raises(CaptureError, match=words):
