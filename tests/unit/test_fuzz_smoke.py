@@ -56,3 +56,38 @@ def test_harness_over_corpus_and_mutations(target):
     rng = random.Random(f"tandem-fuzz-{target}")
     for data in seeds + _mutations(seeds, MUTATIONS.get(target, DEFAULT_MUTATIONS), rng):
         harness.TestOneInput(data)
+
+
+def test_autopilot_harness_invariants_catch_what_they_claim_to():
+    """The autopilot harness would notice a wrong vehicle: each invariant, broken on purpose."""
+    import numpy as np
+    from pymavlink.dialects.v20 import common as M
+    from onboard.flight import Mode
+    fa = importlib.import_module("fuzz_autopilot")
+    sim = fa._snapshot_clone(fa._start(0))
+    assert sim.core.mode is Mode.ON_GROUND
+    watch = fa._Watch(sim)
+    # 3. commands to the HLP
+    watch.check_command(1.0, np.zeros(3))
+    for thrust, torque in ((float("nan"), np.zeros(3)), (watch.max_thrust * 1.01, np.zeros(3)),
+                           (-0.1, np.zeros(3)), (1.0, np.array([0.0, float("inf"), 0.0])),
+                           (1.0, np.array([0.0, 0.0, 2 * watch.max_torque_z]))):
+        with pytest.raises(fa.Violation):
+            watch.check_command(thrust, torque)
+    # 2. the mode table: no take-off straight from the floor without arming
+    with pytest.raises(fa.Violation, match="ON_GROUND -> TAKEOFF"):
+        sim.core._set_mode(sim.t, Mode.TAKEOFF, "info", None)
+    # 4. a refusal that changed something
+    before = fa._state(sim)
+    msg = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = M.MAVLink_command_ack_message(M.MAV_CMD_NAV_LAND, M.MAV_RESULT_DENIED)
+    fa._check_refusal(msg, [ack], before, before)
+    changed = (Mode.LANDING,) + before[1:]
+    with pytest.raises(fa.Violation, match="refused"):
+        fa._check_refusal(msg, [ack], before, changed)
+    # 5. parameters in range
+    fa._check_params(sim)
+    i = sim.ap.params.index_of("MIS_TAKEOFF_ALT")
+    sim.ap.params._values[i] = float("nan")
+    with pytest.raises(fa.Violation, match="MIS_TAKEOFF_ALT"):
+        fa._check_params(sim)
