@@ -339,4 +339,6 @@ def TestOneInput(data: bytes) -> None:
 
 
 if __name__ == "__main__":
+    for _which in range(3):          # the starts, flown before the fuzzing (seconds, once)
+        _start(_which)
     _harness.main(TestOneInput, TARGET)

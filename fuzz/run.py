@@ -22,7 +22,9 @@ import time
 import _harness
 
 STATUS = re.compile(r"^#(\d+)\s+\w+\s+cov: (\d+) ft: (\d+).*?exec/s: (\d+)")
-CRASH = re.compile(r"Test unit written to (\S+)")
+# libFuzzer writes crash-, timeout-, oom- and leak- units for failures, slow-unit- for inputs
+# slower than -report_slow_units (not a failure)
+CRASH = re.compile(r"Test unit written to (\S*(?:crash|timeout|oom|leak)-\S+)")
 
 
 def targets() -> list[str]:
@@ -31,7 +33,7 @@ def targets() -> list[str]:
 
 def run_one(target: str, seconds: int) -> dict:
     cmd = [sys.executable, str(_harness.HERE / f"fuzz_{target}.py"), f"-max_total_time={seconds}",
-           "-timeout=60", "-rss_limit_mb=4096", "-print_final_stats=1"]
+           "-timeout=60", "-report_slow_units=30", "-rss_limit_mb=4096", "-print_final_stats=1"]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, cwd=_harness.ROOT, capture_output=True, text=True)
     log = proc.stdout + proc.stderr
