@@ -6,6 +6,8 @@
     sim_vehicle run -n N [--scenario NAME] [--condition C] [--speedup K] [--work-dir DIR]
     sim_vehicle list
     sim_vehicle reproduce [--chapter 3|4|5|6|all] [--table T ...] [--scenario NAME ...] --out DIR [--json FILE]
+                          [--jobs N | --workers N | --scheduler tcp://HOST:PORT]
+    sim_vehicle sweep CAMPAIGN.toml --out DIR [--scheduler tcp://HOST:PORT | --workers N] [--resume]
 """
 
 from __future__ import annotations
@@ -102,15 +104,24 @@ def cmd_fly(args) -> int:
 
     scenario = load_scenario(args.scenario)
     scenario.condition(args.condition)
-    try:
-        scenario = scenario.with_iterations(args.iterations)
-    except ValueError as exc:
-        raise SystemExit(f"sim_vehicle fly: --iterations: {exc}") from None
+    variant = _variant_factors(args)
+    if "controller" in variant or "gains" in variant:
+        variant["iterations"] = args.iterations    # for the law flown instead (variants.apply_factors)
+    else:
+        try:
+            scenario = scenario.with_iterations(args.iterations)
+        except ValueError as exc:
+            raise SystemExit(f"sim_vehicle fly: --iterations: {exc}") from None
     from sim_vehicle.links.impairment import impairment_from_args
     try:
         scenario = dataclasses.replace(scenario, mavlink_link=impairment_from_args(args, base=scenario.mavlink_link))
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle fly: {exc}") from None
+    from sim_vehicle.experiments.variants import VariantError, apply_factors
+    try:
+        scenario = apply_factors(scenario, args.condition, variant)
+    except VariantError as exc:
+        raise SystemExit(f"sim_vehicle fly: --{exc.factor.replace('_', '-')}: {exc.reason}") from None
     show = not args.quiet and sys.stderr.isatty()
     if args.processes:
         from sim_vehicle.flights.processes import fly_processes, fly_team_processes
@@ -151,6 +162,83 @@ def cmd_fly(args) -> int:
         print(results_table(data))
         if args.plot:
             print(f"plots: {args.plot}/")
+    return 0
+
+
+# `sim_vehicle fly` options of the campaign factors (sim_vehicle/experiments/variants.py), so
+# that every row of a `sim_vehicle sweep` re-flies with one command.
+VARIANT_OPTIONS = (("controller", "controller", str), ("gains", "gains", str),
+                   ("duration-s", "duration_s", float), ("mass-factor", "mass_factor", float),
+                   ("inertia-factor", "inertia_factor", float), ("push-n", "push_n", float),
+                   ("torque-disturbance", "torque_disturbance", str), ("mocap-noise-m", "mocap_noise_m", float),
+                   ("distance-m", "d_m", float), ("incidence-deg", "rho_deg", float),
+                   ("bearing-deg", "sigma_deg", float))
+
+
+def _variant_factors(args) -> dict:
+    """The campaign factors given on the command line, checked against the campaign's ranges."""
+    from sim_vehicle.experiments.campaign import FACTORS
+    out = {}
+    for opt, factor, _t in VARIANT_OPTIONS:
+        v = getattr(args, factor, None)
+        if v is None:
+            continue
+        spec = FACTORS[factor]
+        if spec.kind == "float" and ((spec.lo is not None and (v <= spec.lo if spec.strict_lo else v < spec.lo))
+                                     or (spec.hi is not None and v > spec.hi)):
+            raise SystemExit(f"sim_vehicle fly: --{opt}: must be {'>' if spec.strict_lo else '>='} {spec.lo:g} "
+                             f"and <= {spec.hi:g} (got {v:g})")
+        out[factor] = v
+    return out
+
+
+def _add_variant_arguments(parser) -> None:
+    g = parser.add_argument_group("campaign factors (the flight a `sim_vehicle sweep` row names)")
+    helps = {"controller": "fly this controller instead of the scenario's (with --gains)",
+             "gains": "its gain table",
+             "duration_s": "the flight's length, s (longer than the scenario's capture_s)",
+             "mass_factor": "x the condition's plant mass (truth only; the controller keeps the nominal model)",
+             "inertia_factor": "x the condition's plant inertia",
+             "push_n": "add the scenario's `disturbed` force pulses with this magnitude, N",
+             "torque_disturbance": "none, d1 (3.27) or d2 (3.28) on the attitude",
+             "mocap_noise_m": "Vicon position noise, m (1 sigma)",
+             "d_m": "formation: every follower's distance d, m", "rho_deg": "formation: incidence rho, deg",
+             "sigma_deg": "formation: bearing sigma, deg"}
+    for opt, factor, typ in VARIANT_OPTIONS:
+        kw = {"choices": ["none", "d1", "d2"]} if factor == "torque_disturbance" else {}
+        g.add_argument("--" + opt, dest=factor, type=typ if typ is str else _finite, default=None,
+                       metavar=factor.upper() if typ is not str or kw else "NAME", help=helps[factor], **kw)
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number (got {text!r})")
+    return value
+
+
+def cmd_sweep(args) -> int:
+    from sim_vehicle.experiments.campaign import SweepError, sweep
+    if args.scheduler and args.workers:
+        raise SystemExit("sim_vehicle sweep: --scheduler or --workers, not both")
+    import os
+    try:
+        s = sweep(args.campaign, args.out, workers=args.workers or os.cpu_count() or 1, scheduler=args.scheduler,
+                  resume=args.resume, progress=not args.quiet and sys.stderr.isatty(),
+                  announce=lambda m: print(m, flush=True))
+    except SweepError as exc:
+        print(f"sim_vehicle sweep: {exc}", file=sys.stderr)
+        return 2
+    counts = ", ".join(f"{k} {v}" for k, v in s.counts.items() if v)
+    print(f"{s.out}/results.parquet: {sum(s.counts.values())} of {s.total} flights ({counts}); flew {s.flown} "
+          f"in {s.wall_s:.1f} s, {s.skipped} already there; client peak memory {s.peak_rss_mb:.0f} MB")
+    if s.interrupted:
+        print(f"interrupted: the finished flights are in {s.out}; `--resume` flies the rest", file=sys.stderr)
+        return 130
+    print(f"report: {s.out}/report.md")
     return 0
 
 
@@ -272,7 +360,7 @@ def cmd_reproduce(args) -> int:
         words += ["--scenario", sc]
     words += ["--out", args.out] + (["--json", args.json] if args.json else [])
     command = shlex.join(words)
-    data = reproduce(tables, args.out, args.json, jobs=args.jobs,
+    data = reproduce(tables, args.out, args.json, jobs=args.jobs, scheduler=args.scheduler,
                      progress=not args.quiet and sys.stderr.isatty(), command=command, formation=formation)
     runs = data["runs"].values()
     bad = sum(r["status"] != "ok" for r in runs)
@@ -299,6 +387,7 @@ def main(argv=None) -> int:
                      help="iLQR iterations per control step (the thesis flies 1 and 5)")
     from sim_vehicle.links.impairment import add_impairment_arguments
     add_impairment_arguments(fly)      # --link-delay-ms ... : the MAVLink links between the vehicles
+    _add_variant_arguments(fly)        # --mass-factor, --push-n, ... : a campaign row's factors
     fly.add_argument("--work-dir", default=None, help="--processes: keep the processes' logs here")
     fly.add_argument("--capture", action="store_true", help="--processes: record the serial link at both ends")
     fly.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -368,8 +457,23 @@ def main(argv=None) -> int:
     rep.add_argument("--json", default=None, metavar="FILE", help="every number of the report, keyed as printed")
     rep.add_argument("--jobs", type=_jobs, default=os.cpu_count() or 1, metavar="N",
                      help="flights in parallel worker processes (default: one per CPU)")
+    rep.add_argument("--workers", type=_jobs, dest="jobs", metavar="N",
+                     help="the same as --jobs: N local Dask worker processes (1: in this process)")
+    rep.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="fly on this Dask cluster instead of local workers")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(func=cmd_reproduce)
+
+    swp = sub.add_parser("sweep", help="fly a robustness campaign (a design of flights from a TOML file) on Dask "
+                                       "and write results.parquet, campaign.json and report.md")
+    swp.add_argument("campaign", help="the campaign file (schema: configs/campaigns/README.md)")
+    swp.add_argument("--out", required=True, metavar="DIR", help="results.parquet, campaign.json, report.md go here")
+    swp.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a running Dask scheduler")
+    swp.add_argument("--workers", type=_jobs, default=None, metavar="N",
+                     help="a local Dask cluster of N worker processes (default: one per CPU; 1: in this process)")
+    swp.add_argument("--resume", action="store_true", help="fly only the rows DIR does not hold yet")
+    swp.add_argument("--quiet", action="store_true", help="no progress bar")
+    swp.set_defaults(func=cmd_sweep)
 
     args = ap.parse_args(argv)
     try:

@@ -1,7 +1,7 @@
 """`sim_vehicle reproduce`: fly every flight behind the thesis' tables and compare.
 
     sim_vehicle reproduce [--chapter 3|4|5|6|all] [--table T ...] [--scenario NAME ...] --out DIR
-                          [--json FILE] [--jobs N] [--quiet]
+                          [--json FILE] [--jobs N | --workers N | --scheduler tcp://HOST:PORT] [--quiet]
 
 For each table of `sim_vehicle.experiments.thesis_tables.TABLES` the rows name a scenario, a condition
 and (iLQR) an iteration count; every distinct flight is flown once, in-process, in a pool
@@ -29,7 +29,6 @@ import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -267,8 +266,15 @@ def _available(key: RunKey) -> tuple[bool, str, float]:
         return True, "", 0.0
 
 
-def fly_all(runs: list[RunKey], jobs: int = 1, progress: bool = False) -> dict[str, dict]:
-    """run id → outcome of fly_one (or status "not available")."""
+def _lost(key: RunKey, exc: Exception) -> dict:
+    return {"status": FAILED, "reason": f"worker died: {type(exc).__name__}: {exc}", "summary": {}, "record": None}
+
+
+def fly_all(runs: list[RunKey], jobs: int = 1, progress: bool = False, scheduler: str | None = None) -> dict[str, dict]:
+    """run id → outcome of fly_one (or status "not available"); on the campaign engine's
+    fan-out (sim_vehicle/experiments/campaign.py): `jobs` local Dask workers, or the cluster
+    at `scheduler`; one job and no scheduler: in this process."""
+    from sim_vehicle.experiments.campaign import fan_out
     outcomes: dict[str, dict] = {}
     todo = []
     for key in runs:
@@ -283,21 +289,10 @@ def fly_all(runs: list[RunKey], jobs: int = 1, progress: bool = False) -> dict[s
     bar = tqdm(total=len(todo), desc="reproduce (flights)", unit="flight", file=sys.stderr,
                disable=not progress)
     try:
-        if jobs <= 1 or len(todo) <= 1:
-            for key in todo:
-                outcomes[key.id] = fly_one(key)
-                bar.update()
-        else:
-            with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
-                futures = {pool.submit(fly_one, key): key for key in todo}
-                for fut in as_completed(futures):
-                    key = futures[fut]
-                    try:
-                        outcomes[key.id] = fut.result()
-                    except Exception as exc:  # noqa: BLE001 - a worker that died (BrokenProcessPool)
-                        outcomes[key.id] = {"status": FAILED, "reason": f"worker died: {type(exc).__name__}: {exc}",
-                                            "summary": {}, "record": None}
-                    bar.update()
+        workers = 1 if len(todo) <= 1 else min(jobs, len(todo))
+        for key, outcome in fan_out(fly_one, todo, workers=workers, scheduler=scheduler, on_error=_lost):
+            outcomes[key.id] = outcome
+            bar.update()
     finally:
         bar.close()
     return {k.id: outcomes[k.id] for k in runs}
@@ -999,7 +994,8 @@ def _clean(obj):
 
 def reproduce(table_ids: list[str], out_dir: str | Path, json_path: str | Path | None = None, jobs: int = 1,
               progress: bool = False, command: str = "sim_vehicle reproduce",
-              specs: dict[str, TableSpec] = TABLES, formation: list[str] | None = None) -> dict:
+              specs: dict[str, TableSpec] = TABLES, formation: list[str] | None = None,
+              scheduler: str | None = None) -> dict:
     """Fly, compare, plot and write DIR/report.md (and the JSON); returns the JSON's data.
     `formation`: the formation scenarios to fly as teams too (select_formation), none by default."""
     wall0 = time.perf_counter()
@@ -1008,7 +1004,7 @@ def reproduce(table_ids: list[str], out_dir: str | Path, json_path: str | Path |
     formation = list(formation or [])
     runs = plan_runs(table_ids, specs)
     runs += [k for k in plan_formation_runs(formation) if k.id not in {r.id for r in runs}]
-    outcomes = fly_all(runs, jobs=jobs, progress=progress)
+    outcomes = fly_all(runs, jobs=jobs, progress=progress, scheduler=scheduler)
     data = build_tables(table_ids, outcomes, specs)
     data["runs"] = runs_json(outcomes)
     if formation:
