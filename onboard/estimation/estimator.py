@@ -48,6 +48,7 @@ class StateEstimator:
         self._p00, self._p01, self._p11 = 1.0, 0.0, 1.0
         self._t_filter: float | None = None
         self._accel_world = np.zeros(3)
+        self._gravity_world = np.array([0.0, 0.0, self.settings.gravity_m_s2])
         self._force_body: np.ndarray | None = None
         self._q = np.array([1.0, 0.0, 0.0, 0.0])
         self._t_q: float | None = None
@@ -130,7 +131,7 @@ class StateEstimator:
     def _update_accel_world(self) -> None:
         # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
         f_world = quat.rotation_matrix(self._q) @ self._force_body
-        self._accel_world = f_world - np.array([0.0, 0.0, self.settings.gravity_m_s2])
+        self._accel_world = f_world - self._gravity_world
 
     def _predict(self, t_s: float) -> None:
         if self._t_filter is None:
@@ -139,9 +140,20 @@ class StateEstimator:
         if dt <= 0.0:
             return
         dt = min(dt, self.settings.max_prediction_s)
-        a = self._accel_world
-        self._pos += self._vel * dt + (0.5 * dt * dt) * a
-        self._vel += a * dt
+        # p += v dt + ½ dt² a; v += a dt — on Python floats (twice per IMU sample and per
+        # control tick: numpy's per-call cost on 3-vectors dominated), the same operations
+        # in the same order as the array form, so the same floats.
+        a0, a1, a2 = self._accel_world.tolist()
+        pos, vel = self._pos, self._vel
+        p0, p1, p2 = pos.tolist()
+        v0, v1, v2 = vel.tolist()
+        h = 0.5 * dt * dt
+        pos[0] = p0 + (v0 * dt + h * a0)
+        pos[1] = p1 + (v1 * dt + h * a1)
+        pos[2] = p2 + (v2 * dt + h * a2)
+        vel[0] = v0 + a0 * dt
+        vel[1] = v1 + a1 * dt
+        vel[2] = v2 + a2 * dt
         # P ← F P Fᵀ + Q with F = [[1, dt], [0, 1]] and white-acceleration Q.
         qa = self.settings.accel_noise_m_s2 ** 2
         p00, p01, p11 = self._p00, self._p01, self._p11

@@ -406,13 +406,18 @@ def _peak_rss_mb() -> float:
 
 
 def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None, args: tuple = (),
-            window: int | None = None, on_error=None, announce=None):
+            window: int | None = None, on_error=None, announce=None, in_process: bool | None = None,
+            warmup=None):
     """Yield (item, func(item, *args)) as the flights finish, on Dask: the cluster at
     `scheduler`, else a LocalCluster of `workers` single-threaded processes; workers == 1
     with no scheduler: in this process, in order. At most `window` tasks are submitted at a
     time (default 4 per worker thread). A task that fails on the cluster (e.g. its worker
-    was lost more often than the scheduler's allowed-failures) yields on_error(item, exc)."""
-    if scheduler is None and workers <= 1:
+    was lost more often than the scheduler's allowed-failures) yields on_error(item, exc).
+    `in_process=False` starts a LocalCluster even for one worker, and `warmup()` runs on every
+    worker before the first task (benchmarks/campaign_scaling.py)."""
+    if in_process is None:
+        in_process = scheduler is None and workers <= 1
+    if in_process:
         for item in items:
             yield item, func(item, *args)
         return
@@ -432,6 +437,8 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
     else:
         client = Client(scheduler)
     try:
+        if warmup is not None:
+            client.run(warmup)
         info = client.scheduler_info()
         threads = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()) or max(workers, 1)
         if announce is not None:

@@ -49,12 +49,16 @@ class SimulatedHummingbird:
         self.board = AutopilotBoard(airframe_firmware or airframe_truth, firmware_settings,
                                     seed=seed, airborne=airborne, boot_height_m=float(x0[2]))
         self._tick = 0
+        # next_event_s() is asked several times per runner event while nothing changed; the
+        # firmware's next event moves only when it runs (advance_to) or gets input (receive).
+        self._next_event_s: float | None = None
 
     # ------------------------------------------------------------------ I/O
 
     def receive(self, data: bytes, t_s: float) -> None:
         """Uplink bytes that arrive at the HLP at t_s (parsed at the first tick ≥ t_s not yet run)."""
         if data:
+            self._next_event_s = None
             self.board.receive(data, max(_tick_ceil(t_s), self._tick))
 
     def advance_to(self, t_s: float) -> list[tuple[float, bytes]]:
@@ -64,6 +68,7 @@ class SimulatedHummingbird:
         out = []
         if k >= target:
             return out
+        self._next_event_s = None
         plant, board = self.plant, self.board
         x = plant.x_view
         sf = plant.specific_force_body_m_s2
@@ -83,7 +88,10 @@ class SimulatedHummingbird:
         """The first tick after the pending one (at t_s, which always runs) at which the
         firmware may emit telemetry or change its rotor command, given the input so far.
         A runner that delivers no uplink before then can advance_to it in one call."""
-        return self.board.next_event_tick(self._tick) * TICK_S
+        t = self._next_event_s
+        if t is None:
+            t = self._next_event_s = self.board.next_event_tick(self._tick) * TICK_S
+        return t
 
     # ------------------------------------------------------------------ views
 

@@ -49,6 +49,7 @@ class ViconEmulator:
         self.pad_to = pad_to
         self._rng = np.random.default_rng(seed)
         self._next_k = 0
+        self._next_capture_s = 0.0          # capture_time_s(_next_k), asked at every runner event
         self._first_frame = first_frame_number
         self._queue: collections.deque[tuple[float, bytes]] = collections.deque()
         self.frames_captured = 0
@@ -59,9 +60,11 @@ class ViconEmulator:
 
     def next_event_s(self) -> float:
         """The next capture or delivery time."""
-        t = self.capture_time_s(self._next_k)
+        t = self._next_capture_s
         if self._queue:
-            t = min(t, self._queue[0][0])
+            d = self._queue[0][0]
+            if d < t:
+                t = d
         return t
 
     def measure(self, truth_x) -> tuple[np.ndarray, np.ndarray]:
@@ -95,9 +98,10 @@ class ViconEmulator:
     def sample(self, t_s: float, truth_x) -> list[tuple[float, bytes]]:
         """Capture every frame due by t_s (with `truth_x` as the pose) and return the
         datagrams whose delivery time is ≤ t_s, as (deliver_t_s, bytes)."""
-        while self.capture_time_s(self._next_k) <= t_s + 1e-9:
+        while self._next_capture_s <= t_s + 1e-9:
             k = self._next_k
             self._next_k += 1
+            self._next_capture_s = self.capture_time_s(self._next_k)
             self.frames_captured += 1
             if self.dropout > 0.0 and self._rng.random() < self.dropout:
                 self.frames_dropped += 1
