@@ -130,8 +130,22 @@ class StateEstimator:
     # -- internals ------------------------------------------------------------------
     def _update_accel_world(self) -> None:
         # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
-        f_world = quat.rotation_matrix(self._q) @ self._force_body
-        self._accel_world = f_world - self._gravity_world
+        # R_q (B.12) as quat.rotation_matrix writes it, times f_b, on Python floats (the
+        # numba call and the 3×3 array cost more than the math; the same floats).
+        q0, q1, q2, q3 = self._q.tolist()
+        f0, f1, f2 = self._force_body.tolist()
+        r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+        r01 = 2.0 * (q1 * q2 - q0 * q3)
+        r02 = 2.0 * (q1 * q3 + q0 * q2)
+        r10 = 2.0 * (q1 * q2 + q0 * q3)
+        r11 = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
+        r12 = 2.0 * (q2 * q3 - q0 * q1)
+        r20 = 2.0 * (q1 * q3 - q0 * q2)
+        r21 = 2.0 * (q2 * q3 + q0 * q1)
+        r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+        self._accel_world = np.array((r00 * f0 + r01 * f1 + r02 * f2,
+                                      r10 * f0 + r11 * f1 + r12 * f2,
+                                      r20 * f0 + r21 * f1 + r22 * f2)) - self._gravity_world
 
     def _predict(self, t_s: float) -> None:
         if self._t_filter is None:
@@ -174,6 +188,15 @@ class StateEstimator:
         if rate * dt > 1e-12:
             half = 0.5 * rate * dt
             k = math.sin(half) / rate
-            dq = np.array([math.cos(half), wx * k, wy * k, wz * k])
-            self._q = quat.normalize(quat.multiply(self._q, dq))
+            # q ⊗ dq, dq = [cos, ω̂ sin] (B.5), then q/|q|: quat.multiply and quat.normalize
+            # written out on Python floats (their numba dispatch cost more than the math),
+            # term for term in their order, so the same floats.
+            b0, b1, b2, b3 = math.cos(half), wx * k, wy * k, wz * k
+            a0, a1, a2, a3 = self._q.tolist()
+            m0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+            m1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+            m2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+            m3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+            n = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
+            self._q = np.array((m0 / n, m1 / n, m2 / n, m3 / n))
         self._t_q = t_s
