@@ -72,7 +72,8 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
     n = table.num_rows
     status = _col(table, "status") if n else np.array([], dtype=object)
     ok = status == "ok"
-    laws = law_labels(table, swept) if n else np.array([], dtype=object)
+    varied = [k for k in swept if isinstance(meta["factors"][k], dict) or len(meta["factors"][k]) > 1]
+    laws = law_labels(table, varied) if n else np.array([], dtype=object)
     law_names = list(dict.fromkeys(laws.tolist()))
     ranges = {k: v for k, v in meta["factors"].items() if isinstance(v, dict)}
     numeric = [k for k in swept if k not in NOT_MAPPED and k in table.column_names
