@@ -415,6 +415,8 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
     was lost more often than the scheduler's allowed-failures) yields on_error(item, exc).
     `in_process=False` starts a LocalCluster even for one worker, and `warmup()` runs on every
     worker before the first task (benchmarks/campaign_scaling.py)."""
+    if not items:
+        return
     if in_process is None:
         in_process = scheduler is None and workers <= 1
     if in_process:

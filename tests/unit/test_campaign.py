@@ -192,3 +192,17 @@ def test_row_writer_keeps_each_row_once_across_batches_and_restarts(tmp_path):
     assert t.column("row").to_pylist() == [0, 1, 2, 3]
     assert t.column("x").to_pylist() == [0.0, 1.0, 2.0, None]
     assert t.column("error").to_pylist() == [None, None, None, "boom"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--mass-factor", "0"], "--mass-factor: must be > 0"),
+    (["--distance-m", "3"], "--distance-m: scenario 'hinf-quat-path1' has no [formation]"),
+    (["--duration-s", "1"], "--duration-s: must be longer than the scenario's capture_s"),
+    (["--controller", "lqr", "--gains", "nope"], "--gains: 'lqr' with gains 'nope'"),
+])
+def test_fly_refuses_a_bad_factor_option_with_the_reason(args, message):
+    p = subprocess.run([sys.executable, "-m", "sim_vehicle.cli", "fly", "hinf-quat-path1", *args, "--quiet"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0
+    assert message in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
