@@ -121,7 +121,8 @@ def cmd_fly(args) -> int:
     try:
         scenario = apply_factors(scenario, args.condition, variant)
     except VariantError as exc:
-        raise SystemExit(f"sim_vehicle fly: --{exc.factor.replace('_', '-')}: {exc.reason}") from None
+        opt = {factor: o for o, factor, _t in VARIANT_OPTIONS}.get(exc.factor, exc.factor.replace("_", "-"))
+        raise SystemExit(f"sim_vehicle fly: --{opt}: {exc.reason}") from None
     show = not args.quiet and sys.stderr.isatty()
     if args.processes:
         from sim_vehicle.flights.processes import fly_processes, fly_team_processes
