@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -44,11 +45,12 @@ PHYSICS_DT_S = 0.001
 def measure(name: str, condition: str, runs: int) -> dict:
     scenario = load_scenario(name)
     fly_in_process(scenario, condition)                  # warm-up: numba compile / cache load
-    walls, loops, sims = [], [], []
+    walls, loops, sims, cpus = [], [], [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = fly_in_process(scenario, condition)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         loops.append(result.wall_s)
         # Simulated time: the whole flight from t = 0 (start-up before the path included),
         # which is what the plant integrated at 1 kHz.
@@ -67,6 +69,10 @@ def measure(name: str, condition: str, runs: int) -> dict:
         "realtime_best": scenario.duration_s / best,
         "realtime_median": scenario.duration_s / median,
         "realtime_loop_best": scenario.duration_s / min(loops),
+        # CPU time of this process: on a shared machine less disturbed by the others' load
+        # than the wall time (not free of it: a busy sibling hyperthread slows every cycle).
+        "cpu_s": cpus, "cpu_best_s": min(cpus),
+        "realtime_cpu_best": scenario.duration_s / min(cpus),
         "realtime_simulated_best": sim_s / best,
         "physics_steps_per_s_best": sim_s / PHYSICS_DT_S / best,
     }
@@ -87,7 +93,7 @@ def main(argv=None) -> int:
     print(f"in-process flight speed — python {platform.python_version()}, {platform.machine()}, "
           f"{args.runs} timed run(s) after one warm-up, condition {args.condition}")
     print(f"{'scenario':<20} {'path s':>7} {'sim s':>7} {'wall best':>10} {'wall med':>9} "
-          f"{'RT best':>8} {'RT med':>7} {'steps/s':>10}")
+          f"{'RT best':>8} {'RT med':>7} {'steps/s':>10} {'RT cpu':>7}")
     rows, ok = [], True
     for name in names:
         r = measure(name, args.condition, args.runs)
@@ -95,7 +101,8 @@ def main(argv=None) -> int:
         ok &= r["realtime_best"] >= REQUIRED_REALTIME
         print(f"{name:<20} {r['duration_s']:>7.1f} {r['simulated_s']:>7.2f} {r['wall_best_s']:>9.3f}s "
               f"{r['wall_median_s']:>8.3f}s {r['realtime_best']:>7.1f}x {r['realtime_median']:>6.1f}x "
-              f"{r['physics_steps_per_s_best']:>10,.0f}")
+              f"{r['physics_steps_per_s_best']:>10,.0f} {r['realtime_cpu_best']:>6.1f}x")
+    print(f"load average {os.getloadavg()[0]:.1f}; RT cpu = path duration / the process' CPU time")
     print(f"realtime factor = path duration / wall time; requirement ≥ {REQUIRED_REALTIME:g}x, "
           f"target ≥ {TARGET_REALTIME:g}x")
     if args.json:
