@@ -428,13 +428,15 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
     from dask.distributed import Client, LocalCluster, as_completed
     cluster = None
     if scheduler is None:
+        # CRITICAL: a worker that loses its scheduler while the cluster shuts down logs a
+        # traceback at ERROR; a lost flight reaches the client through its future instead.
         try:
             import bokeh  # noqa: F401 - the dashboard needs it
             dashboard = "127.0.0.1:0"
         except ImportError:
             dashboard = None
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=dashboard, silence_logs=logging.ERROR)
+                               dashboard_address=dashboard, silence_logs=logging.CRITICAL)
         client = Client(cluster)
     else:
         client = Client(scheduler)
