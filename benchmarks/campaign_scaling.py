@@ -14,7 +14,10 @@ so each flight has its own noise and all cost the same) and flies it three ways:
 Each Dask time includes starting and stopping the cluster (what a user waits for); the
 cluster start alone is reported beside it. Speed-up = (1 worker) / (2 workers); overhead =
 (1 worker − bare loop) / bare loop. Requirements (issue 14): speed-up ≥ 1.8, overhead ≤ 5 %.
-Every way flies the same rows: the script checks that their figures are identical.
+Beside the wall times it reports CPU seconds — the workers' (flights and Dask's own threads)
+and the client's against the bare loop's — which a shared machine's load disturbs far less:
+the CPU overhead of Dask for the same flights. Every way flies the same rows: the script
+checks that their figures are identical.
 
 The machine's load changes all three: run it on an idle machine, or compare the numbers of
 one run only, and read the load average printed with them.
@@ -60,10 +63,10 @@ def _same(a: list[dict], b: list[dict]) -> bool:
                                     for ra, rb in zip(a, b))
 
 
-def bare_loop(design, settings) -> tuple[float, list[dict]]:
-    t0 = time.perf_counter()
+def bare_loop(design, settings) -> tuple[float, float, list[dict]]:
+    t0, c0 = time.perf_counter(), time.process_time()
     rows = [cp.fly_row(spec, settings) for spec in design]
-    return time.perf_counter() - t0, rows
+    return time.perf_counter() - t0, time.process_time() - c0, rows
 
 
 def _warm(design0, settings):
@@ -82,15 +85,22 @@ def dask_run(design, settings, workers: int, out: Path) -> dict:
 
     def announce(_msg: str) -> None:
         started["t"] = time.perf_counter()
+    cpu = {}
+
+    def hook(client, phase: str) -> None:
+        # CPU seconds of every worker process (flights + Dask's own threads) and of this client
+        cpu[phase] = (sum(client.run(time.process_time).values()), time.process_time())
     t_last = t0
     for _spec, row in cp.fan_out(cp.fly_row, design, workers=workers, args=(settings,), in_process=False,
-                                 announce=announce, warmup=_warm(design[0], settings)):
+                                 announce=announce, warmup=_warm(design[0], settings), client_hook=hook):
         writer.add(row)
         t_last = time.perf_counter()
     writer.flush()
     t_end = time.perf_counter()
     return {"wall_s": t_end - t0, "start_s": started["t"] - t0, "flights_s": t_last - started["t"],
-            "stop_s": t_end - t_last, "rows": cp.read_results(out).to_pylist()}
+            "stop_s": t_end - t_last,
+            "cpu_workers_s": cpu["end"][0] - cpu["start"][0], "cpu_client_s": cpu["end"][1] - cpu["start"][1],
+            "rows": cp.read_results(out).to_pylist()}
 
 
 def main(argv=None) -> int:
@@ -106,7 +116,7 @@ def main(argv=None) -> int:
         settings = cp.settings_of(camp)
         cp.fly_row(design[0], settings)          # numba compile / cache load, scenario cache: not timed
         load0 = os.getloadavg()
-        t_bare, rows_bare = bare_loop(design, settings)
+        t_bare, cpu_bare, rows_bare = bare_loop(design, settings)
         d1 = dask_run(design, settings, 1, tmp / "w1")
         d2 = dask_run(design, settings, 2, tmp / "w2")
         load1 = os.getloadavg()
@@ -120,6 +130,11 @@ def main(argv=None) -> int:
            "speedup_2_vs_1_flights": d1["flights_s"] / d2["flights_s"],
            "dask_overhead": (d1["wall_s"] - t_bare) / t_bare,
            "dask_overhead_flights": (d1["flights_s"] - t_bare) / t_bare,
+           "bare_loop_cpu_s": cpu_bare,
+           # CPU time is what the machine's other load disturbs least: Dask's overhead as the CPU
+           # its workers and client spent beyond the bare loop's, for the same flights
+           "dask_overhead_cpu_1_worker": (d1["cpu_workers_s"] + d1["cpu_client_s"] - cpu_bare) / cpu_bare,
+           "dask_overhead_cpu_2_workers": (d2["cpu_workers_s"] + d2["cpu_client_s"] - cpu_bare) / cpu_bare,
            "rows_identical": same}
     print(f"campaign scaling — {args.flights} flights of {args.scenario}"
           f"{'' if args.duration_s is None else f' ({args.duration_s:g} s)'}, {os.cpu_count()} CPUs, "
@@ -130,6 +145,9 @@ def main(argv=None) -> int:
         print(f"{label:24} {d['wall_s']:8.1f} {d['start_s']:7.1f} {d['flights_s']:8.1f} {d['stop_s']:6.1f}")
     print(f"Dask overhead vs the bare loop: {100 * res['dask_overhead']:+.1f} % whole, "
           f"{100 * res['dask_overhead_flights']:+.1f} % flights only (requirement ≤ 5 %)")
+    print(f"CPU: bare loop {cpu_bare:.1f} s; Dask 1 worker {d1['cpu_workers_s']:.1f} s workers + {d1['cpu_client_s']:.1f} s client "
+          f"({100 * res['dask_overhead_cpu_1_worker']:+.1f} %); 2 workers {d2['cpu_workers_s']:.1f} s + {d2['cpu_client_s']:.1f} s "
+          f"({100 * res['dask_overhead_cpu_2_workers']:+.1f} %)")
     print(f"speed-up 2 vs 1 worker: {res['speedup_2_vs_1']:.2f} x whole, {res['speedup_2_vs_1_flights']:.2f} x "
           f"flights only (requirement ≥ 1.8)")
     print(f"rows identical in all three: {same}")

@@ -407,14 +407,15 @@ def _peak_rss_mb() -> float:
 
 def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None, args: tuple = (),
             window: int | None = None, on_error=None, announce=None, in_process: bool | None = None,
-            warmup=None):
+            warmup=None, client_hook=None):
     """Yield (item, func(item, *args)) as the flights finish, on Dask: the cluster at
     `scheduler`, else a LocalCluster of `workers` single-threaded processes; workers == 1
     with no scheduler: in this process, in order. At most `window` tasks are submitted at a
     time (default 4 per worker thread). A task that fails on the cluster (e.g. its worker
     was lost more often than the scheduler's allowed-failures) yields on_error(item, exc).
-    `in_process=False` starts a LocalCluster even for one worker, and `warmup()` runs on every
-    worker before the first task (benchmarks/campaign_scaling.py)."""
+    `in_process=False` starts a LocalCluster even for one worker, `warmup()` runs on every
+    worker before the first task, and `client_hook(client, "start" | "end")` is called before
+    the first task and after the last result (benchmarks/campaign_scaling.py)."""
     if not items:
         return
     if in_process is None:
@@ -464,6 +465,8 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             pending[fut.key] = item
             ac.add(fut)
             return True
+        if client_hook is not None:
+            client_hook(client, "start")
         for _ in range(window):
             if not submit_next():
                 break
@@ -478,6 +481,8 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             fut.release()
             yield item, res
             submit_next()
+        if client_hook is not None:
+            client_hook(client, "end")
     finally:
         client.close()
         if cluster is not None:
