@@ -436,8 +436,13 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             dashboard = "127.0.0.1:0"
         except ImportError:
             dashboard = None
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=dashboard, silence_logs=logging.CRITICAL)
+        import dask
+        # Off: the worker's statistical profiler samples the flight's thread every 10 ms and,
+        # for these pure-Python flights, cost ~50 % more CPU per flight (benchmarks/campaign_scaling.py).
+        # On a cluster of your own: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False.
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=dashboard, silence_logs=logging.CRITICAL)
         client = Client(cluster)
     else:
         client = Client(scheduler)
