@@ -48,6 +48,7 @@ class StateEstimator:
         self._p00, self._p01, self._p11 = 1.0, 0.0, 1.0
         self._t_filter: float | None = None
         self._accel_world = np.zeros(3)
+        self._gravity_world = np.array([0.0, 0.0, self.settings.gravity_m_s2])
         self._force_body: np.ndarray | None = None
         self._q = np.array([1.0, 0.0, 0.0, 0.0])
         self._t_q: float | None = None
@@ -129,8 +130,22 @@ class StateEstimator:
     # -- internals ------------------------------------------------------------------
     def _update_accel_world(self) -> None:
         # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
-        f_world = quat.rotation_matrix(self._q) @ self._force_body
-        self._accel_world = f_world - np.array([0.0, 0.0, self.settings.gravity_m_s2])
+        # R_q (B.12) as quat.rotation_matrix writes it, times f_b, on Python floats (the
+        # numba call and the 3×3 array cost more than the math; the same floats).
+        q0, q1, q2, q3 = self._q.tolist()
+        f0, f1, f2 = self._force_body.tolist()
+        r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+        r01 = 2.0 * (q1 * q2 - q0 * q3)
+        r02 = 2.0 * (q1 * q3 + q0 * q2)
+        r10 = 2.0 * (q1 * q2 + q0 * q3)
+        r11 = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
+        r12 = 2.0 * (q2 * q3 - q0 * q1)
+        r20 = 2.0 * (q1 * q3 - q0 * q2)
+        r21 = 2.0 * (q2 * q3 + q0 * q1)
+        r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+        self._accel_world = np.array((r00 * f0 + r01 * f1 + r02 * f2,
+                                      r10 * f0 + r11 * f1 + r12 * f2,
+                                      r20 * f0 + r21 * f1 + r22 * f2)) - self._gravity_world
 
     def _predict(self, t_s: float) -> None:
         if self._t_filter is None:
@@ -139,9 +154,20 @@ class StateEstimator:
         if dt <= 0.0:
             return
         dt = min(dt, self.settings.max_prediction_s)
-        a = self._accel_world
-        self._pos += self._vel * dt + (0.5 * dt * dt) * a
-        self._vel += a * dt
+        # p += v dt + ½ dt² a; v += a dt — on Python floats (twice per IMU sample and per
+        # control tick: numpy's per-call cost on 3-vectors dominated), the same operations
+        # in the same order as the array form, so the same floats.
+        a0, a1, a2 = self._accel_world.tolist()
+        pos, vel = self._pos, self._vel
+        p0, p1, p2 = pos.tolist()
+        v0, v1, v2 = vel.tolist()
+        h = 0.5 * dt * dt
+        pos[0] = p0 + (v0 * dt + h * a0)
+        pos[1] = p1 + (v1 * dt + h * a1)
+        pos[2] = p2 + (v2 * dt + h * a2)
+        vel[0] = v0 + a0 * dt
+        vel[1] = v1 + a1 * dt
+        vel[2] = v2 + a2 * dt
         # P ← F P Fᵀ + Q with F = [[1, dt], [0, 1]] and white-acceleration Q.
         qa = self.settings.accel_noise_m_s2 ** 2
         p00, p01, p11 = self._p00, self._p01, self._p11
@@ -162,6 +188,15 @@ class StateEstimator:
         if rate * dt > 1e-12:
             half = 0.5 * rate * dt
             k = math.sin(half) / rate
-            dq = np.array([math.cos(half), wx * k, wy * k, wz * k])
-            self._q = quat.normalize(quat.multiply(self._q, dq))
+            # q ⊗ dq, dq = [cos, ω̂ sin] (B.5), then q/|q|: quat.multiply and quat.normalize
+            # written out on Python floats (their numba dispatch cost more than the math),
+            # term for term in their order, so the same floats.
+            b0, b1, b2, b3 = math.cos(half), wx * k, wy * k, wz * k
+            a0, a1, a2, a3 = self._q.tolist()
+            m0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+            m1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+            m2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+            m3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+            n = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
+            self._q = np.array((m0 / n, m1 / n, m2 / n, m3 / n))
         self._t_q = t_s
