@@ -209,7 +209,7 @@ class FollowerGuidance:
         """The leader's activity when it is landing, landed, disarmed or in a failsafe descent —
         a vehicle a follower must not follow into the ground (docs/formation.md §5) — else None."""
         act = self.leader.activity
-        return act if act in STOPPING else None
+        return act if act in STOPPING and self.leader.seen_flying else None
 
     def leader_flying(self) -> bool:
         """True unless the leader said it is doing something other than flying: a follower that

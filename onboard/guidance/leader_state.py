@@ -159,6 +159,9 @@ class LeaderTracker:
         self._was_timed_out = False
         self.activity: LeaderActivity | None = None   # the source's own status; None: never heard
         self.activity_t_rx_s: float | None = None
+        # said it flies (or takes off) at least once: only then is a landing a landing — a team
+        # of a scenario run starts airborne while the leader's status still says "on the ground"
+        self.seen_flying = False
 
     # -- bookkeeping -----------------------------------------------------------------
     def _rx_time(self, t_source_s: float) -> float:
@@ -242,6 +245,8 @@ class LeaderTracker:
         if not isinstance(activity, LeaderActivity) or not math.isfinite(t_rx_s):
             return False
         self.activity, self.activity_t_rx_s = activity, float(t_rx_s)
+        if activity in (LeaderActivity.FLYING, LeaderActivity.TAKING_OFF):
+            self.seen_flying = True
         return True
 
     def receive_planned_acceleration(self, acceleration_m_s2, t_rx_s: float) -> bool:

@@ -139,9 +139,9 @@ class RecordingAutopilot:
                                                        "team": bool(team)})
         self._packers[int(link_id)] = mavlink2.MAVLink(None, srcSystem=self._ap.sysid, srcComponent=self._ap.compid)
 
-    def add_link(self, link_id: int, team: bool = False) -> None:
+    def add_link(self, link_id: int, team: bool = False, **options) -> None:
         self._add_packer(link_id, team, t_s=0.0)
-        self._ap.add_link(link_id, team=team)
+        self._ap.add_link(link_id, team=team, **options)     # signed=, serial= (docs/signing.md)
 
     def handle(self, msg, link_id: int, t_s: float, wall_s: float) -> list:
         self.recorder.write(f"/mavlink/{link_id}/rx", t_s, {"link": int(link_id), "t_s": t_s, "wall_s": wall_s,

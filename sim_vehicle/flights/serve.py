@@ -318,6 +318,15 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
     log = CsvLog(truth_log, TRUTH_COLUMNS) if truth_log else None
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)           # Ctrl-C goes to the master, which stops us
+    # SIGUSR1 cuts the Vicon stream and the next restores it, as in `serve` on the wall clock
+    # (a test aid: one vehicle's mocap-loss failsafe on demand; it lands at whatever simulated
+    # instant the signal arrives, so a flight with it is not repeatable)
+    mocap_cut = {"on": False}
+
+    def _toggle_mocap(signum, frame):
+        mocap_cut["on"] = not mocap_cut["on"]
+
+    signal.signal(signal.SIGUSR1, _toggle_mocap)
     out(f"LINK {endpoint.spec}")
     out(f"MOCAP udp:{mocap_host}:{mocap_port}")
     client = ClockClient(clock_address, "vehicle", spec.id)
@@ -337,6 +346,8 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
         delivered.append(("v", t, len(data)))
 
     def to_mocap(datagram: bytes, t: float) -> None:
+        if mocap_cut["on"]:
+            return                         # never sent: not in the fence either
         before = sender.sent
         sender.send(datagram)
         if sender.sent > before:

@@ -249,7 +249,9 @@ def test_mavproxy_with_the_passphrase_flies_it(signed, tmp_path):
     text = _run_mavproxy(tmp_path / "mp", signed.gcs_port, _flight_script(PASSPHRASE))
     assert "Setup signing key" in text, text
     assert "COMPONENT_ARM_DISARM: ACCEPTED" in text, text
-    assert "NAV_TAKEOFF: ACCEPTED" in text and "take-off complete at 1.20 m" in text, text
+    # 1.2 m above home is below MIS_TAKEOFF_ALT (1.5 m): PX4 takes off to the minimum and says so
+    assert "NAV_TAKEOFF: ACCEPTED" in text and "Using minimum takeoff altitude" in text, text
+    assert "take-off complete at 1.50 m" in text, text
     assert "NAV_LAND: ACCEPTED" in text and "landed: motors stopped" in text, text
 
 
@@ -511,7 +513,9 @@ def test_a_signed_team_hears_itself_and_refuses_forgeries(tmp_path_factory, keyf
     and change nothing (both stay disarmed with their parameters)."""
     import random
     rng = random.Random(15)
-    team = start_sitl(tmp_path_factory.mktemp("team"), 2, "--signing-key", str(keyfile))
+    # the wall clock's team radio: it forwards whatever reaches it, as a real radio channel does
+    # (the lock-step radio carries only the fenced datagrams of the simulated vehicles)
+    team = start_sitl(tmp_path_factory.mktemp("team"), 2, "--signing-key", str(keyfile), "--clock", "wall")
     n_gcs, n_team = 600, 300
     import socket as _socket
     try:
