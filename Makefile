@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv bench fuzz clean
+.PHONY: demo test test-slow test-all venv bench fuzz clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -18,7 +18,16 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/sim_vehicle fly hinf-quat-path1 --processes --plot out/demo --json out/demo/results.json
 
+# `make test` leaves out the tests marked slow: the long wall-clock flights with real clients
+# (each capability keeps a shorter test in `make test`); `make test-slow` runs them, `make
+# test-all` everything.
 test: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
+
+test-all: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 # Every fuzz harness (fuzz/README.md) for FUZZ_S seconds each, from the committed seed

@@ -74,6 +74,7 @@ def test_a_swapped_axis_fails_the_sign_test_naming_the_axes(tmp_path):
     ("crc-errors=0.1", "link: downlink CRC errors", "at most 1 %"),
     ("no-imu-subscription", "link: IMU rate", "the IMU subscription was not taken"),
 ])
+@pytest.mark.slow
 def test_each_injected_link_fault_fails_its_row(tmp_path, fault, row, words):
     proc, rows, counters = bench(tmp_path, [fault], signs=False)
     assert proc.returncode == 1, proc.stdout

@@ -153,6 +153,7 @@ def test_cluster_rows_equal_one_process_rows(cluster, campaign_file, reference, 
     assert len(list((out / "results.parquet").glob("part-*.parquet"))) >= N_ROWS // 2
 
 
+@pytest.mark.slow
 def test_a_lost_worker_loses_no_row_and_duplicates_none(cluster, campaign_file, reference, tmp_path):
     victim = _start_worker(cluster["address"], cluster["tmp"], "victim")
     try:
@@ -178,6 +179,7 @@ def test_a_lost_worker_loses_no_row_and_duplicates_none(cluster, campaign_file, 
         _stop(victim)
 
 
+@pytest.mark.slow
 def test_interrupted_then_resumed_equals_the_uninterrupted_run(campaign_file, reference, tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "sweep", str(campaign_file),

@@ -28,6 +28,7 @@ def test_attitude_mode_rides_out_a_300_ms_stall(tmp_path):
     assert r["recovery_s"] is not None and r["motor_stops"] == 0, r
 
 
+@pytest.mark.slow
 def test_attitude_mode_hands_a_1_s_stall_to_the_llp_descent_without_a_tumble(tmp_path):
     r = fly_stall("attitude", 1.0, tmp_path / "s1000", after_s=6.0)
     assert r["llp_emergencies"] >= 1 and r["hlp_command_timeouts"] >= 1, r   # the HLP let go, the LLP flew

@@ -74,6 +74,7 @@ def test_onboard_record_of_a_flight_replays_identical(tmp_path):
     assert again["rmse_3d_m"] < 0.05, again["rmse_m"]
 
 
+@pytest.mark.slow
 def test_onboard_record_of_a_mavlink_session_replays_identical(tmp_path):
     """A pymavlink ground station arms the vehicle and takes off over UDP."""
     gcs_port = free_udp_port()

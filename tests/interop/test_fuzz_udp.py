@@ -423,6 +423,7 @@ def _local_port(sitl) -> int:
 
 # ------------------------------------------------------------------------------------ test
 
+@pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_100k_bad_datagrams_change_nothing(sitl):
     t_start = time.monotonic()

@@ -31,6 +31,7 @@ def formation_rows(out: str) -> dict[int, dict[str, str]]:
     return {int(r[0]): dict(zip(head, r)) for r in lines[1:] if r and r[0].isdigit()}
 
 
+@pytest.mark.slow
 def test_follow_the_leader_through_the_relay_and_stop():
     with running_sitl(2) as s:
         relay = subprocess.Popen(

@@ -24,6 +24,7 @@ def gcs(s, *args, timeout=150) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_a_qgc_plan_uploads_flies_downloads_and_reuploads(tmp_path):
     with running_sitl(1) as s:
         up = gcs(s, "mission", "upload", str(PLAN))

@@ -57,6 +57,7 @@ def test_a_refused_command_exits_non_zero_with_the_vehicles_reason():
         assert "not armed" in p.stdout + p.stderr
 
 
+@pytest.mark.slow
 def test_a_toml_mission_flown_through_gcs(tmp_path):
     mission = tmp_path / "box.toml"
     mission.write_text('[[item]]\ncommand = "takeoff"\nup_m = 1.0\n'

@@ -197,6 +197,7 @@ def test_mavsdk_flies_takeoff_offboard_mission_and_return(sitl):
     _run(sitl, _takeoff_offboard_mission_and_return(sitl), 150.0)
 
 
+@pytest.mark.slow
 def test_mavsdk_flies_the_same_flight_in_the_attitude_command_mode(tmp_path):
     """The same flight with TDM_CMD_MODE = 1: CONTROL_LL to the LLP's own attitude
     controller, the packet of the stock ETH firmware; the vehicle took no Tandem

@@ -27,6 +27,7 @@ def _wait(m, pred, timeout_s: float, what: str):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+@pytest.mark.slow
 def test_gcs_records_a_standard_tlog_of_a_flight(tmp_path):
     tlog = tmp_path / "flight.tlog"
     with running_sitl(1) as s:
