@@ -231,4 +231,4 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         print(f"leader killed: follower holding {held - t_last_state:.3f} s after the leader's last control step, {fig}")
         assert held - t_last_state <= (LEADER_TIMEOUT_S + PERIOD_S) * WALL_PER_SIM
         err = s.stderr()          # the launcher names the dead process (wall: onboard1; lock-step: onboard of vehicle 1)
-            assert ("onboard1" in err or "onboard of vehicle 1" in err) and "the others fly on" in err
+        assert ("onboard1" in err or "onboard of vehicle 1" in err) and "the others fly on" in err
