@@ -76,7 +76,7 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
     from onboard.guidance.paths import PATHS
     from onboard.links.mavlink.autopilot import DEFAULT_ORIGIN, MavlinkAutopilot
     from onboard.links.mavlink.frames import GeodeticOrigin
-    from onboard.links.mavlink.params import ParamError, tandem_parameters
+    from onboard.links.mavlink.params import set_from_text, tandem_parameters
 
     geo = DEFAULT_ORIGIN
     if origin is not None:
@@ -98,14 +98,7 @@ def build_autopilot(node, sysid: int, path_name: str, gains: str, origin: str | 
             params.set(name, value)
     from onboard.control.attitude_mode import COMMAND_MODES
     params.set("TDM_CMD_MODE", COMMAND_MODES.index(node.core.command_mode))
-    for item in param_overrides:
-        name, sep, text = item.partition("=")
-        if not sep or name not in params:
-            raise ValueError(f"--param {item!r}: expected NAME=VALUE with a known NAME")
-        try:
-            params.set(name, float(text) if params.spec(name).type == "REAL32" else int(text))
-        except (ValueError, ParamError) as exc:
-            raise ValueError(f"--param {item!r}: {exc}") from None
+    set_from_text(params, param_overrides)
     return MavlinkAutopilot(node.core, sysid=sysid, origin=geo, params=params)
 
 

@@ -98,7 +98,8 @@ def rebuild(meta: dict, overrides: Overrides = Overrides()):
             from onboard.links.mavlink.params import FLIGHT_CONTROLLERS
             if controller in FLIGHT_CONTROLLERS and "TDM_CTRL" in autopilot.params:
                 autopilot.params.set("TDM_CTRL", FLIGHT_CONTROLLERS.index(controller))
-        _set_params(autopilot.params, overrides.params)
+        from onboard.links.mavlink.params import set_from_text
+        set_from_text(autopilot.params, overrides.params)
         # The overrides are the boot-time values of this replay (PX4's replay applies the log's
         # parameters before the modules start): not announced as PARAM_VALUE changes, which
         # would be a difference on the MAVLink link at the first tick rather than the change's.
@@ -130,18 +131,6 @@ def _restore_params(autopilot, recorded: dict, skip=()) -> None:
             continue
         if table.get(name) != value and not (isinstance(value, float) and math.isnan(value)):
             table.set(name, value)
-
-
-def _set_params(table, items) -> None:
-    from onboard.links.mavlink.params import ParamError
-    for item in items:
-        name, sep, text = item.partition("=")
-        if not sep or name not in table:
-            raise ValueError(f"--param {item!r}: expected NAME=VALUE with a known NAME")
-        try:
-            table.set(name, float(text) if table.spec(name).type == "REAL32" else int(text))
-        except (ValueError, ParamError) as exc:
-            raise ValueError(f"--param {item!r}: {exc}") from None
 
 
 def _apply_hinf(node, items, meta) -> None:

@@ -638,6 +638,19 @@ def _tandem_check(table: ParamTable, name: str, value) -> str | None:
     return None
 
 
+def set_from_text(table: ParamTable, items) -> None:
+    """`--param NAME=VALUE` overrides (onboard, sim_vehicle run, onboard replay): each checked as
+    a PARAM_SET is; ValueError with the item and the reason."""
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in table:
+            raise ValueError(f"--param {item!r}: expected NAME=VALUE with a known NAME")
+        try:
+            table.set(name, float(text) if table.spec(name).type == "REAL32" else int(text))
+        except (ValueError, ParamError) as exc:
+            raise ValueError(f"--param {item!r}: {exc}") from None
+
+
 def tandem_parameters(gain_family: str = "path1") -> ParamTable:
     """Tandem's default ParamTable (``tandem_param_specs``) with its cross checks."""
     return ParamTable(tandem_param_specs(gain_family), check=_tandem_check)
