@@ -369,14 +369,16 @@ def _cmd_signing(args) -> int:
 def _cmd_session(args) -> int:
     from gcs import session
     sc = args.session_command
+    _load_signing_key(args)          # `gcs --signing-key F session start`: a signing session
     if sc == "start":
-        return session.start(args.connect or [DEFAULT_URL], port=args.port, source_system=args.source_system)
+        return session.start(args.connect or [DEFAULT_URL], port=args.port, source_system=args.source_system,
+                             signing_key_file=args.signing_key)
     if sc == "stop":
         return session.stop()
     if sc == "status":
         return session.status()
     return session.serve(args.connect or [DEFAULT_URL], session.session_file(), port=args.port,
-                         source_system=args.source_system)
+                         source_system=args.source_system, signing_key=getattr(args, "signing_key_obj", None))
 
 
 def _select(team, args):

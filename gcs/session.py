@@ -96,9 +96,11 @@ class SessionRouter:
     team's ground station alive) and a loopback UDP port for the command processes."""
 
     def __init__(self, vehicle_urls, *, client_host: str = "127.0.0.1", client_port: int = 0,
-                 source_system: int = 255):
+                 source_system: int = 255, signing_key=None):
         from gcs.team import Team
-        self.team = Team(vehicle_urls, source_system=source_system)
+        # with a key the session signs its heartbeats, and forwards only what the command
+        # processes signed themselves (_client_parser; docs/signing.md)
+        self.team = Team(vehicle_urls, source_system=source_system, signing_key=signing_key)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((client_host, client_port))
@@ -150,7 +152,6 @@ class SessionRouter:
                 pass
 
     def _serve_clients(self) -> None:
-        from pymavlink.dialects.v20 import common as mavlink2
         while not self._stop.is_set():
             try:
                 ready, _, _ = select.select([self.sock], [], [], 0.1)
@@ -167,8 +168,7 @@ class SessionRouter:
                     self.clients[addr] = time.monotonic()
                     parser = self._parsers.get(addr)
                     if parser is None:
-                        parser = self._parsers[addr] = mavlink2.MAVLink(None, 0, 0)
-                        parser.robust_parsing = True
+                        parser = self._parsers[addr] = self._client_parser()
                 try:
                     msgs = parser.parse_buffer(data) or []
                 except Exception:
@@ -176,6 +176,20 @@ class SessionRouter:
                 for msg in msgs:
                     if msg.get_type() != "BAD_DATA":
                         self._to_vehicles(msg)
+
+    def _client_parser(self):
+        """A command process's messages: with a key, their signatures checked as a vehicle
+        checks them (gcs/team.py), so that only what the command signed is forwarded — byte for
+        byte, its own signature (Team.forward); without, any message."""
+        from onboard.links.mavlink.signing import SignedMAVLink, signing_timestamp
+        from pymavlink.dialects.v20 import common as mavlink2
+        parser = SignedMAVLink(None, 0, 0) if self.team.signing_key is not None else mavlink2.MAVLink(None, 0, 0)
+        parser.robust_parsing = True
+        if self.team.signing_key is not None:
+            parser.signing.secret_key = self.team.signing_key.secret()
+            parser.signing.allow_unsigned_callback = lambda mav, msg_id: False
+            parser.signing.timestamp = signing_timestamp()
+        return parser
 
     def _to_vehicles(self, msg) -> None:
         vehicles = self.team.vehicles
@@ -195,12 +209,13 @@ class SessionRouter:
                 "to_vehicles": self.to_vehicles}
 
 
-def serve(vehicle_urls, path: pathlib.Path, port: int = 0, source_system: int = 255) -> int:
+def serve(vehicle_urls, path: pathlib.Path, port: int = 0, source_system: int = 255, signing_key=None) -> int:
     """The session process: route until SIGTERM / SIGINT, the session file kept up to date."""
     stopping = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stopping.set())
     signal.signal(signal.SIGINT, lambda *_: stopping.set())
-    router = SessionRouter(vehicle_urls, client_port=port, source_system=source_system).open()
+    router = SessionRouter(vehicle_urls, client_port=port, source_system=source_system,
+                           signing_key=signing_key).open()
     base = {"pid": os.getpid(), "links": list(router.team.urls), "client_url": router.url,
             "started_unix_s": time.time()}
     try:
@@ -216,7 +231,7 @@ def serve(vehicle_urls, path: pathlib.Path, port: int = 0, source_system: int = 
     return 0
 
 
-def start(vehicle_urls, *, port: int = 0, source_system: int = 255, out=print) -> int:
+def start(vehicle_urls, *, port: int = 0, source_system: int = 255, out=print, signing_key_file=None) -> int:
     path = session_file()
     running = running_session(path)
     if running is not None:
@@ -225,6 +240,8 @@ def start(vehicle_urls, *, port: int = 0, source_system: int = 255, out=print) -
     path.parent.mkdir(parents=True, exist_ok=True)
     log_path = path.with_name(path.name + ".log")
     cmd = [sys.executable, "-m", "gcs.cli", "--source-system", str(source_system)]
+    if signing_key_file:
+        cmd += ["--signing-key", str(pathlib.Path(signing_key_file).resolve())]
     for url in vehicle_urls:
         cmd += ["--connect", url]
     cmd += ["session", "serve", "--port", str(port)]

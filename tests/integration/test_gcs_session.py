@@ -25,7 +25,7 @@ pytestmark = pytest.mark.processes
 class FakeVehicle:
     """System 7: HEARTBEAT at 5 Hz to the ground-station port; ACCEPTED to every COMMAND_LONG."""
 
-    def __init__(self, gcs_port: int):
+    def __init__(self, gcs_port: int, key: bytes | None = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.05)
@@ -33,7 +33,15 @@ class FakeVehicle:
         self.mav = M.MAVLink(None, srcSystem=7, srcComponent=1)
         self.parser = M.MAVLink(None)
         self.gcs_heartbeats: list[float] = []
+        self.signed: list[bool] = []             # per GCS heartbeat and command: it carried a valid signature
         self.commands: list = []
+        if key is not None:                      # a signed vehicle: signs, and checks what it hears
+            for m in (self.mav, self.parser):
+                m.signing.secret_key = key
+                m.signing.link_id = 0
+                m.signing.timestamp = int((time.time() - 1420070400) * 100000)
+            self.mav.signing.sign_outgoing = True
+            self.parser.signing.allow_unsigned_callback = lambda mav, msg_id: True
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -54,8 +62,10 @@ class FakeVehicle:
             for msg in self.parser.parse_buffer(data) or []:
                 if msg.get_type() == "HEARTBEAT" and msg.type == M.MAV_TYPE_GCS:
                     self.gcs_heartbeats.append(time.monotonic())
+                    self.signed.append(msg.get_signed())
                 elif msg.get_type() == "COMMAND_LONG" and msg.target_system == 7:
                     self.commands.append((msg.get_srcSystem(), msg.command))
+                    self.signed.append(msg.get_signed())
                     self._send(M.MAVLink_command_ack_message(msg.command, M.MAV_RESULT_ACCEPTED, 0, 0,
                                                             msg.get_srcSystem(), msg.get_srcComponent()))
 
@@ -105,3 +115,28 @@ def test_a_session_keeps_the_heartbeat_and_carries_the_one_shot_commands(tmp_pat
         assert len(vehicle.gcs_heartbeats) == n                 # stopped: no more heartbeats
     st = gcs(env, "session", "status")
     assert st.returncode == 1 and "none running" in st.stdout
+
+
+def test_a_session_with_a_key_signs_its_heartbeat_and_what_it_carries(tmp_path):
+    """`gcs --signing-key F session start`: the heartbeat that keeps a signed vehicle's
+    ground-station failsafe quiet must be signed (an unsigned one no longer counts,
+    docs/signing.md), and so must the one-shot commands it carries."""
+    from onboard.links.mavlink.signing import load_key_file
+    port = free_udp_port()
+    env = dict(os.environ, TANDEM_GCS_SESSION=str(tmp_path / "session.json"))
+    keyfile = tmp_path / "team.key"
+    made = gcs(env, "signing", "keygen", str(keyfile))
+    assert made.returncode == 0, made.stdout + made.stderr
+    key = load_key_file(keyfile).secret()
+    with FakeVehicle(port, key=key) as vehicle:
+        p = gcs(env, "--signing-key", str(keyfile), "--connect", f"udpin:127.0.0.1:{port}", "session", "start")
+        assert p.returncode == 0, p.stdout + p.stderr
+        try:
+            arm = gcs(env, "--signing-key", str(keyfile), "--sysid", "7", "arm")
+            assert arm.returncode == 0, arm.stdout + arm.stderr
+            time.sleep(2.5)
+        finally:
+            stop = gcs(env, "session", "stop")
+        assert stop.returncode == 0, stop.stdout + stop.stderr
+        assert len(vehicle.gcs_heartbeats) >= 2 and (255, M.MAV_CMD_COMPONENT_ARM_DISARM) in vehicle.commands
+        assert all(vehicle.signed), vehicle.signed
