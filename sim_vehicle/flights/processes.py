@@ -156,6 +156,16 @@ def fly_processes(scenario: Scenario, condition: str = "nominal", *, seed: int |
     return result
 
 
+def _link_figures(onboard: dict, vehicle: dict) -> dict:
+    """The results' `link` entry from the two summaries: the onboard's counters, the frames
+    either end found bad, and the HLP's command timeouts."""
+    link = dict(onboard["link"])
+    link["frames_bad"] = link["frames_bad_downlink"] + sum(
+        vehicle.get(k, 0) for k in ("rx_bad_crc", "rx_bad_length", "rx_unknown_type", "rx_bad_value"))
+    link["command_timeouts"] = vehicle.get("command_timeouts", 0)
+    return link
+
+
 def assemble_vehicle(scenario: Scenario, spec, truth_log: Path, flight_log: Path,
                      vehicle_summary: Path, onboard_summary: Path, follower: bool = False) -> VehicleResult:
     """One vehicle's FlightRecord from its truth log (sim_vehicle serve) and flight log
@@ -192,10 +202,7 @@ def assemble_vehicle(scenario: Scenario, spec, truth_log: Path, flight_log: Path
                        [flight["tau_x_nm"][i], flight["tau_y_nm"][i], flight["tau_z_nm"][i]])
     if len(builder) == 0:
         raise FlightError("no overlapping samples between the vehicle and onboard logs")
-    link = dict(onboard["link"])
-    link["frames_bad"] = link["frames_bad_downlink"] + sum(
-        vehicle.get(k, 0) for k in ("rx_bad_crc", "rx_bad_length", "rx_unknown_type", "rx_bad_value"))
-    link["command_timeouts"] = vehicle.get("command_timeouts", 0)
+    link = _link_figures(onboard, vehicle)
     # The plant's clock started at the first uplink byte; the path's a little later.
     path_t0_plant = float(onboard.get("path_t0_s") or 0.0) - float(onboard.get("first_uplink_s") or 0.0)
     events = [Event(**e) for e in onboard.get("events", [])]
@@ -515,10 +522,7 @@ def assemble_vehicle_lockstep(scenario: Scenario, spec, truth_log: Path, flight_
                            [flight["x_m"][i], flight["y_m"][i], flight["z_m"][i]])
     if len(builder) == 0:
         raise FlightError("no overlapping samples between the vehicle and onboard logs")
-    link = dict(onboard["link"])
-    link["frames_bad"] = link["frames_bad_downlink"] + sum(
-        vehicle.get(k, 0) for k in ("rx_bad_crc", "rx_bad_length", "rx_unknown_type", "rx_bad_value"))
-    link["command_timeouts"] = vehicle.get("command_timeouts", 0)
+    link = _link_figures(onboard, vehicle)
     events = [Event(**e) for e in onboard.get("events", [])]
     return VehicleResult(spec.id, builder.build(), link, events, path_t0, deadline_misses=0,
                          control_step_ms=onboard.get("control_step_ms"), late_ticks_s=None,
