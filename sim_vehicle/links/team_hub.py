@@ -23,6 +23,17 @@ from sim_vehicle.links.impairment import ImpairedChannel, Impairment
 _IDLE_WAIT_S = 0.05
 
 
+def _hub_stats(hub) -> dict:
+    """Members, datagrams forwarded and every channel's counters summed: the same figures for
+    the wall-clock and the lock-step radio."""
+    sums = {}
+    for ch in hub.channels.values():
+        for k, v in ch.stats().items():
+            if isinstance(v, (int, float)):
+                sums[k] = sums.get(k, 0) + v
+    return {"members": len(hub.members), "forwarded": hub.forwarded, **sums}
+
+
 class TeamHub:
     def __init__(self, host: str = "127.0.0.1", port: int = 0, impairment: Impairment | None = None,
                  seed: int = 1, clock=time.monotonic):
@@ -49,12 +60,7 @@ class TeamHub:
         self.sock.close()
 
     def stats(self) -> dict:
-        sums = {}
-        for ch in self.channels.values():
-            for k, v in ch.stats().items():
-                if isinstance(v, (int, float)):
-                    sums[k] = sums.get(k, 0) + v
-        return {"members": len(self.members), "forwarded": self.forwarded, **sums}
+        return _hub_stats(self)
 
     def _channel(self, src, dst) -> ImpairedChannel:
         key = (src, dst)
@@ -203,12 +209,7 @@ class LockstepHub:
                         self.channels[(a, b)].send(t_a, data)
 
     def stats(self) -> dict:
-        sums = {}
-        for ch in self.channels.values():
-            for k, v in ch.stats().items():
-                if isinstance(v, (int, float)):
-                    sums[k] = sums.get(k, 0) + v
-        return {"members": len(self.members), "forwarded": self.forwarded, **sums}
+        return _hub_stats(self)
 
     def close(self) -> None:
         self.sock.close()
