@@ -146,6 +146,19 @@ class SimClock:
         return sim_s if self.speedup == 1.0 else sim_s / self.speedup
 
 
+def mocap_cut_by_sigusr1() -> dict:
+    """SIGUSR1 cuts the Vicon stream, the next one restores it (``{"on": True}`` while cut): the
+    markers covered, the tracking PC stopped — the mocap-loss failsafe of one vehicle of a team,
+    on demand (a test aid of both clocks' serve)."""
+    cut = {"on": False}
+
+    def _toggle(signum, frame):
+        cut["on"] = not cut["on"]
+
+    signal.signal(signal.SIGUSR1, _toggle)
+    return cut
+
+
 def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: str = "pty",
           mocap_host: str = "127.0.0.1", mocap_port: int = 51001, truth_log: str | None = None,
           capture: str | None = None, summary: str | None = None, seed: int | None = None,
@@ -205,14 +218,7 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    # SIGUSR1 cuts the Vicon stream, the next one restores it: the markers covered, the
-    # tracking PC stopped — the mocap-loss failsafe of one vehicle of a team, on demand
-    mocap_cut = {"on": False}
-
-    def _toggle_mocap(signum, frame):
-        mocap_cut["on"] = not mocap_cut["on"]
-
-    signal.signal(signal.SIGUSR1, _toggle_mocap)
+    mocap_cut = mocap_cut_by_sigusr1()
 
     out(f"LINK {endpoint.spec}")
     out(f"MOCAP udp:{mocap_host}:{mocap_port}")
@@ -318,15 +324,7 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
     log = CsvLog(truth_log, TRUTH_COLUMNS) if truth_log else None
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)           # Ctrl-C goes to the master, which stops us
-    # SIGUSR1 cuts the Vicon stream and the next restores it, as in `serve` on the wall clock
-    # (a test aid: one vehicle's mocap-loss failsafe on demand; it lands at whatever simulated
-    # instant the signal arrives, so a flight with it is not repeatable)
-    mocap_cut = {"on": False}
-
-    def _toggle_mocap(signum, frame):
-        mocap_cut["on"] = not mocap_cut["on"]
-
-    signal.signal(signal.SIGUSR1, _toggle_mocap)
+    mocap_cut = mocap_cut_by_sigusr1()     # at whatever simulated instant it arrives: not repeatable
     out(f"LINK {endpoint.spec}")
     out(f"MOCAP udp:{mocap_host}:{mocap_port}")
     client = ClockClient(clock_address, "vehicle", spec.id)
