@@ -21,10 +21,10 @@ import _harness
 TARGET_MODULES = {
     "asctec_downlink": ["onboard/links/asctec/protocol.py"],
     "asctec_uplink": ["onboard/links/asctec/protocol.py"],
-    "hlp": ["sim_vehicle/firmware/hlp.py", "sim_vehicle/firmware/board.py"],
+    "hlp": ["sim_vehicle/vehicle/firmware/hlp.py", "sim_vehicle/vehicle/firmware/board.py"],
     "vicon": ["onboard/links/vicon.py"],
     "capture": ["onboard/links/capture.py"],
-    "scenario": ["sim_vehicle/scenario.py", "onboard/config.py"],
+    "scenario": ["sim_vehicle/experiments/scenario.py", "onboard/config.py"],
     "gains": ["onboard/config.py"],
     "airframe": ["onboard/model/airframe.py", "onboard/config.py"],
     "mission": ["gcs/mission_file.py"],

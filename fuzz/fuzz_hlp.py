@@ -1,4 +1,4 @@
-"""Fuzz target: the emulated HLP firmware's side of the ground link (sim_vehicle/firmware:
+"""Fuzz target: the emulated HLP firmware's side of the ground link (sim_vehicle/vehicle/firmware:
 ``AutopilotBoard.receive`` → the HLP's ``FrameParser("uplink")`` and its packet handlers →
 the LLP command), on a vehicle on the floor or in hover.
 
@@ -17,7 +17,7 @@ with _harness.instrumented(__name__):
     import numpy as np
     from onboard.links.asctec import protocol as proto
     from onboard.model.airframe import load_airframe
-    from sim_vehicle.firmware.board import AutopilotBoard
+    from sim_vehicle.vehicle.firmware.board import AutopilotBoard
 
 TARGET = "hlp"
 AIRFRAME = load_airframe()

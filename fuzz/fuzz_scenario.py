@@ -1,4 +1,4 @@
-"""Fuzz target: the scenario TOML loader (sim_vehicle/scenario.py ``load_scenario``).
+"""Fuzz target: the scenario TOML loader (sim_vehicle/experiments/scenario.py ``load_scenario``).
 Input: the file's bytes. A bad file must raise ConfigError (file, key, reason) — nothing
 else; airframe and gain files it names are the committed ones of configs/."""
 
@@ -6,7 +6,7 @@ import _harness
 
 with _harness.instrumented(__name__):
     from onboard.config import ConfigError
-    from sim_vehicle.scenario import load_scenario
+    from sim_vehicle.experiments.scenario import load_scenario
 
 TARGET = "scenario"
 

@@ -1,4 +1,4 @@
-"""Emulated HLP and LLP firmware (sim_vehicle/firmware), on a frozen truth state.
+"""Emulated HLP and LLP firmware (sim_vehicle/vehicle/firmware), on a frozen truth state.
 
 The plant is not needed here: the firmware sees a state vector we hold fixed (hovering at
 2 m, or resting on the ground), which makes the timing rules exact to the tick.

@@ -70,14 +70,24 @@ def _trip(pkt, direction: str):
 def test_every_uplink_packet_round_trips(pkt):
     once, frame = _trip(pkt, "uplink")
     twice, frame2 = _trip(once, "uplink")
-    assert frame2 == frame and twice == once          # the wire quantum is idempotent
+    if isinstance(pkt, proto.ControlLL):
+        # ETH's truncation toward zero, reproduced to the byte (tests/unit/test_attitude_mode.py),
+        # can take a decoded count c to c − 1 when c·k/k lands a rounding error below c: the
+        # quantum is idempotent to within one count, toward zero, and nothing else
+        for c1, c2 in zip(once.counts(), twice.counts()):
+            assert abs(c2) <= abs(c1) and abs(c1 - c2) <= 1, (once.counts(), twice.counts())
+    else:
+        assert frame2 == frame and twice == once          # the wire quantum is idempotent
     if isinstance(pkt, (proto.Motors, proto.Baudrate, proto.TimeSync, proto.Subscription)):
         assert once == pkt                              # integer packets: exact
     if isinstance(pkt, proto.ControlThrustTorque):
         assert once.sequence == pkt.sequence and once.thrust_n == pkt.thrust_n  # f32 in, f32 out
     if isinstance(pkt, proto.ControlLL):
-        assert abs(once.roll_rad - pkt.roll_rad) <= proto.STICK_ANGLE_RAD_PER_COUNT / 2 + 1e-12
-        assert abs(once.thrust_n - pkt.thrust_n) <= proto.THRUST_N_PER_COUNT / 2 + 1e-12
+        # truncation toward zero, as ETH's asctec_hl_interface sends it: within one count,
+        # never further from zero than asked
+        assert abs(once.roll_rad - pkt.roll_rad) < proto.STICK_ANGLE_RAD_PER_COUNT * (1 + 1e-6)
+        assert abs(once.thrust_n - pkt.thrust_n) < proto.THRUST_N_PER_COUNT * (1 + 1e-6)
+        assert abs(once.roll_rad) <= abs(pkt.roll_rad) + 1e-9 and once.thrust_n <= pkt.thrust_n + 1e-9
 
 
 @SETTINGS
