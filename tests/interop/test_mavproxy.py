@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as M
 
 from onboard.guidance.paths import PATHS
 from onboard.links.mavlink.params import tandem_parameters
+from tests.support.sitl_run import children_of
 
 pytestmark = pytest.mark.processes
 
@@ -41,16 +42,25 @@ def _mavproxy() -> list[str]:
 
 
 def _children(pid: int) -> list[int]:
-    out = []
-    for name in os.listdir("/proc"):
-        if name.isdigit():
-            try:
-                with open(f"/proc/{name}/stat") as fh:
-                    if int(fh.read().rsplit(")", 1)[1].split()[1]) == pid:
-                        out.append(int(name))
-            except (OSError, IndexError, ValueError):
-                continue
-    return out
+    return list(children_of(pid))
+
+
+def _stop_mavproxy(proc: subprocess.Popen, children: set[int], grace_s: float = 10.0) -> None:
+    """SIGTERM to MAVProxy (SIGKILL after `grace_s`), then SIGKILL to every child it was seen
+    with: its module processes outlive it otherwise."""
+    children.update(_children(proc.pid))
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    for pid in children:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
 
 
 def _sent_by_gcs(tlog: Path, kind: str) -> bool:
@@ -98,19 +108,7 @@ def mavproxy_run(sitl, tmp_path_factory):
             if params_s is not None and streams_at is not None and time.monotonic() - streams_at >= LINGER_S:
                 break
     finally:
-        children.update(_children(proc.pid))
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
-        for pid in children:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        _stop_mavproxy(proc, children)
     text = out_path.read_text(errors="replace")
     print(f"MAVProxy ran {time.monotonic() - t0:.1f} s, had the parameters after {params_s} s:\n{text}")
     return text, work, tlog, params_s

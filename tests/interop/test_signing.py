@@ -30,7 +30,6 @@ import asyncio  # noqa: E402
 import hashlib  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
-import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -40,7 +39,7 @@ import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from tests.interop.test_mavproxy import _children, _mavproxy  # noqa: E402
+from tests.interop.test_mavproxy import _children, _mavproxy, _stop_mavproxy  # noqa: E402
 from tests.support.sitl_run import start_sitl, stop_sitl  # noqa: E402
 
 pytestmark = pytest.mark.processes
@@ -224,18 +223,7 @@ def _run_mavproxy(work: Path, port: int, script: list[tuple[str, float]]) -> str
                 children.update(_children(proc.pid))
                 time.sleep(0.2)
     finally:
-        children.update(_children(proc.pid))
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-        for pid in children:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        _stop_mavproxy(proc, children, grace_s=5.0)
     return out_path.read_text(errors="replace")
 
 
