@@ -30,11 +30,13 @@ test-slow: $(STAMP)
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# Every fuzz harness (fuzz/README.md) for FUZZ_S seconds each, from the committed seed
-# corpora; figures in out/fuzz/summary.json. The full run of issue 15: make fuzz FUZZ_S=1800
+# Every fuzz harness (fuzz/README.md) for FUZZ_S seconds each (or FUZZ_RUNS executions if
+# given and reached first), from the committed seed corpora; figures in out/fuzz/summary.json.
+# The full run of issue 15: make fuzz FUZZ_S=1800 FUZZ_RUNS=1000000
 FUZZ_S ?= 60
+FUZZ_RUNS ?=
 fuzz: $(STAMP)
-	$(BIN)/python fuzz/run.py --seconds $(FUZZ_S)
+	$(BIN)/python fuzz/run.py --seconds $(FUZZ_S) $(if $(FUZZ_RUNS),--runs $(FUZZ_RUNS))
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/physics_speed.py

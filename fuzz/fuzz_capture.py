@@ -10,8 +10,6 @@ with _harness.instrumented(__name__):
     from onboard.links import capture
 
 TARGET = "capture"
-# The Tandem MCAP recording reader (another branch of issue 15's time) is not on this
-# branch; when it lands, it gets a harness of its own beside this one (fuzz/README.md).
 
 
 def TestOneInput(data: bytes) -> None:

@@ -96,6 +96,7 @@ def toml_files() -> None:
     _write("scenario", [(scen / f"{n}.toml").read_bytes() for n in ("sitl", "hinf-quat-formation1",
                                                                      "lqr-attitude")])
     _write("airframe", [(ROOT / "configs" / "vehicles" / "hummingbird.toml").read_bytes()])
+    _write("campaign", [f.read_bytes() for f in sorted((ROOT / "configs" / "campaigns").glob("*.toml"))])
     sys.path.insert(0, str(ROOT / "fuzz"))
     import fuzz_gains
     seeds = []
@@ -144,7 +145,30 @@ def autopilot() -> None:
     _write("autopilot", seeds)
 
 
+def recording() -> None:
+    """The first instants of two golden recordings (tests/replay/golden): the session's as an
+    MCAP file cut as a crash leaves one (the even form), the mocap-loss descent's as the JSON
+    document (the odd form)."""
+    import io
+    import json
+
+    from fuzz_recording import mcap_from_document
+    from onboard.recording.reader import read_recording
+
+    def doc(name: str, until_s: float) -> dict:
+        rec = read_recording(ROOT / "tests" / "replay" / "golden" / f"{name}.mcap")
+        t0 = rec.messages[0].log_time_ns
+        meta = dict(rec.metadata, software="fuzz seed")
+        return {"metadata": meta, "messages": [[m.topic, m.log_time_ns / 1e9, m.data] for m in rec.messages
+                                               if m.log_time_ns - t0 <= until_s * 1e9]}
+
+    session = mcap_from_document(doc("mavlink-session", 0.04), complete=False)
+    descent = json.dumps(doc("mocap-loss", 0.04), separators=(",", ":")).encode()
+    _write("recording", [b"\x00" + session, b"\x01" + descent])
+
+
 if __name__ == "__main__":
+    recording()
     asctec()
     vicon_()
     capture_()

@@ -62,6 +62,35 @@ def software_version() -> str:
         return "tandem (unknown version)"
 
 
+def start_writer(fh, metadata: dict, *, chunk_size: int = CHUNK_SIZE) -> tuple[Writer, dict]:
+    """An MCAP writer on `fh`, started, with Tandem's metadata record first (so a truncated
+    file still has it). Returns the writer and the metadata as written."""
+    # No message indexes: 16 uncompressed bytes per message beside each chunk, a third of a
+    # flight's file; readers find messages through the chunk index (and a crashed file has none)
+    writer = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                    index_types=IndexType.ALL & ~IndexType.MESSAGE)
+    writer.start(profile="", library="tandem")
+    meta = dict(metadata)
+    meta.setdefault("format_version", schemas.FORMAT_VERSION)
+    # MCAP metadata is a string map: the whole record as JSON under "json", and the plain
+    # fields a person looks for first beside it.
+    record = {"json": json.dumps(meta, sort_keys=True)}
+    for key in ("driver", "software", "scenario", "controller", "gains", "path", "vehicle_id"):
+        if key in meta:
+            record[key] = str(meta[key])
+    writer.add_metadata(schemas.METADATA_NAME, record)
+    return writer, meta
+
+
+def register_channel(writer: Writer, schema_ids: dict, topic: str) -> int:
+    """The channel id of `topic` on `writer`, registering its JSON schema once per title."""
+    title = schemas.schema_of(topic)
+    sid = schema_ids.get(title)
+    if sid is None:
+        sid = schema_ids[title] = writer.register_schema(title, "jsonschema", schemas.schema_bytes(title))
+    return writer.register_channel(topic, "json", sid)
+
+
 class Recorder:
     """Appends JSON messages to one MCAP file. `metadata` (JSON-able) is what replay rebuilds
     the node from (onboard/recording/replay.py); it is written first, as an MCAP metadata
@@ -85,22 +114,9 @@ class Recorder:
             self._fh = open(self.path, "wb")
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot write: {exc.strerror}") from None
-        # No message indexes: 16 uncompressed bytes per message beside each chunk, a third of a
-        # flight's file; readers find messages through the chunk index (and a crashed file has none)
-        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD,
-                              index_types=IndexType.ALL & ~IndexType.MESSAGE)
-        self._writer.start(profile="", library="tandem")
         meta = dict(metadata)
-        meta.setdefault("format_version", schemas.FORMAT_VERSION)
         meta.setdefault("software", software_version())
-        # MCAP metadata is a string map: the whole record as JSON under "json", and the plain
-        # fields a person looks for first beside it.
-        record = {"json": json.dumps(meta, sort_keys=True)}
-        for key in ("driver", "software", "scenario", "controller", "gains", "path", "vehicle_id"):
-            if key in meta:
-                record[key] = str(meta[key])
-        self._writer.add_metadata(schemas.METADATA_NAME, record)
-        self.metadata = meta
+        self._writer, self.metadata = start_writer(self._fh, meta, chunk_size=chunk_size)
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence = 0
@@ -125,12 +141,7 @@ class Recorder:
             self._fsync = PeriodicFsync(self._fh.fileno(), sync_interval_s)
 
     def _channel(self, topic: str) -> int:
-        title = schemas.schema_of(topic)
-        sid = self._schema_ids.get(title)
-        if sid is None:
-            sid = self._schema_ids[title] = self._writer.register_schema(title, "jsonschema",
-                                                                         schemas.schema_bytes(title))
-        cid = self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+        cid = self._channels[topic] = register_channel(self._writer, self._schema_ids, topic)
         return cid
 
     def write(self, topic: str, t_s: float, message: dict) -> None:
