@@ -16,6 +16,13 @@ import sys
 import tempfile
 from pathlib import Path
 
+# One BLAS thread, set before numpy loads: the harnesses solve small matrices (the LQR's Riccati
+# equation when a scenario names it) and OpenBLAS' worker threads, spinning for a CPU on a busy
+# machine, made a 12x12 triangular solve 60x slower (1.2 ms against 20 us) and the scenario
+# harness 5x slower. A fuzzer wants executions per second, not threads.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 for p in (str(ROOT), str(HERE)):
