@@ -241,12 +241,13 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         state["n_events"] = len(node.core.events)
         return out
 
+    foreign: dict = {}
     try:
         if clock_kind == "lockstep":
             state["first_uplink"] = 0.0          # the plant's clock is the simulated clock: no offset
             _lockstep_loop(node, clock_address, link, mocap, endpoints, team_links, stopping, duration_s,
                            feed_vehicle, feed_mocap, feed_mavlink, read_link, control_step, team_sent,
-                           feed_refused)
+                           feed_refused, foreign)
         while clock_kind == "wall" and not stopping["flag"]:
             service(max(0.0, next_tick - time.monotonic()))
             now = time.monotonic()
@@ -281,6 +282,8 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
                         "rejected": autopilot.signing_rejected, "rejected_by_type": autopilot.signing_rejected_by_type,
                         "unsigned_ignored": autopilot.unsigned_ignored}
             extra["clock"] = clock_kind
+            if foreign:
+                extra["lockstep"] = {"foreign_datagrams": foreign}
             write_summary(node, summary, first_uplink_s=state["first_uplink"], control_step_ms=step_stats_ms(step_s),
                           control_period_s=period, late_ticks_s=late_s, **extra)
         node.close()
@@ -305,7 +308,7 @@ FENCE_TIMEOUT_S = 10.0      # fenced bytes are in the kernel before the grant na
 
 def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict, team_links: list, stopping: dict,
                    duration_s: float | None, feed_vehicle, feed_mocap, feed_mavlink, read_link, control_step,
-                   team_sent: dict, feed_refused) -> None:
+                   team_sent: dict, feed_refused, foreign: dict) -> None:
     """The lock-step driver: each GRANT of the clock master (sim_vehicle/flights/lockstep.py)
     is one control tick at its `t_s`, fenced by what the vehicle delivered before it — per
     downlink chunk and Vicon datagram, in order, its delivery instant and length. Exactly
@@ -314,12 +317,15 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
     uplink write is reported back (t, length) for the serve to ingest before it runs past t.
     The next tick is k·period, as the in-process runner counts them."""
     from onboard.flight import Mode
-    from onboard.links.simclock import ClockClient, SimClockError, read_exactly, recv_datagram
+    from onboard.links.simclock import ClockClient, FencedSocket, read_exactly
 
     client = ClockClient(address, "onboard", node.vehicle_id)
     period = 1.0 / node.control_rate_hz
     fd = link.fileno()
     gcs_links = [i for i in endpoints if i not in team_links]
+    mocap_in = FencedSocket(mocap.sock, f"onboard {node.vehicle_id} mocap")
+    team_in = (FencedSocket(endpoints[team_links[0]]._sock, f"onboard {node.vehicle_id} team link",
+                            sender=endpoints[team_links[0]].fixed_remote) if team_links else None)
     k = 0
     t_end = None
     try:
@@ -330,6 +336,8 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
             if msg["op"] != "grant":
                 continue
             t = float(msg["t_s"])
+            if "mocap_from" in msg:          # the serve's Vicon socket, before any of its frames
+                mocap_in.sender = tuple(msg["mocap_from"])
             inputs = msg.get("inputs", ())
             nbytes = sum(int(n) for kind, _, n in inputs if kind == "v")
             data = read_exactly(fd, nbytes, FENCE_TIMEOUT_S, f"onboard {node.vehicle_id} downlink") if nbytes else b""
@@ -342,11 +350,7 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
                     feed_vehicle(data[pos:pos + n], float(t_in))
                     pos += n
                 else:
-                    datagram = recv_datagram(mocap.sock, FENCE_TIMEOUT_S, f"onboard {node.vehicle_id} mocap")
-                    if len(datagram) != n:
-                        raise SimClockError(f"onboard {node.vehicle_id} mocap: a {len(datagram)}-byte datagram "
-                                            f"where the fence says {n}")
-                    feed_mocap(datagram, float(t_in))
+                    feed_mocap(mocap_in.recv(n, FENCE_TIMEOUT_S), float(t_in))
             # The autopilot's wall reading: the host's where a wall-paced peer (a ground station)
             # is attached, else the shared simulated clock — the team's ODOMETRY is stamped and
             # aged on it (autopilot._odometry / _on_odometry), exactly and the same in every run.
@@ -357,10 +361,7 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
             if fence and team_links:
                 ep = endpoints[team_links[0]]
                 for t_in, n in fence:
-                    datagram = recv_datagram(ep._sock, FENCE_TIMEOUT_S, f"onboard {node.vehicle_id} team link")
-                    if len(datagram) != int(n):
-                        raise SimClockError(f"onboard {node.vehicle_id} team link: a {len(datagram)}-byte "
-                                            f"datagram where the fence says {n}")
+                    datagram = team_in.recv(int(n), FENCE_TIMEOUT_S)
                     t_in = float(t_in)
                     for m in ep.parse_datagram(datagram, ep.fixed_remote):
                         feed_mavlink(team_links[0], m, t_in, t_in if not gcs_links else now)
@@ -381,6 +382,9 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
                          "next_s": k * period, "finished": bool(finished), "team_sent": team_sent["n"],
                          "t_end_s": t_end})
     finally:
+        # datagrams from outside the run, dropped (FencedSocket): in the summary's "lockstep"
+        foreign["mocap"] = mocap_in.foreign
+        foreign["team"] = team_in.foreign if team_in is not None else 0
         client.close()
 
 

@@ -163,22 +163,48 @@ def read_exactly(fd: int, n: int, timeout_s: float, what: str) -> bytes:
     return bytes(out)
 
 
-def recv_datagram(sock: socket.socket, timeout_s: float, what: str) -> bytes:
-    """One datagram from a (non-blocking) UDP socket, waiting up to `timeout_s` for it."""
-    import select
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return sock.recv(65535)
-        except (BlockingIOError, InterruptedError):
-            pass
-        except ConnectionRefusedError:
-            continue
-        left = deadline - time.monotonic()
-        if left <= 0:
-            raise SimClockError(f"{what}: a fenced datagram did not arrive within {timeout_s:g} s")
-        select.select([sock], [], [], min(left, 1.0))
+class FencedSocket:
+    """The datagrams a fence names, read from one UDP socket and from one sender only.
+
+    A fence says how many datagrams of which lengths the run delivered before a grant; a
+    datagram from anyone else (a process outside the run writing to the port) must not take
+    one's place, or the step would see other bytes than the in-process flight. So datagrams
+    from another address than `sender` are dropped and counted in `foreign`. The team link's
+    sender is the hub (the link's fixed remote); the mocap's is the serve's Vicon socket, which
+    the master's first grant names (`mocap_from`); until a sender is known, the first fenced
+    datagram's is kept."""
+
+    def __init__(self, sock: socket.socket, what: str, sender=None):
+        self.sock = sock
+        self.what = what
+        self.sender = tuple(sender) if sender is not None else None
+        self.foreign = 0
+
+    def recv(self, length: int, timeout_s: float) -> bytes:
+        """The next fenced datagram, which must be `length` bytes long; SimClockError when it
+        does not come within `timeout_s` or has another length."""
+        import select
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise SimClockError(f"{self.what}: a fenced datagram did not arrive within {timeout_s:g} s")
+                select.select([self.sock], [], [], min(left, 1.0))
+                continue
+            except ConnectionRefusedError:
+                continue
+            if self.sender is None:
+                self.sender = addr
+            elif addr != self.sender:
+                self.foreign += 1
+                continue
+            if len(data) != length:
+                raise SimClockError(f"{self.what}: a {len(data)}-byte datagram where the fence says {length}")
+            return data
 
 
-__all__ = ["ClockClient", "SimClockError", "parse_clock", "parse_speedup", "read_exactly", "recv_datagram",
+__all__ = ["ClockClient", "SimClockError", "parse_clock", "parse_speedup", "read_exactly", "FencedSocket",
            "encode", "LineReader", "ROLES", "CLOCK_KINDS"]

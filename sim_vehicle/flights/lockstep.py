@@ -284,6 +284,8 @@ class ClockMaster:
                     if r is None or ("onboard", v) not in self.participants:
                         continue
                     grants[("onboard", v)] = {"op": "grant", "t_s": r["t_s"], "inputs": r["inputs"]}
+                    if "mocap_from" in r:        # the serve's Vicon source: the onboard's fence reads only it
+                        grants[("onboard", v)]["mocap_from"] = r["mocap_from"]
                     instants.append(r.get("t_before_s"))
                 if team is not None:
                     team.before_ticks(t, grants)

@@ -353,6 +353,9 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
 
     t = 0.0
     reason = "stopped"
+    # told once, with the first DONE: the onboard's mocap fence then reads only this sender
+    # (simclock.FencedSocket), so a datagram from outside the run cannot take a frame's place
+    mocap_from = list(sender.source_address())
     try:
         while True:
             msg = client.receive()
@@ -367,7 +370,10 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
             t = side.step_until(t, float(msg["t_s"]), to_pty, to_mocap)
             if log is not None:
                 log.write([math.nan, t] + [float(v) for v in side.x_view])
-            client.send({"op": "done", "t_s": t, "inputs": delivered, "t_before_s": side.t_before_tick})
+            done = {"op": "done", "t_s": t, "inputs": delivered, "t_before_s": side.t_before_tick}
+            if mocap_from is not None:
+                done["mocap_from"], mocap_from = mocap_from, None
+            client.send(done)
     finally:
         counters = dict(side.vehicle.counters)
         counters["late_ticks"] = 0

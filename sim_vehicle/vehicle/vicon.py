@@ -139,5 +139,12 @@ class ViconUdpSender:
         except (BlockingIOError, ConnectionRefusedError):
             self.failed += 1          # nobody listening / buffer full: the datagram is lost
 
+    def source_address(self) -> tuple[str, int]:
+        """The address the reader sees these datagrams come from. Connecting the socket to the
+        reader lets the kernel choose it now (an unbound UDP socket has none before its first
+        send); sending to the connected address works as before."""
+        self._sock.connect(self.address)
+        return tuple(self._sock.getsockname()[:2])
+
     def close(self) -> None:
         self._sock.close()

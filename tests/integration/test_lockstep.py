@@ -6,6 +6,7 @@ process only pauses time; a dead one ends the flight naming it."""
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import signal
@@ -159,3 +160,73 @@ def test_assembly_joins_on_simulated_time(tmp_path):
     v = assemble_vehicle_lockstep(sc, sc.vehicles[0], work / "truth.csv", work / "onboard.csv",
                                   work / "vehicle.json", work / "onboard.json")
     assert len(v.record.t_s) > 100 and np.all(np.diff(v.record.t_s) > 0)
+
+
+def _ports_of_onboards() -> list[tuple[int, int | None]]:
+    """(mocap port, team-link local port or None) of every onboard this test started."""
+    out = []
+    for cmd in children_of(os.getpid()).values():
+        if "onboard.cli" not in cmd:
+            continue
+        mocap = re.search(r"--mocap udp:127\.0\.0\.1:(\d+)", cmd)
+        team = re.search(r"--team udp:[\d.]+:\d+/(\d+)", cmd)
+        if mocap:
+            out.append((int(mocap.group(1)), int(team.group(1)) if team else None))
+    return out
+
+
+def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
+    """A process outside the run writes into the onboards' lock-step UDP ports: Vicon frames of
+    the right length with a wrong pose, and unsigned ODOMETRY from the leader's system id.
+    The fences read only the run's own senders (simclock.FencedSocket): every figure is the
+    in-process team flight's, and each onboard's summary counts what it dropped."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from onboard.links import vicon
+    from sim_vehicle.flights.team import fly_team_in_process
+    sc = load_scenario(str(_short(tmp_path, "hinf-quat-formation1", 6.0)))
+    ref = fly_team_in_process(sc).to_json()
+    work = tmp_path / "work"
+    done = threading.Event()
+    sent = {"mocap": 0, "team": 0}
+
+    def intruder():
+        import socket
+        # both vehicles' objects at a wrong pose, padded to the length of a real frame
+        forged_frame = vicon.encode_frame(vicon.ViconFrame(7, tuple(
+            vicon.object_from_pose(f"hummingbird{v.id}", (5.0, 5.0, 3.0), (1.0, 0.0, 0.0, 0.0))
+            for v in sc.vehicles)))
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        odometry = mav.odometry_encode(0, 1, 0, 9.0, 9.0, -3.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                                       [float("nan")] * 21, [float("nan")] * 21).pack(mav)
+        deadline = time.monotonic() + 60
+        ports = []
+        while time.monotonic() < deadline and len(ports) < 2 and not done.is_set():
+            ports = _ports_of_onboards()
+            time.sleep(0.05)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not done.is_set():
+                for mocap_port, team_port in ports:
+                    s.sendto(forged_frame, ("127.0.0.1", mocap_port))
+                    sent["mocap"] += 1
+                    if team_port is not None:
+                        s.sendto(odometry, ("127.0.0.1", team_port))
+                        sent["team"] += 1
+                time.sleep(0.01)
+
+    th = threading.Thread(target=intruder)
+    th.start()
+    try:
+        r = fly_lockstep(sc, work_dir=work, speedup=1.0)
+    finally:
+        done.set()
+        th.join()
+    j = r.to_json()
+    foreign = [json.loads(p.read_text())["lockstep"]["foreign_datagrams"] for p in sorted(work.glob("onboard*.json"))]
+    print(f"sent {sent}; dropped per onboard {foreign}")
+    assert sent["mocap"] > 100 and sent["team"] > 50
+    assert len(foreign) == 2 and all(f["mocap"] > 0 for f in foreign) and any(f["team"] > 0 for f in foreign)
+    got, want = _figures(j), _figures(ref)
+    for vid in want:
+        diff = {k: (got[vid].get(k), v) for k, v in want[vid].items() if got[vid].get(k) != v}
+        assert not diff, (vid, diff)

@@ -11,7 +11,8 @@ import threading
 import numpy as np
 import pytest
 
-from onboard.links.simclock import (ClockClient, LineReader, SimClockError, encode, parse_clock, parse_speedup)
+from onboard.links.simclock import (ClockClient, FencedSocket, LineReader, SimClockError, encode, parse_clock,
+                                    parse_speedup)
 from sim_vehicle.flights.lockstep import ClockMaster, LockstepError
 
 
@@ -136,3 +137,52 @@ def test_a_silent_participant_pauses_time_warns_then_aborts(tmp_path):
     release.set()
     assert any("simulated time is paused" in line for line in lines), lines
     assert isinstance(err, LockstepError) and "--max-stall-s" in str(err) and "onboard of vehicle 1" in str(err)
+
+
+def _udp():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+def test_a_fenced_socket_reads_only_its_senders_datagrams():
+    """A process outside the run writing into a lock-step port cannot take a fenced datagram's
+    place: its datagrams are dropped and counted, the run's are read in order."""
+    rx, run, outsider = _udp(), _udp(), _udp()
+    rx.setblocking(False)
+    try:
+        fenced = FencedSocket(rx, "test team link", sender=run.getsockname())
+        dest = rx.getsockname()
+        outsider.sendto(b"forged-1", dest)
+        run.sendto(b"first", dest)
+        outsider.sendto(b"forged", dest)      # the same length as the next fenced one
+        run.sendto(b"secnd", dest)
+        assert fenced.recv(5, 2.0) == b"first"
+        assert fenced.recv(5, 2.0) == b"secnd"
+        assert fenced.foreign == 2
+        with pytest.raises(SimClockError, match="did not arrive"):
+            fenced.recv(5, 0.05)
+        run.sendto(b"longer!", dest)
+        with pytest.raises(SimClockError, match="7-byte datagram where the fence says 5"):
+            fenced.recv(5, 2.0)
+    finally:
+        for s in (rx, run, outsider):
+            s.close()
+
+
+def test_a_fenced_socket_without_a_sender_keeps_the_first():
+    """Until the master names the serve's Vicon socket, the first fenced datagram's sender is
+    taken for the run's, and only its datagrams are read after it."""
+    rx, vicon, outsider = _udp(), _udp(), _udp()
+    rx.setblocking(False)
+    try:
+        fenced = FencedSocket(rx, "test mocap")
+        vicon.sendto(b"frame-1", rx.getsockname())
+        assert fenced.recv(7, 2.0) == b"frame-1"
+        outsider.sendto(b"frame-x", rx.getsockname())
+        vicon.sendto(b"frame-2", rx.getsockname())
+        assert fenced.recv(7, 2.0) == b"frame-2"
+        assert fenced.foreign == 1 and fenced.sender == vicon.getsockname()
+    finally:
+        for s in (rx, vicon, outsider):
+            s.close()
