@@ -78,7 +78,9 @@ def replay_main(argv) -> int:
     try:
         replay = Replay(rec, Overrides(args.controller, args.gains, tuple(args.param)), until_s=args.until,
                         rate=args.rate, keep_series=bool(args.plot))
-    except (ConfigError, KeyError, ValueError, RecordingError) as exc:
+    except (ConfigError, KeyError, ValueError, TypeError, RecordingError) as exc:
+        # TypeError: a nested metadata field of another JSON type (the top level is checked by
+        # rebuild.check_metadata): the file's fault, said in one line
         print(f"onboard replay: {args.recording}: cannot rebuild the node: {exc}", file=sys.stderr)
         return 2
     try:

@@ -28,6 +28,42 @@ class Overrides:
     params: tuple[str, ...] = ()          # "NAME=VALUE"
 
 
+# The metadata's top-level fields that rebuild reads, and their JSON types: a recording is
+# outside input, so a field of another type is refused by name, not met as a TypeError deep
+# inside build_node (found by fuzz/fuzz_recording.py: "airframe_toml": null).
+_NUMBER = (int, float)
+_FIELDS = {"vehicle_id": (int,), "airframe_toml": (str,), "path": (str,), "controller": (str,), "gains": (str,),
+           "airframe_path": (str,), "rate_hz": _NUMBER, "imu_period_ms": _NUMBER, "mocap_object": (str, type(None)),
+           "auto_start": (bool,), "controller_options": (dict, type(None)), "team": (dict, type(None)),
+           "autopilot": (dict, type(None))}
+_JSON_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false", dict: "an object",
+               type(None): "null"}
+
+
+def _json_type(v) -> str:
+    for t in (bool, int, float, str, dict, list, type(None)):
+        if isinstance(v, t):
+            return {list: "an array"}.get(t) or _JSON_NAMES[t]
+    return type(v).__name__
+
+
+def check_metadata(meta) -> None:
+    """RecordingError naming the key when a field rebuild reads is missing or of another type."""
+    if not isinstance(meta, dict):
+        raise RecordingError(f"metadata: expected an object, got {_json_type(meta)}")
+    for key in ("vehicle_id", "airframe_toml", "path", "controller", "gains"):
+        if key not in meta:
+            raise RecordingError(f"metadata: key {key!r} missing")
+    for key, types in _FIELDS.items():
+        if key not in meta:
+            continue
+        v = meta[key]
+        ok = isinstance(v, types) and not (isinstance(v, bool) and bool not in types)
+        if not ok:
+            want = " or ".join(_JSON_NAMES[t] for t in types)
+            raise RecordingError(f"metadata: key {key!r}: expected {want}, got {_json_type(v)}")
+
+
 class _AirframeFile:
     """The recorded airframe content as a file for load_airframe (which names it in errors)."""
 
@@ -50,9 +86,7 @@ def rebuild(meta: dict, overrides: Overrides = Overrides()):
     from onboard.cli import build_autopilot, build_node
     from onboard.control import CONTROLLERS
 
-    for key in ("vehicle_id", "airframe_toml", "path", "controller", "gains"):
-        if key not in meta:
-            raise RecordingError(f"metadata: key {key!r} missing")
+    check_metadata(meta)
     controller = overrides.controller or meta["controller"]
     if controller not in CONTROLLERS:
         raise ValueError(f"--controller {controller!r}: unknown (one of {', '.join(CONTROLLERS)})")

@@ -273,7 +273,7 @@ def main_refly(args) -> int:
     except (RecordingError, ReflyError) as exc:
         print(f"sim_vehicle refly: {exc}", file=sys.stderr)
         return 2
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, TypeError) as exc:     # metadata of the wrong shape: the file's fault
         print(f"sim_vehicle refly: {args.recording}: {exc}", file=sys.stderr)
         return 2
     within = report["same_modes"] and report["rmse_3d_m"] <= args.tolerance_m

@@ -69,3 +69,26 @@ def test_a_quaternion_whose_norm_overflows_is_refused():
     with pytest.raises(frames.FrameError, match="too large"):
         frames.quaternion_from_ned_frd([0.0, 0.0, 0.0, 1.3407807929942597e154])
     assert frames.quaternion_from_ned_frd([0.0, 0.0, 0.0, 3.4e38]).tolist() == [0.0, 0.0, -0.0, -1.0]
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("airframe_toml", None, "key 'airframe_toml': expected a string, got null"),
+    ("vehicle_id", "1", "key 'vehicle_id': expected an integer, got a string"),
+    ("vehicle_id", True, "key 'vehicle_id': expected an integer, got true or false"),
+    ("rate_hz", [50], "key 'rate_hz': expected an integer or a number, got an array"),
+    ("team", 3, "key 'team': expected an object or null, got an integer"),
+])
+def test_recording_metadata_of_the_wrong_type_is_refused_by_key(tmp_path, capsys, key, value, words):
+    # fuzz_recording: "airframe_toml": null reached tempfile's write() as a TypeError traceback
+    import json
+
+    from fuzz_recording import mcap_from_document
+    from onboard.recording.cli import replay_main
+    doc = json.loads((FUZZ / "regressions" / "recording-airframe-null").read_bytes()[1:])
+    doc["metadata"]["airframe_toml"] = (FUZZ.parent / "configs" / "vehicles" / "hummingbird.toml").read_text()
+    doc["metadata"][key] = value
+    path = tmp_path / "r.mcap"
+    path.write_bytes(mcap_from_document(doc))
+    assert replay_main([str(path), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
