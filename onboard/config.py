@@ -22,7 +22,10 @@ class ConfigError(ValueError):
         self.file = str(file)
         self.key = key
         self.reason = reason
-        super().__init__(f"{self.file}: {key or '<file>'}: {reason}")
+        # a key from the input itself (a gain family named in a recording) is shown quoted when
+        # it holds a newline or other unprintable characters: the message stays one line
+        shown = key if key.isprintable() else repr(key)
+        super().__init__(f"{self.file}: {shown or '<file>'}: {reason}")
 
 
 def load_toml(path: str | Path) -> dict:

@@ -39,6 +39,11 @@ def _finite(text: str) -> float:
     return v
 
 
+def _one_line(exc) -> str:
+    """A refusal's reason on one line: a value the file holds may hold line breaks."""
+    return str(exc).replace("\r", "\\r").replace("\n", "\\n")
+
+
 def summary_line(report: dict) -> str:
     fd = report["first_divergence"]
     head = (f"{report['recording']}: {report['ticks_compared']} ticks, "
@@ -73,7 +78,7 @@ def replay_main(argv) -> int:
     try:
         rec = read_recording(args.recording)
     except RecordingError as exc:
-        print(f"onboard replay: {exc.reason}", file=sys.stderr)
+        print(f"onboard replay: {_one_line(exc.reason)}", file=sys.stderr)
         return 2
     try:
         replay = Replay(rec, Overrides(args.controller, args.gains, tuple(args.param)), until_s=args.until,
@@ -81,13 +86,14 @@ def replay_main(argv) -> int:
     except (ConfigError, KeyError, ValueError, TypeError, RecordingError) as exc:
         # TypeError: a nested metadata field of another JSON type (the top level is checked by
         # rebuild.check_metadata): the file's fault, said in one line
-        print(f"onboard replay: {args.recording}: cannot rebuild the node: {exc}", file=sys.stderr)
+        print(f"onboard replay: {args.recording}: cannot rebuild the node: {_one_line(exc)}", file=sys.stderr)
         return 2
     try:
         report = replay.run()
     except (KeyError, ValueError, TypeError) as exc:
         # a Tandem recording whose messages lack what replay needs: name it, no traceback
-        print(f"onboard replay: {args.recording}: malformed recording: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"onboard replay: {args.recording}: malformed recording: {type(exc).__name__}: {_one_line(exc)}",
+              file=sys.stderr)
         return 2
     if args.plot:
         report["plots"] = write_plots(report, replay.series, args.plot)

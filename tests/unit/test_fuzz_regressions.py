@@ -92,3 +92,11 @@ def test_recording_metadata_of_the_wrong_type_is_refused_by_key(tmp_path, capsys
     assert replay_main([str(path), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0], err
+
+
+def test_a_key_with_a_line_break_keeps_the_refusal_on_one_line(capsys):
+    # fuzz_recording: a recording's gain family "path\n..." was echoed into the message
+    from fuzz_recording import TestOneInput
+    err = ConfigError("gains.toml", "path1\n[airframe]", "unknown gain family")
+    assert "\n" not in str(err) and "'path1\\n[airframe]'" in str(err)
+    TestOneInput((FUZZ / "regressions" / "recording-gains-newline").read_bytes())   # asserts one line
