@@ -312,11 +312,13 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
     those are read from the serial port and the mocap socket (they are in the kernel: the
     serve wrote them before it said DONE) and fed with those stamps; then the tick, whose
     uplink write is reported back (t, length) for the serve to ingest before it runs past t.
-    The next tick is k·period, as the in-process runner counts them."""
+    The next tick is k·period, as the in-process runner counts them. A grant comes from the
+    master or, on a pair channel, from the serve itself; the answer goes where it came from."""
     from onboard.flight import Mode
     from onboard.links.simclock import ClockClient, SimClockError, read_exactly, recv_datagram
 
-    client = ClockClient(address, "onboard", node.vehicle_id)
+    # pair: a single vehicle's serve may grant the ticks itself, straight to us (simclock.py)
+    client = ClockClient(address, "onboard", node.vehicle_id, pair=True)
     period = 1.0 / node.control_rate_hz
     fd = link.fileno()
     gcs_links = [i for i in endpoints if i not in team_links]
@@ -324,7 +326,7 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
     t_end = None
     try:
         while not stopping["flag"]:
-            msg = client.receive()
+            msg, via_pair = client.receive_any()
             if msg["op"] == "stop":
                 break
             if msg["op"] != "grant":
@@ -377,7 +379,7 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
                     t_end = core.path_t0_s + duration_s
                 if core.mode in (Mode.LANDED, Mode.LINK_LOST):
                     t_end = min(t_end, t + 1.0)
-            client.send({"op": "done", "t_s": t, "uplink": [[t, len(out)]] if out else [],
+            client.reply(via_pair, {"op": "done", "t_s": t, "uplink": [[t, len(out)]] if out else [],
                          "next_s": k * period, "finished": bool(finished), "team_sent": team_sent["n"],
                          "t_end_s": t_end})
     finally:

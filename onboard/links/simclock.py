@@ -5,10 +5,16 @@ master (sim_vehicle/flights/lockstep.py) and every participant (`sim_vehicle ser
 A participant connects to the master's Unix stream socket (EOF on it = the participant
 died), says who it is, and then answers each GRANT with a DONE::
 
-    → {"op": "hello", "role": "vehicle"|"onboard", "id": 1, "pid": 1234}
+    → {"op": "hello", "role": "vehicle"|"onboard", "id": 1, "pid": 1234, "pair": true}
     ← {"op": "grant", "t_s": 0.02, ...fences...}
     → {"op": "done", ...what it delivered or wrote...}
     ← {"op": "stop"}
+
+A participant that says `"pair": true` can be handed one end of a socket pair
+(`{"op": "pair"}` with the descriptor attached, SCM_RIGHTS): the master then lets the serve
+grant its onboard directly over it, for a horizon of ticks at a time (`{"op": "run",
+"until_s": H}`), with the same grant/done messages — two wake-ups per control period
+instead of four, and none of them in the master (sim_vehicle/flights/lockstep.py).
 
 One JSON object per line. Times travel as float64 exactly: Python's json writes a float as
 its repr, the shortest text that reads back as the same float, so a stamp the serve computed
@@ -64,11 +70,14 @@ def encode(msg: dict) -> bytes:
 
 
 class LineReader:
-    """Messages out of a stream socket: one JSON object per line."""
+    """Messages out of a stream socket: one JSON object per line. `fds`: also take the file
+    descriptors sent along (SCM_RIGHTS) into `self.fds`, in order."""
 
-    def __init__(self, sock: socket.socket):
+    def __init__(self, sock: socket.socket, fds: bool = False):
         self.sock = sock
         self._buf = b""
+        self._take_fds = fds
+        self.fds: list[int] = []
 
     def pending(self) -> bool:
         return b"\n" in self._buf
@@ -76,7 +85,11 @@ class LineReader:
     def feed(self) -> bool:
         """Read what the socket has (blocking once); False at EOF."""
         try:
-            data = self.sock.recv(1 << 16)
+            if self._take_fds:
+                data, fds, _, _ = socket.recv_fds(self.sock, 1 << 16, 4)
+                self.fds.extend(fds)
+            else:
+                data = self.sock.recv(1 << 16)
         except ConnectionResetError:
             data = b""
         if not data:
@@ -98,7 +111,7 @@ class LineReader:
 class ClockClient:
     """A participant's end of the clock connection."""
 
-    def __init__(self, address: str, role: str, vehicle_id: int, timeout_s: float = 30.0):
+    def __init__(self, address: str, role: str, vehicle_id: int, timeout_s: float = 30.0, pair: bool = False):
         if role not in ROLES:
             raise SimClockError(f"unknown clock role {role!r} (roles: {', '.join(ROLES)})")
         self.address, self.role, self.vehicle_id = address, role, int(vehicle_id)
@@ -112,8 +125,13 @@ class ClockClient:
                 if time.monotonic() > deadline:
                     raise SimClockError(f"no lock-step clock at {address}: {exc}") from None
                 time.sleep(0.05)
-        self.reader = LineReader(self.sock)
-        self.send({"op": "hello", "role": role, "id": self.vehicle_id, "pid": os.getpid()})
+        self.reader = LineReader(self.sock, fds=pair)
+        self.pair: socket.socket | None = None       # the direct channel to the vehicle's other process
+        self._pair_reader: LineReader | None = None
+        hello = {"op": "hello", "role": role, "id": self.vehicle_id, "pid": os.getpid()}
+        if pair:
+            hello["pair"] = True
+        self.send(hello)
 
     def send(self, msg: dict) -> None:
         try:
@@ -124,20 +142,69 @@ class ClockClient:
     def receive(self) -> dict:
         """The next message from the master (blocks); {"op": "stop"} when the master is gone —
         a participant without its clock has nothing left to do."""
-        while not self.reader.pending():
+        return self.receive_any()[0]
+
+    def receive_any(self) -> tuple[dict, bool]:
+        """(message, whether it came over the pair channel): the next one from the master or
+        from the vehicle's other process, whichever comes first (blocks). The master's
+        `{"op": "pair"}` is taken here: its descriptor becomes the pair channel. EOF on the
+        pair channel (the other process died) only closes it — the master says what follows."""
+        import select
+        while True:
+            if self.reader.pending():
+                msg = self.reader.take()
+                if msg.get("op") == "pair":
+                    self._open_pair()
+                    continue
+                return msg, False
+            if self._pair_reader is not None and self._pair_reader.pending():
+                return self._pair_reader.take(), True
+            socks = [self.sock] if self.pair is None else [self.sock, self.pair]
             try:
-                alive = self.reader.feed()
+                ready, _, _ = select.select(socks, [], [])
             except InterruptedError:
                 continue
-            if not alive:
-                return {"op": "stop", "reason": "clock connection closed"}
-        return self.reader.take()
+            if self.sock in ready and not self.reader.feed():
+                return {"op": "stop", "reason": "clock connection closed"}, False
+            if self.pair is not None and self.pair in ready and not self._pair_reader.feed():
+                self.pair.close()
+                self.pair = self._pair_reader = None
+
+    def _open_pair(self) -> None:
+        if not self.reader.fds:
+            raise SimClockError("the clock master sent a pair channel without its descriptor")
+        if self.pair is not None:
+            self.pair.close()
+        self.pair = socket.socket(fileno=self.reader.fds.pop(0))
+        self._pair_reader = LineReader(self.pair)
+
+    def send_pair(self, msg: dict) -> bool:
+        """To the vehicle's other process; False when the pair channel is gone (it died)."""
+        if self.pair is None:
+            return False
+        try:
+            self.pair.sendall(encode(msg))
+            return True
+        except OSError:
+            self.pair.close()
+            self.pair = self._pair_reader = None
+            return False
+
+    def reply(self, via_pair: bool, msg: dict) -> None:
+        """Answer a message where it came from."""
+        if via_pair:
+            self.send_pair(msg)
+        else:
+            self.send(msg)
 
     def close(self) -> None:
-        try:
-            self.sock.close()
-        except OSError:
-            pass
+        for s in (self.sock, self.pair):
+            if s is None:
+                continue
+            try:
+                s.close()
+            except OSError:
+                pass
 
 
 def read_exactly(fd: int, n: int, timeout_s: float, what: str) -> bytes:

@@ -35,6 +35,7 @@ realtime_factor (sim/wall), the pauses ridden out and their total wall time.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import select
 import socket
@@ -43,6 +44,10 @@ import time
 from onboard.links.simclock import LineReader, SimClockError, encode
 
 PAUSE_S = 0.25        # an answer this late (wall) is a stall ridden out, not a slow step
+# A pair run's horizon (simulated s): the master hears from the serve once per horizon, not
+# once per tick. Short enough that a stall warning still names a stall (10 ticks take far
+# under warn_after_s even at 1x), long enough that the master's turn costs nothing per tick.
+PAIR_HORIZON_S = 0.2
 
 
 def socket_path(work_dir) -> str:
@@ -70,6 +75,7 @@ class Participant:
     role: str
     vehicle_id: int
     pid: int | None
+    pair: bool = False        # can take a pair channel (onboard/links/simclock.py)
 
     @property
     def name(self) -> str:
@@ -146,7 +152,8 @@ class ClockMaster:
                     key = (str(msg.get("role")), int(msg.get("id", 0)))
                     if key in self.participants:
                         raise LockstepError(f"two participants say they are {key[0]} {key[1]}")
-                    self.participants[key] = Participant(s, reader, key[0], key[1], msg.get("pid"))
+                    self.participants[key] = Participant(s, reader, key[0], key[1], msg.get("pid"),
+                                                         bool(msg.get("pair", False)))
                     pending = [(c, r) for c, r in pending if c is not s]
                     break
 
@@ -169,9 +176,10 @@ class ClockMaster:
                     pass
                 p.sock.close()
 
-    def exchange(self, grants: dict[tuple[str, int], dict]) -> dict[tuple[str, int], dict]:
+    def exchange(self, grants: dict[tuple[str, int], dict], busy_s=None) -> dict[tuple[str, int], dict]:
         """Send every grant, then wait for every answer (a participant removed meanwhile has
-        none). Watches every connection, so a death anywhere is seen at once."""
+        none). Watches every connection, so a death anywhere is seen at once. `busy_s(replies)`:
+        the wall time the answers say was work, not a stall (a pair run's horizon)."""
         for key, msg in grants.items():
             p = self.participants.get(key)
             if p is None:
@@ -213,6 +221,8 @@ class ClockMaster:
                 raise LockstepError(f"{who} did not answer within --max-stall-s {self.max_stall_s:g} s "
                                     f"(t = {self.sim_s:.3f} s)", who)
         waited = time.monotonic() - t_start
+        if busy_s is not None:
+            waited -= busy_s(replies)
         if waited > PAUSE_S:
             self.pauses += 1
             self.paused_s += waited
@@ -258,6 +268,8 @@ class ClockMaster:
         vehicle is left. `team`, if given, delivers the team radio's datagrams between the
         serves' and the onboards' half of each round (sim_vehicle/links/team_hub.py);
         `on_round()` is called after each round (a supervisor's log pump)."""
+        if self._pair_eligible(team):
+            return self._run_pair(progress, on_round)
         next_s = {v: 0.0 for v in self.vehicles()}
         uplink = {v: [] for v in next_s}
         t_end: dict[int, float | None] = {v: None for v in next_s}
@@ -314,6 +326,58 @@ class ClockMaster:
                 if progress is not None and t >= next_progress:
                     progress(t)
                     next_progress += 1.0
+        finally:
+            self.wall_end = time.monotonic()
+
+    def _pair_eligible(self, team) -> bool:
+        """A pair run: one vehicle, no team radio, as fast as it goes (a paced run sleeps per
+        tick anyway), and both its processes able to take a pair channel."""
+        vs = self.vehicles()
+        return (team is None and self.speedup is None and len(vs) == 1
+                and all(self.participants[(r, vs[0])].pair for r in ("vehicle", "onboard")))
+
+    def _run_pair(self, progress, on_round) -> None:
+        """One vehicle: hand its serve and onboard the two ends of a socket pair and let the
+        serve grant the onboard's ticks itself, a horizon at a time — the same grants and the
+        same end rule as run(), so the same flight, with two wake-ups per control period
+        instead of four and none of them in this process. Deaths and stalls are still seen
+        here: EOF on either clock connection, a horizon that does not come back."""
+        v = self.vehicles()[0]
+        serve = ("vehicle", v)
+        ends = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            for role, end in zip(("vehicle", "onboard"), ends):
+                p = self.participants[(role, v)]
+                try:
+                    socket.send_fds(p.sock, [encode({"op": "pair"})], [end.fileno()])
+                except OSError:
+                    self._died(p)
+        finally:
+            for end in ends:
+                end.close()                  # theirs now: EOF on the pair is a death of one of them
+        self.wall0 = time.monotonic()
+        next_progress = 1.0
+        next_s = 0.0
+        try:
+            while serve in self.participants:
+                self.sim_s = next_s
+                replies = self.exchange({serve: {"op": "run", "until_s": next_s + PAIR_HORIZON_S}},
+                                        busy_s=lambda rs: sum(float(r.get("wall_s", 0.0)) for r in rs.values()))
+                r = replies.get(serve)
+                if r is None:
+                    break
+                self.sim_s = float(r["sim_s"])
+                self.rounds += int(r["rounds"])
+                self.pauses += int(r.get("pauses", 0))
+                self.paused_s += float(r.get("paused_s", 0.0))
+                if r.get("over"):
+                    break
+                next_s = float(r["next_s"])
+                if on_round is not None:
+                    on_round()
+                if progress is not None and self.sim_s >= next_progress:
+                    progress(self.sim_s)
+                    next_progress = math.floor(self.sim_s) + 1.0
         finally:
             self.wall_end = time.monotonic()
 

@@ -294,6 +294,7 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
 
 
 FENCE_TIMEOUT_S = 10.0      # fenced bytes are in the kernel before the grant names them: only a bug waits this long
+PAUSE_S = 0.25              # as lockstep.PAUSE_S: a round this late (wall) is a stall ridden out
 
 
 def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
@@ -310,12 +311,20 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
     downlink chunk is written to the pty and each Vicon datagram sent when the model delivers
     it, and the DONE reports both ((kind, t, length), in order) so that the onboard feeds its
     node exactly those, with those stamps. The truth log gets one row per control tick,
-    stamped with simulated time only (wall_s NaN: two runs give byte-identical logs)."""
+    stamped with simulated time only (wall_s NaN: two runs give byte-identical logs).
+
+    On a RUN (a single vehicle at --speedup max, over the pair channel the master handed
+    both processes) the serve plays the master's part for its onboard up to a horizon: the
+    same grants and the same end rule, straight to the onboard, and one DONE to the master
+    per horizon — the master is off the path of every control period."""
     from onboard.links.simclock import ClockClient, read_exactly
     from sim_vehicle.flights.runner import VehicleSide
 
     spec = served_vehicle(scenario, vehicle_id=vehicle_id, position_m=position_m)
     cond = scenario.condition(condition)
+    # Load every compiled kernel on a throw-away copy first (as the wall-clock serve does):
+    # otherwise the first grant loads them, seconds of wall time inside the flight loop.
+    VehicleSide(scenario, cond, spec, seed).step_until(0.0, 0.05, lambda d, t: None, lambda d, t: None)
     side = VehicleSide(scenario, cond, spec, seed)
     gc.collect()
     gc.freeze()
@@ -327,13 +336,18 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
     mocap_cut = mocap_cut_by_sigusr1()     # at whatever simulated instant it arrives: not repeatable
     out(f"LINK {endpoint.spec}")
     out(f"MOCAP udp:{mocap_host}:{mocap_port}")
-    client = ClockClient(clock_address, "vehicle", spec.id)
+    client = ClockClient(clock_address, "vehicle", spec.id, pair=True)
     out("READY")
     fd = endpoint.master_fd
     delivered: list = []
+    downlink = bytearray()
 
     def to_pty(data: bytes, t: float) -> None:
-        view = memoryview(data)
+        downlink.extend(data)            # written once per grant: one syscall, the fence keeps the chunks
+        delivered.append(("v", t, len(data)))
+
+    def flush_pty() -> None:
+        view = memoryview(downlink)
         while view:
             try:
                 n = os.write(fd, view)
@@ -341,7 +355,8 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
                 select.select([], [fd], [], 1.0)
                 continue
             view = view[n:]
-        delivered.append(("v", t, len(data)))
+        view.release()
+        downlink.clear()
 
     def to_mocap(datagram: bytes, t: float) -> None:
         if mocap_cut["on"]:
@@ -352,6 +367,67 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
             delivered.append(("m", t, len(datagram)))
 
     t = 0.0
+
+    def grant(uplink, t_s: float) -> dict:
+        """The vehicle side of one round: the onboard's uplink in, every instant up to its tick
+        t_s run; the DONE with the fences of what went out."""
+        nonlocal t, delivered
+        for t_w, n in uplink:
+            side.uplink(read_exactly(fd, int(n), FENCE_TIMEOUT_S, f"vehicle {spec.id} uplink"), float(t_w))
+        delivered = []
+        t = side.step_until(t, t_s, to_pty, to_mocap)
+        flush_pty()
+        if log is not None:
+            log.write([math.nan, t] + [float(v) for v in side.x_view])
+        return {"op": "done", "t_s": t, "inputs": delivered, "t_before_s": side.t_before_tick}
+
+    # A pair run's state: what the master's loop keeps per vehicle (lockstep.ClockMaster.run)
+    pair = {"next_s": 0.0, "uplink": [], "t_end": None, "last": None}
+
+    def over(instant) -> bool:
+        return instant is not None and pair["t_end"] is not None and instant >= pair["t_end"]
+
+    def pair_run(until_s: float):
+        """Rounds with the onboard over the pair channel, the master's loop for one vehicle
+        (same grants, same end rule), while the tick is at most `until_s`; the DONE for the
+        master, or None if the onboard went away (the master names it) or a stop came."""
+        rounds, pauses, paused_s = 0, 0, 0.0
+        wall_start = wall = time.monotonic()
+        ended = False
+        sim_s = pair["next_s"]
+        while True:
+            sim_s = pair["next_s"]
+            g = grant(pair["uplink"], sim_s)
+            instants = [x for x in (pair["last"], g["t_before_s"]) if x is not None]
+            if instants and over(max(instants)):
+                ended = True                   # in process, the loop ended before this tick
+                break
+            if not client.send_pair({"op": "grant", "t_s": g["t_s"], "inputs": g["inputs"]}):
+                return None
+            while True:
+                r, via_pair = client.receive_any()
+                if via_pair or r["op"] == "stop":
+                    break
+            if not via_pair:
+                return r                       # the master's stop
+            pair["uplink"] = r.get("uplink", [])
+            pair["next_s"] = float(r["next_s"])
+            pair["t_end"] = r.get("t_end_s")
+            pair["last"] = r["t_s"] if pair["last"] is None else max(pair["last"], r["t_s"])
+            rounds += 1
+            now = time.monotonic()
+            if now - wall > PAUSE_S:           # a stop of either process, ridden out
+                pauses += 1
+                paused_s += now - wall
+            wall = now
+            if over(pair["last"]):
+                ended = True
+                break
+            if pair["next_s"] > until_s:
+                break
+        return {"op": "done", "over": ended, "sim_s": sim_s, "rounds": rounds, "next_s": pair["next_s"],
+                "wall_s": time.monotonic() - wall_start, "pauses": pauses, "paused_s": paused_s}
+
     reason = "stopped"
     try:
         while True:
@@ -359,15 +435,16 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
             if msg["op"] == "stop":
                 reason = msg.get("reason", "stopped")
                 break
-            if msg["op"] != "grant":
-                continue
-            for t_w, n in msg.get("uplink", ()):
-                side.uplink(read_exactly(fd, int(n), FENCE_TIMEOUT_S, f"vehicle {spec.id} uplink"), float(t_w))
-            delivered = []
-            t = side.step_until(t, float(msg["t_s"]), to_pty, to_mocap)
-            if log is not None:
-                log.write([math.nan, t] + [float(v) for v in side.x_view])
-            client.send({"op": "done", "t_s": t, "inputs": delivered, "t_before_s": side.t_before_tick})
+            if msg["op"] == "grant":
+                client.send(grant(msg.get("uplink", ()), float(msg["t_s"])))
+            elif msg["op"] == "run":
+                done = pair_run(float(msg["until_s"]))
+                if done is None:
+                    continue                   # the onboard died: the master stops us
+                if done["op"] == "stop":
+                    reason = done.get("reason", "stopped")
+                    break
+                client.send(done)
     finally:
         counters = dict(side.vehicle.counters)
         counters["late_ticks"] = 0

@@ -96,11 +96,49 @@ def test_a_stopped_onboard_only_pauses_time(tmp_path):
     assert j["vehicles"]["1"]["link"]["command_timeouts"] == 0
 
 
-def test_a_killed_process_ends_the_flight_naming_it_and_nothing_is_left(tmp_path):
-    scenario = _short(tmp_path, "hinf-quat-path1", 30.0)
+@pytest.mark.parametrize("victim", ["onboard.cli", "serve"])
+def test_a_stopped_process_only_pauses_a_flight_at_max_speed(tmp_path, victim):
+    # at --speedup max a single vehicle's serve grants its onboard over their pair channel
+    # (lockstep.ClockMaster._run_pair): a stop of either still only pauses time
+    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 40.0)))
+    ref = fly_in_process(sc).to_json()
+    work = tmp_path / "work"
+    stops = []
+
+    def stopper():
+        log = work / "onboard.csv"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and (not log.exists() or log.read_text().count("\n") < 50):
+            time.sleep(0.01)
+        pid = next((p for p, cmd in children_of(os.getpid()).items() if victim in cmd), None)
+        for s in (0.5, 0.4):
+            if pid is None:
+                return
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(s)
+            os.kill(pid, signal.SIGCONT)
+            stops.append(s)
+            time.sleep(0.05)
+
+    th = threading.Thread(target=stopper)
+    th.start()
+    r = fly_lockstep(sc, work_dir=work)
+    th.join()
+    j = r.to_json()
+    print(f"{victim} stops {stops}: pauses {j['pauses']}, paused {j['paused_s']:.2f} s, "
+          f"realtime factor {j['realtime_factor']:.1f}")
+    assert len(stops) == 2 and j["pauses"] >= 2 and j["paused_s"] >= 0.8
+    assert _figures(j) == _figures(ref)
+    assert j["vehicles"]["1"]["link"]["command_timeouts"] == 0
+
+
+@pytest.mark.parametrize("speedup", ["1", "max"])
+def test_a_killed_process_ends_the_flight_naming_it_and_nothing_is_left(tmp_path, speedup):
+    # (at max over the pair channel: the serve's death must still be named by the master)
+    scenario = _short(tmp_path, "hinf-quat-path1", 30.0 if speedup == "1" else 600.0)
     work = tmp_path / "work"
     fly = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "fly", str(scenario), "--processes",
-                            "--speedup", "1", "--work-dir", str(work), "--quiet"],
+                            "--speedup", speedup, "--work-dir", str(work), "--quiet"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         log = work / "onboard.csv"

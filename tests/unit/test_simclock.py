@@ -136,3 +136,79 @@ def test_a_silent_participant_pauses_time_warns_then_aborts(tmp_path):
     release.set()
     assert any("simulated time is paused" in line for line in lines), lines
     assert isinstance(err, LockstepError) and "--max-stall-s" in str(err) and "onboard of vehicle 1" in str(err)
+
+
+def test_a_pair_channel_is_handed_over_and_answers_go_where_grants_came_from(tmp_path):
+    # the master's end: hand the participant one end of a socket pair, keep the other as the
+    # "serve"; grants then come over either, each answered on its own channel
+    address = str(tmp_path / "p.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(address)
+    server.listen(1)
+    got = []
+
+    def onboard():
+        c = ClockClient(address, "onboard", 1, timeout_s=5, pair=True)
+        try:
+            while True:
+                msg, via_pair = c.receive_any()
+                if msg["op"] == "stop":
+                    got.append(("stop", via_pair))
+                    return
+                got.append((msg["t_s"], via_pair))
+                c.reply(via_pair, {"op": "done", "t_s": msg["t_s"], "via_pair": via_pair})
+        finally:
+            c.close()
+
+    th = threading.Thread(target=onboard, daemon=True)
+    th.start()
+    conn, _ = server.accept()
+    master_r = LineReader(conn)
+    while not master_r.pending():
+        assert master_r.feed()
+    hello = master_r.take()
+    assert hello["op"] == "hello" and hello["pair"] is True
+    mine, theirs = socket.socketpair()
+    socket.send_fds(conn, [encode({"op": "pair"})], [theirs.fileno()])
+    theirs.close()
+    pair_r = LineReader(mine)
+    mine.sendall(encode({"op": "grant", "t_s": 0.02}))
+    while not pair_r.pending():
+        assert pair_r.feed()
+    assert pair_r.take() == {"op": "done", "t_s": 0.02, "via_pair": True}
+    conn.sendall(encode({"op": "grant", "t_s": 0.04}))
+    while not master_r.pending():
+        assert master_r.feed()
+    assert master_r.take() == {"op": "done", "t_s": 0.04, "via_pair": False}
+    mine.close()                      # the serve died: the participant waits for the master's word
+    conn.sendall(encode({"op": "stop"}))
+    th.join(5)
+    assert got == [(0.02, True), (0.04, False), ("stop", False)]
+    conn.close()
+    server.close()
+
+
+def test_a_pair_message_without_its_descriptor_is_refused(tmp_path):
+    address = str(tmp_path / "q.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(address)
+    server.listen(1)
+    errors = []
+
+    def onboard():
+        c = ClockClient(address, "onboard", 1, timeout_s=5, pair=True)
+        try:
+            c.receive_any()
+        except SimClockError as exc:
+            errors.append(str(exc))
+        finally:
+            c.close()
+
+    th = threading.Thread(target=onboard, daemon=True)
+    th.start()
+    conn, _ = server.accept()
+    conn.sendall(encode({"op": "pair"}))
+    th.join(5)
+    assert errors and "descriptor" in errors[0]
+    conn.close()
+    server.close()
