@@ -84,6 +84,8 @@ class Participant:
 
 
 class ClockMaster:
+    pipeline = True     # grant each onboard once its own serve has answered (False: after every serve)
+
     def __init__(self, address: str, *, speedup: float | None = None, max_stall_s: float = 30.0,
                  warn_after_s: float = 2.0, on_death: str = "abort", log=print):
         if on_death not in ("abort", "remove"):
@@ -176,18 +178,25 @@ class ClockMaster:
                     pass
                 p.sock.close()
 
-    def exchange(self, grants: dict[tuple[str, int], dict], busy_s=None) -> dict[tuple[str, int], dict]:
+    def exchange(self, grants: dict[tuple[str, int], dict], busy_s=None, on_reply=None) -> dict[tuple[str, int], dict]:
         """Send every grant, then wait for every answer (a participant removed meanwhile has
         none). Watches every connection, so a death anywhere is seen at once. `busy_s(replies)`:
-        the wall time the answers say was work, not a stall (a pair run's horizon)."""
-        for key, msg in grants.items():
+        the wall time the answers say was work, not a stall (a pair run's horizon).
+        `on_reply(key, reply)` may return further grants, sent at once and waited for too
+        (an onboard granted as soon as its own serve has answered)."""
+        grants = dict(grants)
+
+        def send(key, msg) -> None:
             p = self.participants.get(key)
             if p is None:
-                continue
+                return
             try:
                 p.sock.sendall(encode(msg))
             except OSError:
                 self._died(p)
+
+        for key, msg in list(grants.items()):
+            send(key, msg)
         replies: dict[tuple[str, int], dict] = {}
         t_start = time.monotonic()
         warned = False
@@ -199,6 +208,9 @@ class ClockMaster:
                 p = self.participants.get(k)
                 if p is not None and p.reader.pending():
                     replies[k] = self._take(p)
+                    for key, msg in ((on_reply(k, replies[k]) or {}) if on_reply is not None else {}).items():
+                        grants[key] = msg
+                        send(key, msg)
             waiting = [k for k in grants if k in self.participants and k not in replies]
             if not waiting:
                 break
@@ -287,23 +299,45 @@ class ClockMaster:
                 group = [v for v in sorted(next_s) if next_s[v] == t]
                 self._pace(t)
                 self.sim_s = t
-                replies = self.exchange({("vehicle", v): {"op": "grant", "t_s": next_s[v], "uplink": uplink[v]}
-                                         for v in group})
-                grants = {}
-                instants = [last_instant]
-                for v in group:
-                    r = replies.get(("vehicle", v))
-                    if r is None or ("onboard", v) not in self.participants:
-                        continue
-                    grants[("onboard", v)] = {"op": "grant", "t_s": r["t_s"], "inputs": r["inputs"]}
-                    instants.append(r.get("t_before_s"))
+                serve_grants = {("vehicle", v): {"op": "grant", "t_s": next_s[v], "uplink": uplink[v]} for v in group}
+                # The team radio's deliveries before t depend only on what was sent at earlier
+                # ticks: its fences are ready before any serve answers.
+                fences = {("onboard", v): {} for v in group}
                 if team is not None:
-                    team.before_ticks(t, grants)
-                    instants.append(team.last_delivery_s)
-                instants = [x for x in instants if x is not None]
-                if instants and over(max(instants)):
-                    break                        # in process, the loop ended before these ticks
-                replies = self.exchange(grants)
+                    team.before_ticks(t, fences)
+
+                def onboard_grant(v, r) -> dict:
+                    return {"op": "grant", "t_s": r["t_s"], "inputs": r["inputs"], **fences[("onboard", v)]}
+                ends = [t_end[v] for v in next_s]
+                if not self.pipeline or (all(e is not None for e in ends) and ends and max(ends) <= t):
+                    # this may be the last round (every instant of it is before t): hear every
+                    # serve before any onboard ticks, as the in-process loop would stop here
+                    replies = self.exchange(serve_grants)
+                    grants = {}
+                    instants = [last_instant]
+                    for v in group:
+                        r = replies.get(("vehicle", v))
+                        if r is None or ("onboard", v) not in self.participants:
+                            continue
+                        grants[("onboard", v)] = onboard_grant(v, r)
+                        instants.append(r.get("t_before_s"))
+                    if team is not None:
+                        instants.append(team.last_delivery_s)
+                    instants = [x for x in instants if x is not None]
+                    if instants and over(max(instants)):
+                        break                        # in process, the loop ended before these ticks
+                    replies = self.exchange(grants)
+                else:
+                    # Not the last round: each onboard is granted as soon as its own serve has
+                    # answered, so one vehicle's onboard works while another's serve still does
+                    # (no barrier between the halves of a round; the same grants).
+                    def on_reply(key, r):
+                        role, v = key
+                        if role == "vehicle" and ("onboard", v) in self.participants:
+                            return {("onboard", v): onboard_grant(v, r)}
+                        return None
+                    replies = self.exchange(serve_grants, on_reply=on_reply)
+                    replies = {k: r for k, r in replies.items() if k[0] == "onboard"}
                 sent = {}
                 for (_, v), r in replies.items():
                     uplink[v] = r.get("uplink", [])

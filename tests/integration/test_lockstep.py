@@ -197,3 +197,22 @@ def test_assembly_joins_on_simulated_time(tmp_path):
     v = assemble_vehicle_lockstep(sc, sc.vehicles[0], work / "truth.csv", work / "onboard.csv",
                                   work / "vehicle.json", work / "onboard.json")
     assert len(v.record.t_s) > 100 and np.all(np.diff(v.record.t_s) > 0)
+
+
+@pytest.mark.parametrize("name", ["hinf-quat-formation1"])
+def test_a_team_round_without_a_barrier_is_the_same_flight(tmp_path, monkeypatch, name):
+    # the master grants each onboard as soon as its own serve has answered (no barrier between
+    # the halves of a round): the same datagrams, the same truth, byte for byte, as the round
+    # that hears every serve first — and twice the same
+    from sim_vehicle.flights.lockstep import ClockMaster
+    sc = load_scenario(str(_short(tmp_path, name, 6.0)))
+    shas, figures = [], []
+    for i, pipeline in enumerate((True, False, True)):
+        monkeypatch.setattr(ClockMaster, "pipeline", pipeline)
+        work = tmp_path / f"team{i}"
+        j = fly_lockstep(sc, work_dir=work).to_json()
+        shas.append({v.id: _sha(work / f"truth{v.id}.csv") for v in sc.vehicles})
+        figures.append(_figures(j))
+        assert all(v["deadline_misses"] == 0 for v in j["vehicles"].values())
+    assert shas[0] == shas[1] == shas[2]
+    assert figures[0] == figures[1] == figures[2]
