@@ -6,7 +6,9 @@ pymavlink listener on the ground-station port measures how fast each vehicle's
     python benchmarks/lockstep_run_mavsdk.py [--speedup 4] [--window-s 0]
 
 Prints per vehicle the phases with their wall times, the failsafe/warning events the
-onboard logged, and the measured time_boot_ms rate / wall (target: K ± 5 %). With
+onboard logged, and the measured time_boot_ms rate / wall (target: K ± 5 %), and the
+launcher's pace line: how long the clock slept waiting for the pace and how fast the rounds
+themselves went — a pace short of K with ~0 s slept is CPU-bound, not the pacing. With
 `--window-s W` (e.g. 60 at --speedup 1) it only measures the rate over W s of wall time.
 """
 
@@ -118,12 +120,16 @@ def main() -> int:
             th.join(2)
             logs = sitl.logs()
             stop_sitl(sitl)
+            # the launcher's last word: the pace it reached and what limited it (ClockMaster.pace_summary)
+            pace = [line for line in sitl.stderr().splitlines() if "lock-step pace" in line]
         for s, r in sorted(rates.items()):
             (w0, b0), (w1, b1) = r["first"], r["last"]
             ratio = (b1 - b0) / 1000.0 / (w1 - w0) if w1 > w0 else float("nan")
             err = ratio / args.speedup - 1.0
             print(f"sysid {s}: time_boot_ms advanced {(b1 - b0) / 1000:.2f} s in {w1 - w0:.2f} s wall: "
                   f"{ratio:.3f}x ({100 * err:+.1f} % of {args.speedup:g}x)")
+        for line in pace:
+            print(line.strip())
         events = [line for line in logs.splitlines() if "WARNING" in line or "failsafe" in line.lower()
                   or "CRITICAL" in line]
         print(f"warning/failsafe lines in the logs: {len(events)}")

@@ -112,6 +112,11 @@ class ClockMaster:
         self.wall0: float | None = None
         self.wall_end: float | None = None
         self._pace_anchor: tuple[float, float] | None = None     # (wall, sim) the pacing counts from
+        # What limits a paced run: the wall time slept waiting for the pace (the run could go
+        # faster) and the rounds that came due already late (it could not: CPU-bound)
+        self.pace_slept_s = 0.0
+        self.pace_late_rounds = 0
+        self.pace_rounds = 0
 
     # -- registration ----------------------------------------------------------------------
     def accept(self, expected: set[tuple[str, int]] | int, timeout_s: float, alive=None) -> None:
@@ -263,8 +268,12 @@ class ClockMaster:
             return
         wall_a, sim_a = self._pace_anchor
         due = wall_a + (t_s - sim_a) / self.speedup
+        self.pace_rounds += 1
         if due > now:
             time.sleep(due - now)
+            self.pace_slept_s += due - now
+        else:
+            self.pace_late_rounds += 1
         # behind (a slow step, a busy host): no sleep until simulated time has caught up, so
         # that over a minute the pace is K × wall time (ArduPilot's SIM_SPEEDUP sleep debt)
 
@@ -420,7 +429,20 @@ class ClockMaster:
         return {"clock": "lockstep", "sim_s": self.sim_s, "clock_wall_s": wall,
                 "realtime_factor": self.sim_s / wall if wall > 0 else float("inf"),
                 "pauses": self.pauses, "paused_s": self.paused_s, "rounds": self.rounds,
-                "removed": list(self.removed)}
+                "removed": list(self.removed), "pace_slept_s": self.pace_slept_s,
+                "pace_late_rounds": self.pace_late_rounds, "pace_rounds": self.pace_rounds}
+
+    def pace_summary(self) -> str:
+        """One line on a paced run: the pace reached and what limited it."""
+        st = self.stats()
+        if self.speedup is None or not self.pace_rounds:
+            return f"lock-step: {st['sim_s']:.1f} s simulated in {st['clock_wall_s']:.1f} s wall ({st['realtime_factor']:.2f}x)"
+        busy = st["clock_wall_s"] - self.pace_slept_s - self.paused_s
+        return (f"lock-step pace: {st['sim_s']:.1f} s simulated in {st['clock_wall_s']:.1f} s wall "
+                f"({st['realtime_factor']:.2f}x of {self.speedup:g}x asked); slept {self.pace_slept_s:.1f} s waiting "
+                f"for the pace, {self.pace_late_rounds} of {self.pace_rounds} rounds came due late, "
+                f"{self.paused_s:.1f} s paused; the rounds themselves took {busy:.1f} s "
+                f"(as fast as they go: {st['sim_s'] / busy if busy > 0 else float('inf'):.2f}x)")
 
     def close(self) -> None:
         for key in list(self.participants):

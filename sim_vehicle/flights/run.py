@@ -323,6 +323,8 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
         for s in old:
             signal.signal(s, signal.SIG_IGN)
         if master is not None:
+            if master.wall0 is not None:
+                _say(master.pace_summary())
             master.close()
         if hub is not None:
             hub.close() if lockstep else hub.stop()
