@@ -21,8 +21,9 @@ the plant's 1 kHz steps, link deliveries and Vicon frames in between. The calls 
 gets are the in-process runner's, so the flights are the same by construction.
 
 N vehicles share the clock: every round grants each vehicle due at the earliest tick, all
-serves at once and then all onboards at once (the two cores work in parallel), and a slow
-one paces all. A participant that stops (SIGSTOP, a debugger, a host stall) only pauses
+serves at once and each onboard as soon as its own serve has answered (the two cores work
+in parallel), and a slow one paces all. One vehicle alone at full speed runs as a pair
+(`_run_pair`): its serve grants its onboard directly, a horizon at a time. A participant that stops (SIGSTOP, a debugger, a host stall) only pauses
 time: a warning after `warn_after_s` of wall time, an abort after `max_stall_s`. One that
 dies (EOF on its connection) aborts the flight naming it, or — `on_death="remove"`, for
 `sim_vehicle run` — is removed with its vehicle while the others fly on.
