@@ -21,8 +21,9 @@ the plant's 1 kHz steps, link deliveries and Vicon frames in between. The calls 
 gets are the in-process runner's, so the flights are the same by construction.
 
 N vehicles share the clock: every round grants each vehicle due at the earliest tick, all
-serves at once and then all onboards at once (the two cores work in parallel), and a slow
-one paces all. A participant that stops (SIGSTOP, a debugger, a host stall) only pauses
+serves at once and each onboard as soon as its own serve has answered (the two cores work
+in parallel), and a slow one paces all. One vehicle alone at full speed runs as a pair
+(`_run_pair`): its serve grants its onboard directly, a horizon at a time. A participant that stops (SIGSTOP, a debugger, a host stall) only pauses
 time: a warning after `warn_after_s` of wall time, an abort after `max_stall_s`. One that
 dies (EOF on its connection) aborts the flight naming it, or — `on_death="remove"`, for
 `sim_vehicle run` — is removed with its vehicle while the others fly on.
@@ -35,6 +36,7 @@ realtime_factor (sim/wall), the pauses ridden out and their total wall time.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import select
 import socket
@@ -43,6 +45,10 @@ import time
 from onboard.links.simclock import LineReader, SimClockError, encode
 
 PAUSE_S = 0.25        # an answer this late (wall) is a stall ridden out, not a slow step
+# A pair run's horizon (simulated s): the master hears from the serve once per horizon, not
+# once per tick. Short enough that a stall warning still names a stall (10 ticks take far
+# under warn_after_s even at 1x), long enough that the master's turn costs nothing per tick.
+PAIR_HORIZON_S = 0.2
 
 
 def socket_path(work_dir) -> str:
@@ -70,6 +76,7 @@ class Participant:
     role: str
     vehicle_id: int
     pid: int | None
+    pair: bool = False        # can take a pair channel (onboard/links/simclock.py)
 
     @property
     def name(self) -> str:
@@ -78,6 +85,8 @@ class Participant:
 
 
 class ClockMaster:
+    pipeline = True     # grant each onboard once its own serve has answered (False: after every serve)
+
     def __init__(self, address: str, *, speedup: float | None = None, max_stall_s: float = 30.0,
                  warn_after_s: float = 2.0, on_death: str = "abort", log=print):
         if on_death not in ("abort", "remove"):
@@ -104,6 +113,11 @@ class ClockMaster:
         self.wall0: float | None = None
         self.wall_end: float | None = None
         self._pace_anchor: tuple[float, float] | None = None     # (wall, sim) the pacing counts from
+        # What limits a paced run: the wall time slept waiting for the pace (the run could go
+        # faster) and the rounds that came due already late (it could not: CPU-bound)
+        self.pace_slept_s = 0.0
+        self.pace_late_rounds = 0
+        self.pace_rounds = 0
 
     # -- registration ----------------------------------------------------------------------
     def accept(self, expected: set[tuple[str, int]] | int, timeout_s: float, alive=None) -> None:
@@ -146,7 +160,8 @@ class ClockMaster:
                     key = (str(msg.get("role")), int(msg.get("id", 0)))
                     if key in self.participants:
                         raise LockstepError(f"two participants say they are {key[0]} {key[1]}")
-                    self.participants[key] = Participant(s, reader, key[0], key[1], msg.get("pid"))
+                    self.participants[key] = Participant(s, reader, key[0], key[1], msg.get("pid"),
+                                                         bool(msg.get("pair", False)))
                     pending = [(c, r) for c, r in pending if c is not s]
                     break
 
@@ -169,17 +184,25 @@ class ClockMaster:
                     pass
                 p.sock.close()
 
-    def exchange(self, grants: dict[tuple[str, int], dict]) -> dict[tuple[str, int], dict]:
+    def exchange(self, grants: dict[tuple[str, int], dict], busy_s=None, on_reply=None) -> dict[tuple[str, int], dict]:
         """Send every grant, then wait for every answer (a participant removed meanwhile has
-        none). Watches every connection, so a death anywhere is seen at once."""
-        for key, msg in grants.items():
+        none). Watches every connection, so a death anywhere is seen at once. `busy_s(replies)`:
+        the wall time the answers say was work, not a stall (a pair run's horizon).
+        `on_reply(key, reply)` may return further grants, sent at once and waited for too
+        (an onboard granted as soon as its own serve has answered)."""
+        grants = dict(grants)
+
+        def send(key, msg) -> None:
             p = self.participants.get(key)
             if p is None:
-                continue
+                return
             try:
                 p.sock.sendall(encode(msg))
             except OSError:
                 self._died(p)
+
+        for key, msg in list(grants.items()):
+            send(key, msg)
         replies: dict[tuple[str, int], dict] = {}
         t_start = time.monotonic()
         warned = False
@@ -191,6 +214,9 @@ class ClockMaster:
                 p = self.participants.get(k)
                 if p is not None and p.reader.pending():
                     replies[k] = self._take(p)
+                    for key, msg in ((on_reply(k, replies[k]) or {}) if on_reply is not None else {}).items():
+                        grants[key] = msg
+                        send(key, msg)
             waiting = [k for k in grants if k in self.participants and k not in replies]
             if not waiting:
                 break
@@ -213,6 +239,8 @@ class ClockMaster:
                 raise LockstepError(f"{who} did not answer within --max-stall-s {self.max_stall_s:g} s "
                                     f"(t = {self.sim_s:.3f} s)", who)
         waited = time.monotonic() - t_start
+        if busy_s is not None:
+            waited -= busy_s(replies)
         if waited > PAUSE_S:
             self.pauses += 1
             self.paused_s += waited
@@ -241,8 +269,12 @@ class ClockMaster:
             return
         wall_a, sim_a = self._pace_anchor
         due = wall_a + (t_s - sim_a) / self.speedup
+        self.pace_rounds += 1
         if due > now:
             time.sleep(due - now)
+            self.pace_slept_s += due - now
+        else:
+            self.pace_late_rounds += 1
         # behind (a slow step, a busy host): no sleep until simulated time has caught up, so
         # that over a minute the pace is K × wall time (ArduPilot's SIM_SPEEDUP sleep debt)
 
@@ -258,6 +290,8 @@ class ClockMaster:
         vehicle is left. `team`, if given, delivers the team radio's datagrams between the
         serves' and the onboards' half of each round (sim_vehicle/links/team_hub.py);
         `on_round()` is called after each round (a supervisor's log pump)."""
+        if self._pair_eligible(team):
+            return self._run_pair(progress, on_round)
         next_s = {v: 0.0 for v in self.vehicles()}
         uplink = {v: [] for v in next_s}
         t_end: dict[int, float | None] = {v: None for v in next_s}
@@ -275,25 +309,48 @@ class ClockMaster:
                 group = [v for v in sorted(next_s) if next_s[v] == t]
                 self._pace(t)
                 self.sim_s = t
-                replies = self.exchange({("vehicle", v): {"op": "grant", "t_s": next_s[v], "uplink": uplink[v]}
-                                         for v in group})
-                grants = {}
-                instants = [last_instant]
-                for v in group:
-                    r = replies.get(("vehicle", v))
-                    if r is None or ("onboard", v) not in self.participants:
-                        continue
-                    grants[("onboard", v)] = {"op": "grant", "t_s": r["t_s"], "inputs": r["inputs"]}
-                    if "mocap_from" in r:        # the serve's Vicon source: the onboard's fence reads only it
-                        grants[("onboard", v)]["mocap_from"] = r["mocap_from"]
-                    instants.append(r.get("t_before_s"))
+                serve_grants = {("vehicle", v): {"op": "grant", "t_s": next_s[v], "uplink": uplink[v]} for v in group}
+                # The team radio's deliveries before t depend only on what was sent at earlier
+                # ticks: its fences are ready before any serve answers.
+                fences = {("onboard", v): {} for v in group}
                 if team is not None:
-                    team.before_ticks(t, grants)
-                    instants.append(team.last_delivery_s)
-                instants = [x for x in instants if x is not None]
-                if instants and over(max(instants)):
-                    break                        # in process, the loop ended before these ticks
-                replies = self.exchange(grants)
+                    team.before_ticks(t, fences)
+
+                def onboard_grant(v, r) -> dict:
+                    g = {"op": "grant", "t_s": r["t_s"], "inputs": r["inputs"], **fences[("onboard", v)]}
+                    if "mocap_from" in r:        # the serve's Vicon source: the onboard's fence reads only it
+                        g["mocap_from"] = r["mocap_from"]
+                    return g
+                ends = [t_end[v] for v in next_s]
+                if not self.pipeline or (all(e is not None for e in ends) and ends and max(ends) <= t):
+                    # this may be the last round (every instant of it is before t): hear every
+                    # serve before any onboard ticks, as the in-process loop would stop here
+                    replies = self.exchange(serve_grants)
+                    grants = {}
+                    instants = [last_instant]
+                    for v in group:
+                        r = replies.get(("vehicle", v))
+                        if r is None or ("onboard", v) not in self.participants:
+                            continue
+                        grants[("onboard", v)] = onboard_grant(v, r)
+                        instants.append(r.get("t_before_s"))
+                    if team is not None:
+                        instants.append(team.last_delivery_s)
+                    instants = [x for x in instants if x is not None]
+                    if instants and over(max(instants)):
+                        break                        # in process, the loop ended before these ticks
+                    replies = self.exchange(grants)
+                else:
+                    # Not the last round: each onboard is granted as soon as its own serve has
+                    # answered, so one vehicle's onboard works while another's serve still does
+                    # (no barrier between the halves of a round; the same grants).
+                    def on_reply(key, r):
+                        role, v = key
+                        if role == "vehicle" and ("onboard", v) in self.participants:
+                            return {("onboard", v): onboard_grant(v, r)}
+                        return None
+                    replies = self.exchange(serve_grants, on_reply=on_reply)
+                    replies = {k: r for k, r in replies.items() if k[0] == "onboard"}
                 sent = {}
                 for (_, v), r in replies.items():
                     uplink[v] = r.get("uplink", [])
@@ -319,12 +376,77 @@ class ClockMaster:
         finally:
             self.wall_end = time.monotonic()
 
+    def _pair_eligible(self, team) -> bool:
+        """A pair run: one vehicle, no team radio, as fast as it goes (a paced run sleeps per
+        tick anyway), and both its processes able to take a pair channel."""
+        vs = self.vehicles()
+        return (team is None and self.speedup is None and len(vs) == 1
+                and all(self.participants[(r, vs[0])].pair for r in ("vehicle", "onboard")))
+
+    def _run_pair(self, progress, on_round) -> None:
+        """One vehicle: hand its serve and onboard the two ends of a socket pair and let the
+        serve grant the onboard's ticks itself, a horizon at a time — the same grants and the
+        same end rule as run(), so the same flight, with two wake-ups per control period
+        instead of four and none of them in this process. Deaths and stalls are still seen
+        here: EOF on either clock connection, a horizon that does not come back."""
+        v = self.vehicles()[0]
+        serve = ("vehicle", v)
+        ends = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            for role, end in zip(("vehicle", "onboard"), ends):
+                p = self.participants[(role, v)]
+                try:
+                    socket.send_fds(p.sock, [encode({"op": "pair"})], [end.fileno()])
+                except OSError:
+                    self._died(p)
+        finally:
+            for end in ends:
+                end.close()                  # theirs now: EOF on the pair is a death of one of them
+        self.wall0 = time.monotonic()
+        next_progress = 1.0
+        next_s = 0.0
+        try:
+            while serve in self.participants:
+                self.sim_s = next_s
+                replies = self.exchange({serve: {"op": "run", "until_s": next_s + PAIR_HORIZON_S}},
+                                        busy_s=lambda rs: sum(float(r.get("wall_s", 0.0)) for r in rs.values()))
+                r = replies.get(serve)
+                if r is None:
+                    break
+                self.sim_s = float(r["sim_s"])
+                self.rounds += int(r["rounds"])
+                self.pauses += int(r.get("pauses", 0))
+                self.paused_s += float(r.get("paused_s", 0.0))
+                if r.get("over"):
+                    break
+                next_s = float(r["next_s"])
+                if on_round is not None:
+                    on_round()
+                if progress is not None and self.sim_s >= next_progress:
+                    progress(self.sim_s)
+                    next_progress = math.floor(self.sim_s) + 1.0
+        finally:
+            self.wall_end = time.monotonic()
+
     def stats(self) -> dict:
         wall = (self.wall_end or time.monotonic()) - (self.wall0 or time.monotonic())
         return {"clock": "lockstep", "sim_s": self.sim_s, "clock_wall_s": wall,
                 "realtime_factor": self.sim_s / wall if wall > 0 else float("inf"),
                 "pauses": self.pauses, "paused_s": self.paused_s, "rounds": self.rounds,
-                "removed": list(self.removed)}
+                "removed": list(self.removed), "pace_slept_s": self.pace_slept_s,
+                "pace_late_rounds": self.pace_late_rounds, "pace_rounds": self.pace_rounds}
+
+    def pace_summary(self) -> str:
+        """One line on a paced run: the pace reached and what limited it."""
+        st = self.stats()
+        if self.speedup is None or not self.pace_rounds:
+            return f"lock-step: {st['sim_s']:.1f} s simulated in {st['clock_wall_s']:.1f} s wall ({st['realtime_factor']:.2f}x)"
+        busy = st["clock_wall_s"] - self.pace_slept_s - self.paused_s
+        return (f"lock-step pace: {st['sim_s']:.1f} s simulated in {st['clock_wall_s']:.1f} s wall "
+                f"({st['realtime_factor']:.2f}x of {self.speedup:g}x asked); slept {self.pace_slept_s:.1f} s waiting "
+                f"for the pace, {self.pace_late_rounds} of {self.pace_rounds} rounds came due late, "
+                f"{self.paused_s:.1f} s paused; the rounds themselves took {busy:.1f} s "
+                f"(as fast as they go: {st['sim_s'] / busy if busy > 0 else float('inf'):.2f}x)")
 
     def close(self) -> None:
         for key in list(self.participants):

@@ -97,11 +97,49 @@ def test_a_stopped_onboard_only_pauses_time(tmp_path):
     assert j["vehicles"]["1"]["link"]["command_timeouts"] == 0
 
 
-def test_a_killed_process_ends_the_flight_naming_it_and_nothing_is_left(tmp_path):
-    scenario = _short(tmp_path, "hinf-quat-path1", 30.0)
+@pytest.mark.parametrize("victim", ["onboard.cli", "serve"])
+def test_a_stopped_process_only_pauses_a_flight_at_max_speed(tmp_path, victim):
+    # at --speedup max a single vehicle's serve grants its onboard over their pair channel
+    # (lockstep.ClockMaster._run_pair): a stop of either still only pauses time
+    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 40.0)))
+    ref = fly_in_process(sc).to_json()
+    work = tmp_path / "work"
+    stops = []
+
+    def stopper():
+        log = work / "onboard.csv"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and (not log.exists() or log.read_text().count("\n") < 50):
+            time.sleep(0.01)
+        pid = next((p for p, cmd in children_of(os.getpid()).items() if victim in cmd), None)
+        for s in (0.5, 0.4):
+            if pid is None:
+                return
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(s)
+            os.kill(pid, signal.SIGCONT)
+            stops.append(s)
+            time.sleep(0.05)
+
+    th = threading.Thread(target=stopper)
+    th.start()
+    r = fly_lockstep(sc, work_dir=work)
+    th.join()
+    j = r.to_json()
+    print(f"{victim} stops {stops}: pauses {j['pauses']}, paused {j['paused_s']:.2f} s, "
+          f"realtime factor {j['realtime_factor']:.1f}")
+    assert len(stops) == 2 and j["pauses"] >= 2 and j["paused_s"] >= 0.8
+    assert _figures(j) == _figures(ref)
+    assert j["vehicles"]["1"]["link"]["command_timeouts"] == 0
+
+
+@pytest.mark.parametrize("speedup", ["1", "max"])
+def test_a_killed_process_ends_the_flight_naming_it_and_nothing_is_left(tmp_path, speedup):
+    # (at max over the pair channel: the serve's death must still be named by the master)
+    scenario = _short(tmp_path, "hinf-quat-path1", 30.0 if speedup == "1" else 600.0)
     work = tmp_path / "work"
     fly = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "fly", str(scenario), "--processes",
-                            "--speedup", "1", "--work-dir", str(work), "--quiet"],
+                            "--speedup", speedup, "--work-dir", str(work), "--quiet"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         log = work / "onboard.csv"
@@ -230,3 +268,61 @@ def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
     for vid in want:
         diff = {k: (got[vid].get(k), v) for k, v in want[vid].items() if got[vid].get(k) != v}
         assert not diff, (vid, diff)
+
+
+@pytest.mark.parametrize("name", ["hinf-quat-formation1"])
+def test_a_team_round_without_a_barrier_is_the_same_flight(tmp_path, monkeypatch, name):
+    # the master grants each onboard as soon as its own serve has answered (no barrier between
+    # the halves of a round): the same datagrams, the same truth, byte for byte, as the round
+    # that hears every serve first — and twice the same
+    from sim_vehicle.flights.lockstep import ClockMaster
+    sc = load_scenario(str(_short(tmp_path, name, 6.0)))
+    shas, figures = [], []
+    for i, pipeline in enumerate((True, False, True)):
+        monkeypatch.setattr(ClockMaster, "pipeline", pipeline)
+        work = tmp_path / f"team{i}"
+        j = fly_lockstep(sc, work_dir=work).to_json()
+        shas.append({v.id: _sha(work / f"truth{v.id}.csv") for v in sc.vehicles})
+        figures.append(_figures(j))
+        assert all(v["deadline_misses"] == 0 for v in j["vehicles"].values())
+    assert shas[0] == shas[1] == shas[2]
+    assert figures[0] == figures[1] == figures[2]
+
+
+def test_datagrams_from_outside_a_pair_run_change_nothing(tmp_path):
+    """The same for one vehicle at max speed, where the serve grants its onboard over the pair
+    channel: the serve names its Vicon socket in its first grant, and forged frames sent to the
+    onboard's mocap port are dropped."""
+    from onboard.links import vicon
+    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 30.0)))
+    ref = fly_in_process(sc).to_json()
+    work = tmp_path / "work"
+    done = threading.Event()
+    sent = {"mocap": 0}
+
+    def intruder():
+        import socket
+        frame = vicon.encode_frame(vicon.ViconFrame(7, (vicon.object_from_pose(
+            "hummingbird1", (5.0, 5.0, 3.0), (1.0, 0.0, 0.0, 0.0)),)))
+        ports = []
+        while not ports and not done.is_set():
+            ports = _ports_of_onboards()
+            time.sleep(0.01)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not done.is_set():
+                for mocap_port, _ in ports:
+                    s.sendto(frame, ("127.0.0.1", mocap_port))
+                    sent["mocap"] += 1
+                time.sleep(0.002)
+
+    th = threading.Thread(target=intruder)
+    th.start()
+    try:
+        r = fly_lockstep(sc, work_dir=work)
+    finally:
+        done.set()
+        th.join()
+    foreign = json.loads((work / "onboard.json").read_text())["lockstep"]["foreign_datagrams"]
+    print(f"sent {sent}; dropped {foreign}")
+    assert foreign["mocap"] > 0
+    assert _figures(r.to_json()) == _figures(ref)
