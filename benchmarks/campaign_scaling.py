@@ -16,7 +16,9 @@ cluster start alone is reported beside it. Speed-up = (1 worker) / (2 workers); 
 (1 worker − bare loop) / bare loop. Requirements (issue 14): speed-up ≥ 1.8, overhead ≤ 5 %.
 Beside the wall times it reports CPU seconds — the workers' (flights and Dask's own threads)
 and the client's against the bare loop's — which a shared machine's load disturbs far less:
-the CPU overhead of Dask for the same flights. Every way flies the same rows: the script
+the CPU overhead of Dask for the same flights; and the CPU of the threads that flew the
+flights alone (`time.thread_time` around each `fly_row`), which says whether a flight itself
+costs more inside a worker than in a plain process. Every way flies the same rows: the script
 checks that their figures are identical.
 
 The machine's load changes all three: run it on an idle machine, or compare the numbers of
@@ -63,10 +65,19 @@ def _same(a: list[dict], b: list[dict]) -> bool:
                                     for ra, rb in zip(a, b))
 
 
-def bare_loop(design, settings) -> tuple[float, float, list[dict]]:
+def timed_fly_row(spec: dict, settings: dict) -> tuple[dict, float]:
+    """fly_row and the CPU seconds of the thread that flew it: the flight's own cost, apart
+    from whatever else its process (a worker's event loop) spends."""
+    c0 = time.thread_time()
+    row = cp.fly_row(spec, settings)
+    return row, time.thread_time() - c0
+
+
+def bare_loop(design, settings) -> tuple[float, float, list[dict], float]:
     t0, c0 = time.perf_counter(), time.process_time()
-    rows = [cp.fly_row(spec, settings) for spec in design]
-    return time.perf_counter() - t0, time.process_time() - c0, rows
+    out = [timed_fly_row(spec, settings) for spec in design]
+    return (time.perf_counter() - t0, time.process_time() - c0, [r for r, _ in out],
+            sum(c for _, c in out))
 
 
 def _warm(design0, settings):
@@ -91,15 +102,19 @@ def dask_run(design, settings, workers: int, out: Path) -> dict:
         # CPU seconds of every worker process (flights + Dask's own threads) and of this client
         cpu[phase] = (sum(client.run(time.process_time).values()), time.process_time())
     t_last = t0
-    for _spec, row in cp.fan_out(cp.fly_row, design, workers=workers, args=(settings,), in_process=False,
-                                 announce=announce, warmup=_warm(design[0], settings), client_hook=hook):
+    flight_cpu = 0.0
+    for _spec, (row, cpu_s) in cp.fan_out(timed_fly_row, design, workers=workers, args=(settings,),
+                                          in_process=False, announce=announce,
+                                          warmup=_warm(design[0], settings), client_hook=hook):
         writer.add(row)
+        flight_cpu += cpu_s
         t_last = time.perf_counter()
     writer.flush()
     t_end = time.perf_counter()
     return {"wall_s": t_end - t0, "start_s": started["t"] - t0, "flights_s": t_last - started["t"],
             "stop_s": t_end - t_last,
             "cpu_workers_s": cpu["end"][0] - cpu["start"][0], "cpu_client_s": cpu["end"][1] - cpu["start"][1],
+            "cpu_flights_s": flight_cpu,
             "rows": cp.read_results(out).to_pylist()}
 
 
@@ -116,7 +131,7 @@ def main(argv=None) -> int:
         settings = cp.settings_of(camp)
         cp.fly_row(design[0], settings)          # numba compile / cache load, scenario cache: not timed
         load0 = os.getloadavg()
-        t_bare, cpu_bare, rows_bare = bare_loop(design, settings)
+        t_bare, cpu_bare, rows_bare, cpu_bare_flights = bare_loop(design, settings)
         d1 = dask_run(design, settings, 1, tmp / "w1")
         d2 = dask_run(design, settings, 2, tmp / "w2")
         load1 = os.getloadavg()
@@ -135,6 +150,10 @@ def main(argv=None) -> int:
            # its workers and client spent beyond the bare loop's, for the same flights
            "dask_overhead_cpu_1_worker": (d1["cpu_workers_s"] + d1["cpu_client_s"] - cpu_bare) / cpu_bare,
            "dask_overhead_cpu_2_workers": (d2["cpu_workers_s"] + d2["cpu_client_s"] - cpu_bare) / cpu_bare,
+           # the flights' own threads: what one flight costs inside a worker against a plain process
+           "bare_loop_cpu_flights_s": cpu_bare_flights,
+           "dask_flight_cpu_ratio_1_worker": d1["cpu_flights_s"] / cpu_bare_flights,
+           "dask_flight_cpu_ratio_2_workers": d2["cpu_flights_s"] / cpu_bare_flights,
            "rows_identical": same}
     print(f"campaign scaling — {args.flights} flights of {args.scenario}"
           f"{'' if args.duration_s is None else f' ({args.duration_s:g} s)'}, {os.cpu_count()} CPUs, "
@@ -148,6 +167,9 @@ def main(argv=None) -> int:
     print(f"CPU: bare loop {cpu_bare:.1f} s; Dask 1 worker {d1['cpu_workers_s']:.1f} s workers + {d1['cpu_client_s']:.1f} s client "
           f"({100 * res['dask_overhead_cpu_1_worker']:+.1f} %); 2 workers {d2['cpu_workers_s']:.1f} s + {d2['cpu_client_s']:.1f} s "
           f"({100 * res['dask_overhead_cpu_2_workers']:+.1f} %)")
+    print(f"CPU of the flights' own threads: bare loop {cpu_bare_flights:.1f} s; in a worker "
+          f"{d1['cpu_flights_s']:.1f} s (x{res['dask_flight_cpu_ratio_1_worker']:.3f}, 1 worker), "
+          f"{d2['cpu_flights_s']:.1f} s (x{res['dask_flight_cpu_ratio_2_workers']:.3f}, 2 workers)")
     print(f"speed-up 2 vs 1 worker: {res['speedup_2_vs_1']:.2f} x whole, {res['speedup_2_vs_1_flights']:.2f} x "
           f"flights only (requirement ≥ 1.8)")
     print(f"rows identical in all three: {same}")

@@ -405,6 +405,26 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+# The local cluster's Dask settings. A flight is pure Python holding the GIL; every wake-up of
+# the worker's event loop (another thread of the same process) takes the GIL from it, and on a
+# loaded machine waits for a core to get it back. Measured (benchmarks/campaign_scaling.py,
+# docs/results.md): the statistical profiler (a sample every 10 ms) cost ~50 % CPU per flight;
+# the event-loop health tick (every 20 ms; it only feeds the "event loop unresponsive"
+# warning) and the memory and system monitors (100 ms, 500 ms) took the worker from ~20 to
+# ~150-350 voluntary context switches a second and ~10 % CPU beside the flights, half of it in
+# the scheduler's own ticks. Slower, they still warn, limit memory and feed the dashboard.
+# On a cluster of your own, the same as environment variables of `dask scheduler` and
+# `dask worker`: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False,
+# DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s, DASK_DISTRIBUTED__WORKER__MEMORY__MONITOR_INTERVAL=1s,
+# DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__INTERVAL=5s.
+QUIET_WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+}
+
+
 def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None, args: tuple = (),
             window: int | None = None, on_error=None, announce=None, in_process: bool | None = None,
             warmup=None, client_hook=None):
@@ -437,10 +457,7 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
         except ImportError:
             dashboard = None
         import dask
-        # Off: the worker's statistical profiler samples the flight's thread every 10 ms and,
-        # for these pure-Python flights, cost ~50 % more CPU per flight (benchmarks/campaign_scaling.py).
-        # On a cluster of your own: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False.
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
+        with dask.config.set(QUIET_WORKER_CONFIG):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address=dashboard, silence_logs=logging.CRITICAL)
         client = Client(cluster)
