@@ -900,7 +900,8 @@ class FlightCore:
             self._settling = s.land_at_end
             return [self._control(state, end)]
         ref = self.path.reference(tp)
-        if self.path_offset_m.any():
+        o0, o1, o2 = self.path_offset_m.tolist()       # not .any(): ~10x its cost, every tick
+        if o0 or o1 or o2:
             ref.position_m = ref.position_m + self.path_offset_m
         return [self._control(state, ref)]
 

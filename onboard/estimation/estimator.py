@@ -99,9 +99,16 @@ class StateEstimator:
             p00, p01, p11 = self._p00, self._p01, self._p11
             s = p00 + self.settings.mocap_position_noise_m ** 2
             k0, k1 = p00 / s, p01 / s
-            innovation = z - self._pos
-            self._pos += k0 * innovation
-            self._vel += k1 * innovation
+            # innovation = z − p; p += k0 innovation; v += k1 innovation — on Python floats
+            # (once per frame, numpy's per-call cost dominated), element by element the same
+            # operations, so the same floats.
+            z0, z1, z2 = z.tolist()
+            pos, vel = self._pos, self._vel
+            p0, p1, p2 = pos.tolist()
+            v0, v1, v2 = vel.tolist()
+            i0, i1, i2 = z0 - p0, z1 - p1, z2 - p2
+            pos[0], pos[1], pos[2] = p0 + k0 * i0, p1 + k0 * i1, p2 + k0 * i2
+            vel[0], vel[1], vel[2] = v0 + k1 * i0, v1 + k1 * i1, v2 + k1 * i2
             self._p00, self._p01, self._p11 = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
         self.t_last_mocap = t_s
         self.mocap_frames += 1
@@ -183,7 +190,7 @@ class StateEstimator:
         if dt <= 0.0:
             return
         dt = min(dt, self.settings.max_prediction_s)
-        wx, wy, wz = self._omega
+        wx, wy, wz = self._omega.tolist()        # Python floats: numpy scalars cost ~5x per operation
         rate = math.sqrt(wx * wx + wy * wy + wz * wz)
         if rate * dt > 1e-12:
             half = 0.5 * rate * dt

@@ -175,7 +175,16 @@ class VehicleSide:
         self.down_q: list[float] = []
 
     def next_event_s(self) -> float:
-        return min(self.vehicle.next_event_s(), self.vicon.next_event_s(), self.up_due, self.down_due)
+        # asked at every event of a flight: comparisons, not min() (its call and tuple cost more)
+        t = self.vehicle.next_event_s()
+        v = self.vicon.next_event_s()
+        if v < t:
+            t = v
+        if self.up_due < t:
+            t = self.up_due
+        if self.down_due < t:
+            t = self.down_due
+        return t
 
     def step(self, t: float, tick_due: bool, deliver_vehicle, deliver_mocap) -> None:
         vehicle, link = self.vehicle, self.link
@@ -247,7 +256,9 @@ class VehicleSim:
         self.ticked = False                     # the last step ran a control tick
 
     def next_event_s(self) -> float:
-        return min(self.k_ctrl * self.period, self.side.next_event_s())
+        t = self.k_ctrl * self.period
+        s = self.side.next_event_s()
+        return s if s < t else t
 
     def step(self, t: float) -> None:
         node = self.node
@@ -310,7 +321,9 @@ def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int 
     wall0 = time.perf_counter()
     try:
         while t < sim.t_end:
-            t = max(t, sim.next_event_s())
+            t_next = sim.next_event_s()
+            if t_next > t:
+                t = t_next
             sim.step(t)
             if sim.ticked and progress is not None and t >= next_progress:
                 progress(t)
