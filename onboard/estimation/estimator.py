@@ -47,8 +47,9 @@ class StateEstimator:
         # covariances are equal: one symmetric 2×2 [[p00, p01], [p01, p11]] serves all.
         self._p00, self._p01, self._p11 = 1.0, 0.0, 1.0
         self._t_filter: float | None = None
-        self._accel_world = np.zeros(3)
-        self._gravity_world = np.array([0.0, 0.0, self.settings.gravity_m_s2])
+        # (x, y, z) Python floats: read by _predict twice per IMU sample, never as an array
+        self._accel_world = (0.0, 0.0, 0.0)
+        self._gravity_world = (0.0, 0.0, float(self.settings.gravity_m_s2))
         self._force_body: np.ndarray | None = None
         self._q = np.array([1.0, 0.0, 0.0, 0.0])
         self._t_q: float | None = None
@@ -150,9 +151,10 @@ class StateEstimator:
         r20 = 2.0 * (q1 * q3 - q0 * q2)
         r21 = 2.0 * (q2 * q3 + q0 * q1)
         r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
-        self._accel_world = np.array((r00 * f0 + r01 * f1 + r02 * f2,
-                                      r10 * f0 + r11 * f1 + r12 * f2,
-                                      r20 * f0 + r21 * f1 + r22 * f2)) - self._gravity_world
+        g0, g1, g2 = self._gravity_world
+        self._accel_world = ((r00 * f0 + r01 * f1 + r02 * f2) - g0,
+                             (r10 * f0 + r11 * f1 + r12 * f2) - g1,
+                             (r20 * f0 + r21 * f1 + r22 * f2) - g2)
 
     def _predict(self, t_s: float) -> None:
         if self._t_filter is None:
@@ -164,7 +166,7 @@ class StateEstimator:
         # p += v dt + ½ dt² a; v += a dt — on Python floats (twice per IMU sample and per
         # control tick: numpy's per-call cost on 3-vectors dominated), the same operations
         # in the same order as the array form, so the same floats.
-        a0, a1, a2 = self._accel_world.tolist()
+        a0, a1, a2 = self._accel_world
         pos, vel = self._pos, self._vel
         p0, p1, p2 = pos.tolist()
         v0, v1, v2 = vel.tolist()
