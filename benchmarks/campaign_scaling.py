@@ -86,7 +86,7 @@ def _warm(design0, settings):
     return warm
 
 
-def dask_run(design, settings, workers: int, out: Path) -> dict:
+def dask_run(design, settings, workers: int, out: Path, batch: int | None = None) -> dict:
     """Times of the sweep's path on `workers`: the whole (cluster start and stop included),
     the cluster start (with each worker's warm-up flight), and the flights alone (from the
     warmed cluster to the last row)."""
@@ -104,7 +104,7 @@ def dask_run(design, settings, workers: int, out: Path) -> dict:
     t_last = t0
     flight_cpu = 0.0
     for _spec, (row, cpu_s) in cp.fan_out(timed_fly_row, design, workers=workers, args=(settings,),
-                                          in_process=False, announce=announce,
+                                          in_process=False, announce=announce, batch=batch,
                                           warmup=_warm(design[0], settings), client_hook=hook):
         writer.add(row)
         flight_cpu += cpu_s
@@ -124,6 +124,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="hinf-quat-path1")
     ap.add_argument("--duration-s", type=float, default=None, help="override the scenario's length")
     ap.add_argument("--json", default=None, metavar="FILE")
+    ap.add_argument("--batch", type=int, default=None, metavar="N",
+                    help="flights per Dask task (default: the sweep's choice, campaign.task_batch)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -132,12 +134,13 @@ def main(argv=None) -> int:
         cp.fly_row(design[0], settings)          # numba compile / cache load, scenario cache: not timed
         load0 = os.getloadavg()
         t_bare, cpu_bare, rows_bare, cpu_bare_flights = bare_loop(design, settings)
-        d1 = dask_run(design, settings, 1, tmp / "w1")
-        d2 = dask_run(design, settings, 2, tmp / "w2")
+        d1 = dask_run(design, settings, 1, tmp / "w1", args.batch)
+        d2 = dask_run(design, settings, 2, tmp / "w2", args.batch)
         load1 = os.getloadavg()
     same = _same(_figures(rows_bare), _figures(d1.pop("rows"))) and _same(_figures(rows_bare), _figures(d2.pop("rows")))
     res = {"python": platform.python_version(), "cpus": os.cpu_count(), "flights": args.flights,
            "scenario": args.scenario, "duration_s": args.duration_s,
+           "flights_per_task": {str(w): args.batch or cp.task_batch(args.flights, w) for w in (1, 2)},
            "when_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
            "loadavg_before": load0, "loadavg_after": load1,
            "bare_loop_s": t_bare, "dask_1_worker": d1, "dask_2_workers": d2,
@@ -157,6 +160,7 @@ def main(argv=None) -> int:
            "rows_identical": same}
     print(f"campaign scaling — {args.flights} flights of {args.scenario}"
           f"{'' if args.duration_s is None else f' ({args.duration_s:g} s)'}, {os.cpu_count()} CPUs, "
+          f"flights per task {res['flights_per_task']['1']} (1 worker) / {res['flights_per_task']['2']} (2), "
           f"load average {load0[0]:.1f} before, {load1[0]:.1f} after ({res['when_utc']} UTC)")
     print(f"{'':24} {'whole':>8} {'start':>7} {'flights':>8} {'stop':>6}")
     print(f"{'bare loop (1 process)':24} {t_bare:8.1f} {'':>7} {t_bare:8.1f}")

@@ -12,7 +12,8 @@
    seed and the row's `seed` factor (its replicate; 0 without one) — so the rows of one
    replicate share their noise (common random numbers) and differ only by the factors.
 3. **Fan-out** → `fan_out`: Dask distributed (a LocalCluster of N single-threaded worker
-   processes, or the cluster at `--scheduler`); one task per flight, at most a window of
+   processes, or the cluster at `--scheduler`); one task per flight (up to 8 per task when
+   there are many: `task_batch`), at most a window of
    them submitted at a time, so a 100,000-flight campaign is never all in the client's
    memory. A worker that dies takes its running flight with it and the scheduler reruns
    it elsewhere; rows are keyed by `row`, so the writer keeps each exactly once.
@@ -425,9 +426,26 @@ QUIET_WORKER_CONFIG = {
 }
 
 
+# Several flights per Dask task when there are many: each task costs the scheduler, the client
+# and the worker some milliseconds of CPU (~4 % of a 10 s flight's, measured with
+# benchmarks/campaign_scaling.py at load 18), whatever it carries. At least 8 tasks per worker
+# thread stay, so the load still balances and a lost worker loses little.
+MAX_FLIGHTS_PER_TASK = 8
+
+
+def task_batch(n_items: int, threads: int) -> int:
+    """Items per task for `fan_out(batch=None)`: up to MAX_FLIGHTS_PER_TASK, while every
+    worker thread still gets at least 8 tasks."""
+    return max(1, min(MAX_FLIGHTS_PER_TASK, n_items // (8 * max(threads, 1))))
+
+
+def _run_batch(func, batch: list, *args) -> list:
+    return [func(item, *args) for item in batch]
+
+
 def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None, args: tuple = (),
             window: int | None = None, on_error=None, announce=None, in_process: bool | None = None,
-            warmup=None, client_hook=None):
+            warmup=None, client_hook=None, batch: int | None = 1):
     """Yield (item, func(item, *args)) as the flights finish, on Dask: the cluster at
     `scheduler`, else a LocalCluster of `workers` single-threaded processes; workers == 1
     with no scheduler: in this process, in order. At most `window` tasks are submitted at a
@@ -435,7 +453,9 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
     was lost more often than the scheduler's allowed-failures) yields on_error(item, exc).
     `in_process=False` starts a LocalCluster even for one worker, `warmup()` runs on every
     worker before the first task, and `client_hook(client, "start" | "end")` is called before
-    the first task and after the last result (benchmarks/campaign_scaling.py)."""
+    the first task and after the last result (benchmarks/campaign_scaling.py). `batch`:
+    items per task (None: task_batch's choice for the cluster); the items of a task come
+    out together when it finishes, and a task that fails yields on_error for each."""
     if not items:
         return
     if in_process is None:
@@ -473,18 +493,24 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             announce(f"dask: {client.scheduler.address}, {len(info.get('workers', {}))} worker(s)"
                      + (f"; dashboard {link}" if link else "; no dashboard"))
         window = window or max(8, 4 * threads)
+        if batch is None:
+            batch = task_batch(len(items), threads)
         token = hashlib.sha1(f"{os.getpid()} {time.time()}".encode()).hexdigest()[:8]
-        it = iter(enumerate(items))
+        chunks = (items[k:k + batch] for k in range(0, len(items), batch))
+        it = iter(enumerate(chunks))
         pending = {}
         ac = as_completed()
 
         def submit_next() -> bool:
             try:
-                i, item = next(it)
+                i, chunk = next(it)
             except StopIteration:
                 return False
-            fut = client.submit(func, item, *args, key=f"flight-{token}-{i}", pure=False)
-            pending[fut.key] = item
+            if batch == 1:
+                fut = client.submit(func, chunk[0], *args, key=f"flight-{token}-{i}", pure=False)
+            else:
+                fut = client.submit(_run_batch, func, chunk, *args, key=f"flights-{token}-{i}", pure=False)
+            pending[fut.key] = chunk
             ac.add(fut)
             return True
         if client_hook is not None:
@@ -493,15 +519,17 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             if not submit_next():
                 break
         for fut in ac:
-            item = pending.pop(fut.key)
+            chunk = pending.pop(fut.key)
             try:
                 res = fut.result()
+                results = [res] if batch == 1 else res
             except Exception as exc:  # noqa: BLE001 - KilledWorker and friends
                 if on_error is None:
                     raise
-                res = on_error(item, exc)
+                results = [on_error(item, exc) for item in chunk]
             fut.release()
-            yield item, res
+            for item, res in zip(chunk, results):
+                yield item, res
             submit_next()
         if client_hook is not None:
             client_hook(client, "end")
@@ -659,7 +687,7 @@ def sweep(campaign_path: str | Path, out_dir: str | Path, *, workers: int = 1, s
     interrupted = False
     try:
         for _spec, row in fan_out(fly_row, todo, workers=workers, scheduler=scheduler, args=(settings,),
-                                  on_error=lost, announce=announce):
+                                  on_error=lost, announce=announce, batch=None):
             writer.add(row)
             bar.update()
     except KeyboardInterrupt:

@@ -220,3 +220,25 @@ def test_three_failing_rows_re_fly_with_their_command(reference):
         assert flat, "no numbers in the results JSON"
         bad = {k: (v, r.get(k)) for k, v in flat.items() if not _same(v, r.get(k))}
         assert not bad, (r["row"], bad)
+
+
+def test_fan_out_in_batches_yields_every_item_once_with_its_result():
+    # a LocalCluster, several items per task (the last task short); defined here so that
+    # the workers get it by value
+    from sim_vehicle.experiments.campaign import fan_out
+
+    def square_or_fail(x, offset):
+        if x == 13:
+            raise RuntimeError("thirteen")
+        return x * x + offset
+    items = list(range(20))
+    got = dict(fan_out(square_or_fail, [i for i in items if i != 13], workers=2, args=(1,),
+                       in_process=False, batch=3))
+    assert got == {i: i * i + 1 for i in items if i != 13}
+    # a task that fails (as a lost worker's does) yields on_error for each of its items
+    out = list(fan_out(square_or_fail, items, workers=1, args=(0,), in_process=False, batch=4,
+                       on_error=lambda item, exc: ("error", item, str(exc))))
+    assert sorted(i for i, _ in out) == items
+    failed = {i: r for i, r in out if isinstance(r, tuple)}
+    assert failed == {i: ("error", i, "thirteen") for i in (12, 13, 14, 15)}
+    assert all(r == i * i for i, r in out if i not in failed)
