@@ -5,6 +5,11 @@ PlotJuggler refuses channels without a schema record. Raw bytes are base64 strin
 Foxglove shows `bytes` in JSON). Times: `t_s` is the exact float the code was handed (JSON
 round-trips a float64 exactly); `wall_s` the driver's wall clock where it has one.
 
+Every field has one JSON type: Foxglove's and Lichtblick's schema parser (Lichtblick's
+packages/mcap-support/src/parseJsonSchema.ts) rejects a whole channel for a field typed
+["number", "null"] or with no "type", so a value that may be missing (`wall_s`, the
+reference) is left out of the message instead of written as null.
+
 Input channels (replayed, in recorded order):
   /asctec/downlink    every read of the vehicle link: OnboardNode.receive_vehicle(data, t_s)
   /vicon/datagram     every mocap datagram: OnboardNode.receive_mocap(datagram, t_s)
@@ -32,7 +37,7 @@ _B64 = {"type": "string", "contentEncoding": "base64"}
 _VEC3 = {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3}
 _VEC4 = {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4}
 _T = {"type": "number", "description": "the time the code saw, s (simulated or control clock)"}
-_WALL = {"type": ["number", "null"], "description": "the driver's wall clock, s (null: none)"}
+_WALL = {"type": "number", "description": "the driver's wall clock, s (absent: none)"}
 
 
 def _obj(title: str, props: dict, required=None, description: str = "") -> dict:
@@ -44,24 +49,26 @@ def _obj(title: str, props: dict, required=None, description: str = "") -> dict:
 BYTES_AT = _obj("tandem.BytesAt", {"t_s": _T, "data": _B64},
                 description="bytes exactly as they crossed the link, at the time the code saw")
 TICK = _obj("tandem.Tick", {"tick": {"type": "integer", "minimum": 0}, "t_s": _T, "wall_s": _WALL},
-            description="a control instant")
+            required=["tick", "t_s"], description="a control instant")
 UPLINK = _obj("tandem.Uplink", {"tick": {"type": "integer", "minimum": 0}, "t_s": _T, "data": _B64},
               description="what one control tick wrote to the vehicle link")
 MAVLINK_RX = _obj("tandem.MavlinkRx", {"link": {"type": "integer"}, "t_s": _T, "wall_s": _WALL, "data": _B64,
-                                       "msg": {"type": "string"}},
+                                       "msg": {"type": "string"}}, required=["link", "t_s", "data", "msg"],
                   description="one MAVLink message handed to the autopilot (its bytes, get_msgbuf)")
 MAVLINK_TX = _obj("tandem.MavlinkTx", {"link": {"type": "integer"}, "t_s": _T, "data": _B64,
                                        "msg": {"type": "string"}},
                   description="one MAVLink message the vehicle sent, packed as its link packs it")
-AP_TICK = _obj("tandem.AutopilotTick", {"t_s": _T, "wall_s": _WALL}, description="MavlinkAutopilot.tick")
+AP_TICK = _obj("tandem.AutopilotTick", {"t_s": _T, "wall_s": _WALL}, required=["t_s"],
+                description="MavlinkAutopilot.tick")
 TEAM_RX = _obj("tandem.TeamRx", {"t_s": _T, "source": {"type": "integer"}, "data": _B64},
                description="a team datagram delivered to this vehicle (in-process team link)")
-STATE = _obj("tandem.State", {
+_STATE_FIELDS = {
     "t_s": _T, "mode": {"type": "string"}, "x_m": _NUM, "y_m": _NUM, "z_m": _NUM,
     "vx_m_s": _NUM, "vy_m_s": _NUM, "vz_m_s": _NUM, "q0": _NUM, "q1": _NUM, "q2": _NUM, "q3": _NUM,
-    "wx_rad_s": _NUM, "wy_rad_s": _NUM, "wz_rad_s": _NUM,
-    "ref_x_m": {"type": ["number", "null"]}, "ref_y_m": {"type": ["number", "null"]},
-    "ref_z_m": {"type": ["number", "null"]}}, description="the estimate the tick flew with, and its reference")
+    "wx_rad_s": _NUM, "wy_rad_s": _NUM, "wz_rad_s": _NUM}
+_REF = {"type": "number", "description": "the reference position, m (absent: the tick had none)"}
+STATE = _obj("tandem.State", {**_STATE_FIELDS, "ref_x_m": _REF, "ref_y_m": _REF, "ref_z_m": _REF},
+             required=list(_STATE_FIELDS), description="the estimate the tick flew with, and its reference")
 COMMAND = _obj("tandem.Command", {"t_s": _T, "thrust_n": _NUM, "tau_x_nm": _NUM, "tau_y_nm": _NUM,
                                   "tau_z_nm": _NUM}, description="the command of a tick (float64, before the wire)")
 MODE = _obj("tandem.Mode", {"t_s": _T, "mode": {"type": "string"}}, description="a mode change")
@@ -71,11 +78,11 @@ TRUTH = _obj("tandem.Truth", {"t_s": _T, "x_m": _NUM, "y_m": _NUM, "z_m": _NUM,
                               "q0": _NUM, "q1": _NUM, "q2": _NUM, "q3": _NUM},
              description="the simulated plant's true pose (in-process flights only)")
 
-# Foxglove's well-known schemas (foxglove-sdk schemas/jsonschema/{PoseInFrame,FrameTransforms}.json):
-# a 3D panel shows these without configuration.
+# Foxglove's well-known schemas (foxglove-sdk schemas/jsonschema/{PoseInFrame,FrameTransforms}.json),
+# field for field, descriptions aside (tests/replay/test_viewers.py): a 3D panel shows these
+# without configuration.
 _TIME = {"type": "object", "title": "time", "properties": {
-    "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
-    "required": ["sec", "nsec"]}
+    "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
 _FG_VEC3 = {"type": "object", "title": "foxglove.Vector3", "properties": {"x": _NUM, "y": _NUM, "z": _NUM},
             "required": ["x", "y", "z"]}
 _FG_QUAT = {"type": "object", "title": "foxglove.Quaternion",
@@ -98,10 +105,12 @@ FRAME_TRANSFORMS = {
     "$comment": "Generated by https://github.com/foxglove/foxglove-sdk", "type": "object",
     "properties": {"transforms": {"type": "array", "items": _FRAME_TRANSFORM}}, "required": ["transforms"]}
 
-AP_CONFIG = _obj("tandem.AutopilotConfig", {"t_s": _T, "op": {"enum": ["add_link", "set"]},
+# `value` (op "set": a number, string, boolean or null) is left undeclared, which JSON Schema
+# allows: a viewer's parser takes one type per declared field and would drop the channel.
+AP_CONFIG = _obj("tandem.AutopilotConfig", {"t_s": _T, "op": {"type": "string", "enum": ["add_link", "set"]},
                                              "link": {"type": "integer"}, "team": {"type": "boolean"},
-                                             "name": {"type": "string"}, "value": {}}, required=["t_s", "op"],
-                 description="the driver's set-up of the autopilot: a link added, an attribute set")
+                                             "name": {"type": "string"}}, required=["t_s", "op"],
+                 description="the driver's set-up of the autopilot: a link added, an attribute `name` set to `value`")
 
 SCHEMAS = {s["title"]: s for s in (AP_CONFIG, BYTES_AT, TICK, UPLINK, MAVLINK_RX, MAVLINK_TX, AP_TICK, TEAM_RX, STATE,
                                    COMMAND, MODE, EVENT, TRUTH, POSE_IN_FRAME, FRAME_TRANSFORMS)}

@@ -65,7 +65,9 @@ class RecordingNode:
         rec = self.recorder
         k = self._ticks
         self.__dict__["_ticks"] = k + 1
-        rec.write("/clock/tick", t_s, {"tick": k, "t_s": t_s, "wall_s": wall_time_s})
+        # no wall clock (in process): the field is left out, not null (onboard/recording/schemas.py)
+        rec.write("/clock/tick", t_s, {"tick": k, "t_s": t_s} if wall_time_s is None else
+                  {"tick": k, "t_s": t_s, "wall_s": wall_time_s})
         out = self._node.tick(t_s, wall_time_s)
         if out:
             rec.write("/asctec/uplink", t_s, {"tick": k, "t_s": t_s, "data": bytes(out)})
@@ -144,15 +146,16 @@ class RecordingAutopilot:
         self._ap.add_link(link_id, team=team, **options)     # signed=, serial= (docs/signing.md)
 
     def handle(self, msg, link_id: int, t_s: float, wall_s: float) -> list:
-        self.recorder.write(f"/mavlink/{link_id}/rx", t_s, {"link": int(link_id), "t_s": t_s, "wall_s": wall_s,
-                                                            "data": bytes(msg.get_msgbuf()),
-                                                            "msg": msg.get_type()})
+        d = {"link": int(link_id), "t_s": t_s, "data": bytes(msg.get_msgbuf()), "msg": msg.get_type()}
+        if wall_s is not None:
+            d["wall_s"] = wall_s
+        self.recorder.write(f"/mavlink/{link_id}/rx", t_s, d)
         out = self._ap.handle(msg, link_id, t_s, wall_s)
         self._sent(out, t_s)
         return out
 
     def tick(self, t_s: float, wall_s: float) -> list:
-        self.recorder.write("/autopilot/tick", t_s, {"t_s": t_s, "wall_s": wall_s})
+        self.recorder.write("/autopilot/tick", t_s, {"t_s": t_s} if wall_s is None else {"t_s": t_s, "wall_s": wall_s})
         out = self._ap.tick(t_s, wall_s)
         self._sent(out, t_s)
         return out
@@ -189,13 +192,14 @@ def _decoded_messages(k, t_s, mode, changed, new_events, truth, flown, pose_tick
     # are noise that no compressor shrinks, and these channels are for plots only
     p, v, q, w = (_round(st.position_m, 6), _round(st.velocity_m_s, 6), _round(st.quaternion, 7),
                   _round(st.angular_velocity_rad_s, 6))
-    r = _round(ref.position_m, 6) if ref is not None else [None] * 3
     cmd = None if command is None else (float(command.thrust_n), *(float(x) for x in command.torque_body_nm))
-    out.append(("/tandem/state", t_s, {"t_s": t_s, "mode": mode, "x_m": p[0], "y_m": p[1], "z_m": p[2],
-                                       "vx_m_s": v[0], "vy_m_s": v[1], "vz_m_s": v[2],
-                                       "q0": q[0], "q1": q[1], "q2": q[2], "q3": q[3],
-                                       "wx_rad_s": w[0], "wy_rad_s": w[1], "wz_rad_s": w[2],
-                                       "ref_x_m": r[0], "ref_y_m": r[1], "ref_z_m": r[2]}))
+    state = {"t_s": t_s, "mode": mode, "x_m": p[0], "y_m": p[1], "z_m": p[2],
+             "vx_m_s": v[0], "vy_m_s": v[1], "vz_m_s": v[2], "q0": q[0], "q1": q[1], "q2": q[2], "q3": q[3],
+             "wx_rad_s": w[0], "wy_rad_s": w[1], "wz_rad_s": w[2]}
+    if ref is not None:             # no reference: left out, not null (onboard/recording/schemas.py)
+        r = _round(ref.position_m, 6)
+        state.update(ref_x_m=r[0], ref_y_m=r[1], ref_z_m=r[2])
+    out.append(("/tandem/state", t_s, state))
     if cmd is not None:
         c = _round(cmd, 7)
         out.append(("/tandem/command", t_s, {"t_s": t_s, "thrust_n": round(cmd[0], 6), "tau_x_nm": c[1],
