@@ -65,10 +65,12 @@ def software_version() -> str:
 def start_writer(fh, metadata: dict, *, chunk_size: int = CHUNK_SIZE) -> tuple[Writer, dict]:
     """An MCAP writer on `fh`, started, with Tandem's metadata record first (so a truncated
     file still has it). Returns the writer and the metadata as written."""
-    # No message indexes: 16 uncompressed bytes per message beside each chunk, a third of a
-    # flight's file; readers find messages through the chunk index (and a crashed file has none)
-    writer = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD,
-                    index_types=IndexType.ALL & ~IndexType.MESSAGE)
+    # Every index, message indexes included (16 uncompressed bytes per message, a quarter of
+    # a flight's file): Foxglove's and Lichtblick's reader (@mcap/core) refuses chunk indexes
+    # without them ("Chunks without message indexes are not currently supported": nothing
+    # plays), and opens several files at once (a team, one file per vehicle) only when each
+    # is indexed. A crashed file has no summary; viewers and reader.py read it linearly.
+    writer = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
     writer.start(profile="", library="tandem")
     meta = dict(metadata)
     meta.setdefault("format_version", schemas.FORMAT_VERSION)

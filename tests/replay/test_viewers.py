@@ -155,6 +155,26 @@ def test_a_tick_without_reference_leaves_the_reference_out():
         assert state.get("ref_z_m", 4.0) == 4.0
 
 
+def test_a_fresh_recording_is_indexed_down_to_every_message(fresh_session):
+    """Foxglove's and Lichtblick's MCAP reader (@mcap/core's McapIndexedReader) takes a file
+    with chunk indexes as indexed and then finds messages only through message indexes: a chunk
+    index without them plays nothing ("Chunks without message indexes are not currently
+    supported", seen in Lichtblick); and several files open together (a team, one per vehicle)
+    only when each is indexed. So every chunk has a message index for every message in it."""
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+    with open(fresh_session, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.chunk_indexes
+        assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
+        fh.seek(0)
+        records = list(StreamReader(fh, emit_chunks=True).records)
+    indexed = sum(len(r.records) for r in records if isinstance(r, MessageIndex))
+    assert len([r for r in records if isinstance(r, Chunk)]) == len(summary.chunk_indexes)
+    assert indexed == summary.statistics.message_count > 1000
+
+
 def test_a_fresh_recording_replays_identical(fresh_session):
     """Leaving out a missing wall clock instead of writing null changes nothing replay sees."""
     from onboard.recording.replay import replay_file
