@@ -58,7 +58,8 @@ def read_recording(path, *, require_tandem: bool = True) -> Recording:
     except OSError as exc:
         raise RecordingError(f"{path}: cannot open: {exc.strerror}") from None
     with fh:
-        if fh.seek(0, 2) == 0:
+        size = fh.seek(0, 2)
+        if size == 0:
             raise RecordingError(f"{path}: empty file, not a recording")
         fh.seek(0)
         if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
@@ -103,9 +104,14 @@ def read_recording(path, *, require_tandem: bool = True) -> Recording:
         except RecordingError:
             raise
         except (McapError, ValueError, KeyError, OSError, MemoryError, Exception) as exc:  # noqa: BLE001
-            # zstandard / lz4 errors of a broken chunk, struct errors of a broken record
-            raise RecordingError(f"{path}: damaged near byte {fh.tell()}: {type(exc).__name__}: {exc}; "
-                                 f"{len(messages)} messages before it are intact") from None
+            # zstandard / lz4 errors of a broken chunk, struct errors of a broken record; but a
+            # record that runs into the end of the file is one a crash cut short (mcap's reader
+            # then fails to unpack it rather than raise EndOfFile): the small message indexes
+            # after each chunk are where a cut often falls
+            if fh.tell() < size:
+                raise RecordingError(f"{path}: damaged near byte {fh.tell()}: {type(exc).__name__}: {exc}; "
+                                     f"{len(messages)} messages before it are intact") from None
+            truncated = True
     if not complete:
         truncated = True
     if meta_raw is None:

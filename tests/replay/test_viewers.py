@@ -181,3 +181,23 @@ def test_a_fresh_recording_replays_identical(fresh_session):
     report = replay_file(fresh_session)
     assert report["identical"], report["first_divergence"]
     assert report["ticks_compared"] > 1000
+
+
+def test_a_cut_inside_a_message_index_is_a_truncated_file_not_damage(fresh_session, tmp_path):
+    """A crash can cut the file inside the small message-index records after a chunk; mcap's
+    stream reader then fails to unpack a field instead of raising EndOfFile. That is a file
+    cut short (replays what it holds), not a damaged one."""
+    from onboard.recording.reader import read_recording
+    from onboard.recording.replay import replay_file
+    with open(fresh_session, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    data = fresh_session.read_bytes()
+    ci = summary.chunk_indexes[len(summary.chunk_indexes) // 2]
+    start = min(ci.message_index_offsets.values())
+    for cut in (start + 5, start + 12, start + ci.message_index_length - 3):   # length, channel, records
+        path = tmp_path / f"cut{cut}.mcap"
+        path.write_bytes(data[:cut])
+        rec = read_recording(path)
+        assert rec.truncated and rec.count("/clock/tick") > 0
+        report = replay_file(path)
+        assert report["identical"] and report["truncated"], report["first_divergence"]
