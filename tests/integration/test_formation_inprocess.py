@@ -6,6 +6,7 @@ channel on the simulated clock."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,13 @@ from sim_vehicle.flights.team import fly_team_in_process
 SCENARIO = "hinf-quat-formation1"
 
 
+@functools.lru_cache(maxsize=None)
+def nominal(name: str):
+    """The nominal flight of a formation scenario, flown once per session: several tests read
+    the same flight (the in-process runner is deterministic), none changes it."""
+    return fly_team_in_process(load_scenario(name), "nominal")
+
+
 def _follower(result):
     v = result.to_json()["vehicles"]
     assert v["1"]["role"] == "leader" and v["2"]["role"] == "follower"
@@ -24,7 +32,7 @@ def _follower(result):
 
 
 def test_the_follower_keeps_its_distance_within_five_centimetres():
-    v = _follower(fly_team_in_process(load_scenario(SCENARIO), "nominal"))
+    v = _follower(nominal(SCENARIO))
     f = v["formation"]
     print(f)
     assert f["distance_rmse_after_capture_m"] <= 0.05          # the thesis' experiments: < 5 cm
@@ -39,7 +47,7 @@ FORMATION_SCENARIOS = [f"{law}-formation{n}" for law in ("hinf-quat", "hinf-eule
 
 @pytest.mark.parametrize("name", FORMATION_SCENARIOS)
 def test_every_formation_scenario_flies_in_the_nominal_condition(name):
-    result = fly_team_in_process(load_scenario(name), "nominal")
+    result = nominal(name)
     f = _follower(result)["formation"]
     assert f["distance_rmse_after_capture_m"] <= 0.05 and f["capture_time_s"] is not None
     leader = result.to_json()["vehicles"]["1"]["rmse_after_capture"]

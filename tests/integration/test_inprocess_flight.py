@@ -94,6 +94,11 @@ def attitude():
     return load_scenario("hinf-quat-attitude")
 
 
+@pytest.fixture(scope="module")
+def attitude_nominal(attitude):
+    return fly_in_process(attitude, "nominal")
+
+
 def _attitude_checks(result):
     rec = result.vehicles[0].record
     err = metrics.attitude_error_norm(rec)
@@ -110,14 +115,14 @@ def _attitude_checks(result):
     return rec, err
 
 
-def test_attitude_is_stabilised_within_two_seconds(attitude):
-    result = fly_in_process(attitude, "nominal")
+def test_attitude_is_stabilised_within_two_seconds(attitude_nominal):
+    result = attitude_nominal
     rec, err = _attitude_checks(result)
     assert err[0] > 0.3                      # it did start tilted (20°, −15°, 30°)
     assert result.to_json()["caught_s"] == metrics.caught_time_s(rec, "attitude")
 
 
-def test_attitude_from_the_other_hemisphere_takes_the_short_way(attitude, tmp_path):
+def test_attitude_from_the_other_hemisphere_takes_the_short_way(attitude, attitude_nominal, tmp_path):
     """The same tilted attitude written as −q (q0 < 0): the controller must not turn the
     vehicle all the way round. The run is the mirror of the +q one."""
     text = (SCENARIO_DIR / "hinf-quat-attitude.toml").read_text()
@@ -132,7 +137,7 @@ def test_attitude_from_the_other_hemisphere_takes_the_short_way(attitude, tmp_pa
     neg = fly_in_process(sc, "nominal")
     rec, err = _attitude_checks(neg)
     assert rec.truth[0, 6] < 0.0            # the plant really started in the q0 < 0 hemisphere
-    pos = fly_in_process(attitude, "nominal").vehicles[0].record
+    pos = attitude_nominal.vehicles[0].record
     np.testing.assert_allclose(err, metrics.attitude_error_norm(pos), atol=1e-6)
     np.testing.assert_allclose(rec.truth[:, 0:6], pos.truth[:, 0:6], atol=1e-6)
     np.testing.assert_allclose(rec.truth[:, 10:13], pos.truth[:, 10:13], atol=1e-6)

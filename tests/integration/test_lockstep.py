@@ -43,14 +43,22 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def test_lockstep_flight_is_the_in_process_flight_and_repeats_bit_for_bit(tmp_path):
-    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 6.0)))
+@pytest.fixture(scope="module")
+def path1_twice(tmp_path_factory):
+    """6 s of path1 in process and twice on the lock-step clock at max speed: (scenario,
+    in-process result, [(lock-step result, its work dir)] * 2); several tests read these flights."""
+    tmp = tmp_path_factory.mktemp("path1-twice")
+    sc = load_scenario(str(_short(tmp, "hinf-quat-path1", 6.0)))
     ref = fly_in_process(sc)
     runs = []
     for i in range(2):
-        work = tmp_path / f"run{i}"
-        r = fly_lockstep(sc, work_dir=work)
-        runs.append((r, work))
+        work = tmp / f"run{i}"
+        runs.append((fly_lockstep(sc, work_dir=work), work))
+    return sc, ref, runs
+
+
+def test_lockstep_flight_is_the_in_process_flight_and_repeats_bit_for_bit(path1_twice):
+    _, ref, runs = path1_twice
     (a, wa), (b, wb) = runs
     ja, jb, jr = a.to_json(), b.to_json(), ref.to_json()
     assert ja["clock"] == "lockstep" and ja["speedup_requested"] == "max" and ja["pauses"] >= 0
@@ -149,11 +157,10 @@ def test_serve_and_onboard_refuse_a_bad_clock(cmd):
     assert "--clock" in p.stderr and "Traceback" not in p.stderr
 
 
-def test_assembly_joins_on_simulated_time(tmp_path):
+def test_assembly_joins_on_simulated_time(path1_twice):
     # the truth log of a lock-step serve has one row per control tick, stamped with the tick
-    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 4.0)))
-    work = tmp_path / "w"
-    fly_lockstep(sc, work_dir=work)
+    sc, _, runs = path1_twice
+    work = runs[0][1]
     truth = (work / "truth.csv").read_text().splitlines()
     assert truth[0].startswith("wall_s,t_s,x0") and truth[1].startswith("nan,0.0,")
     v = assemble_vehicle_lockstep(sc, sc.vehicles[0], work / "truth.csv", work / "onboard.csv",
