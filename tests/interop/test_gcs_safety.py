@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 
 from onboard.flightlog import read_csv_log
-from tests.support.sitl_run import sitl as running_sitl
+from tests.support.sitl_run import SPEEDUP_4X, sitl as running_sitl
 
 pytestmark = pytest.mark.processes
 
@@ -40,10 +40,10 @@ HOLD_S, LAND_S, GAP_S = (5.0, 15.0, 60.0) if FULL else (2.0, 4.0, 6.0)
 MIN_ALT_M = 0.5                  # TDM_FOL_MIN_ALT's default
 LEADER_TIMEOUT_S, PERIOD_S = 1.0, 0.02
 HOVER_N = 0.5 * 9.81
-# sim time at K × wall (sim_vehicle run --speedup); < 1 gives a starved host's control loops slack
-SPEEDUP = ("--speedup", os.environ["TANDEM_SITL_SPEEDUP"]) if os.environ.get("TANDEM_SITL_SPEEDUP") else ()
-# the leader timeout and the control period are control-clock (sim) seconds: on the wall clock / K
-WALL_PER_SIM = 1.0 / float(SPEEDUP[1]) if SPEEDUP else 1.0
+# The lock-step vehicles at 4x wall time (tests/support/sitl_run.py, SPEEDUP_4X): the take-offs,
+# landings and formation captures take a quarter of the wall time; the ground-station failsafe
+# timers stay wall seconds (docs/mavlink.md, "Time"). TANDEM_SITL_SPEEDUP=K flies at K instead.
+SPEEDUP = ("--speedup", os.environ["TANDEM_SITL_SPEEDUP"]) if os.environ.get("TANDEM_SITL_SPEEDUP") else SPEEDUP_4X
 
 
 def gcs(s, *args, timeout=90) -> subprocess.CompletedProcess:
@@ -130,10 +130,13 @@ def assert_safe_follower(s, since_wall_s: float, *, holding_at_end: bool = True)
             "end_alt_m": round(float(alt[-1]), 3)}
 
 
-def first_wall(log: dict, mode: str, since_wall_s: float) -> float:
+def first_t(log: dict, mode: str, since_wall_s: float) -> float:
+    """The control-clock time (t_s) of the first row in `mode` logged after `since_wall_s`. On
+    the lock-step clock every vehicle's t_s is the one simulated timeline, so the follower's
+    reaction is measured exactly, whatever the host's load or the speed-up."""
     i = [k for k in rows_since(log, since_wall_s) if log["mode"][k] == mode]
     assert i, f"never {mode}"
-    return float(log["wall_s"][i[0]])
+    return float(log["t_s"][i[0]])
 
 
 def test_the_issue_sequence_failsafe_off_by_default_then_on_for_both(tmp_path):
@@ -191,10 +194,10 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         fig = assert_safe_follower(s, t_land)
         m = wait_log(s, 2, r"leader 1 (landing|landed|disarmed): holding at (\d+\.\d+) m", 1.0)
         print(f"leader landed: follower '{m.group(0)}', {fig}")
-        held = first_wall(flight(s, 2), "holding", t_land)
-        began = first_wall(flight(s, 1), "landing", t_land)
-        print(f"leader landing at wall {began:.3f}, follower holding {held - began:.3f} s later")
-        assert held - began <= (LEADER_TIMEOUT_S + PERIOD_S) * WALL_PER_SIM
+        held = first_t(flight(s, 2), "holding", t_land)
+        began = first_t(flight(s, 1), "landing", t_land)
+        print(f"leader landing at t {began:.3f} s, follower holding {held - began:.3f} s later")
+        assert held - began <= LEADER_TIMEOUT_S + PERIOD_S + 1e-9
 
         # the leader flies again: the follower rejoins on its own
         ok(gcs(s, "--sysid", "1", "arm"))
@@ -209,10 +212,10 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         wait_log(s, 1, r"landed after mocap loss: motors stopped", 15.0)
         os.kill(serve1, signal.SIGUSR1)         # the mocap back
         fig = assert_safe_follower(s, t_cut)
-        held = first_wall(flight(s, 2), "holding", t_cut)
-        began = first_wall(flight(s, 1), "mocap_lost_descent", t_cut)
+        held = first_t(flight(s, 2), "holding", t_cut)
+        began = first_t(flight(s, 1), "mocap_lost_descent", t_cut)
         print(f"leader mocap lost: follower holding {held - began:.3f} s after the leader's descent began, {fig}")
-        assert held - began <= (LEADER_TIMEOUT_S + PERIOD_S) * WALL_PER_SIM
+        assert held - began <= LEADER_TIMEOUT_S + PERIOD_S + 1e-9
 
         # 3b. the leader flies again, the follower rejoins; then the leader's process is killed
         time.sleep(1.0)
@@ -226,9 +229,9 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         time.sleep(1.0)
         fig = assert_safe_follower(s, t_kill)
         log1 = read_csv_log(s.work / "onboard1.csv")
-        t_last_state = float(log1["wall_s"][-1])             # its last control step (and ODOMETRY)
-        held = first_wall(flight(s, 2), "holding", t_kill)
+        t_last_state = float(log1["t_s"][-1])                # its last control step (and ODOMETRY)
+        held = first_t(flight(s, 2), "holding", t_kill)
         print(f"leader killed: follower holding {held - t_last_state:.3f} s after the leader's last control step, {fig}")
-        assert held - t_last_state <= (LEADER_TIMEOUT_S + PERIOD_S) * WALL_PER_SIM
+        assert held - t_last_state <= LEADER_TIMEOUT_S + PERIOD_S + 1e-9
         err = s.stderr()          # the launcher names the dead process (wall: onboard1; lock-step: onboard of vehicle 1)
         assert ("onboard1" in err or "onboard of vehicle 1" in err) and "the others fly on" in err

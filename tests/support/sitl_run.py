@@ -27,6 +27,14 @@ READY_TIMEOUT_S = 60.0
 # The hardware defaults (0.2 s / 0.25 s) would declare the link or the mocap lost; the
 # tests are about MAVLink, not about the host, so their vehicles wait 0.5 s.
 SITL_PARAMS = ("--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5")
+# Tests of behaviour (what a client sees the vehicle do) run the lock-step vehicle at 4x wall
+# time: a take-off, a mission or a landing takes a quarter of the wall time, and the clients
+# still see a vehicle paced on the wall (MAVSDK, pymavlink and MAVProxy time their waits in
+# wall seconds; the link-loss failsafes of wall-paced clients judge wall seconds at a speed-up,
+# docs/mavlink.md "Time"). A loaded host only makes the vehicle run slower than 4x, never
+# stalls its control. Tests about pacing itself (1x, tests/interop/test_mavlink_time.py)
+# start their vehicle without it.
+SPEEDUP_4X = ("--speedup", "4")
 
 
 def free_base(n: int, taken: set[int]) -> int:
