@@ -148,11 +148,16 @@ def test_kill_9_of_a_recording_onboard_loses_at_most_a_second(tmp_path):
 def test_sim_vehicle_run_record_dir_records_each_autopilot(tmp_path):
     """`sim_vehicle run -n 2 --record DIR`: one recording per onboard autopilot (their team
     link included), each replaying identical."""
-    from tests.support.sitl_run import start_sitl, stop_sitl
+    from tests.support.sitl_run import SPEEDUP_4X, start_sitl, stop_sitl
     rec_dir = tmp_path / "rec"
-    sitl = start_sitl(tmp_path / "sitl", 2, "--record", str(rec_dir))
+    sitl = start_sitl(tmp_path / "sitl", 2, "--record", str(rec_dir), *SPEEDUP_4X)
     try:
-        time.sleep(4.0)
+        # until both onboards have logged 3 s of control ticks (150 rows): what the replays
+        # below need, however fast the loaded host lets the 4x vehicles go
+        logs = [sitl.work / f"onboard{vid}.csv" for vid in (1, 2)]
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not all(p.exists() and p.read_text().count("\n") > 150 for p in logs):
+            time.sleep(0.1)
     finally:
         stop_sitl(sitl)
     for vid in (1, 2):

@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 
 from onboard.flightlog import read_csv_log
-from tests.support.sitl_run import SPEEDUP_4X, sitl as running_sitl
+from tests.support.sitl_run import SLOW_ARMING, SPEEDUP_4X, sitl as running_sitl
 
 pytestmark = pytest.mark.processes
 
@@ -44,6 +44,7 @@ HOVER_N = 0.5 * 9.81
 # landings and formation captures take a quarter of the wall time; the ground-station failsafe
 # timers stay wall seconds (docs/mavlink.md, "Time"). TANDEM_SITL_SPEEDUP=K flies at K instead.
 SPEEDUP = ("--speedup", os.environ["TANDEM_SITL_SPEEDUP"]) if os.environ.get("TANDEM_SITL_SPEEDUP") else SPEEDUP_4X
+SPEEDUP += SLOW_ARMING           # arm and take-off are two `gcs` processes apart
 
 
 def gcs(s, *args, timeout=90) -> subprocess.CompletedProcess:

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from tests.support.sitl_run import sitl as running_sitl
+from tests.support.sitl_run import SLOW_ARMING, SPEEDUP_4X, sitl as running_sitl
 
 pytestmark = pytest.mark.processes
 
@@ -25,7 +25,7 @@ def rows(status_out: str) -> dict[int, dict[str, str]]:
 
 
 def test_two_vehicles_take_off_and_land_together_and_status_shows_both():
-    with running_sitl(2) as s:
+    with running_sitl(2, *SPEEDUP_4X, *SLOW_ARMING) as s:
         st = gcs(s, "status")
         assert st.returncode == 0, st.stderr
         before = rows(st.stdout)

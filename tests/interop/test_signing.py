@@ -40,7 +40,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from tests.interop.test_mavproxy import _children, _mavproxy, _stop_mavproxy  # noqa: E402
-from tests.support.sitl_run import start_sitl, stop_sitl  # noqa: E402
+from tests.support.sitl_run import SLOW_ARMING, SPEEDUP_4X, start_sitl, stop_sitl  # noqa: E402
 
 pytestmark = pytest.mark.processes
 
@@ -66,7 +66,8 @@ def keyfile(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def signed(tmp_path_factory, keyfile):
-    s = start_sitl(tmp_path_factory.mktemp("signed"), 1, "--signing-key", str(keyfile), "--unsigned-api")
+    s = start_sitl(tmp_path_factory.mktemp("signed"), 1, "--signing-key", str(keyfile), "--unsigned-api", *SPEEDUP_4X,
+                   *SLOW_ARMING)      # MAVProxy's flight script pauses 2.5 s between arm and take-off
     try:
         yield s
     finally:
@@ -373,7 +374,7 @@ def test_replay_refused_in_session_and_after_restart(tmp_path_factory):
     key = tmp / "replay.key"
     assert _gcs("signing", "keygen", str(key)).returncode == 0
     secret = bytes.fromhex(key.read_text())
-    first = start_sitl(tmp / "first", 1, "--signing-key", str(key))
+    first = start_sitl(tmp / "first", 1, "--signing-key", str(key), *SPEEDUP_4X)
     try:
         c = connect(first.gcs_port, secret, link_id=21)
         assert recv(c, "HOME_POSITION", 10.0) is not None            # ready to arm
@@ -403,7 +404,7 @@ def test_replay_refused_in_session_and_after_restart(tmp_path_factory):
     state = Path(f"{key}.vehicle1.state")
     data = json.loads(state.read_text())
     assert data["clean"] is True and any(s[:3] == [21, 255, 190] for s in data["streams"]), data
-    second = start_sitl(tmp / "second", 1, "--signing-key", str(key))
+    second = start_sitl(tmp / "second", 1, "--signing-key", str(key), *SPEEDUP_4X)
     try:
         obs = connect(second.gcs_port, secret, link_id=22)
         assert recv(obs, "HOME_POSITION", 10.0) is not None           # ready to arm: a replay would

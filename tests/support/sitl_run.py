@@ -35,6 +35,12 @@ SITL_PARAMS = ("--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5")
 # stalls its control. Tests about pacing itself (1x, tests/interop/test_mavlink_time.py)
 # start their vehicle without it.
 SPEEDUP_4X = ("--speedup", "4")
+# At 4x the vehicle's own timers run 4x faster in wall time too, as PX4's do at a speed factor:
+# COM_DISARM_PRFLT (10 s armed on the floor without a take-off, then disarm) is 2.5 s of wall,
+# shorter than the gap between a test's arm and its take-off when each is its own `gcs`
+# process (~4 s apart: start-up and the discovery window) or a scripted MAVProxy pause. Those
+# tests give it its maximum, 60 s (15 s of wall at 4x).
+SLOW_ARMING = ("--param", "COM_DISARM_PRFLT=60")
 
 
 def free_base(n: int, taken: set[int]) -> int:
