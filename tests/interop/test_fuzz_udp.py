@@ -65,9 +65,21 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 from pymavlink.generator.mavcrc import x25crc
 
-from tests.support.sitl_run import alive
+from tests.support.sitl_run import alive, start_sitl, stop_sitl
 
 pytestmark = pytest.mark.processes
+
+
+@pytest.fixture(scope="module")
+def sitl(tmp_path_factory):
+    """conftest.py's vehicle at 1x, not its 4x: the fuzz rate (BURST, BURST_PAUSE_S) was chosen
+    against a vehicle at 1x so that no socket buffer overflows, and this long test (`make
+    test-slow`) has not been re-checked at 4x."""
+    s = start_sitl(tmp_path_factory.mktemp("sitl"))
+    try:
+        yield s
+    finally:
+        stop_sitl(s)
 
 SEED = 0x7A9D3
 N_DATAGRAMS = 100_000
