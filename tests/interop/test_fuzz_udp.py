@@ -1,6 +1,6 @@
 """UDP fuzzing of a flying vehicle's MAVLink API link: 100,000 bad datagrams change nothing.
 
-A real `sim_vehicle run -n 1` (the `sitl` fixture of conftest.py, on random free ports) is
+A real `sim_vehicle run -n 1` (the module's `sitl` fixture, at 1x, on random free ports) is
 armed and taken off with pymavlink (COMMAND_LONG ARM_DISARM, then NAV_TAKEOFF with param7
 NaN = MIS_TAKEOFF_ALT 1.5 m) and left in Hold (AUTO.LOITER, IN_AIR, z ≈ −1.5 m). The
 parameter table (PARAM_REQUEST_LIST), the mission count (MISSION_REQUEST_LIST) and the
