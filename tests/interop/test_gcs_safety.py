@@ -230,17 +230,13 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         time.sleep(1.0)
         fig = assert_safe_follower(s, t_kill)
         log1, log2 = read_csv_log(s.work / "onboard1.csv"), flight(s, 2)
-        # The leader's wall-stamped ODOMETRY is aged on the follower's wall clock while a ground
-        # station link is attached (docs/mavlink.md, "Formation"), and the lock-step clock stands
-        # still while the dead leader is taken off it (seen: the hold 0.90 s of simulated time
-        # after the last step, on a loaded host at 4x); at 4x on an idle host 1 s of wall is 4 s
-        # simulated. So the bound holds on whichever clock ran less since the leader's last
-        # control step (and ODOMETRY).
+        # on the one simulated clock of the lock-step run (both are printed: the wall figure
+        # depends on the host and on the pause while the dead leader is taken off the clock)
         k = next(k for k in rows_since(log2, t_kill) if log2["mode"][k] == "holding")
         after_t = float(log2["t_s"][k] - log1["t_s"][-1])
         after_wall = float(log2["wall_s"][k] - log1["wall_s"][-1])
         print(f"leader killed: follower holding {after_t:.3f} s (simulated), {after_wall:.3f} s (wall) after "
               f"the leader's last control step, {fig}")
-        assert min(after_t, after_wall) <= LEADER_TIMEOUT_S + PERIOD_S + 1e-9
+        assert after_t <= LEADER_TIMEOUT_S + PERIOD_S + 1e-9
         err = s.stderr()          # the launcher names the dead process (wall: onboard1; lock-step: onboard of vehicle 1)
         assert ("onboard1" in err or "onboard of vehicle 1" in err) and "the others fly on" in err
