@@ -27,6 +27,20 @@ READY_TIMEOUT_S = 60.0
 # The hardware defaults (0.2 s / 0.25 s) would declare the link or the mocap lost; the
 # tests are about MAVLink, not about the host, so their vehicles wait 0.5 s.
 SITL_PARAMS = ("--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5")
+# Tests of behaviour (what a client sees the vehicle do) run the lock-step vehicle at 4x wall
+# time: a take-off, a mission or a landing takes a quarter of the wall time, and the clients
+# still see a vehicle paced on the wall (MAVSDK, pymavlink and MAVProxy time their waits in
+# wall seconds; the link-loss failsafes of wall-paced clients judge wall seconds at a speed-up,
+# docs/mavlink.md "Time"). A loaded host only makes the vehicle run slower than 4x, never
+# stalls its control. Tests about pacing itself (1x, tests/interop/test_mavlink_time.py)
+# start their vehicle without it.
+SPEEDUP_4X = ("--speedup", "4")
+# At 4x the vehicle's own timers run 4x faster in wall time too, as PX4's do at a speed factor:
+# COM_DISARM_PRFLT (10 s armed on the floor without a take-off, then disarm) is 2.5 s of wall,
+# shorter than the gap between a test's arm and its take-off when each is its own `gcs`
+# process (~4 s apart: start-up and the discovery window) or a scripted MAVProxy pause. Those
+# tests give it its maximum, 60 s (15 s of wall at 4x).
+SLOW_ARMING = ("--param", "COM_DISARM_PRFLT=60")
 
 
 def free_base(n: int, taken: set[int]) -> int:
