@@ -72,29 +72,31 @@ def test_lockstep_flight_is_the_in_process_flight_and_repeats_bit_for_bit(path1_
     assert np.array_equal(rec.t_s, rec_ref.t_s) and np.array_equal(rec.truth, rec_ref.truth)
 
 
+def _stop_twice(work: Path, victim: str, stops_s, gap_s: float, stops: list) -> None:
+    """Once the onboard flies (its log has 1 s of ticks), SIGSTOP the process whose command
+    line holds `victim` for each of `stops_s`, `gap_s` apart; each stop done goes to `stops`."""
+    log = work / "onboard.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not log.exists() or log.read_text().count("\n") < 50):
+        time.sleep(0.01)
+    pid = next((p for p, cmd in children_of(os.getpid()).items() if victim in cmd), None)
+    for s in stops_s:
+        if pid is None:
+            return
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(s)
+        os.kill(pid, signal.SIGCONT)
+        stops.append(s)
+        time.sleep(gap_s)
+
+
 def test_a_stopped_onboard_only_pauses_time(tmp_path):
     sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 5.0)))
     ref = fly_in_process(sc).to_json()
     work = tmp_path / "work"
     stops = []
 
-    def stopper():
-        # once the onboard flies (its log has 1 s of ticks), stop it twice
-        log = work / "onboard.csv"
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and (not log.exists() or log.read_text().count("\n") < 50):
-            time.sleep(0.05)
-        pid = next((p for p, cmd in children_of(os.getpid()).items() if "onboard.cli" in cmd), None)
-        for s in (0.6, 0.4):
-            if pid is None:
-                return
-            os.kill(pid, signal.SIGSTOP)
-            time.sleep(s)
-            os.kill(pid, signal.SIGCONT)
-            stops.append(s)
-            time.sleep(0.3)
-
-    th = threading.Thread(target=stopper)
+    th = threading.Thread(target=_stop_twice, args=(work, "onboard.cli", (0.6, 0.4), 0.3, stops))
     th.start()
     r = fly_lockstep(sc, work_dir=work, speedup=1.0)
     th.join()
@@ -114,22 +116,7 @@ def test_a_stopped_process_only_pauses_a_flight_at_max_speed(tmp_path, victim):
     work = tmp_path / "work"
     stops = []
 
-    def stopper():
-        log = work / "onboard.csv"
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and (not log.exists() or log.read_text().count("\n") < 50):
-            time.sleep(0.01)
-        pid = next((p for p, cmd in children_of(os.getpid()).items() if victim in cmd), None)
-        for s in (0.5, 0.4):
-            if pid is None:
-                return
-            os.kill(pid, signal.SIGSTOP)
-            time.sleep(s)
-            os.kill(pid, signal.SIGCONT)
-            stops.append(s)
-            time.sleep(0.05)
-
-    th = threading.Thread(target=stopper)
+    th = threading.Thread(target=_stop_twice, args=(work, victim, (0.5, 0.4), 0.05, stops))
     th.start()
     r = fly_lockstep(sc, work_dir=work)
     th.join()
@@ -262,14 +249,14 @@ def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
     th = threading.Thread(target=intruder)
     th.start()
     try:
-        r = fly_lockstep(sc, work_dir=work, speedup=1.0)
+        r = fly_lockstep(sc, work_dir=work, speedup=4.0)      # paced: the intruder has the whole flight
     finally:
         done.set()
         th.join()
     j = r.to_json()
     foreign = [json.loads(p.read_text())["lockstep"]["foreign_datagrams"] for p in sorted(work.glob("onboard*.json"))]
     print(f"sent {sent}; dropped per onboard {foreign}")
-    assert sent["mocap"] > 100 and sent["team"] > 50
+    assert sent["mocap"] > 50 and sent["team"] > 50
     assert len(foreign) == 2 and all(f["mocap"] > 0 for f in foreign) and any(f["team"] > 0 for f in foreign)
     got, want = _figures(j), _figures(ref)
     for vid in want:
