@@ -504,7 +504,7 @@ def _toml_item(t: dict, i: int, n: int, source: str, last_pos):
     if "command" not in t:
         raise err(f"missing 'command' (one of {', '.join(TOML_COMMANDS)})")
     cmd_name = t["command"]
-    if cmd_name not in TOML_COMMANDS:
+    if not isinstance(cmd_name, str) or cmd_name not in TOML_COMMANDS:   # a table or a list is not hashable
         raise err(f"unknown command {cmd_name!r} (one of {', '.join(TOML_COMMANDS)})", "command")
     where = f"{where} ({cmd_name})"
     allowed = _KEYS[cmd_name] | _COMMON_KEYS

@@ -100,3 +100,14 @@ def test_a_key_with_a_line_break_keeps_the_refusal_on_one_line(capsys):
     err = ConfigError("gains.toml", "path1\n[airframe]", "unknown gain family")
     assert "\n" not in str(err) and "'path1\\n[airframe]'" in str(err)
     TestOneInput((FUZZ / "regressions" / "recording-gains-newline").read_bytes())   # asserts one line
+
+
+@pytest.mark.parametrize("command", ['{ plan = "waypoint" }', '["waypoint"]', "3"])
+def test_a_mission_command_that_is_not_a_string_is_refused(tmp_path, command):
+    # fuzz_mission: `command .plan = "waypoint"` (a table) raised "unhashable type: 'dict'"
+    from gcs.errors import GcsError
+    from gcs.mission_file import load_mission
+    p = tmp_path / "m.toml"
+    p.write_text(f"[[item]]\ncommand = {command}\nnorth_m = 1\n")
+    with pytest.raises(GcsError, match=r"item\[0\] key 'command': unknown command"):
+        load_mission(p)
