@@ -112,7 +112,15 @@ class PlanItem:
             if origin is None:
                 raise GcsError(f"{self.where}: a position relative to home needs the vehicle's "
                                "HOME_POSITION", code="USAGE")
-            lat, lon, _ = origin.to_global(position_from_ned_m([x, y, 0.0]))
+            try:
+                lat, lon, _ = origin.to_global(position_from_ned_m([x, y, 0.0]))
+            except (OverflowError, ValueError):
+                lat = math.inf
+            # a local offset so far that it leaves the globe (found by fuzz/fuzz_mission.py:
+            # north_m = 4e114 resolved to a latitude no MISSION_ITEM_INT, nor QGC, can hold)
+            if not abs(lat) <= 90e7:
+                raise GcsError(f"{self.where}: north {x:g} m, east {y:g} m from home is off the globe "
+                               "(latitude beyond ±90°)", code="USAGE")
             xi, yi = int(lat), int(lon)
         elif frame in _GLOBAL_FRAMES:
             xi, yi = _scaled(x, 1e7, self.where, "x"), _scaled(y, 1e7, self.where, "y")

@@ -111,3 +111,15 @@ def test_a_mission_command_that_is_not_a_string_is_refused(tmp_path, command):
     p.write_text(f"[[item]]\ncommand = {command}\nnorth_m = 1\n")
     with pytest.raises(GcsError, match=r"item\[0\] key 'command': unknown command"):
         load_mission(p)
+
+
+@pytest.mark.parametrize("north", ["4.4e114", "1e308", "2.0e7"])
+def test_a_waypoint_off_the_globe_is_refused(tmp_path, north):
+    # fuzz_mission: north_m = 4.4e114 resolved to a latitude that its own QGC WPL could not hold
+    from gcs.errors import GcsError
+    from gcs.mission_file import load_mission
+    p = tmp_path / "m.toml"
+    p.write_text(f'[[item]]\ncommand = "takeoff"\nup_m = 1.0\n\n[[item]]\ncommand = "waypoint"\nnorth_m = {north}\neast_m = 0.0\nup_m = 1.0\n')
+    plan = load_mission(p)
+    with pytest.raises(GcsError, match=r"item\[1\].*off the globe"):
+        plan.resolve(47.397742, 8.545594, 488.0)
