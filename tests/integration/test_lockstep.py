@@ -207,14 +207,36 @@ def _ports_of_onboards() -> list[tuple[int, int | None]]:
     return out
 
 
+def _intrude(sc, done: threading.Event, sent: dict, n_onboards: int, period_s: float, team_datagram=None):
+    """Until `done`: once `n_onboards` onboards run, send every `period_s` a Vicon frame of the
+    right length with every vehicle at a wrong pose to each onboard's mocap port, and
+    `team_datagram` to its team port; `sent` counts them."""
+    import socket
+
+    from onboard.links import vicon
+    frame = vicon.encode_frame(vicon.ViconFrame(7, tuple(
+        vicon.object_from_pose(f"hummingbird{v.id}", (5.0, 5.0, 3.0), (1.0, 0.0, 0.0, 0.0)) for v in sc.vehicles)))
+    deadline = time.monotonic() + 60
+    ports = []
+    while time.monotonic() < deadline and len(ports) < n_onboards and not done.is_set():
+        ports = _ports_of_onboards()
+        time.sleep(0.01)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        while not done.is_set():
+            for mocap_port, team_port in ports:
+                s.sendto(frame, ("127.0.0.1", mocap_port))
+                sent["mocap"] += 1
+                if team_datagram is not None and team_port is not None:
+                    s.sendto(team_datagram, ("127.0.0.1", team_port))
+                    sent["team"] += 1
+            time.sleep(period_s)
+
+
 def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
     """A process outside the run writes into the onboards' lock-step UDP ports: Vicon frames of
     the right length with a wrong pose, and unsigned ODOMETRY from the leader's system id.
     The fences read only the run's own senders (simclock.FencedSocket): every figure is the
     in-process team flight's, and each onboard's summary counts what it dropped."""
-    from pymavlink.dialects.v20 import common as mavlink
-
-    from onboard.links import vicon
     from sim_vehicle.flights.team import fly_team_in_process
     sc = load_scenario(str(_short(tmp_path, "hinf-quat-formation1", 6.0)))
     ref = fly_team_in_process(sc).to_json()
@@ -223,28 +245,11 @@ def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
     sent = {"mocap": 0, "team": 0}
 
     def intruder():
-        import socket
-        # both vehicles' objects at a wrong pose, padded to the length of a real frame
-        forged_frame = vicon.encode_frame(vicon.ViconFrame(7, tuple(
-            vicon.object_from_pose(f"hummingbird{v.id}", (5.0, 5.0, 3.0), (1.0, 0.0, 0.0, 0.0))
-            for v in sc.vehicles)))
+        from pymavlink.dialects.v20 import common as mavlink
         mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         odometry = mav.odometry_encode(0, 1, 0, 9.0, 9.0, -3.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
                                        [float("nan")] * 21, [float("nan")] * 21).pack(mav)
-        deadline = time.monotonic() + 60
-        ports = []
-        while time.monotonic() < deadline and len(ports) < 2 and not done.is_set():
-            ports = _ports_of_onboards()
-            time.sleep(0.05)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            while not done.is_set():
-                for mocap_port, team_port in ports:
-                    s.sendto(forged_frame, ("127.0.0.1", mocap_port))
-                    sent["mocap"] += 1
-                    if team_port is not None:
-                        s.sendto(odometry, ("127.0.0.1", team_port))
-                        sent["team"] += 1
-                time.sleep(0.01)
+        _intrude(sc, done, sent, 2, 0.01, odometry)
 
     th = threading.Thread(target=intruder)
     th.start()
@@ -287,7 +292,6 @@ def test_datagrams_from_outside_a_pair_run_change_nothing(tmp_path):
     """The same for one vehicle at max speed, where the serve grants its onboard over the pair
     channel: the serve names its Vicon socket in its first grant, and forged frames sent to the
     onboard's mocap port are dropped."""
-    from onboard.links import vicon
     sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 30.0)))
     ref = fly_in_process(sc).to_json()
     work = tmp_path / "work"
@@ -295,19 +299,7 @@ def test_datagrams_from_outside_a_pair_run_change_nothing(tmp_path):
     sent = {"mocap": 0}
 
     def intruder():
-        import socket
-        frame = vicon.encode_frame(vicon.ViconFrame(7, (vicon.object_from_pose(
-            "hummingbird1", (5.0, 5.0, 3.0), (1.0, 0.0, 0.0, 0.0)),)))
-        ports = []
-        while not ports and not done.is_set():
-            ports = _ports_of_onboards()
-            time.sleep(0.01)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            while not done.is_set():
-                for mocap_port, _ in ports:
-                    s.sendto(frame, ("127.0.0.1", mocap_port))
-                    sent["mocap"] += 1
-                time.sleep(0.002)
+        _intrude(sc, done, sent, 1, 0.002)
 
     th = threading.Thread(target=intruder)
     th.start()
