@@ -36,15 +36,13 @@ _FIELDS = {"vehicle_id": (int,), "airframe_toml": (str,), "path": (str,), "contr
            "airframe_path": (str,), "rate_hz": _NUMBER, "imu_period_ms": _NUMBER, "mocap_object": (str, type(None)),
            "auto_start": (bool,), "controller_options": (dict, type(None)), "team": (dict, type(None)),
            "autopilot": (dict, type(None))}
-_JSON_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false", dict: "an object",
-               type(None): "null"}
+# JSON's names of Python's types, bool before int (a bool is an int to isinstance)
+_JSON_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a string", dict: "an object",
+               list: "an array", type(None): "null"}
 
 
 def _json_type(v) -> str:
-    for t in (bool, int, float, str, dict, list, type(None)):
-        if isinstance(v, t):
-            return {list: "an array"}.get(t) or _JSON_NAMES[t]
-    return type(v).__name__
+    return next((name for t, name in _JSON_NAMES.items() if isinstance(v, t)), type(v).__name__)
 
 
 def check_metadata(meta) -> None:

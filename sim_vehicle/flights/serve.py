@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from onboard.flightlog import CsvLog
+from sim_vehicle.flights.lockstep import PAUSE_S   # a round this late (wall) is a stall ridden out
 from sim_vehicle.links.serial_link import PtyEndpoint, UdpEndpoint
 from sim_vehicle.experiments.scenario import Scenario, VehicleSpec
 from sim_vehicle.vehicle.vicon import ViconUdpSender
@@ -294,7 +295,6 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
 
 
 FENCE_TIMEOUT_S = 10.0      # fenced bytes are in the kernel before the grant names them: only a bug waits this long
-PAUSE_S = 0.25              # as lockstep.PAUSE_S: a round this late (wall) is a stall ridden out
 
 
 def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
