@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.links.asctec import protocol as hl
 from onboard.recording.rebuild import Overrides, rebuild
 from onboard.recording.reader import Recording, b64, read_recording
-from onboard.recording.wrappers import pack_as_link
+from onboard.links.mavlink.endpoints import pack_as_link
 
 COMMAND_FIELDS = ("thrust_n", "tau_x_nm", "tau_y_nm", "tau_z_nm")
 

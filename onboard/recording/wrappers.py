@@ -17,6 +17,7 @@ import base64
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from onboard.links.mavlink.endpoints import pack_as_link
 from onboard.recording.writer import KICK_EVERY_TICKS, Recorder
 
 _b64 = base64.b64encode
@@ -75,13 +76,6 @@ class RecordingNode:
         if k % KICK_EVERY_TICKS == 0:
             rec.kick()
         return out
-
-    # -- the in-process team link (sim_vehicle/flights/team.py): the datagrams a vehicle got and sent
-    def record_team_rx(self, source: int, datagram: bytes, t_s: float) -> None:
-        self.recorder.write("/team/rx", t_s, {"t_s": t_s, "source": int(source), "data": bytes(datagram)})
-
-    def record_team_tx(self, wire: bytes, t_s: float) -> None:
-        self.recorder.write("/team/tx", t_s, {"t_s": t_s, "data": bytes(wire)})
 
     # -- decoded channels, for people
     def _decoded(self, k: int, t_s: float) -> None:
@@ -213,14 +207,6 @@ def _decoded_messages(k, t_s, mode, changed, new_events, truth, flown, pose_tick
         out.append(("/tf", t_s, {"transforms": [{"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": frame,
                                                  "translation": pose["position"], "rotation": pose["orientation"]}]}))
     return out
-
-
-def pack_as_link(msg, mav) -> bytes:
-    """Pack `msg` as onboard/links/mavlink/endpoints.py's Endpoint.send does: the link's own
-    MAVLink object, its sequence advanced by one per message."""
-    buf = msg.pack(mav)
-    mav.seq = (mav.seq + 1) % 256
-    return bytes(buf)
 
 
 def record_onboard(node, autopilot, args):

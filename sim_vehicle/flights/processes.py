@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import subprocess
 import sys
@@ -240,16 +239,9 @@ def fly_team_processes(scenario: Scenario, condition: str = "nominal", *, seed: 
         for spec in scenario.vehicles:
             serve_p, port = serves[spec.id]
             endpoints = _read_endpoints(serve_p, STARTUP_TIMEOUT_S)
-            extra = ["--team", f"udp:{hub.address[0]}:{hub.address[1]}/{free_udp_port()}",
-                     "--param", f"TDM_FOL_TO_S={form.timeout_s}", "--param", f"TDM_SEP_MIN={form.min_separation_m}",
+            extra = (_team_args(form, spec, f"udp:{hub.address[0]}:{hub.address[1]}/{free_udp_port()}")
                      # the SITL host stalls now and then (docs/results.md): the hardware timeouts get room
-                     "--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5"]
-            if spec.id in form.followers:
-                fs = form.followers[spec.id]
-                extra += ["--param", f"TDM_FOL_LEAD={fs.follows}", "--param", f"TDM_FOL_HEAD={form.leader}",
-                          "--param", f"TDM_FOL_D={fs.distance_m}",
-                          "--param", f"TDM_FOL_RHO={math.degrees(fs.incidence_rad)}",
-                          "--param", f"TDM_FOL_SIG={math.degrees(fs.bearing_rad)}"]
+                     + ["--param", "TDM_LINK_TO_S=0.5", "--param", "TDM_MOCAP_TO_S=0.5"])
             # The leader flies until its followers are done: one that stopped at the end of its
             # path (which started a little before theirs) would leave them a second without
             # its state, and a leader timeout in every follower's figures.
@@ -412,7 +404,7 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
             endpoints = _read_endpoints(serve_p, STARTUP_TIMEOUT_S)
             extra = []
             if form is not None:
-                extra = _team_args(form, spec, hub)
+                extra = _team_args(form, spec, hub.member_url(spec.id))
             if record is not None:
                 target = Path(record) if form is None else Path(record) / f"vehicle{spec.id}.mcap"
                 target.parent.mkdir(parents=True, exist_ok=True)
@@ -470,16 +462,10 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
     return result
 
 
-def _team_args(form, spec, hub) -> list[str]:
-    extra = ["--team", hub.member_url(spec.id),
-             "--param", f"TDM_FOL_TO_S={form.timeout_s}", "--param", f"TDM_SEP_MIN={form.min_separation_m}"]
-    if spec.id in form.followers:
-        fs = form.followers[spec.id]
-        extra += ["--param", f"TDM_FOL_LEAD={fs.follows}", "--param", f"TDM_FOL_HEAD={form.leader}",
-                  "--param", f"TDM_FOL_D={fs.distance_m}",
-                  "--param", f"TDM_FOL_RHO={math.degrees(fs.incidence_rad)}",
-                  "--param", f"TDM_FOL_SIG={math.degrees(fs.bearing_rad)}"]
-    return extra
+def _team_args(form, spec, team_url: str) -> list[str]:
+    """`onboard` options of a team vehicle: its team link and team.team_params."""
+    from sim_vehicle.flights.team import team_params
+    return ["--team", team_url] + [a for p in team_params(form, spec) for a in ("--param", p)]
 
 
 def assemble_vehicle_lockstep(scenario: Scenario, spec, truth_log: Path, flight_log: Path,

@@ -27,9 +27,11 @@ def scenario_metadata(scenario, condition: str, seed) -> dict:
 
 
 def record_vehicle(sim, path, scenario, condition: str, seed=None, *, team=None, follower=None,
-                   scenario_source: str | None = None) -> RecordingNode:
+                   scenario_source: str | None = None, autopilot: dict | None = None) -> RecordingNode:
     """Wrap `sim.node` (a runner.VehicleSim) in a RecordingNode writing `path`; returns it.
-    `scenario_source`: the name or file the scenario was loaded from (default its name)."""
+    `scenario_source`: the name or file the scenario was loaded from (default its name);
+    `autopilot`: the metadata of the vehicle's autopilot (metadata.autopilot_metadata), which
+    the caller wraps in a RecordingAutopilot on the returned node's recorder."""
     spec = scenario.vehicles[[v.id for v in scenario.vehicles].index(sim.spec.id)]
     if Path(path).is_dir():
         path = team_paths(path, [spec.id])[spec.id]          # --record DIR of one vehicle
@@ -40,6 +42,8 @@ def record_vehicle(sim, path, scenario, condition: str, seed=None, *, team=None,
                          initial_state=[float(v) for v in sim.x_view])
     if scenario_source is not None:
         meta["scenario_source"] = scenario_source
+    if autopilot is not None:
+        meta["autopilot"] = autopilot
     x = sim.x_view
     sim.node = RecordingNode(sim.node, Recorder(path, meta), truth=lambda: x)
     return sim.node

@@ -1,13 +1,16 @@
 """In-process formation flights: a leader and its followers, each vehicle its own plant,
 firmware, serial link, Vicon and onboard node (runner.VehicleSim), talking MAVLink.
 
-Every vehicle broadcasts its estimate as MAVLink ODOMETRY (onboard/links/mavlink/leader_link.py)
-at each control tick: real bytes packed by pymavlink, carried to every other vehicle through
-an ``ImpairedChannel`` per direction (the scenario's [mavlink_link]: delay, jitter, loss,
-bursts, rate), parsed by pymavlink at the far end and handed to that vehicle's ``Team``. The
-leader flies the scenario's path; each follower flies FOLLOWING (onboard/flight.py) behind the
-vehicle its [formation] says. One event loop on the simulated clock services whichever
-vehicle or channel is due next, so the team is deterministic for a seed.
+Every vehicle has the MAVLink autopilot `onboard --team` runs, with its one team link
+(`team_autopilot`): after each control tick the autopilot's team streams — ODOMETRY and
+POSITION_TARGET_LOCAL_NED every tick, HEARTBEAT and EXTENDED_SYS_STATE at their rates and at
+once when they change (a leader that lands says so: team safety, docs/formation.md §5) — are
+packed by pymavlink into one datagram, carried to every other vehicle through an
+``ImpairedChannel`` per direction (the scenario's [mavlink_link]: delay, jitter, loss, bursts,
+rate), parsed at the far end and handed to that vehicle's autopilot, as the lock-step processes
+do through the TeamHub. The leader flies the scenario's path; each follower flies FOLLOWING
+(onboard/flight.py) behind the vehicle its [formation] says. One event loop on the simulated
+clock services whichever vehicle or channel is due next, so the team is deterministic for a seed.
 
 Formation figures (docs/formation.md), per follower, from the *truth* of both vehicles — not
 from what the follower believed: the desired position p_Fd = p_L − R_L d u of the leader's
@@ -26,7 +29,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.guidance.follower import FollowerGuidance, Team, TrackerSettings
 from onboard.guidance.formation import FormationGeometry
-from onboard.links.mavlink.leader_link import deliver_team_datagram, flown_reference, team_broadcast_wire
+from onboard.links.mavlink.endpoints import pack_as_link
+from onboard.links.mavlink.leader_link import flown_reference
 from sim_vehicle.links.impairment import ImpairedChannel
 from sim_vehicle.experiments import metrics
 from sim_vehicle.experiments.metrics import CAUGHT_POSITION_M, FlightRecord
@@ -48,6 +52,7 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
     settings = TrackerSettings(timeout_s=form.timeout_s)
     sims: dict[int, VehicleSim] = {}
     teams: dict[int, Team] = {}
+    autopilots: dict = {}
     for spec in scenario.vehicles:
         team = Team(spec.id, settings, form.min_separation_m)
         follower = None
@@ -59,12 +64,17 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
                                                                            f.bearing_rad, form.frame),
                                         head_id=form.leader)
         teams[spec.id] = team
-        sims[spec.id] = VehicleSim(scenario, cond, spec, seed, team=team, follower=follower)
+        sim = sims[spec.id] = VehicleSim(scenario, cond, spec, seed, team=team, follower=follower)
+        autopilots[spec.id] = team_autopilot(sim.node, scenario, spec)
         if record:
             from sim_vehicle.flights.recording import record_vehicle, team_paths
-            record_vehicle(sims[spec.id], team_paths(record, [spec.id])[spec.id], scenario, condition, seed,
-                           team=team, follower=follower)
-    recording = set(sims) if record else set()
+            from onboard.recording.metadata import autopilot_metadata
+            from onboard.recording.wrappers import RecordingAutopilot
+            meta = autopilot_metadata(autopilots[spec.id], "build_autopilot", **team_autopilot_args(scenario, spec),
+                                      follower_from_params=False)
+            node = record_vehicle(sim, team_paths(record, [spec.id])[spec.id], scenario, condition, seed,
+                                  team=team, follower=follower, autopilot=meta)
+            autopilots[spec.id] = RecordingAutopilot(autopilots[spec.id], node.recorder, links={TEAM_LINK: True})
     base = np.random.SeedSequence([scenario.seed if seed is None else seed, 4242])
     channels = {}
     for a in sims:
@@ -74,7 +84,17 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
                                                    seed=int(base.spawn(1)[0].generate_state(1)[0]))
     packers = {vid: mavlink2.MAVLink(None, srcSystem=vid, srcComponent=1) for vid in sims}
     parsers = {key: mavlink2.MAVLink(None) for key in channels}
-    bad = {vid: 0 for vid in sims}
+
+    def send(vid: int, t_s: float, pairs) -> None:
+        """What `vid`'s autopilot sent at `t_s`, on its team link: one datagram (the endpoint's
+        coalescing, onboard/process.py) to every other vehicle, unless the leader's radio is cut."""
+        msgs = [m for link, m in pairs if link in (None, TEAM_LINK)]
+        if not msgs or (leader_cut_s is not None and vid == form.leader and leader_cut_s[0] <= t_s < leader_cut_s[1]):
+            return
+        wire = b"".join(pack_as_link(m, packers[vid]) for m in msgs)
+        for (a, b), ch in channels.items():
+            if a == vid:
+                ch.send(t_s, wire)
 
     t = 0.0
     next_progress = 1.0
@@ -86,42 +106,68 @@ def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed:
         for vid, sim in sims.items():
             if sim.next_event_s() <= t:
                 sim.step(t)
-                # the vehicle's current estimate at every tick, as the autopilot streams it —
-                # not core.last_state, which freezes when the vehicle stops flying (a landed
-                # leader's repeats were refused as out of order and its followers timed out)
-                wire = team_broadcast_wire(sim.core, t, packers[vid]) if sim.ticked else None
-                if wire is not None:
-                    if vid in recording:
-                        sim.node.record_team_tx(wire, t)
-                    cut = (leader_cut_s is not None and vid == form.leader
-                           and leader_cut_s[0] <= t < leader_cut_s[1])
-                    for (a, b), ch in channels.items():
-                        if a == vid and not cut:
-                            ch.send(t, wire)
+                if sim.ticked:
+                    # the autopilot's control instant, its wall clock the simulated one (as in a
+                    # lock-step onboard without a ground station): the team's ODOMETRY is
+                    # stamped and aged on it
+                    send(vid, t, autopilots[vid].tick(t, t))
         for (a, b), ch in channels.items():
             if ch.next_due_s() <= t:
                 for datagram in ch.deliver(t):
-                    if b in recording:
-                        sims[b].node.record_team_rx(a, datagram, t)
-                    bad[b] += deliver_team_datagram(teams[b], parsers[(a, b)], datagram, t)
+                    for msg in parsers[(a, b)].parse_buffer(datagram) or []:
+                        send(b, t, autopilots[b].handle(msg, TEAM_LINK, t, t))
         if progress is not None and t >= next_progress:
             progress(t)
             next_progress += 1.0
     wall = time.perf_counter() - wall0
-    for vid in recording:
-        sims[vid].node.close()
+    if record:
+        for sim in sims.values():
+            sim.node.close()
 
     results = {vid: sim.result() for vid, sim in sims.items()}
     extra = {}
     for vid, f in form.followers.items():
         tr = teams[vid].tracker(f.follows)
         extra[vid] = {"leader_states_rejected": int(tr.rejected_stale + tr.rejected_out_of_order
-                                                    + tr.rejected_invalid + bad[vid]),
+                                                    + tr.rejected_invalid + autopilots[vid].team_states_bad),
                       "separation_guard_steps": int(teams[vid].guard_limited)}
     add_formation_figures(scenario, results, {vid: teams[vid].tracker(f.follows).timeouts
                                               for vid, f in form.followers.items()}, extra)
     ordered = [results[v.id] for v in scenario.vehicles]
     return FlightResult(scenario, condition, ordered, wall, "in-process")
+
+
+TEAM_LINK = 0          # the one link of an in-process vehicle's autopilot: its team radio
+
+
+def team_params(form, spec) -> list[str]:
+    """The parameters ("NAME=VALUE") a vehicle of a [formation] flies with: its team's timeout
+    and separation and, for a follower, whom it follows and where. The lock-step processes pass
+    them as `onboard --param` (processes.py); the in-process team builds its autopilots with them."""
+    params = [f"TDM_FOL_TO_S={form.timeout_s}", f"TDM_SEP_MIN={form.min_separation_m}"]
+    if spec.id in form.followers:
+        fs = form.followers[spec.id]
+        params += [f"TDM_FOL_LEAD={fs.follows}", f"TDM_FOL_HEAD={form.leader}", f"TDM_FOL_D={fs.distance_m}",
+                   f"TDM_FOL_RHO={math.degrees(fs.incidence_rad)}", f"TDM_FOL_SIG={math.degrees(fs.bearing_rad)}"]
+    return params
+
+
+def team_autopilot_args(scenario: Scenario, spec) -> dict:
+    """onboard/cli.py's build_autopilot arguments of a team vehicle of a scenario run (no pilot)."""
+    return {"path_name": scenario.path, "gains": spec.gains, "origin": None,
+            "param_overrides": team_params(scenario.formation, spec)}
+
+
+def team_autopilot(node, scenario: Scenario, spec):
+    """The MAVLink autopilot of an in-process team vehicle, as `onboard --team URL --param ...`
+    builds it for a scenario run, with its team link (TEAM_LINK). The vehicle keeps the Team
+    and FollowerGuidance it was built with (the core's; the autopilot uses those)."""
+    from onboard.cli import build_autopilot
+    a = team_autopilot_args(scenario, spec)
+    autopilot = build_autopilot(node, spec.id, a["path_name"], a["gains"], a["origin"], a["param_overrides"],
+                                scenario_run=True)
+    autopilot.add_link(TEAM_LINK, team=True)
+    return autopilot
 
 
 def _flown_reference(sim: VehicleSim, t_s: float):

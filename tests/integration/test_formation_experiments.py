@@ -156,3 +156,26 @@ def _team_rmse(name):
     rmse = {vid: v["formation"]["distance_rmse_after_capture_m"] for vid, v in js.items() if v["role"] == "follower"}
     print(name, rmse)
     return rmse
+
+
+@pytest.mark.parametrize("name", ["exp-formation-helix"] + TEAMS)
+def test_in_process_followers_hear_their_leader_land_and_stop_with_it(name):
+    """Team safety in process: every vehicle has the autopilot's team streams, so a follower
+    hears its leader's HEARTBEAT and EXTENDED_SYS_STATE. When the leader lands and disarms at
+    the end of its path, the followers (a scenario run: TDM_FOL_LDG_ACT 2, they followed the
+    landing down) stop their motors on the floor, not sit there at hover thrust following a
+    landed vehicle — which they did while the in-process team exchanged only ODOMETRY."""
+    result = flown(name)
+    js = result.to_json()["vehicles"]
+    leader = str(result.scenario.formation.leader)
+    assert any("landed: motors stopped" in e for e in js[leader]["events"])
+    for vid, v in js.items():
+        if v["role"] != "follower":
+            continue
+        follows = result.scenario.formation.followers[int(vid)].follows
+        heard = [e for e in v["events"] if f"leader {follows} disarmed" in e or f"leader {follows} landing" in e
+                 or f"leader {follows} landed" in e]
+        assert heard, (vid, v["events"])
+        assert any("motors stopped" in e for e in v["events"]), (vid, v["events"])
+    for veh in result.vehicles:
+        assert veh.record.truth[-1, 2] < 0.05          # every vehicle back on the floor

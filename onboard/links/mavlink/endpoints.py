@@ -75,6 +75,15 @@ SERIAL_TX_BUFFER_BYTES = 16384
 _RECV_BYTES = 65535
 _SIGNING_KEY_LEN = 32
 
+
+def pack_as_link(msg, mav) -> bytes:
+    """`msg` packed as a link sends it: by the link's own pymavlink MAVLink object `mav`, whose
+    sequence advances by one per message (MAVLink_message.pack does not advance it; only
+    MAVLink.send does). The endpoints, the in-process team radio and the recorder pack with it."""
+    buf = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return bytes(buf)
+
 class EndpointError(Exception):
     """A link that cannot be opened or used (bad URL, port taken, device missing, bad key);
     ``reason`` says why."""
@@ -218,9 +227,7 @@ class Endpoint:
             msgs = [msgs]
         bufs = []
         for msg in msgs:
-            buf = msg.pack(self.mav)
-            # MAVLink_message.pack does not advance the sequence (only MAVLink.send does).
-            self.mav.seq = (self.mav.seq + 1) % 256
+            buf = pack_as_link(msg, self.mav)
             self.mav.total_packets_sent += 1
             self.mav.total_bytes_sent += len(buf)
             if self.tlog is not None:

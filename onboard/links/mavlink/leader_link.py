@@ -96,12 +96,14 @@ __all__ = ["leader_state_message", "leader_state_from_message", "planned_acceler
            "planned_acceleration_from_message"]
 
 
-# -- the in-process team link (sim_vehicle/flights/team.py) and its replay (onboard/recording)
+# -- the team link of recordings of in-process teams made before 2026-12-23 (their /team/rx and
+#    /team/tx channels), replayed and re-flown (onboard/recording, sim_vehicle/flights/refly.py).
+#    An in-process team vehicle now has the autopilot's team link (sim_vehicle/flights/team.py).
 
 def deliver_team_datagram(team, parser, datagram: bytes, t_s: float) -> int:
     """Hand one team datagram (ODOMETRY and POSITION_TARGET_LOCAL_NED frames of one sender,
     parsed with that sender's `parser`) to `team` at `t_s`; returns how many states were
-    refused as malformed. One function for the in-process team and its replay."""
+    refused as malformed."""
     bad = 0
     for msg in parser.parse_buffer(datagram) or []:
         if msg.get_type() == "POSITION_TARGET_LOCAL_NED":
@@ -119,7 +121,7 @@ def deliver_team_datagram(team, parser, datagram: bytes, t_s: float) -> int:
 
 
 def team_broadcast_wire(core, t_s: float, packer) -> bytes | None:
-    """What an in-process vehicle broadcasts to its team after a control tick at `t_s`: its
+    """What an in-process vehicle broadcast to its team after a control tick at `t_s`: its
     ODOMETRY and, when it planned a reference this tick, its POSITION_TARGET_LOCAL_NED, in one
     datagram packed by `packer` (the vehicle's pymavlink MAVLink); None when it has no state."""
     st = broadcast_state(core, t_s)
