@@ -312,3 +312,19 @@ def test_datagrams_from_outside_a_pair_run_change_nothing(tmp_path):
     print(f"sent {sent}; dropped {foreign}")
     assert foreign["mocap"] > 0
     assert _figures(r.to_json()) == _figures(ref)
+
+
+@pytest.mark.slow
+def test_a_team_whose_leader_lands_is_the_in_process_team_flight(tmp_path):
+    """Issue 12, items 2 and 7, where the leader lands: the followers of `exp-formation-helix`
+    hear it (HEARTBEAT / EXTENDED_SYS_STATE on the team link) and stop with it, over lock-step
+    processes exactly as in process — every figure and every event equal."""
+    from sim_vehicle.flights.team import fly_team_in_process
+    sc = load_scenario("exp-formation-helix")
+    ref = fly_team_in_process(sc).to_json()
+    j = fly_lockstep(sc, work_dir=tmp_path / "work").to_json()
+    assert any("leader 1 disarmed" in e for e in ref["vehicles"]["2"]["events"])
+    got, want = _figures(j), _figures(ref)
+    for vid in want:
+        diff = {k: (got[vid].get(k), v) for k, v in want[vid].items() if got[vid].get(k) != v}
+        assert not diff, (vid, diff)

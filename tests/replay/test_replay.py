@@ -60,6 +60,27 @@ def test_the_goldens_are_the_four_the_issue_names_each_under_a_megabyte():
             k: v for k, v in summary[name].items() if k != "bytes"}
 
 
+def test_an_in_process_team_recording_replays_its_team_link_through_the_autopilot(tmp_path):
+    """An in-process team vehicle has the autopilot `onboard --team` runs: its recording holds
+    the team link as MAVLink link 0 — the leader's ODOMETRY, HEARTBEAT and EXTENDED_SYS_STATE
+    in, its own team streams out — and replays byte-identical."""
+    import re
+    from sim_vehicle.experiments.scenario import load_scenario
+    from sim_vehicle.flights.team import fly_team_in_process
+    text = (ROOT / "tests/replay/scenarios/replay-formation-loss.toml").read_text()
+    scenario = tmp_path / "team.toml"
+    scenario.write_text(re.sub(r"^duration_s = .*$", "duration_s = 6.0", text, flags=re.M))
+    fly_team_in_process(load_scenario(str(scenario)), record=str(tmp_path / "rec"))
+    follower = tmp_path / "rec" / "vehicle2.mcap"
+    rec = read_recording(follower)
+    heard = {(m.data["msg"]) for m in rec.messages if m.topic == "/mavlink/0/rx"}
+    assert {"ODOMETRY", "POSITION_TARGET_LOCAL_NED", "HEARTBEAT", "EXTENDED_SYS_STATE"} <= heard, heard
+    assert rec.count("/team/rx") == 0 and rec.metadata["autopilot"]["builder"] == "build_autopilot"
+    report = replay_file(follower)
+    assert report["identical"], report["first_divergence"]
+    assert report["channels"]["/mavlink/0/tx"]["replayed"] == report["channels"]["/mavlink/0/tx"]["recorded"] > 100
+
+
 @pytest.mark.parametrize("path", [PATH1, SESSION], ids=["path1", "mavlink-session"])
 def test_onboard_replay_in_a_fresh_process_exits_0(path, tmp_path):
     report = tmp_path / "r.json"
