@@ -42,8 +42,7 @@ class RecordingNode:
         d["recorder"] = recorder
         d["_truth"] = truth
         d["_ticks"] = 0
-        d["_n_events"] = 0
-        d["_mode"] = None
+        d["_seen"] = {"mode": None, "n_events": 0}     # what the decoded channels told so far (_decoded_messages)
         d["_frame"] = f"hummingbird{node.vehicle_id}"
 
     def __getattr__(self, name):
@@ -79,25 +78,16 @@ class RecordingNode:
 
     # -- decoded channels, for people
     def _decoded(self, k: int, t_s: float) -> None:
-        """A snapshot of what the tick flew with (copies: cheap, in the loop); the messages
-        are built by the recorder (`_decoded_messages`, in its writer thread when it has one)."""
+        """A snapshot of what the tick flew with, by reference only (cheap, in the loop): the
+        core replaces its last state, reference and command every step and never changes them
+        in place (the estimator hands out copies), and its events only grow. The comparisons
+        and the messages are the recorder's (`_decoded_messages`, in its writer thread when it
+        has one, in order with the writes)."""
         core = self._node.core
-        mode = core.mode.value
-        changed = mode != self._mode
-        if changed:
-            self.__dict__["_mode"] = mode
-        events = core.events
-        new_events = None
-        if len(events) > self._n_events:
-            new_events = [(ev.t_s, ev.severity, ev.text) for ev in events[self._n_events:]]
-            self.__dict__["_n_events"] = len(events)
         pose_tick = k % POSE_EVERY_TICKS == 0
         truth = self._truth()[0:10].copy() if pose_tick and self._truth is not None else None
-        st = core.last_state
-        # FlightCore replaces its last state, reference and command every step and never
-        # changes them in place (the estimator hands out copies): holding them is a snapshot
-        flown = (st, core.last_reference, core.last_command) if st is not None and st.t_s == t_s else None
-        self.recorder.defer(_decoded_messages, k, t_s, mode, changed, new_events, truth, flown, pose_tick, self._frame)
+        self.recorder.defer(_decoded_messages, self._seen, k, t_s, core.mode, core.events, len(core.events), truth,
+                            core.last_state, core.last_reference, core.last_command, pose_tick, self._frame)
 
     def close(self) -> None:
         try:
@@ -165,13 +155,18 @@ class RecordingAutopilot:
                 rec.write(f"/mavlink/{i}/tx", t_s, {"link": i, "t_s": t_s, "data": buf, "msg": msg.get_type()})
 
 
-def _decoded_messages(k, t_s, mode, changed, new_events, truth, flown, pose_tick, frame):
-    """The decoded channels of one tick from RecordingNode._decoded's snapshot."""
+def _decoded_messages(seen, k, t_s, mode, events, n_events, truth, st, ref, command, pose_tick, frame):
+    """The decoded channels of one tick from RecordingNode._decoded's snapshot; `seen` (the
+    mode and the number of events told so far) is updated here, in the order of the ticks."""
     out = []
-    if changed:
+    mode = mode.value
+    if mode != seen["mode"]:
+        seen["mode"] = mode
         out.append(("/tandem/mode", t_s, {"t_s": t_s, "mode": mode}))
-    for ev_t, severity, text in new_events or ():
-        out.append(("/tandem/events", t_s, {"t_s": ev_t, "severity": severity, "text": text}))
+    if n_events > seen["n_events"]:
+        for ev in events[seen["n_events"]:n_events]:
+            out.append(("/tandem/events", t_s, {"t_s": ev.t_s, "severity": ev.severity, "text": ev.text}))
+        seen["n_events"] = n_events
     stamp = {"sec": int(t_s), "nsec": int(round((t_s - int(t_s)) * 1e9)) % 1000000000}
     if truth is not None:
         x = _round(truth, 7)       # plant state: p(3), v(3), q(4)
@@ -179,9 +174,8 @@ def _decoded_messages(k, t_s, mode, changed, new_events, truth, flown, pose_tick
                                            "q0": x[6], "q1": x[7], "q2": x[8], "q3": x[9]}))
         out.append(("/tandem/truth_pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": {
             "position": {"x": x[0], "y": x[1], "z": x[2]}, "orientation": {"x": x[7], "y": x[8], "z": x[9], "w": x[6]}}}))
-    if flown is None:
+    if st is None or st.t_s != t_s:
         return out                  # the core did not fly this tick
-    st, ref, command = flown
     # rounded far below what the estimate resolves (µm, 1e-7): the low digits of a float64
     # are noise that no compressor shrinks, and these channels are for plots only
     p, v, q, w = (_round(st.position_m, 6), _round(st.velocity_m_s, 6), _round(st.quaternion, 7),

@@ -142,13 +142,15 @@ def test_a_tick_without_reference_leaves_the_reference_out():
     from types import SimpleNamespace
 
     from onboard.recording.wrappers import _decoded_messages
-    st = SimpleNamespace(position_m=[1.0, 2.0, 3.0], velocity_m_s=[0.0] * 3, quaternion=[1.0, 0.0, 0.0, 0.0],
-                         angular_velocity_rad_s=[0.0] * 3)
+    from onboard.flight import Mode
+    st = SimpleNamespace(t_s=0.1, position_m=[1.0, 2.0, 3.0], velocity_m_s=[0.0] * 3,
+                         quaternion=[1.0, 0.0, 0.0, 0.0], angular_velocity_rad_s=[0.0] * 3)
     command = SimpleNamespace(thrust_n=6.0, torque_body_nm=[0.0, 0.0, 0.0])
     validator = jsonschema.Draft202012Validator(schemas.STATE)
     for ref, has_ref in ((None, False), (SimpleNamespace(position_m=[1.0, 2.0, 4.0]), True)):
-        out = dict((topic, m) for topic, _, m in _decoded_messages(5, 0.1, "hover", False, None, None,
-                                                                    (st, ref, command), True, "hummingbird1"))
+        seen = {"mode": Mode.HOLDING.value, "n_events": 0}
+        out = dict((topic, m) for topic, _, m in _decoded_messages(seen, 5, 0.1, Mode.HOLDING, [], 0, None,
+                                                                    st, ref, command, True, "hummingbird1"))
         state = out["/tandem/state"]
         validator.validate(state)
         assert ("ref_z_m" in state) is has_ref and None not in state.values()
