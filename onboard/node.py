@@ -152,6 +152,11 @@ class OnboardNode:
         hl.encode_uplink(self.attitude_commander.setpoint(state.quaternion, state.quaternion, 1.0).packet())
 
     # -- reporting ---------------------------------------------------------------------------
+    def idle(self) -> None:
+        """The driver has finished a control step (the uplink written, the autopilot served)
+        and waits for the next input: nothing here; a wrapper does its background work now
+        (onboard/recording/wrappers.py kicks its writer thread)."""
+
     def finished(self, t_s: float, duration_s: float) -> bool:
         """The flight is over: the path ran for `duration_s`, or the vehicle is down."""
         core = self.core

@@ -239,6 +239,7 @@ def run(node: OnboardNode, vehicle_url: str, mocap_url: str, *, duration_s: floa
         for ev in node.core.events[state["n_events"]:]:
             log(f"onboard[{node.vehicle_id}] t={ev.t_s:7.3f} {ev.severity.upper()}: {ev.text}")
         state["n_events"] = len(node.core.events)
+        node.idle()                     # the step is done: a recorder's writer may work now
         return out
 
     foreign: dict = {}

@@ -42,6 +42,7 @@ class RecordingNode:
         d["recorder"] = recorder
         d["_truth"] = truth
         d["_ticks"] = 0
+        d["_kick_due"] = False
         d["_seen"] = {"mode": None, "n_events": 0}     # what the decoded channels told so far (_decoded_messages)
         d["_frame"] = f"hummingbird{node.vehicle_id}"
 
@@ -61,6 +62,16 @@ class RecordingNode:
         self.recorder.write("/vicon/datagram", t_s, {"t_s": t_s, "data": bytes(datagram)})
         self._node.receive_mocap(datagram, t_s)
 
+    def idle(self) -> None:
+        """The driver is done with the control step and waits: the writer thread gets its kick
+        now, after every KICK_EVERY_TICKS ticks. Kicked from inside the tick, the OS could run
+        the woken thread on the loop's CPU in the middle of the tick (a wake-up preemption; the
+        thread then blocks on the GIL the loop holds), which showed in the step's p99."""
+        if self._kick_due:
+            self.__dict__["_kick_due"] = False
+            self.recorder.kick()
+        self._node.idle()
+
     def tick(self, t_s: float, wall_time_s: float | None = None) -> bytes:
         rec = self.recorder
         k = self._ticks
@@ -73,7 +84,7 @@ class RecordingNode:
             rec.write("/asctec/uplink", t_s, {"tick": k, "t_s": t_s, "data": bytes(out)})
         self._decoded(k, t_s)
         if k % KICK_EVERY_TICKS == 0:
-            rec.kick()
+            self.__dict__["_kick_due"] = True        # kicked when the driver is idle (idle)
         return out
 
     # -- decoded channels, for people

@@ -31,7 +31,7 @@ from onboard.recording import schemas
 FLUSH_INTERVAL_S = 0.5
 SYNC_INTERVAL_S = 0.5
 WAKE_S = 0.25               # the writer thread's longest sleep without a kick
-KICK_EVERY_TICKS = 5        # RecordingNode kicks it every 5th tick (0.1 s at 50 Hz)
+KICK_EVERY_TICKS = 5        # RecordingNode kicks it after every 5th tick (0.1 s at 50 Hz)
 CHUNK_SIZE = 1024 * 1024     # an upper bound; the flush interval ends most chunks first
 _b64 = base64.b64encode
 _dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=True).encode
@@ -222,8 +222,9 @@ class Recorder:
                 return
 
     def kick(self) -> None:
-        """Wake the writer thread now: the control loop calls it right after a tick, so that the
-        thread works while the loop sleeps until the next one instead of in the middle of it."""
+        """Wake the writer thread now: RecordingNode.idle calls it when the driver has finished
+        a control step, so that the thread works while the loop waits for the next one
+        instead of in the middle of it."""
         if self._threaded:
             self._wake.set()
 

@@ -270,6 +270,7 @@ class VehicleSim:
             out = node.tick(t)
             self.ticked = True
             self.side.uplink(out, t)
+            node.idle()
             self.k_ctrl += 1
             self.record_tick(t)
 
