@@ -188,16 +188,25 @@ def test_a_fenced_socket_without_a_sender_keeps_the_first():
             s.close()
 
 
-def test_a_pair_channel_is_handed_over_and_answers_go_where_grants_came_from(tmp_path):
-    # the master's end: hand the participant one end of a socket pair, keep the other as the
-    # "serve"; grants then come over either, each answered on its own channel
-    address = str(tmp_path / "p.sock")
+def _master_with_one_participant(tmp_path, participant):
+    """A clock master's listening socket, `participant(address)` started on a thread, and the
+    master's end of its connection: (server, conn, thread)."""
+    address = str(tmp_path / "master.sock")
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     server.bind(address)
     server.listen(1)
+    th = threading.Thread(target=participant, args=(address,), daemon=True)
+    th.start()
+    conn, _ = server.accept()
+    return server, conn, th
+
+
+def test_a_pair_channel_is_handed_over_and_answers_go_where_grants_came_from(tmp_path):
+    # the master's end: hand the participant one end of a socket pair, keep the other as the
+    # "serve"; grants then come over either, each answered on its own channel
     got = []
 
-    def onboard():
+    def onboard(address):
         c = ClockClient(address, "onboard", 1, timeout_s=5, pair=True)
         try:
             while True:
@@ -210,9 +219,7 @@ def test_a_pair_channel_is_handed_over_and_answers_go_where_grants_came_from(tmp
         finally:
             c.close()
 
-    th = threading.Thread(target=onboard, daemon=True)
-    th.start()
-    conn, _ = server.accept()
+    server, conn, th = _master_with_one_participant(tmp_path, onboard)
     master_r = LineReader(conn)
     while not master_r.pending():
         assert master_r.feed()
@@ -239,13 +246,9 @@ def test_a_pair_channel_is_handed_over_and_answers_go_where_grants_came_from(tmp
 
 
 def test_a_pair_message_without_its_descriptor_is_refused(tmp_path):
-    address = str(tmp_path / "q.sock")
-    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    server.bind(address)
-    server.listen(1)
     errors = []
 
-    def onboard():
+    def onboard(address):
         c = ClockClient(address, "onboard", 1, timeout_s=5, pair=True)
         try:
             c.receive_any()
@@ -254,9 +257,7 @@ def test_a_pair_message_without_its_descriptor_is_refused(tmp_path):
         finally:
             c.close()
 
-    th = threading.Thread(target=onboard, daemon=True)
-    th.start()
-    conn, _ = server.accept()
+    server, conn, th = _master_with_one_participant(tmp_path, onboard)
     conn.sendall(encode({"op": "pair"}))
     th.join(5)
     assert errors and "descriptor" in errors[0]
