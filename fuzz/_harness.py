@@ -81,6 +81,19 @@ def scratch_file(name: str, data: bytes) -> Path:
     return path
 
 
+def load_or_refuse(name: str, data: bytes, load):
+    """`load(path)` of `data` written as the file `name`; None when the loader refused it, which
+    it must do with onboard.config.ConfigError and a reason (the file loaders' contract).
+    ConfigError is imported here, not at the top: the harness' instrumented import loads it."""
+    from onboard.config import ConfigError
+    path = scratch_file(name, data)
+    try:
+        return load(path)
+    except ConfigError as exc:
+        assert exc.reason, exc
+        return None
+
+
 def main(test_one_input, target: str) -> None:
     """The fuzzer: ``python fuzz/fuzz_<target>.py [libFuzzer options] [corpus dirs]``.
 

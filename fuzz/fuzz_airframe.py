@@ -9,18 +9,14 @@ import _harness
 
 with _harness.instrumented(__name__):
     import numpy as np
-    from onboard.config import ConfigError
     from onboard.model.airframe import load_airframe
 
 TARGET = "airframe"
 
 
 def TestOneInput(data: bytes) -> None:
-    path = _harness.scratch_file("airframe.toml", data)
-    try:
-        a = load_airframe(path)
-    except ConfigError as exc:
-        assert exc.reason, exc
+    a = _harness.load_or_refuse("airframe.toml", data, load_airframe)
+    if a is None:
         return
     for v in (a.mass_kg, a.gravity_m_s2, a.arm_length_m, a.thrust_coeff_n_per_rad_s2,
               a.moment_coeff_nm_per_rad_s2, a.rotor_speed_max_rad_s):

@@ -11,7 +11,6 @@ import shlex
 import _harness
 
 with _harness.instrumented(__name__):
-    from onboard.config import ConfigError
     from sim_vehicle.experiments.campaign import expand, load_campaign
 
 TARGET = "campaign"
@@ -19,11 +18,8 @@ MAX_ROWS = 4096     # larger designs load and are checked, but are not expanded 
 
 
 def TestOneInput(data: bytes) -> None:
-    path = _harness.scratch_file("campaign.toml", data)
-    try:
-        camp = load_campaign(path)
-    except ConfigError as exc:
-        assert exc.reason, exc
+    camp = _harness.load_or_refuse("campaign.toml", data, load_campaign)
+    if camp is None:
         return
     lists = [v for k, v in camp.factors.items() if isinstance(v, list)]
     has_range = any(isinstance(v, tuple) for v in camp.factors.values())

@@ -5,7 +5,6 @@ family, the rest is the gains file. A bad file must raise ConfigError — nothin
 import _harness
 
 with _harness.instrumented(__name__):
-    from onboard.config import ConfigError
     from onboard.control import hinf_euler, hinf_quat, ibs, ilqr, lqr, pd2
 
 TARGET = "gains"
@@ -17,11 +16,8 @@ def TestOneInput(data: bytes) -> None:
         return
     module = MODULES[data[0] % len(MODULES)]
     family = module.FAMILIES[data[1] % len(module.FAMILIES)]
-    path = _harness.scratch_file("gains.toml", data[2:])
-    try:
-        gains = module.load_gains(family, path)
-    except ConfigError as exc:
-        assert exc.reason, exc
+    gains = _harness.load_or_refuse("gains.toml", data[2:], lambda path: module.load_gains(family, path))
+    if gains is None:
         return
     assert gains.family == family
 

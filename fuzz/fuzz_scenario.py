@@ -5,18 +5,14 @@ else; airframe and gain files it names are the committed ones of configs/."""
 import _harness
 
 with _harness.instrumented(__name__):
-    from onboard.config import ConfigError
     from sim_vehicle.experiments.scenario import load_scenario
 
 TARGET = "scenario"
 
 
 def TestOneInput(data: bytes) -> None:
-    path = _harness.scratch_file("scenario.toml", data)
-    try:
-        sc = load_scenario(str(path))
-    except ConfigError as exc:
-        assert exc.reason, exc
+    sc = _harness.load_or_refuse("scenario.toml", data, lambda path: load_scenario(str(path)))
+    if sc is None:
         return
     assert sc.vehicles
 
