@@ -61,6 +61,14 @@ def socket_path(work_dir) -> str:
     return path
 
 
+def past_the_end(instant, ends) -> bool:
+    """The in-process runner's end rule (runner.VehicleSim.record_tick, whose t_end each onboard
+    reports): `instant`, the last one visited, is at or past the latest vehicle's t_end, once
+    every vehicle has one. The master's loop and a serve's pair run both end by it."""
+    ends = list(ends)
+    return instant is not None and bool(ends) and all(e is not None for e in ends) and instant >= max(ends)
+
+
 class LockstepError(RuntimeError):
     """The lock-step flight cannot go on; carries the reason (and who caused it)."""
 
@@ -300,9 +308,7 @@ class ClockMaster:
         next_progress = 1.0
 
         def over(instant) -> bool:
-            ends = [t_end[v] for v in next_s]
-            return (instant is not None and bool(ends) and all(e is not None for e in ends)
-                    and instant >= max(ends))
+            return past_the_end(instant, t_end.values())
         try:
             while next_s:
                 t = min(next_s.values())
@@ -321,8 +327,7 @@ class ClockMaster:
                     if "mocap_from" in r:        # the serve's Vicon source: the onboard's fence reads only it
                         g["mocap_from"] = r["mocap_from"]
                     return g
-                ends = [t_end[v] for v in next_s]
-                if not self.pipeline or (all(e is not None for e in ends) and ends and max(ends) <= t):
+                if not self.pipeline or over(t):
                     # this may be the last round (every instant of it is before t): hear every
                     # serve before any onboard ticks, as the in-process loop would stop here
                     replies = self.exchange(serve_grants)

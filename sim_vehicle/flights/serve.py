@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from onboard.flightlog import CsvLog
-from sim_vehicle.flights.lockstep import PAUSE_S   # a round this late (wall) is a stall ridden out
+from sim_vehicle.flights.lockstep import PAUSE_S, past_the_end   # PAUSE_S: a round this late (wall) is a stall ridden out
 from sim_vehicle.links.serial_link import PtyEndpoint, UdpEndpoint
 from sim_vehicle.experiments.scenario import Scenario, VehicleSpec
 from sim_vehicle.vehicle.vicon import ViconUdpSender
@@ -391,7 +391,7 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
     pair = {"next_s": 0.0, "uplink": [], "t_end": None, "last": None}
 
     def over(instant) -> bool:
-        return instant is not None and pair["t_end"] is not None and instant >= pair["t_end"]
+        return past_the_end(instant, [pair["t_end"]])
 
     def pair_run(until_s: float):
         """Rounds with the onboard over the pair channel, the master's loop for one vehicle
@@ -400,7 +400,6 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
         rounds, pauses, paused_s = 0, 0, 0.0
         wall_start = wall = time.monotonic()
         ended = False
-        sim_s = pair["next_s"]
         while True:
             sim_s = pair["next_s"]
             g = grant(pair["uplink"], sim_s)
