@@ -13,23 +13,16 @@ Not recorded bit-exactly: MAVLink signing (the signature carries a wall-clock ti
 
 from __future__ import annotations
 
-import base64
-
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.links.mavlink.endpoints import pack_as_link
 from onboard.recording.writer import KICK_EVERY_TICKS, Recorder
 
-_b64 = base64.b64encode
 POSE_EVERY_TICKS = 5          # the Foxglove pose channels at 10 Hz of a 50 Hz loop: a 3D panel needs no more
 
 
 def _round(values, digits: int) -> list:
     return [round(float(v), digits) for v in values]
-
-
-def _b(data: bytes) -> str:
-    return _b64(data).decode("ascii")
 
 
 class RecordingNode:
