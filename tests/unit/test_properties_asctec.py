@@ -84,8 +84,11 @@ def test_every_uplink_packet_round_trips(pkt):
         assert once.sequence == pkt.sequence and once.thrust_n == pkt.thrust_n  # f32 in, f32 out
     if isinstance(pkt, proto.ControlLL):
         # truncation toward zero, as ETH's asctec_hl_interface sends it: within one count,
-        # never further from zero than asked
-        assert abs(once.roll_rad - pkt.roll_rad) < proto.STICK_ANGLE_RAD_PER_COUNT * (1 + 1e-6)
+        # never further from zero than asked; an angle beyond the wire's ±2047 counts
+        # (±51.2°, inside the ±0.9 rad generated) saturates there
+        limit = proto.STICK_MAX * proto.STICK_ANGLE_RAD_PER_COUNT
+        roll = max(-limit, min(limit, pkt.roll_rad))
+        assert abs(once.roll_rad - roll) < proto.STICK_ANGLE_RAD_PER_COUNT * (1 + 1e-6)
         assert abs(once.thrust_n - pkt.thrust_n) < proto.THRUST_N_PER_COUNT * (1 + 1e-6)
         assert abs(once.roll_rad) <= abs(pkt.roll_rad) + 1e-9 and once.thrust_n <= pkt.thrust_n + 1e-9
 
