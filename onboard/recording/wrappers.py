@@ -18,7 +18,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 from onboard.links.mavlink.endpoints import pack_as_link
 from onboard.recording.writer import KICK_EVERY_TICKS, Recorder
 
-POSE_EVERY_TICKS = 5          # the Foxglove pose channels at 10 Hz of a 50 Hz loop: a 3D panel needs no more
+# The decoded channels (state, command, poses, truth) at 10 Hz of a 50 Hz loop, as PX4's
+# logger keeps vehicle_local_position at 100 ms in its default profile: they are views for
+# plots and a 3D panel, and at 50 Hz they were a third of a recording. Nothing is lost: the
+# raw channels keep every byte at its instant, and `onboard replay` (its --plot) recomputes
+# every tick's command from them (docs/recording.md, "Size").
+DECODED_EVERY_TICKS = 5
 
 
 def _round(values, digits: int) -> list:
@@ -88,10 +93,10 @@ class RecordingNode:
         and the messages are the recorder's (`_decoded_messages`, in its writer thread when it
         has one, in order with the writes)."""
         core = self._node.core
-        pose_tick = k % POSE_EVERY_TICKS == 0
-        truth = self._truth()[0:10].copy() if pose_tick and self._truth is not None else None
+        decoded_tick = k % DECODED_EVERY_TICKS == 0
+        truth = self._truth()[0:10].copy() if decoded_tick and self._truth is not None else None
         self.recorder.defer(_decoded_messages, self._seen, k, t_s, core.mode, core.events, len(core.events), truth,
-                            core.last_state, core.last_reference, core.last_command, pose_tick, self._frame)
+                            core.last_state, core.last_reference, core.last_command, decoded_tick, self._frame)
 
     def close(self) -> None:
         try:
@@ -159,7 +164,7 @@ class RecordingAutopilot:
                 rec.write(f"/mavlink/{i}/tx", t_s, {"link": i, "t_s": t_s, "data": buf, "msg": msg.get_type()})
 
 
-def _decoded_messages(seen, k, t_s, mode, events, n_events, truth, st, ref, command, pose_tick, frame):
+def _decoded_messages(seen, k, t_s, mode, events, n_events, truth, st, ref, command, decoded_tick, frame):
     """The decoded channels of one tick from RecordingNode._decoded's snapshot; `seen` (the
     mode and the number of events told so far) is updated here, in the order of the ticks."""
     out = []
@@ -171,6 +176,8 @@ def _decoded_messages(seen, k, t_s, mode, events, n_events, truth, st, ref, comm
         for ev in events[seen["n_events"]:n_events]:
             out.append(("/tandem/events", t_s, {"t_s": ev.t_s, "severity": ev.severity, "text": ev.text}))
         seen["n_events"] = n_events
+    if not decoded_tick:
+        return out                  # between the 10 Hz samples
     stamp = {"sec": int(t_s), "nsec": int(round((t_s - int(t_s)) * 1e9)) % 1000000000}
     if truth is not None:
         x = _round(truth, 7)       # plant state: p(3), v(3), q(4)
@@ -196,14 +203,13 @@ def _decoded_messages(seen, k, t_s, mode, events, n_events, truth, st, ref, comm
         c = _round(cmd, 7)
         out.append(("/tandem/command", t_s, {"t_s": t_s, "thrust_n": round(cmd[0], 6), "tau_x_nm": c[1],
                                              "tau_y_nm": c[2], "tau_z_nm": c[3]}))
-    if pose_tick:
-        # The mocap world is x north, y west, z up (right-handed, z up like Foxglove's);
-        # the quaternion is scalar-first (q0 = w).
-        pose = {"position": {"x": p[0], "y": p[1], "z": p[2]},
-                "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
-        out.append(("/tandem/pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": pose}))
-        out.append(("/tf", t_s, {"transforms": [{"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": frame,
-                                                 "translation": pose["position"], "rotation": pose["orientation"]}]}))
+    # The mocap world is x north, y west, z up (right-handed, z up like Foxglove's);
+    # the quaternion is scalar-first (q0 = w).
+    pose = {"position": {"x": p[0], "y": p[1], "z": p[2]},
+            "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
+    out.append(("/tandem/pose", t_s, {"timestamp": stamp, "frame_id": "world", "pose": pose}))
+    out.append(("/tf", t_s, {"transforms": [{"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": frame,
+                                             "translation": pose["position"], "rotation": pose["orientation"]}]}))
     return out
 
 
