@@ -30,6 +30,18 @@ import numpy as np
 
 from onboard.model.quaternion import multiply
 
+
+def _norm(v: np.ndarray) -> float:
+    """‖v‖ of a 1-D float64 array, bit for bit np.linalg.norm's (which computes sqrt(v.dot(v)))
+    at a third of its cost: a follower takes ~10⁴ norms per second of flight."""
+    return math.sqrt(float(v.dot(v)))
+
+
+def _finite(a: np.ndarray) -> bool:
+    """np.all(np.isfinite(a)) for the few elements of a sample, without two ufunc calls."""
+    return all(map(math.isfinite, a.tolist()))
+
+
 _UNIT_Q_TOL = 1e-3     # MAVLink carries float32 quaternions: |‖q‖ − 1| ~ 1e-7; 1e-3 means "not a quaternion"
 _PUSH_MARGIN_M = 1e-9  # push just past the sphere so round-off never leaves a set-point at r − 1e-16
 # Time constant of the low-pass on the leader's finite-differenced velocity (docs/formation.md
@@ -45,13 +57,13 @@ PLANNED_ACCEL_TIMEOUT_S = 0.2
 def propagate_quaternion(q: np.ndarray, omega_body_rad_s: np.ndarray, dt_s: float) -> np.ndarray:
     """q(t + Δt) = q ⊗ exp(½ ω Δt): exact solution of q̇ = ½ q ⊗ [0, ω] (B.10) for constant body ω."""
     w = np.asarray(omega_body_rad_s, float)
-    n = float(np.linalg.norm(w))
+    n = _norm(w)
     half = 0.5 * n * dt_s
     if n < 1e-12:
         return np.asarray(q, float).copy()
     dq = np.concatenate(([math.cos(half)], math.sin(half) * w / n))
     out = multiply(np.asarray(q, dtype=np.float64), dq)
-    return out / np.linalg.norm(out)
+    return out / _norm(out)
 
 
 def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -59,11 +71,11 @@ def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     ab = b - a
     den = float(np.dot(ab, ab))
     k = 0.0 if den < 1e-18 else min(max(float(np.dot(point - a, ab)) / den, 0.0), 1.0)
-    return float(np.linalg.norm(point - (a + k * ab)))
+    return _norm(point - (a + k * ab))
 
 
 def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
+    n = _norm(v)
     return v * (limit / n) if n > limit else v
 
 
@@ -112,9 +124,9 @@ def _valid(sample: LeaderState) -> bool:
             if v is None and name in ("acceleration_m_s2", "jerk_m_s3", "angular_acceleration_rad_s2"):
                 continue
             a = np.asarray(v, float)
-            if a.shape != (size,) or not np.all(np.isfinite(a)):
+            if a.shape != (size,) or not _finite(a):
                 return False
-        return abs(float(np.linalg.norm(np.asarray(sample.quaternion, float))) - 1.0) <= _UNIT_Q_TOL
+        return abs(_norm(np.asarray(sample.quaternion, float)) - 1.0) <= _UNIT_Q_TOL
     except (TypeError, ValueError):
         return False
 
@@ -201,7 +213,7 @@ class LeaderTracker:
             position_m=np.array(sample.position_m, float),
             velocity_m_s=np.array(sample.velocity_m_s, float),
             acceleration_m_s2=None if sample.acceleration_m_s2 is None else np.array(sample.acceleration_m_s2, float),
-            quaternion=q / np.linalg.norm(q),
+            quaternion=q / _norm(q),
             angular_velocity_rad_s=np.array(sample.angular_velocity_rad_s, float))
         if clean.acceleration_m_s2 is not None:
             accel = clean.acceleration_m_s2            # the source's own: used as it is
@@ -260,7 +272,7 @@ class LeaderTracker:
             a = np.array(acceleration_m_s2, float)
         except (TypeError, ValueError):
             a = None
-        if a is None or a.shape != (3,) or not np.all(np.isfinite(a)) or not math.isfinite(t_rx_s):
+        if a is None or a.shape != (3,) or not _finite(a) or not math.isfinite(t_rx_s):
             self.planned_rejected += 1
             return False
         self._planned = (_clamp_norm(a, self.max_accel_m_s2), float(t_rx_s))
@@ -361,7 +373,7 @@ class SeparationGuard:
         if own_velocity_m_s is None or other_velocity_m_s is None or not math.isfinite(self.brake_accel_m_s2):
             return r
         rel = np.asarray(own_position_m, float) - np.asarray(other_position_m, float)
-        n = float(np.linalg.norm(rel))
+        n = _norm(rel)
         if n < 1e-9:
             return r
         closing = -float(np.dot(np.asarray(own_velocity_m_s, float) - np.asarray(other_velocity_m_s, float), rel)) / n
@@ -371,7 +383,7 @@ class SeparationGuard:
 
     @staticmethod
     def _clear(s: np.ndarray, others: list[np.ndarray], radii: list[float]) -> bool:
-        return all(np.linalg.norm(s - o) >= r for o, r in zip(others, radii))
+        return all(_norm(s - o) >= r for o, r in zip(others, radii))
 
     def apply(self, own_position_m, setpoint_m, others: Mapping[Hashable, np.ndarray],
               own_velocity_m_s=None, others_velocity_m_s: Mapping[Hashable, np.ndarray] | None = None
@@ -394,7 +406,7 @@ class SeparationGuard:
         # the sphere larger, so this starts while there is room to brake).
         for o, r in zip(pos, radii):
             away = own - o
-            n_away = float(np.linalg.norm(away))
+            n_away = _norm(away)
             # ... only when the way leads further in than the vehicle already is (leaving is free)
             if 1e-9 < n_away < r and _segment_distance(o, own, s) < n_away - 1e-9:
                 s = o + (r + _PUSH_MARGIN_M) * away / n_away
@@ -404,14 +416,14 @@ class SeparationGuard:
                 return s, limited
             for o, r in zip(pos, radii):
                 d = s - o
-                n = float(np.linalg.norm(d))
+                n = _norm(d)
                 if n >= r:
                     continue
                 if n > 1e-9:
                     direction = d / n
                 else:
                     back = own - o
-                    nb = float(np.linalg.norm(back))
+                    nb = _norm(back)
                     direction = back / nb if nb > 1e-9 else np.array([0.0, 0.0, 1.0])
                 s = o + (r + _PUSH_MARGIN_M) * direction
                 limited = True
@@ -434,7 +446,7 @@ class SeparationGuard:
         hence the weight, and the vehicle closes again — the on/off chatter that threw the iLQR
         follower off (§3.2). Coincident vehicles (no direction): 0, the set-point guard lifts."""
         own = np.asarray(own_position_m, float)
-        n = float(np.linalg.norm(own - np.asarray(other_position_m, float)))
+        n = _norm(own - np.asarray(other_position_m, float))
         if n < 1e-9:
             return 0.0
         radius = self.radius_m(own, other_position_m, own_velocity_m_s, other_velocity_m_s)
@@ -457,7 +469,7 @@ class SeparationGuard:
         position error builds only as the vehicle goes on."""
         own = np.asarray(own_position_m, float)
         rel = own - np.asarray(other_position_m, float)
-        n = float(np.linalg.norm(rel))
+        n = _norm(rel)
         if n < 1e-9 or weight <= 0.0:
             return np.zeros(3), np.zeros(3), 0.0
         u = rel / n
