@@ -884,7 +884,7 @@ class MavlinkAutopilot:
             self.team_states_bad += 1
             return
         age_wall = wall_s - state.t_source_s
-        state = dataclasses.replace(state, t_source_s=t_s - age_wall * self.time_scale)
+        state.t_source_s = t_s - age_wall * self.time_scale     # a fresh object: re-stamped in place
         self._team().receive(state, t_s)
 
     def _on_position_target(self, msg, t_s: float) -> None:

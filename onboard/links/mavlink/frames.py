@@ -173,7 +173,7 @@ def quaternion_from_ned_frd(q_ned_frd) -> np.ndarray:
     quaternion raises FrameError rather than producing an attitude.
     """
     a = np.asarray(q_ned_frd, dtype=float)
-    if a.shape != (4,) or not np.all(np.isfinite(a)):
+    if a.shape != (4,) or not all(map(math.isfinite, a.tolist())):     # every team ODOMETRY: see _vec3
         raise FrameError(f"q_ned_frd: expected 4 finite components, got {a.tolist()}")
     n = math.sqrt(float(a @ a))
     if n < 1e-6:
