@@ -369,6 +369,24 @@ def test_sensor_noise_and_bias_are_seeded(af):
     assert not np.array_equal(a, samples(2))
 
 
+def test_commands_ending_after_the_motors_stopped_are_no_timeout(af):
+    # the end of a flight: the onboard asks for the motors to stop and commands no more; the HLP
+    # lets go of serial control as after any gap, but counts a timeout only while the motors
+    # run under serial control, not during its own stop sequence
+    b = airborne(af)
+    hlp, llp = b.board.hlp, b.board.llp
+    b.send(thrust_torque(af))
+    b.send(P.Motors(False))                     # the onboard's landed stop: no command after it
+    b.run_to(3000)
+    assert not llp.motors_on and not hlp.in_control
+    assert hlp.command_timeouts == 0
+    # the same silence with the motors running is a timeout
+    b2 = airborne(af)
+    b2.send(thrust_torque(af))
+    b2.run_to(1000)
+    assert not b2.board.hlp.in_control and b2.board.hlp.command_timeouts == 1
+
+
 def test_status_counts_packets_and_timeouts(af):
     b = airborne(af)
     bad = bytearray(P.encode_uplink(thrust_torque(af)))

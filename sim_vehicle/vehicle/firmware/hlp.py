@@ -108,7 +108,12 @@ class Hlp:
         # 2. command loss
         if self.in_control and tick - self._last_control_tick > self._timeout_ticks:
             self.in_control = False
-            self.command_timeouts += 1
+            # Counted while the motors run under serial control: that is the loss the LLP's
+            # emergency descent covers. An onboard that stops commanding once it has asked for
+            # the motors to stop (landed, disarmed: the HLP sends the stop stick sequence itself)
+            # ends its flight; counting that made every landed flight report one timeout.
+            if self.llp.motors_on and self.motor_state == _RUNNING:
+                self.command_timeouts += 1
         # 3. motor sequence / normal operation -> LLP command
         self._write_llp_command(tick)
         # 4. telemetry
