@@ -159,12 +159,29 @@ def main(argv=None) -> int:
         changed = [n for n in new if _comparable(new[n]) != _comparable(old.get(n, {}))]
         for n in changed:
             print(f"{n}: differs from golden/summary.json", file=sys.stderr)
+            for line in _differences(old.get(n, {}), new[n]):
+                print(f"  {line}", file=sys.stderr)
         return 1 if changed else 0
     new = regenerate(GOLDEN, args.only)
     merged = {**old, **new}
     summary_path.write_text(json.dumps(merged, indent=1, sort_keys=True) + "\n")
     print(f"{summary_path}: review with `git diff {summary_path.relative_to(HERE.parents[1])}`", file=sys.stderr)
     return 0
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """What a reviewer reads: each summary entry that changed, `key: old -> new` (a dict entry
+    per sub-key; the software-version-dependent size left out)."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if a == b or (not prefix and key == "bytes"):
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        else:
+            out.append(f"{prefix}{key}: {a!r} -> {b!r}")
+    return out
 
 
 def _comparable(s: dict) -> dict:
