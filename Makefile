@@ -21,7 +21,8 @@ demo: $(STAMP)
 # `make test` leaves out the tests marked slow: the long wall-clock flights with real clients
 # (each capability keeps a shorter test in `make test`); `make test-slow` runs them, `make
 # test-all` everything.
-# The suite runs on every core (pytest-xdist), one test file per worker at a time so that a
+# The suite runs on every core it may use (pytest-xdist; tests/conftest.py counts the affinity
+# mask and a cgroup CPU quota), one test file per worker at a time so that a
 # module's SITL fixture starts once; most process-level tests wait on paced simulated time, so
 # they overlap well. OPENBLAS_NUM_THREADS=1: numpy's BLAS threads would only fight the workers.
 PYTEST_WORKERS ?= auto

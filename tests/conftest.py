@@ -11,3 +11,33 @@ from __future__ import annotations
 def pytest_addoption(parser):
     parser.addoption("--replay-dir", action="append", default=[], metavar="DIR",
                      help="also replay every *.mcap recording in DIR as a regression test (repeatable)")
+
+
+def _cgroup_cpu_quota() -> float | None:
+    """CPUs of this container's cgroup CPU quota (v2 cpu.max, else v1), None when unlimited."""
+    def read(path):
+        try:
+            with open(path) as f:
+                return f.read().split()
+        except OSError:
+            return None
+    v2 = read("/sys/fs/cgroup/cpu.max")
+    quota, period = (v2[0], v2[1]) if v2 else ((read("/sys/fs/cgroup/cpu/cpu.cfs_quota_us") or ["max"])[0],
+                                              (read("/sys/fs/cgroup/cpu/cpu.cfs_period_us") or ["1"])[0])
+    try:
+        return float(quota) / float(period) if quota not in ("max", "-1") and float(period) > 0 else None
+    except ValueError:
+        return None
+
+
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto` (make test): one worker per CPU this process may really use, its affinity mask
+    capped by a cgroup CPU quota (a CI container of 2 CPUs on a large host sees the host's CPUs
+    in os.cpu_count)."""
+    import math
+    import os
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    quota = _cgroup_cpu_quota()
+    if quota is not None:
+        cpus = min(cpus, math.ceil(quota))
+    return max(1, cpus)
