@@ -29,18 +29,7 @@ from typing import Hashable, Mapping
 import numpy as np
 
 from onboard.model.quaternion import multiply
-
-
-def _norm(v: np.ndarray) -> float:
-    """‖v‖ of a 1-D float64 array, bit for bit np.linalg.norm's (which computes sqrt(v.dot(v)))
-    at a third of its cost: a follower takes ~10⁴ norms per second of flight."""
-    return math.sqrt(float(v.dot(v)))
-
-
-def _finite(a: np.ndarray) -> bool:
-    """np.all(np.isfinite(a)) for the few elements of a sample, without two ufunc calls."""
-    return all(map(math.isfinite, a.tolist()))
-
+from onboard.model.vector import all_finite, norm
 
 _UNIT_Q_TOL = 1e-3     # MAVLink carries float32 quaternions: |‖q‖ − 1| ~ 1e-7; 1e-3 means "not a quaternion"
 _PUSH_MARGIN_M = 1e-9  # push just past the sphere so round-off never leaves a set-point at r − 1e-16
@@ -57,13 +46,13 @@ PLANNED_ACCEL_TIMEOUT_S = 0.2
 def propagate_quaternion(q: np.ndarray, omega_body_rad_s: np.ndarray, dt_s: float) -> np.ndarray:
     """q(t + Δt) = q ⊗ exp(½ ω Δt): exact solution of q̇ = ½ q ⊗ [0, ω] (B.10) for constant body ω."""
     w = np.asarray(omega_body_rad_s, float)
-    n = _norm(w)
+    n = norm(w)
     half = 0.5 * n * dt_s
     if n < 1e-12:
         return np.asarray(q, float).copy()
     dq = np.concatenate(([math.cos(half)], math.sin(half) * w / n))
     out = multiply(np.asarray(q, dtype=np.float64), dq)
-    return out / _norm(out)
+    return out / norm(out)
 
 
 def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -71,11 +60,11 @@ def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     ab = b - a
     den = float(np.dot(ab, ab))
     k = 0.0 if den < 1e-18 else min(max(float(np.dot(point - a, ab)) / den, 0.0), 1.0)
-    return _norm(point - (a + k * ab))
+    return norm(point - (a + k * ab))
 
 
 def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = _norm(v)
+    n = norm(v)
     return v * (limit / n) if n > limit else v
 
 
@@ -124,9 +113,9 @@ def _valid(sample: LeaderState) -> bool:
             if v is None and name in ("acceleration_m_s2", "jerk_m_s3", "angular_acceleration_rad_s2"):
                 continue
             a = np.asarray(v, float)
-            if a.shape != (size,) or not _finite(a):
+            if a.shape != (size,) or not all_finite(a):
                 return False
-        return abs(_norm(np.asarray(sample.quaternion, float)) - 1.0) <= _UNIT_Q_TOL
+        return abs(norm(np.asarray(sample.quaternion, float)) - 1.0) <= _UNIT_Q_TOL
     except (TypeError, ValueError):
         return False
 
@@ -213,7 +202,7 @@ class LeaderTracker:
             position_m=np.array(sample.position_m, float),
             velocity_m_s=np.array(sample.velocity_m_s, float),
             acceleration_m_s2=None if sample.acceleration_m_s2 is None else np.array(sample.acceleration_m_s2, float),
-            quaternion=q / _norm(q),
+            quaternion=q / norm(q),
             angular_velocity_rad_s=np.array(sample.angular_velocity_rad_s, float))
         if clean.acceleration_m_s2 is not None:
             accel = clean.acceleration_m_s2            # the source's own: used as it is
@@ -272,7 +261,7 @@ class LeaderTracker:
             a = np.array(acceleration_m_s2, float)
         except (TypeError, ValueError):
             a = None
-        if a is None or a.shape != (3,) or not _finite(a) or not math.isfinite(t_rx_s):
+        if a is None or a.shape != (3,) or not all_finite(a) or not math.isfinite(t_rx_s):
             self.planned_rejected += 1
             return False
         self._planned = (_clamp_norm(a, self.max_accel_m_s2), float(t_rx_s))
@@ -373,7 +362,7 @@ class SeparationGuard:
         if own_velocity_m_s is None or other_velocity_m_s is None or not math.isfinite(self.brake_accel_m_s2):
             return r
         rel = np.asarray(own_position_m, float) - np.asarray(other_position_m, float)
-        n = _norm(rel)
+        n = norm(rel)
         if n < 1e-9:
             return r
         closing = -float(np.dot(np.asarray(own_velocity_m_s, float) - np.asarray(other_velocity_m_s, float), rel)) / n
@@ -383,7 +372,7 @@ class SeparationGuard:
 
     @staticmethod
     def _clear(s: np.ndarray, others: list[np.ndarray], radii: list[float]) -> bool:
-        return all(_norm(s - o) >= r for o, r in zip(others, radii))
+        return all(norm(s - o) >= r for o, r in zip(others, radii))
 
     def apply(self, own_position_m, setpoint_m, others: Mapping[Hashable, np.ndarray],
               own_velocity_m_s=None, others_velocity_m_s: Mapping[Hashable, np.ndarray] | None = None
@@ -406,7 +395,7 @@ class SeparationGuard:
         # the sphere larger, so this starts while there is room to brake).
         for o, r in zip(pos, radii):
             away = own - o
-            n_away = _norm(away)
+            n_away = norm(away)
             # ... only when the way leads further in than the vehicle already is (leaving is free)
             if 1e-9 < n_away < r and _segment_distance(o, own, s) < n_away - 1e-9:
                 s = o + (r + _PUSH_MARGIN_M) * away / n_away
@@ -416,14 +405,14 @@ class SeparationGuard:
                 return s, limited
             for o, r in zip(pos, radii):
                 d = s - o
-                n = _norm(d)
+                n = norm(d)
                 if n >= r:
                     continue
                 if n > 1e-9:
                     direction = d / n
                 else:
                     back = own - o
-                    nb = _norm(back)
+                    nb = norm(back)
                     direction = back / nb if nb > 1e-9 else np.array([0.0, 0.0, 1.0])
                 s = o + (r + _PUSH_MARGIN_M) * direction
                 limited = True
@@ -446,7 +435,7 @@ class SeparationGuard:
         hence the weight, and the vehicle closes again — the on/off chatter that threw the iLQR
         follower off (§3.2). Coincident vehicles (no direction): 0, the set-point guard lifts."""
         own = np.asarray(own_position_m, float)
-        n = _norm(own - np.asarray(other_position_m, float))
+        n = norm(own - np.asarray(other_position_m, float))
         if n < 1e-9:
             return 0.0
         radius = self.radius_m(own, other_position_m, own_velocity_m_s, other_velocity_m_s)
@@ -469,7 +458,7 @@ class SeparationGuard:
         position error builds only as the vehicle goes on."""
         own = np.asarray(own_position_m, float)
         rel = own - np.asarray(other_position_m, float)
-        n = _norm(rel)
+        n = norm(rel)
         if n < 1e-9 or weight <= 0.0:
             return np.zeros(3), np.zeros(3), 0.0
         u = rel / n

@@ -55,6 +55,7 @@ import math
 import numpy as np
 
 from onboard.model import quaternion as quat
+from onboard.model.vector import all_finite, norm
 
 __all__ = [
     "FrameError",
@@ -85,11 +86,9 @@ def _vec3(v, what: str) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (3,):
         raise FrameError(f"{what}: expected 3 components, got shape {a.shape}")
-    # math.isfinite on three floats: np.all(np.isfinite(a)) costs ~5x more, and every
-    # ODOMETRY of a team passes four vectors through here (200 messages/s per follower)
-    x, y, z = a.tolist()
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-        raise FrameError(f"{what}: non-finite component in {[x, y, z]}")
+    # every ODOMETRY of a team passes four vectors through here (200 messages/s per follower)
+    if not all_finite(a):
+        raise FrameError(f"{what}: non-finite component in {a.tolist()}")
     return a
 
 
@@ -173,9 +172,9 @@ def quaternion_from_ned_frd(q_ned_frd) -> np.ndarray:
     quaternion raises FrameError rather than producing an attitude.
     """
     a = np.asarray(q_ned_frd, dtype=float)
-    if a.shape != (4,) or not all(map(math.isfinite, a.tolist())):     # every team ODOMETRY: see _vec3
+    if a.shape != (4,) or not all_finite(a):
         raise FrameError(f"q_ned_frd: expected 4 finite components, got {a.tolist()}")
-    n = math.sqrt(float(a @ a))
+    n = norm(a)
     if n < 1e-6:
         raise FrameError(f"q_ned_frd: zero-norm quaternion {a.tolist()}")
     if n == math.inf:
