@@ -93,10 +93,9 @@ class RecordingNode:
         and the messages are the recorder's (`_decoded_messages`, in its writer thread when it
         has one, in order with the writes)."""
         core = self._node.core
-        decoded_tick = k % DECODED_EVERY_TICKS == 0
-        truth = self._truth()[0:10].copy() if decoded_tick and self._truth is not None else None
+        truth = self._truth()[0:10].copy() if k % DECODED_EVERY_TICKS == 0 and self._truth is not None else None
         self.recorder.defer(_decoded_messages, self._seen, k, t_s, core.mode, core.events, len(core.events), truth,
-                            core.last_state, core.last_reference, core.last_command, decoded_tick, self._frame)
+                            core.last_state, core.last_reference, core.last_command, self._frame)
 
     def close(self) -> None:
         try:
@@ -164,7 +163,7 @@ class RecordingAutopilot:
                 rec.write(f"/mavlink/{i}/tx", t_s, {"link": i, "t_s": t_s, "data": buf, "msg": msg.get_type()})
 
 
-def _decoded_messages(seen, k, t_s, mode, events, n_events, truth, st, ref, command, decoded_tick, frame):
+def _decoded_messages(seen, k, t_s, mode, events, n_events, truth, st, ref, command, frame):
     """The decoded channels of one tick from RecordingNode._decoded's snapshot; `seen` (the
     mode and the number of events told so far) is updated here, in the order of the ticks."""
     out = []
@@ -176,7 +175,7 @@ def _decoded_messages(seen, k, t_s, mode, events, n_events, truth, st, ref, comm
         for ev in events[seen["n_events"]:n_events]:
             out.append(("/tandem/events", t_s, {"t_s": ev.t_s, "severity": ev.severity, "text": ev.text}))
         seen["n_events"] = n_events
-    if not decoded_tick:
+    if k % DECODED_EVERY_TICKS:
         return out                  # between the 10 Hz samples
     stamp = {"sec": int(t_s), "nsec": int(round((t_s - int(t_s)) * 1e9)) % 1000000000}
     if truth is not None:

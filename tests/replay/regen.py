@@ -159,7 +159,7 @@ def main(argv=None) -> int:
         changed = [n for n in new if _comparable(new[n]) != _comparable(old.get(n, {}))]
         for n in changed:
             print(f"{n}: differs from golden/summary.json", file=sys.stderr)
-            for line in _differences(old.get(n, {}), new[n]):
+            for line in _differences(_comparable(old.get(n, {})), _comparable(new[n])):
                 print(f"  {line}", file=sys.stderr)
         return 1 if changed else 0
     new = regenerate(GOLDEN, args.only)
@@ -171,11 +171,11 @@ def main(argv=None) -> int:
 
 def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
     """What a reviewer reads: each summary entry that changed, `key: old -> new` (a dict entry
-    per sub-key; the software-version-dependent size left out)."""
+    per sub-key)."""
     out = []
     for key in sorted(set(old) | set(new)):
         a, b = old.get(key), new.get(key)
-        if a == b or (not prefix and key == "bytes"):
+        if a == b:
             continue
         if isinstance(a, dict) and isinstance(b, dict):
             out += _differences(a, b, f"{prefix}{key}.")

@@ -279,11 +279,11 @@ def test_sim_vehicle_refly_cli(tmp_path, capsys):
 
 
 def test_regen_check_says_what_changed_in_a_summary():
-    from tests.replay.regen import _differences
+    from tests.replay.regen import _comparable, _differences
     old = {"bytes": 100, "ticks": 10, "messages": {"/tandem/state": 50, "/asctec/uplink": 9},
            "output_sha256": {"/asctec/uplink": "aa"}, "modes": ["flying"]}
     new = {"bytes": 90, "ticks": 10, "messages": {"/tandem/state": 10, "/asctec/uplink": 9, "/tf": 10},
            "output_sha256": {"/asctec/uplink": "bb"}, "modes": ["flying"]}
-    assert _differences(old, new) == ["messages./tandem/state: 50 -> 10", "messages./tf: None -> 10",
+    assert _differences(_comparable(old), _comparable(new)) == ["messages./tandem/state: 50 -> 10", "messages./tf: None -> 10",
                                       "output_sha256./asctec/uplink: 'aa' -> 'bb'"]
     assert _differences(old, old) == []

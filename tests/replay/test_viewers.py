@@ -150,7 +150,7 @@ def test_a_tick_without_reference_leaves_the_reference_out():
     for ref, has_ref in ((None, False), (SimpleNamespace(position_m=[1.0, 2.0, 4.0]), True)):
         seen = {"mode": Mode.HOLDING.value, "n_events": 0}
         out = dict((topic, m) for topic, _, m in _decoded_messages(seen, 5, 0.1, Mode.HOLDING, [], 0, None,
-                                                                    st, ref, command, True, "hummingbird1"))
+                                                                    st, ref, command, "hummingbird1"))
         state = out["/tandem/state"]
         validator.validate(state)
         assert ("ref_z_m" in state) is has_ref and None not in state.values()
