@@ -50,7 +50,11 @@ def propagate_quaternion(q: np.ndarray, omega_body_rad_s: np.ndarray, dt_s: floa
     half = 0.5 * n * dt_s
     if n < 1e-12:
         return np.asarray(q, float).copy()
-    dq = np.concatenate(([math.cos(half)], math.sin(half) * w / n))
+    # dq = [cos ½nΔt, sin(½nΔt) ω/n] on floats, the array form's operations ((sin · ω_i) / n)
+    # in its order, so the same numbers: a follower propagates every teammate every tick
+    sh = math.sin(half)
+    w0, w1, w2 = w.tolist()
+    dq = np.array((math.cos(half), sh * w0 / n, sh * w1 / n, sh * w2 / n))
     out = multiply(np.asarray(q, dtype=np.float64), dq)
     return out / norm(out)
 
@@ -158,6 +162,7 @@ class LeaderTracker:
         self.planned_accepted = 0
         self.planned_rejected = 0
         self._was_timed_out = False
+        self._estimate_cache = None       # (what it depends on, estimate) of the last estimate()
         self.activity: LeaderActivity | None = None   # the source's own status; None: never heard
         self.activity_t_rx_s: float | None = None
         # said it flies (or takes off) at least once: only then is a landing a landing — a team
@@ -197,13 +202,16 @@ class LeaderTracker:
             self.rejected_stale += 1
             return False
         q = np.asarray(sample.quaternion, float)
-        clean = dataclasses.replace(
-            sample, t_source_s=t_src,
+        # dataclasses.replace(sample, ...) written out: it costs more than the rest of a receive
+        clean = LeaderState(
+            t_source_s=t_src,
             position_m=np.array(sample.position_m, float),
             velocity_m_s=np.array(sample.velocity_m_s, float),
             acceleration_m_s2=None if sample.acceleration_m_s2 is None else np.array(sample.acceleration_m_s2, float),
             quaternion=q / norm(q),
-            angular_velocity_rad_s=np.array(sample.angular_velocity_rad_s, float))
+            angular_velocity_rad_s=np.array(sample.angular_velocity_rad_s, float),
+            source_id=sample.source_id, jerk_m_s3=sample.jerk_m_s3,
+            angular_acceleration_rad_s2=sample.angular_acceleration_rad_s2)
         if clean.acceleration_m_s2 is not None:
             accel = clean.acceleration_m_s2            # the source's own: used as it is
             self._accel_filtered = None
@@ -301,18 +309,35 @@ class LeaderTracker:
         s = self._newest
         if s is None:
             return None
+        # A follower asks for the same instant more than once per tick (the separation guard's
+        # view of every vehicle, then its leader's for the set-point): the second time gets
+        # the same, read-only, object, as long as nothing it depends on has changed.
+        c = self._estimate_cache
+        if c is not None and c[0] == t_s and c[1] is s and c[2] is self._planned and c[3] is self._accel \
+                and c[4] == (self.timeout_s, self.clock_offset_s, self.propagate_attitude):
+            return c[5]
         dt = min(max(t_s - self._rx_time(s.t_source_s), 0.0), self.timeout_s)
-        a = self.acceleration_m_s2(t_s)
+        a = self.acceleration_m_s2(t_s)          # a copy
         q = propagate_quaternion(s.quaternion, s.angular_velocity_rad_s, dt) if self.propagate_attitude \
             else s.quaternion.copy()
-        return LeaderState(
+        # p + vΔt + ½aΔt², v + aΔt on floats: the array form's operations in its order
+        p0, p1, p2 = s.position_m.tolist()
+        v0, v1, v2 = s.velocity_m_s.tolist()
+        a0, a1, a2 = a.tolist()
+        out = LeaderState(
             t_source_s=s.t_source_s + dt,
-            position_m=s.position_m + s.velocity_m_s * dt + 0.5 * a * dt * dt,
-            velocity_m_s=s.velocity_m_s + a * dt,
-            acceleration_m_s2=a.copy(),
+            position_m=np.array((p0 + v0 * dt + 0.5 * a0 * dt * dt, p1 + v1 * dt + 0.5 * a1 * dt * dt,
+                                 p2 + v2 * dt + 0.5 * a2 * dt * dt)),
+            velocity_m_s=np.array((v0 + a0 * dt, v1 + a1 * dt, v2 + a2 * dt)),
+            acceleration_m_s2=a,
             quaternion=q,
             angular_velocity_rad_s=s.angular_velocity_rad_s.copy(),
             source_id=s.source_id)
+        for v in (out.position_m, out.velocity_m_s, a, q, out.angular_velocity_rad_s):
+            v.flags.writeable = False
+        self._estimate_cache = (t_s, s, self._planned, self._accel,
+                                (self.timeout_s, self.clock_offset_s, self.propagate_attitude), out)
+        return out
 
 
 class SeparationGuard:

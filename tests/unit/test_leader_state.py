@@ -120,6 +120,37 @@ def test_attitude_propagated_or_held():
     np.testing.assert_allclose(held.estimate(1.0).quaternion, [1, 0, 0, 0])
 
 
+def test_receive_keeps_every_field_of_the_sample():
+    # receive copies a sample field by field (dataclasses.replace written out): a field added to
+    # LeaderState must be carried too
+    import dataclasses
+    extra = dict(source_id=7, jerk_m_s3=np.array([0.1, 0.2, 0.3]), angular_acceleration_rad_s2=np.array([1.0, 2.0, 3.0]))
+    s = dataclasses.replace(sample(1.0, a=(0.5, 0.0, 0.0)), **extra)
+    tr = LeaderTracker()
+    assert tr.receive(s, 1.0)
+    for f in dataclasses.fields(LeaderState):
+        np.testing.assert_array_equal(getattr(tr.newest, f.name), getattr(s, f.name), err_msg=f.name)
+
+
+def test_an_estimate_asked_twice_is_computed_once_and_cannot_be_changed():
+    tr = LeaderTracker(timeout_s=2.0)
+    tr.receive(sample(0.0, v=(1.0, 0.0, 0.0), w=(0.0, 0.0, 0.5)), 0.0)
+    e = tr.estimate(0.3)
+    assert tr.estimate(0.3) is e                      # the same instant, nothing new: the same object
+    with pytest.raises(ValueError):
+        e.position_m[0] = 0.0                         # read-only: a caller cannot change the next one's
+    assert tr.estimate(0.31) is not e
+    # anything the estimate depends on makes a new one: a sample, a planned acceleration, the timeout
+    for change in (lambda: tr.receive(sample(0.1, v=(1.0, 0.0, 0.0)), 0.1),
+                   lambda: tr.receive_planned_acceleration([0.0, 1.0, 0.0], 0.3),
+                   lambda: setattr(tr, "timeout_s", 0.1)):
+        before = tr.estimate(0.3)
+        change()
+        after = tr.estimate(0.3)
+        assert after is not before
+        assert not np.array_equal(after.position_m, before.position_m)
+
+
 def test_timeout_exactly_and_rejoin():
     tr = LeaderTracker(timeout_s=1.0)
     tr.receive(sample(0.0), 0.0)
