@@ -94,6 +94,9 @@ class Participant:
 
 class ClockMaster:
     pipeline = True     # grant each onboard once its own serve has answered (False: after every serve)
+    # and grant each serve its next period as soon as its own onboard has answered, before the
+    # round's other onboards have (run_ahead; False: at the start of the next round)
+    run_ahead = True
 
     def __init__(self, address: str, *, speedup: float | None = None, max_stall_s: float = 30.0,
                  warn_after_s: float = 2.0, on_death: str = "abort", log=print):
@@ -118,6 +121,7 @@ class ClockMaster:
         self.pauses = 0
         self.paused_s = 0.0
         self.rounds = 0
+        self.ran_ahead = 0        # serve grants sent before their round (run())
         self.wall0: float | None = None
         self.wall_end: float | None = None
         self._pace_anchor: tuple[float, float] | None = None     # (wall, sim) the pacing counts from
@@ -192,25 +196,28 @@ class ClockMaster:
                     pass
                 p.sock.close()
 
-    def exchange(self, grants: dict[tuple[str, int], dict], busy_s=None, on_reply=None) -> dict[tuple[str, int], dict]:
+    def _send(self, key, msg) -> None:
+        p = self.participants.get(key)
+        if p is None:
+            return
+        try:
+            p.sock.sendall(encode(msg))
+        except OSError:
+            self._died(p)
+
+    def exchange(self, grants: dict[tuple[str, int], dict], busy_s=None, on_reply=None,
+                 sent=frozenset()) -> dict[tuple[str, int], dict]:
         """Send every grant, then wait for every answer (a participant removed meanwhile has
         none). Watches every connection, so a death anywhere is seen at once. `busy_s(replies)`:
         the wall time the answers say was work, not a stall (a pair run's horizon).
         `on_reply(key, reply)` may return further grants, sent at once and waited for too
-        (an onboard granted as soon as its own serve has answered)."""
+        (an onboard granted as soon as its own serve has answered). `sent`: the keys of
+        `grants` sent already (a serve run ahead): only waited for."""
         grants = dict(grants)
-
-        def send(key, msg) -> None:
-            p = self.participants.get(key)
-            if p is None:
-                return
-            try:
-                p.sock.sendall(encode(msg))
-            except OSError:
-                self._died(p)
-
+        send = self._send
         for key, msg in list(grants.items()):
-            send(key, msg)
+            if key not in sent:
+                send(key, msg)
         replies: dict[tuple[str, int], dict] = {}
         t_start = time.monotonic()
         warned = False
@@ -306,9 +313,25 @@ class ClockMaster:
         last_instant = None
         self.wall0 = time.monotonic()
         next_progress = 1.0
+        # Serves granted their next period already (run ahead): a serve's grant depends only on
+        # its own onboard's answer (the uplink it wrote, its next tick), so it may run while the
+        # round's other onboards still work and while this process routes the team radio — the
+        # two cores stay busy across the round's end. Only where nothing can end the flight
+        # before that period (see can_run_ahead), as fast as it goes, and in a flight that
+        # aborts on a death (`run`'s removals keep the round barrier).
+        ahead: set[int] = set()
+        run_ahead = self.pipeline and self.run_ahead and self.speedup is None and self.on_death == "abort"
 
         def over(instant) -> bool:
             return past_the_end(instant, t_end.values())
+
+        def can_run_ahead(r) -> bool:
+            # The loop ends after a round once its last instant is past every vehicle's t_end
+            # (past_the_end). The round's answers can only lower a known t_end to a second after
+            # a tick of it (a landing: runner.VehicleSim.record_tick), so with every t_end known
+            # before the round and this tick before the latest, this round cannot be the last.
+            ends = list(t_end.values())
+            return all(e is not None for e in ends) and float(r["t_s"]) < max(ends)
         try:
             while next_s:
                 t = min(next_s.values())
@@ -316,6 +339,8 @@ class ClockMaster:
                 self._pace(t)
                 self.sim_s = t
                 serve_grants = {("vehicle", v): {"op": "grant", "t_s": next_s[v], "uplink": uplink[v]} for v in group}
+                sent = {("vehicle", v) for v in group if v in ahead}
+                ahead.difference_update(group)
                 # The team radio's deliveries before t depend only on what was sent at earlier
                 # ticks: its fences are ready before any serve answers.
                 fences = {("onboard", v): {} for v in group}
@@ -330,7 +355,7 @@ class ClockMaster:
                 if not self.pipeline or over(t):
                     # this may be the last round (every instant of it is before t): hear every
                     # serve before any onboard ticks, as the in-process loop would stop here
-                    replies = self.exchange(serve_grants)
+                    replies = self.exchange(serve_grants, sent=sent)
                     grants = {}
                     instants = [last_instant]
                     for v in group:
@@ -353,8 +378,14 @@ class ClockMaster:
                         role, v = key
                         if role == "vehicle" and ("onboard", v) in self.participants:
                             return {("onboard", v): onboard_grant(v, r)}
+                        if role == "onboard" and run_ahead and can_run_ahead(r):
+                            # the grant the next round would send this serve, sent now
+                            self._send(("vehicle", v), {"op": "grant", "t_s": float(r["next_s"]),
+                                                        "uplink": r.get("uplink", [])})
+                            ahead.add(v)
+                            self.ran_ahead += 1
                         return None
-                    replies = self.exchange(serve_grants, on_reply=on_reply)
+                    replies = self.exchange(serve_grants, on_reply=on_reply, sent=sent)
                     replies = {k: r for k, r in replies.items() if k[0] == "onboard"}
                 sent = {}
                 for (_, v), r in replies.items():
@@ -437,7 +468,7 @@ class ClockMaster:
         wall = (self.wall_end or time.monotonic()) - (self.wall0 or time.monotonic())
         return {"clock": "lockstep", "sim_s": self.sim_s, "clock_wall_s": wall,
                 "realtime_factor": self.sim_s / wall if wall > 0 else float("inf"),
-                "pauses": self.pauses, "paused_s": self.paused_s, "rounds": self.rounds,
+                "pauses": self.pauses, "paused_s": self.paused_s, "rounds": self.rounds, "ran_ahead": self.ran_ahead,
                 "removed": list(self.removed), "pace_slept_s": self.pace_slept_s,
                 "pace_late_rounds": self.pace_late_rounds, "pace_rounds": self.pace_rounds}
 

@@ -456,7 +456,8 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
     result = FlightResult(scenario, condition, [results[s.id] for s in specs], run_wall, "processes")
     result.clock = {"clock": "lockstep", "speedup_requested": "max" if speedup is None else speedup,
                     "paused_s": stats["paused_s"], "pauses": stats["pauses"], "sim_s": stats["sim_s"],
-                    "startup_s": t_start - wall0, "cpu_s": run_cpu}
+                    "startup_s": t_start - wall0, "cpu_s": run_cpu,
+                    "serve_grants_ahead": stats["ran_ahead"]}
     if tmp is not None:
         tmp.cleanup()
     return result

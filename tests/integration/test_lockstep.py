@@ -272,18 +272,24 @@ def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
 @pytest.mark.parametrize("name", ["hinf-quat-formation1"])
 def test_a_team_round_without_a_barrier_is_the_same_flight(tmp_path, monkeypatch, name):
     # the master grants each onboard as soon as its own serve has answered (no barrier between
-    # the halves of a round): the same datagrams, the same truth, byte for byte, as the round
-    # that hears every serve first — and twice the same
+    # the halves of a round), and each serve its next period as soon as its own onboard has
+    # answered (run ahead, no barrier between rounds): the same datagrams, the same truth, byte
+    # for byte, as the rounds that hear every serve, then every onboard
     from sim_vehicle.flights.lockstep import ClockMaster
     sc = load_scenario(str(_short(tmp_path, name, 6.0)))
-    shas, figures = [], []
-    for i, pipeline in enumerate((True, False, True)):
+    shas, figures, ran_ahead = [], [], []
+    for i, (pipeline, run_ahead) in enumerate(((True, True), (False, False), (True, False))):
         monkeypatch.setattr(ClockMaster, "pipeline", pipeline)
+        monkeypatch.setattr(ClockMaster, "run_ahead", run_ahead)
         work = tmp_path / f"team{i}"
         j = fly_lockstep(sc, work_dir=work).to_json()
         shas.append({v.id: _sha(work / f"truth{v.id}.csv") for v in sc.vehicles})
         figures.append(_figures(j))
+        ran_ahead.append(j["serve_grants_ahead"])
         assert all(v["deadline_misses"] == 0 for v in j["vehicles"].values())
+    # run ahead for most of the flight (not before every vehicle's path has started, nor at its end)
+    rounds = 6.0 * sc.control_rate_hz * len(sc.vehicles)
+    assert ran_ahead[0] > 0.8 * rounds and ran_ahead[1] == ran_ahead[2] == 0, ran_ahead
     assert shas[0] == shas[1] == shas[2]
     assert figures[0] == figures[1] == figures[2]
 
