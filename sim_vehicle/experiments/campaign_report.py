@@ -3,7 +3,9 @@
 * the flights by status, per law (a law = the scenario, and the controller / iterations when
   swept);
 * the envelope: per law and swept number factor, the success rate at each value (grid) or
-  in each of up to 6 equal bins (sobol / lhs), and where it first drops below 100 %;
+  in each of up to 6 equal bins (sobol / lhs), and beside it the median and maximum of what
+  each success test measured (the worst-axis RMSE, the follower's distance error; the
+  median and minimum of the separation) — how far inside or past its limit the law is there;
 * success maps over each pair of swept number factors (the `seed` replicate is averaged),
   one panel per law: success-map-A-B.png;
 * the distribution of the worst position RMSE after capture (and of the follower's distance
@@ -21,6 +23,13 @@ import numpy as np
 
 BINS = 6
 NOT_MAPPED = ("seed",)
+# the results column each success test of campaign.classify reads
+SUCCESS_COLUMNS = {"rmse_after_capture_m": "worst_rmse_after_capture_m",
+                   "max_abs_error_after_capture_m": "worst_max_error_after_capture_m",
+                   "distance_rmse_after_capture_m": "worst_distance_rmse_after_capture_m",
+                   "distance_max_error_after_capture_m": "worst_distance_max_error_after_capture_m",
+                   "min_separation_m": "min_separation_m"}
+AT_LEAST = ("min_separation_m",)      # tests a flight passes at or above the limit
 
 
 def _col(table, name):
@@ -103,6 +112,9 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
         lines += ["## Envelope: success rate by factor value", "",
                   "Each cell: the share of the law's flights at that value (over every other factor) that "
                   "passed the success test; below 100 % is where the law breaks.", ""]
+    # what the success test measured, per law and level: how far past (or inside) the limit
+    tested = [(SUCCESS_COLUMNS[k], k, lim) for k, lim in meta["success"].items()
+              if SUCCESS_COLUMNS.get(k) in table.column_names]
     for k in numeric:
         vals = _col(table, k)
         r = ranges.get(k)
@@ -116,6 +128,20 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
                 cells.append(f"{100.0 * ok[mm].mean():.0f} %" if mm.any() else "—")
             lines.append(f"| {law} | " + " | ".join(cells) + " |")
         lines.append("")
+        for col, key, lim in tested:
+            v = _col(table, col).astype(float)
+            # the extreme on the failing side: the largest error, the smallest separation
+            worst, word = (np.min, "min") if key in AT_LEAST else (np.max, "max")
+            lines += [f"`{col}` (the test: {key} {lim:g}), median / {word} of the law's flights at each value:", "",
+                      "| law | " + " | ".join(labels) + " |", "|---|" + "---:|" * len(labels)]
+            for law in law_names:
+                cells = []
+                for j in range(len(labels)):
+                    x = v[(laws == law) & (idx == j)]
+                    x = x[np.isfinite(x)]
+                    cells.append(f"{_fmt(float(np.median(x)))} / {_fmt(float(worst(x)))}" if x.size else "—")
+                lines.append(f"| {law} | " + " | ".join(cells) + " |")
+            lines.append("")
 
     # -------- success maps
     figures = []

@@ -204,6 +204,28 @@ def test_interrupted_then_resumed_equals_the_uninterrupted_run(campaign_file, re
     _assert_rows_equal(_rows(out), reference[1])
 
 
+def test_the_report_says_what_the_success_test_measured_at_each_factor_value(reference):
+    # beside the success rate per law and value, the median / max of the tested figure: how far
+    # inside or past its limit the law is there (here LQR at 40 % of the mass: far past)
+    import statistics
+
+    from sim_vehicle.experiments.campaign_report import _fmt
+    out, rows = reference
+    report = (out / "report.md").read_text()
+    head = "`worst_rmse_after_capture_m` (the test: rmse_after_capture_m 0.05)"
+    assert head in report
+    table = report.split(head, 1)[1].split("\n\n", 2)[1].splitlines()
+    assert table[0] == "| law | 0.4 | 0.5 | 1 |"
+    for law in ("hinf-quat-path1", "lqr-path1"):
+        cells = []
+        for mass in (0.4, 0.5, 1.0):
+            v = [r["worst_rmse_after_capture_m"] for r in rows if r["scenario"] == law and r["mass_factor"] == mass]
+            cells.append(f"{_fmt(statistics.median(v))} / {_fmt(max(v))}")
+        assert f"| {law} | " + " | ".join(cells) + " |" in table
+    lqr_light = [r["worst_rmse_after_capture_m"] for r in rows if r["scenario"] == "lqr-path1" and r["mass_factor"] == 0.4]
+    assert min(lqr_light) > 0.05
+
+
 def test_three_failing_rows_re_fly_with_their_command(reference):
     out, rows = reference
     failing = [r for r in rows if r["status"] != "ok"][:3]
