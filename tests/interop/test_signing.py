@@ -67,7 +67,7 @@ def keyfile(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def signed(tmp_path_factory, keyfile):
     s = start_sitl(tmp_path_factory.mktemp("signed"), 1, "--signing-key", str(keyfile), "--unsigned-api", *SPEEDUP_4X,
-                   *SLOW_ARMING)      # MAVProxy's flight script pauses 2.5 s between arm and take-off
+                   *SLOW_ARMING)      # MAVProxy: arm and take-off are two typed commands (and an ACK) apart
     try:
         yield s
     finally:
@@ -202,8 +202,11 @@ def test_pymavlink_without_the_key_cannot_arm(signed, key):
 
 # ----------------------------------------------------------------------------- MAVProxy
 
-def _run_mavproxy(work: Path, port: int, script: list[tuple[str, float]]) -> str:
-    """MAVProxy on `port`, commands typed on its stdin with a pause after each; its console."""
+def _run_mavproxy(work: Path, port: int, script: list[tuple[str, float, str | None]]) -> str:
+    """MAVProxy on `port`, commands typed on its stdin; its console. After each command:
+    with `until` text, wait until the console shows it (what the step was for: an ACK, a
+    STATUSTEXT), at most `pause_s`; without, a fixed pause of `pause_s` (a wait for nothing
+    to happen)."""
     work.mkdir(parents=True, exist_ok=True)
     out_path = work / "mavproxy.out"
     env = dict(os.environ, HOME=str(work), MAVLINK20="1")
@@ -216,22 +219,27 @@ def _run_mavproxy(work: Path, port: int, script: list[tuple[str, float]]) -> str
         deadline = time.monotonic() + 20.0
         while "online system" not in out_path.read_text(errors="replace") and time.monotonic() < deadline:
             time.sleep(0.2)
-        for line, pause_s in script:
+        for line, pause_s, until in script:
+            seen = len(out_path.read_bytes())
             proc.stdin.write((line + "\n").encode())
             proc.stdin.flush()
             end = time.monotonic() + pause_s
             while time.monotonic() < end:
                 children.update(_children(proc.pid))
-                time.sleep(0.2)
+                if until is not None and until in out_path.read_bytes()[seen:].decode(errors="replace"):
+                    break
+                time.sleep(0.1)
     finally:
         _stop_mavproxy(proc, children, grace_s=5.0)
     return out_path.read_text(errors="replace")
 
 
-def _flight_script(passphrase: str) -> list[tuple[str, float]]:
-    return [(f"signing key {passphrase}", 1.5), ("arm throttle", 2.5),
-            ("long MAV_CMD_NAV_TAKEOFF 0 0 0 nan nan nan 489.2", 9.0),     # home is 488 m AMSL
-            ("long MAV_CMD_NAV_LAND 0 0 0 nan nan nan nan", 10.0)]
+def _flight_script(passphrase: str) -> list[tuple[str, float, str | None]]:
+    # each step waits for its outcome (at most the old fixed pause of the 1x vehicle, or more)
+    return [(f"signing key {passphrase}", 5.0, "Setup signing key"),
+            ("arm throttle", 10.0, "COMPONENT_ARM_DISARM: ACCEPTED"),
+            ("long MAV_CMD_NAV_TAKEOFF 0 0 0 nan nan nan 489.2", 20.0, "take-off complete"),     # home is 488 m AMSL
+            ("long MAV_CMD_NAV_LAND 0 0 0 nan nan nan nan", 20.0, "landed: motors stopped")]
 
 
 def test_mavproxy_with_the_passphrase_flies_it(signed, tmp_path):
@@ -249,7 +257,8 @@ def test_mavproxy_with_a_wrong_passphrase_cannot_arm(signed, tmp_path):
     try:
         n0 = sign_rej(obs)
         text = _run_mavproxy(tmp_path / "mp-wrong", signed.gcs_port,
-                             [("signing key some-other-passphrase", 1.5), ("arm throttle", 3.0)])
+                             [("signing key some-other-passphrase", 5.0, "Setup signing key"),
+                              ("arm throttle", 3.0, None)])      # 3 s for an answer that must not come
         assert "Setup signing key" in text and "ARM_DISARM: ACCEPTED" not in text, text
         drain(obs)
         hb = recv(obs, "HEARTBEAT", 3.0)
