@@ -1,9 +1,9 @@
 """The vehicle's time as ground stations read it, with pymavlink on a real `sim_vehicle run`
 (docs/mavlink.md, "Time"): the QGroundControl-style connection probe (a heartbeat, then
 SYSTEM_TIME), `time_boot_ms` on the vehicle's clock at 1x and at `--speedup 4`, TIMESYNC on
-the same clock, MAVProxy's `takeoff 2` (param7 = 2 m AMSL, below home) flown as PX4 flies it,
-and the ground-station failsafe at `--speedup 4`: silent with a live 1 Hz ground station, on
-time once it stops.
+the same clock, MAVProxy's `takeoff 2` (param7 = 2 m AMSL, below home) flown as PX4 flies it
+(behaviour, not pacing: on the 4x vehicle), and the ground-station failsafe at `--speedup 4`:
+silent with a live 1 Hz ground station, on time once it stops.
 """
 
 from __future__ import annotations
@@ -152,11 +152,13 @@ def test_timesync_answers_on_the_clock_of_time_boot_ms(run_1x):
         c.close()
 
 
-def test_mavproxy_takeoff_2_flies_to_the_minimum_takeoff_altitude(run_1x):
+def test_mavproxy_takeoff_2_flies_to_the_minimum_takeoff_altitude(run_4x):
     """MAVProxy's `takeoff 2` is COMMAND_LONG NAV_TAKEOFF with params 1–6 zero and param7 = 2
     (its mavproxy_cmdlong.cmd_takeoff); PX4 reads param7 as AMSL, far below a home at 488 m,
-    so it takes off to home + MIS_TAKEOFF_ALT, saying "Using minimum takeoff altitude"."""
-    c = _connect(run_1x)
+    so it takes off to home + MIS_TAKEOFF_ALT, saying "Using minimum takeoff altitude".
+    (Behaviour, not pacing: flown on the 4x vehicle, which this client keeps alive with its
+    1 Hz heartbeat while it waits.)"""
+    c = _connect(run_4x)
     minimum = tandem_parameters().get("MIS_TAKEOFF_ALT")
     try:
         assert _until(c, "HOME_POSITION", 10.0) is not None
@@ -169,8 +171,8 @@ def test_mavproxy_takeoff_2_flies_to_the_minimum_takeoff_altitude(run_1x):
         assert text is not None and f"{minimum:.2f}" in text.text
         assert text.severity == M.MAV_SEVERITY_CRITICAL
         if not (_in_mode(c, "TAKEOFF", 5.0) and _in_mode(c, "LOITER", 25.0)):
-            _skip_if_the_host_stalled(run_1x)
-            raise AssertionError(run_1x.logs())
+            _skip_if_the_host_stalled(run_4x)
+            raise AssertionError(run_4x.logs())
         pos = _until(c, "GLOBAL_POSITION_INT", 3.0)
         assert abs(pos.relative_alt * 1e-3 - minimum) < 0.15, pos
         c.set_mode("LAND")
