@@ -25,11 +25,12 @@ import dataclasses
 import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from sim_vehicle.links.ports import free_udp_port  # noqa: F401  (the launchers' and tests' import)
 
 PR_SET_PDEATHSIG = 1
 STOP_GRACE_S = 3.0
@@ -85,13 +86,6 @@ def describe_returncode(rc: int | None) -> str:
             name = f"signal {-rc}"
         return f"exit code {rc} (killed by {name})"
     return f"exit code {rc}"
-
-
-def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port on `host` the OS says is free now (bound and released)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind((host, 0))
-        return sock.getsockname()[1]
 
 
 def stop_process(proc: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> None:

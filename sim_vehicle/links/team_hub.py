@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from sim_vehicle.links.impairment import ImpairedChannel, Impairment
+from sim_vehicle.links.ports import free_udp_port
 
 _IDLE_WAIT_S = 0.05
 
@@ -130,9 +131,9 @@ class LockstepHub:
         self.members = list(members)
         self.local_ports: dict[int, int] = {}
         for vid in self.members:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                s.bind((host, 0))
-                self.local_ports[vid] = s.getsockname()[1]
+            # each member's own port, which the member binds later: outside the ephemeral range,
+            # so that no socket bound meanwhile takes it (links/ports.py)
+            self.local_ports[vid] = free_udp_port(host)
         self._vid_of_port = {port: vid for vid, port in self.local_ports.items()}
         base = np.random.SeedSequence([seed, 4242])
         self.channels: dict[tuple[int, int], ImpairedChannel] = {}

@@ -1,0 +1,45 @@
+"""Free UDP ports for the processes of a run, picked so that nothing else takes them meanwhile.
+
+A port found by binding port 0 and releasing it is in the kernel's ephemeral range, which the
+kernel hands out again to the next socket bound to port 0 anywhere on the host — another
+vehicle's, another test's — before the process it was meant for binds it ("Address already
+in use": the team hub's member ports, the mocap and ground-station ports of a run). A random
+port below that range, checked free, is taken only by an explicit bind to that very port.
+"""
+
+from __future__ import annotations
+
+import random
+import socket
+
+LOWEST_PORT = 10000               # below: registered services more often
+_DEFAULT_EPHEMERAL_LOW = 32768    # Linux's default ip_local_port_range starts here (IANA's at 49152)
+_TRIES = 64
+
+
+def ephemeral_low() -> int:
+    """The first port of the kernel's ephemeral range (Linux: /proc; elsewhere 32768)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as fh:
+            return int(fh.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return _DEFAULT_EPHEMERAL_LOW
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port on `host` that is free now and outside the ephemeral range (see above); the
+    OS's own pick (bound and released) if that range leaves no room or no try succeeds."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    high = ephemeral_low()
+    rng = random.SystemRandom()
+    for _ in range(_TRIES if high - LOWEST_PORT > 1000 else 0):
+        port = rng.randrange(LOWEST_PORT, high)
+        with socket.socket(family, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind((host, port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(family, socket.SOCK_DGRAM) as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
