@@ -10,17 +10,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs.cli import main
 from gcs.tlogview import summarize_tlog
 from onboard.guidance.paths import PATHS
+from sim_vehicle.links.ports import free_udp_port
 from test_gcs_protocols import ParamPeer, PARAMS, ScriptedVehicle, ack
 
 M = mavlink2
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @pytest.fixture

@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.links.mavlink.endpoints import EndpointError, open_endpoint
 from onboard.links.mavlink.tlog import TlogWriter
+from sim_vehicle.links.ports import free_udp_port as free_port
 
 M = mavlink2
 KEY = bytes(range(1, 33))
@@ -21,12 +22,6 @@ KEY = bytes(range(1, 33))
 
 def hb(mode=0):
     return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, mode, 3, 3)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def read_until(ep, n=1, timeout_s=2.0):
