@@ -69,6 +69,12 @@ def past_the_end(instant, ends) -> bool:
     return instant is not None and bool(ends) and all(e is not None for e in ends) and instant >= max(ends)
 
 
+def _serve_grant(t_s: float, uplink) -> dict:
+    """A serve's grant: run every instant up to the onboard's tick at t_s, after taking in the
+    uplink the onboard wrote at its last one ((t, length) per write)."""
+    return {"op": "grant", "t_s": t_s, "uplink": uplink}
+
+
 class LockstepError(RuntimeError):
     """The lock-step flight cannot go on; carries the reason (and who caused it)."""
 
@@ -121,7 +127,7 @@ class ClockMaster:
         self.pauses = 0
         self.paused_s = 0.0
         self.rounds = 0
-        self.ran_ahead = 0        # serve grants sent before their round (run())
+        self.serve_grants_ahead = 0       # serve grants sent before their round (run())
         self.wall0: float | None = None
         self.wall_end: float | None = None
         self._pace_anchor: tuple[float, float] | None = None     # (wall, sim) the pacing counts from
@@ -338,8 +344,8 @@ class ClockMaster:
                 group = [v for v in sorted(next_s) if next_s[v] == t]
                 self._pace(t)
                 self.sim_s = t
-                serve_grants = {("vehicle", v): {"op": "grant", "t_s": next_s[v], "uplink": uplink[v]} for v in group}
-                sent = {("vehicle", v) for v in group if v in ahead}
+                serve_grants = {("vehicle", v): _serve_grant(next_s[v], uplink[v]) for v in group}
+                granted_ahead = {("vehicle", v) for v in group if v in ahead}
                 ahead.difference_update(group)
                 # The team radio's deliveries before t depend only on what was sent at earlier
                 # ticks: its fences are ready before any serve answers.
@@ -355,7 +361,7 @@ class ClockMaster:
                 if not self.pipeline or over(t):
                     # this may be the last round (every instant of it is before t): hear every
                     # serve before any onboard ticks, as the in-process loop would stop here
-                    replies = self.exchange(serve_grants, sent=sent)
+                    replies = self.exchange(serve_grants, sent=granted_ahead)
                     grants = {}
                     instants = [last_instant]
                     for v in group:
@@ -380,12 +386,11 @@ class ClockMaster:
                             return {("onboard", v): onboard_grant(v, r)}
                         if role == "onboard" and run_ahead and can_run_ahead(r):
                             # the grant the next round would send this serve, sent now
-                            self._send(("vehicle", v), {"op": "grant", "t_s": float(r["next_s"]),
-                                                        "uplink": r.get("uplink", [])})
+                            self._send(("vehicle", v), _serve_grant(float(r["next_s"]), r.get("uplink", [])))
                             ahead.add(v)
-                            self.ran_ahead += 1
+                            self.serve_grants_ahead += 1
                         return None
-                    replies = self.exchange(serve_grants, on_reply=on_reply, sent=sent)
+                    replies = self.exchange(serve_grants, on_reply=on_reply, sent=granted_ahead)
                     replies = {k: r for k, r in replies.items() if k[0] == "onboard"}
                 sent = {}
                 for (_, v), r in replies.items():
@@ -468,7 +473,8 @@ class ClockMaster:
         wall = (self.wall_end or time.monotonic()) - (self.wall0 or time.monotonic())
         return {"clock": "lockstep", "sim_s": self.sim_s, "clock_wall_s": wall,
                 "realtime_factor": self.sim_s / wall if wall > 0 else float("inf"),
-                "pauses": self.pauses, "paused_s": self.paused_s, "rounds": self.rounds, "ran_ahead": self.ran_ahead,
+                "pauses": self.pauses, "paused_s": self.paused_s, "rounds": self.rounds,
+                "serve_grants_ahead": self.serve_grants_ahead,
                 "removed": list(self.removed), "pace_slept_s": self.pace_slept_s,
                 "pace_late_rounds": self.pace_late_rounds, "pace_rounds": self.pace_rounds}
 

@@ -29,7 +29,8 @@ from sim_vehicle.flights.runner import (FlightError, FlightResult, VehicleResult
                                  reference_quaternion)
 from sim_vehicle.experiments.scenario import Scenario
 from sim_vehicle.flights.stall_probe import StallProbe
-from sim_vehicle.flights.supervisor import StartupError, free_udp_port, read_endpoints, stop_process
+from sim_vehicle.flights.supervisor import StartupError, read_endpoints, stop_process
+from sim_vehicle.links.ports import free_udp_port
 
 STARTUP_TIMEOUT_S = 60.0
 FLYING_MODES = ("flying", "following", "holding")
@@ -457,7 +458,7 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
     result.clock = {"clock": "lockstep", "speedup_requested": "max" if speedup is None else speedup,
                     "paused_s": stats["paused_s"], "pauses": stats["pauses"], "sim_s": stats["sim_s"],
                     "startup_s": t_start - wall0, "cpu_s": run_cpu,
-                    "serve_grants_ahead": stats["ran_ahead"]}
+                    "serve_grants_ahead": stats["serve_grants_ahead"]}
     if tmp is not None:
         tmp.cleanup()
     return result
