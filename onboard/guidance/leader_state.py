@@ -162,7 +162,7 @@ class LeaderTracker:
         self.planned_accepted = 0
         self.planned_rejected = 0
         self._was_timed_out = False
-        self._estimate_cache = None       # (what it depends on, estimate) of the last estimate()
+        self._estimate_cache = None       # (inputs, settings, estimate) of the last estimate()
         self.activity: LeaderActivity | None = None   # the source's own status; None: never heard
         self.activity_t_rx_s: float | None = None
         # said it flies (or takes off) at least once: only then is a landing a landing — a team
@@ -312,10 +312,11 @@ class LeaderTracker:
         # A follower asks for the same instant more than once per tick (the separation guard's
         # view of every vehicle, then its leader's for the set-point): the second time gets
         # the same, read-only, object, as long as nothing it depends on has changed.
+        inputs = (s, self._planned, self._accel)          # replaced, never changed in place
+        settings = (t_s, self.timeout_s, self.clock_offset_s, self.propagate_attitude)
         c = self._estimate_cache
-        if c is not None and c[0] == t_s and c[1] is s and c[2] is self._planned and c[3] is self._accel \
-                and c[4] == (self.timeout_s, self.clock_offset_s, self.propagate_attitude):
-            return c[5]
+        if c is not None and c[1] == settings and all(x is y for x, y in zip(c[0], inputs)):
+            return c[2]
         dt = min(max(t_s - self._rx_time(s.t_source_s), 0.0), self.timeout_s)
         a = self.acceleration_m_s2(t_s)          # a copy
         q = propagate_quaternion(s.quaternion, s.angular_velocity_rad_s, dt) if self.propagate_attitude \
@@ -335,8 +336,7 @@ class LeaderTracker:
             source_id=s.source_id)
         for v in (out.position_m, out.velocity_m_s, a, q, out.angular_velocity_rad_s):
             v.flags.writeable = False
-        self._estimate_cache = (t_s, s, self._planned, self._accel,
-                                (self.timeout_s, self.clock_offset_s, self.propagate_attitude), out)
+        self._estimate_cache = (inputs, settings, out)
         return out
 
 
