@@ -21,6 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_vehicle.experiments.campaign import read_results  # noqa: E402
+from sim_vehicle.experiments.campaign_report import column  # noqa: E402
 
 
 def _pct(mask: np.ndarray, of: np.ndarray) -> str:
@@ -33,8 +34,7 @@ def _cm(values: np.ndarray, of: np.ndarray, how=np.median) -> str:
 
 
 def _cols(table, *names):
-    return [np.array(table.column(n).to_pylist(), dtype=object if n in ("scenario", "status") else float)
-            for n in names]
+    return [column(table, n) for n in names]
 
 
 def formation(table) -> None:

@@ -95,6 +95,14 @@ SUCCESS_KEYS = {
     "min_separation_m": "every follower's smallest distance to any other vehicle >= this (m)",
     "caught_s": "every vehicle caught its reference within this (s)",
 }
+# the results column each success test reads (classify's derived columns; caught_s is per
+# vehicle), and the tests a flight passes at or above the limit rather than at or below
+SUCCESS_COLUMNS = {"rmse_after_capture_m": "worst_rmse_after_capture_m",
+                   "max_abs_error_after_capture_m": "worst_max_error_after_capture_m",
+                   "distance_rmse_after_capture_m": "worst_distance_rmse_after_capture_m",
+                   "distance_max_error_after_capture_m": "worst_distance_max_error_after_capture_m",
+                   "min_separation_m": "min_separation_m"}
+AT_LEAST = ("min_separation_m",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -340,11 +348,12 @@ def classify(data: dict, success: dict, diverged_m: float) -> tuple[str, str, di
     worst_rmse = _worst(data, "rmse_after_capture")
     worst_max = _worst(data, "max_abs_error_after_capture")
     followers = [v["formation"] for v in data["vehicles"].values() if "formation" in v]
-    derived = {"worst_rmse_after_capture_m": worst_rmse, "worst_max_error_after_capture_m": worst_max}
+    col = SUCCESS_COLUMNS
+    derived = {col["rmse_after_capture_m"]: worst_rmse, col["max_abs_error_after_capture_m"]: worst_max}
     if followers:
-        derived["worst_distance_rmse_after_capture_m"] = max(f["distance_rmse_after_capture_m"] for f in followers)
-        derived["worst_distance_max_error_after_capture_m"] = max(f["distance_max_error_after_capture_m"] for f in followers)
-        derived["min_separation_m"] = min(f["min_separation_m"] for f in followers)
+        for k in ("distance_rmse_after_capture_m", "distance_max_error_after_capture_m"):
+            derived[col[k]] = max(f[k] for f in followers)
+        derived[col["min_separation_m"]] = min(f["min_separation_m"] for f in followers)
     if not (math.isfinite(worst_max) and math.isfinite(worst_rmse)) or worst_max > diverged_m:
         return "diverged", f"max |position error| after capture {worst_max:.3g} m > diverged_m {diverged_m:g} m", derived
     why = []
@@ -354,11 +363,11 @@ def classify(data: dict, success: dict, diverged_m: float) -> tuple[str, str, di
         elif k == "max_abs_error_after_capture_m" and not worst_max <= lim:
             why.append(f"max |position error| after capture {worst_max:.4g} m > {lim:g}")
         elif k in ("distance_rmse_after_capture_m", "distance_max_error_after_capture_m") and followers:
-            v = derived["worst_" + k]
+            v = derived[col[k]]
             if not v <= lim:
                 why.append(f"follower {k} {v:.4g} m > {lim:g}")
-        elif k == "min_separation_m" and followers and not derived["min_separation_m"] >= lim:
-            why.append(f"min separation {derived['min_separation_m']:.4g} m < {lim:g}")
+        elif k == "min_separation_m" and followers and not derived[col[k]] >= lim:
+            why.append(f"min separation {derived[col[k]]:.4g} m < {lim:g}")
         elif k == "caught_s":
             caught = [v.get("caught_s") for v in data["vehicles"].values()]
             if any(c is None or not c <= lim for c in caught):
@@ -702,5 +711,7 @@ def sweep(campaign_path: str | Path, out_dir: str | Path, *, workers: int = 1, s
                            _peak_rss_mb(), interrupted)
     if report and not interrupted:
         from sim_vehicle.experiments.campaign_report import write_report
-        write_report(out, meta, table, summary)
+        write_report(out, meta, table, summary,
+                     tested=[(SUCCESS_COLUMNS[k], k, lim, k in AT_LEAST) for k, lim in camp.success.items()
+                             if k in SUCCESS_COLUMNS])
     return summary

@@ -23,16 +23,11 @@ import numpy as np
 
 BINS = 6
 NOT_MAPPED = ("seed",)
-# the results column each success test of campaign.classify reads
-SUCCESS_COLUMNS = {"rmse_after_capture_m": "worst_rmse_after_capture_m",
-                   "max_abs_error_after_capture_m": "worst_max_error_after_capture_m",
-                   "distance_rmse_after_capture_m": "worst_distance_rmse_after_capture_m",
-                   "distance_max_error_after_capture_m": "worst_distance_max_error_after_capture_m",
-                   "min_separation_m": "min_separation_m"}
-AT_LEAST = ("min_separation_m",)      # tests a flight passes at or above the limit
 
 
-def _col(table, name):
+def column(table, name):
+    """A results column as an array: strings as objects, numbers as floats (nulls NaN); None
+    when the table has no such column."""
     if name not in table.column_names:
         return None
     c = table.column(name)
@@ -71,7 +66,9 @@ def _fmt(v) -> str:
     return f"{v:.4f}" if abs(v) >= 1e-3 or v == 0 else f"{v:.2e}"
 
 
-def write_report(out: Path, meta: dict, table, summary) -> Path:
+def write_report(out: Path, meta: dict, table, summary, tested=()) -> Path:
+    """`tested`: (results column, success key, limit, passes at or above it) of each success
+    test (campaign.SUCCESS_COLUMNS): the envelope shows what each measured beside its rate."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -79,7 +76,7 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
     out = Path(out)
     swept = list(meta["factors"])
     n = table.num_rows
-    status = _col(table, "status") if n else np.array([], dtype=object)
+    status = column(table, "status") if n else np.array([], dtype=object)
     ok = status == "ok"
     varied = [k for k in swept if isinstance(meta["factors"][k], dict) or len(meta["factors"][k]) > 1]
     laws = law_labels(table, varied) if n else np.array([], dtype=object)
@@ -112,11 +109,9 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
         lines += ["## Envelope: success rate by factor value", "",
                   "Each cell: the share of the law's flights at that value (over every other factor) that "
                   "passed the success test; below 100 % is where the law breaks.", ""]
-    # what the success test measured, per law and level: how far past (or inside) the limit
-    tested = [(SUCCESS_COLUMNS[k], k, lim) for k, lim in meta["success"].items()
-              if SUCCESS_COLUMNS.get(k) in table.column_names]
+    tested = [t for t in tested if t[0] in table.column_names]
     for k in numeric:
-        vals = _col(table, k)
+        vals = column(table, k)
         r = ranges.get(k)
         idx, labels = _levels(vals, r is not None, *(r["min"], r["max"]) if r else (None, None))
         lines += [f"### `{k}`", "", "| law | " + " | ".join(labels) + " |", "|---|" + "---:|" * len(labels)]
@@ -128,10 +123,10 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
                 cells.append(f"{100.0 * ok[mm].mean():.0f} %" if mm.any() else "—")
             lines.append(f"| {law} | " + " | ".join(cells) + " |")
         lines.append("")
-        for col, key, lim in tested:
-            v = _col(table, col).astype(float)
+        for col, key, lim, at_least in tested:
+            v = column(table, col).astype(float)
             # the extreme on the failing side: the largest error, the smallest separation
-            worst, word = (np.min, "min") if key in AT_LEAST else (np.max, "max")
+            worst, word = (np.min, "min") if at_least else (np.max, "max")
             lines += [f"`{col}` (the test: {key} {lim:g}), median / {word} of the law's flights at each value:", "",
                       "| law | " + " | ".join(labels) + " |", "|---|" + "---:|" * len(labels)]
             for law in law_names:
@@ -146,7 +141,7 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
     # -------- success maps
     figures = []
     for a, b in itertools.combinations(numeric, 2):
-        va, vb = _col(table, a), _col(table, b)
+        va, vb = column(table, a), column(table, b)
         ra, rb = ranges.get(a), ranges.get(b)
         ia, la = _levels(va, ra is not None, *(ra["min"], ra["max"]) if ra else (None, None))
         ib, lb = _levels(vb, rb is not None, *(rb["min"], rb["max"]) if rb else (None, None))
@@ -190,7 +185,7 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
         fig, axes = plt.subplots(1, len(metrics), figsize=(6.5 * len(metrics), 0.5 * len(law_names) + 2.2),
                                  squeeze=False)
         for ax, (k, title) in zip(axes.flat, metrics):
-            v = _col(table, k)
+            v = column(table, k)
             data = [np.clip(v[(laws == law) & np.isfinite(v)], 1e-5, None) for law in law_names]
             ax.boxplot([d if d.size else [np.nan] for d in data], vert=False, whis=(5, 95))
             ax.set_yticks(range(1, len(law_names) + 1), law_names, fontsize=7)
@@ -208,7 +203,7 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
         for law in law_names:
             cells = []
             for k, _ in metrics:
-                v = _col(table, k)[(laws == law)]
+                v = column(table, k)[(laws == law)]
                 v = v[np.isfinite(v)]
                 cells.append(" / ".join(_fmt(float(x)) for x in (np.median(v), np.percentile(v, 95), v.max()))
                              if v.size else "—")
@@ -221,7 +216,7 @@ def write_report(out: Path, meta: dict, table, summary) -> Path:
     commands = table.column("command").to_pylist() if n else []
     errors = table.column("error").to_pylist() if n else []
     rownum = table.column("row").to_pylist() if n else []
-    worst = _col(table, "worst_rmse_after_capture_m") if "worst_rmse_after_capture_m" in table.column_names else None
+    worst = column(table, "worst_rmse_after_capture_m") if "worst_rmse_after_capture_m" in table.column_names else None
 
     def describe(i):
         return ", ".join(f"{k}={fcols[k][i]:.4g}" if isinstance(fcols[k][i], float) else f"{k}={fcols[k][i]}"
