@@ -29,7 +29,8 @@ import time
 from pathlib import Path
 
 from sim_vehicle.experiments.scenario import Scenario
-from sim_vehicle.flights.supervisor import StartupError, Supervisor, describe_returncode, free_udp_port, read_endpoints
+from sim_vehicle.flights.supervisor import StartupError, Supervisor, describe_returncode, read_endpoints
+from sim_vehicle.links.ports import free_udp_port
 
 SPACING_M = 2.0                      # vehicle i at y = -SPACING_M * i (east of vehicle 0)
 SERVE_STARTUP_TIMEOUT_S = 60.0

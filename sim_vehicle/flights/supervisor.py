@@ -30,8 +30,6 @@ import sys
 import time
 from pathlib import Path
 
-from sim_vehicle.links.ports import free_udp_port  # noqa: F401  (the launchers' and tests' import)
-
 PR_SET_PDEATHSIG = 1
 STOP_GRACE_S = 3.0
 

@@ -13,7 +13,8 @@ import sys
 
 import pytest
 
-from sim_vehicle.flights.supervisor import free_udp_port, read_endpoints, stop_process
+from sim_vehicle.flights.supervisor import read_endpoints, stop_process
+from sim_vehicle.links.ports import free_udp_port
 
 pytestmark = pytest.mark.processes
 

@@ -17,7 +17,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from sim_vehicle.flights.supervisor import free_udp_port
+from sim_vehicle.links.ports import free_udp_port
 
 pytestmark = pytest.mark.processes
 

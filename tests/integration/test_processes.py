@@ -18,7 +18,8 @@ import pytest
 from onboard.links.asctec import protocol as hl
 from onboard.links.capture import DOWNLINK, UPLINK, read_capture
 
-from sim_vehicle.flights.processes import _read_endpoints, free_udp_port, fly_processes
+from sim_vehicle.flights.processes import _read_endpoints, fly_processes
+from sim_vehicle.links.ports import free_udp_port
 from sim_vehicle.flights.runner import fly_in_process
 from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
 

@@ -17,7 +17,8 @@ from pymavlink import mavutil
 from onboard.recording.reader import read_recording
 from onboard.recording.replay import replay_file
 from sim_vehicle.experiments.scenario import SCENARIO_DIR
-from sim_vehicle.flights.processes import _read_endpoints, free_udp_port
+from sim_vehicle.flights.processes import _read_endpoints
+from sim_vehicle.links.ports import free_udp_port
 
 from tests.integration.test_processes import _wait_line
 
