@@ -24,6 +24,22 @@ from tests.support.team_safety import (LEADER_TIMEOUT_S, PERIOD_S, SPEEDUP, asse
 pytestmark = pytest.mark.processes
 
 
+def assert_holds_in_time(s, leader_mode: str, since_wall_s: float, what: str) -> None:
+    """The follower holding within TDM_FOL_TO_S + one control period of the leader's entering
+    `leader_mode` (both on the run's one simulated clock)."""
+    held = first_t(flight(s, 2), "holding", since_wall_s)
+    began = first_t(flight(s, 1), leader_mode, since_wall_s)
+    print(f"{what}: the leader {leader_mode} at t {began:.3f} s, the follower holding {held - began:.3f} s later")
+    assert held - began <= LEADER_TIMEOUT_S + PERIOD_S + 1e-9
+
+
+def fly_the_leader_again(s, rejoins: int) -> None:
+    """The leader armed and up at 1.5 m again; the follower's `rejoins`-th rejoin follows."""
+    ok(gcs(s, "--sysid", "1", "arm"))
+    ok(gcs(s, "--sysid", "1", "takeoff", "1.5", "--wait", "--wait-timeout-s", "40"))
+    wait_count(s, 2, "leader 1 back: rejoining the formation", rejoins, 5.0)
+
+
 def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tmp_path):
     with running_sitl(2, "--keep-going", *SPEEDUP, tmp=tmp_path) as s:
         fly_formation(s)
@@ -34,15 +50,10 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         fig = assert_safe_follower(s, t_land)
         m = wait_log(s, 2, r"leader 1 (landing|landed|disarmed): holding at (\d+\.\d+) m", 1.0)
         print(f"leader landed: follower '{m.group(0)}', {fig}")
-        held = first_t(flight(s, 2), "holding", t_land)
-        began = first_t(flight(s, 1), "landing", t_land)
-        print(f"leader landing at t {began:.3f} s, follower holding {held - began:.3f} s later")
-        assert held - began <= LEADER_TIMEOUT_S + PERIOD_S + 1e-9
+        assert_holds_in_time(s, "landing", t_land, "leader landing")
 
         # the leader flies again: the follower rejoins on its own
-        ok(gcs(s, "--sysid", "1", "arm"))
-        ok(gcs(s, "--sysid", "1", "takeoff", "1.5", "--wait", "--wait-timeout-s", "40"))
-        wait_count(s, 2, "leader 1 back: rejoining the formation", 1, 5.0)
+        fly_the_leader_again(s, rejoins=1)
 
         # 3a. the leader's mocap cut: its level descent (a failsafe); the follower holds
         serve1 = next(pid for pid, cmd in s.children.items() if " serve " in cmd and "--vehicle-id 1 " in cmd)
@@ -52,16 +63,11 @@ def test_leader_landing_mocap_loss_and_kill_leave_the_follower_holding_safely(tm
         wait_log(s, 1, r"landed after mocap loss: motors stopped", 15.0)
         os.kill(serve1, signal.SIGUSR1)         # the mocap back
         fig = assert_safe_follower(s, t_cut)
-        held = first_t(flight(s, 2), "holding", t_cut)
-        began = first_t(flight(s, 1), "mocap_lost_descent", t_cut)
-        print(f"leader mocap lost: follower holding {held - began:.3f} s after the leader's descent began, {fig}")
-        assert held - began <= LEADER_TIMEOUT_S + PERIOD_S + 1e-9
+        assert_holds_in_time(s, "mocap_lost_descent", t_cut, f"leader mocap lost ({fig})")
 
         # 3b. the leader flies again, the follower rejoins; then the leader's process is killed
         time.sleep(1.0)
-        ok(gcs(s, "--sysid", "1", "arm"))
-        ok(gcs(s, "--sysid", "1", "takeoff", "1.5", "--wait", "--wait-timeout-s", "40"))
-        wait_count(s, 2, "leader 1 back: rejoining the formation", 2, 5.0)
+        fly_the_leader_again(s, rejoins=2)
         onboard1 = next(pid for pid, cmd in s.children.items() if "onboard.cli" in cmd and "--id 1 " in cmd)
         t_kill = time.time()
         os.kill(onboard1, signal.SIGKILL)

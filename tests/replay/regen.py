@@ -156,10 +156,10 @@ def main(argv=None) -> int:
     if args.check:
         with tempfile.TemporaryDirectory() as d:
             new = regenerate(Path(d), args.only)
-        changed = [n for n in new if _comparable(new[n]) != _comparable(old.get(n, {}))]
-        for n in changed:
+        changed = {n: d for n in new if (d := _differences(_comparable(old.get(n, {})), _comparable(new[n])))}
+        for n, lines in changed.items():
             print(f"{n}: differs from golden/summary.json", file=sys.stderr)
-            for line in _differences(_comparable(old.get(n, {})), _comparable(new[n])):
+            for line in lines:
                 print(f"  {line}", file=sys.stderr)
         return 1 if changed else 0
     new = regenerate(GOLDEN, args.only)
