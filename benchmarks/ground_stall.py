@@ -38,7 +38,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim_vehicle.flights.supervisor import free_udp_port, read_endpoints, stop_process  # noqa: E402
+from sim_vehicle.flights.supervisor import read_endpoints, stop_process  # noqa: E402
+from sim_vehicle.links.ports import free_udp_port  # noqa: E402
 
 MODES = ("thrust-torque", "attitude")
 HOVER_TIMEOUT_S = 60.0     # onboard start → a steady hover at 1.5 m (exp-hover), at most

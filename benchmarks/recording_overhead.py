@@ -25,7 +25,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_vehicle.experiments.scenario import SCENARIO_DIR  # noqa: E402
-from sim_vehicle.flights.processes import _read_endpoints, free_udp_port  # noqa: E402
+from sim_vehicle.flights.processes import _read_endpoints  # noqa: E402
+from sim_vehicle.links.ports import free_udp_port  # noqa: E402
 
 
 def fly(work: Path, duration_s: float, record: bool) -> dict:
