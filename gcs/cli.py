@@ -1,6 +1,6 @@
 """``gcs``: the ground-station command line (a thin printing layer over ``gcs.Team``).
 
-    gcs [--connect URL ...] [--sysid N|all] [--timeout-s S] [--source-system N] COMMAND
+    gcs [--connect URL ...] [--sysid N[,N..]|all] [--timeout-s S] [--source-system N] COMMAND
 
 Exit codes: 0 every selected vehicle accepted / the command succeeded; 1 a vehicle refused,
 timed out or was not heard (one line per vehicle: ``vehicle N: refused (DENIED): reason``);
@@ -44,6 +44,17 @@ def _sysid(text: str):
     if not 1 <= v <= 254:
         raise argparse.ArgumentTypeError(f"system id must be 1..254, got {v}")
     return v
+
+
+def _sysid_selection(text: str):
+    """--sysid: None for 'all', else the named ids (N or N,N,..): naming them ends discovery as
+    soon as each is heard, where 'all' waits out its settle window."""
+    if text.strip().lower() == "all":
+        return None
+    ids = [_sysid(part) for part in text.split(",")]
+    if None in ids:
+        raise argparse.ArgumentTypeError(f"'all' cannot be part of a list, got {text!r}")
+    return sorted(set(ids))
 
 
 def _positive(text: str) -> float:
@@ -93,9 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="append", metavar="URL",
                    help=f"MAVLink link (repeatable; default {DEFAULT_URL}): udpin:HOST:PORT, "
                         "udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE:BAUD")
-    p.add_argument("--sysid", type=_sysid, default=None, metavar="N|all",
-                   help="vehicle to address (default all: every vehicle heard in the "
-                        "discovery window)")
+    p.add_argument("--sysid", type=_sysid_selection, default=None, metavar="N[,N..]|all",
+                   help="vehicle(s) to address (default all: every vehicle heard in the "
+                        "discovery window; named ones: as soon as each is heard)")
     p.add_argument("--timeout-s", type=_positive, default=3.0, metavar="S",
                    help="discovery window: how long to wait for vehicle heartbeats (default 3)")
     p.add_argument("--source-system", type=_source_system, default=255, metavar="N",
@@ -382,8 +393,7 @@ def _cmd_session(args) -> int:
 
 
 def _select(team, args):
-    wanted = None if args.sysid is None else [args.sysid]
-    return team.wait_for_vehicles(wanted, timeout_s=args.timeout_s)
+    return team.wait_for_vehicles(args.sysid, timeout_s=args.timeout_s)
 
 
 def _path_index(name: str) -> int:
@@ -412,7 +422,7 @@ def _cmd_watch(args, team) -> int:
     try:
         while True:
             vehicles = [v for s, v in team.vehicles.items()
-                        if args.sysid is None or s == args.sysid]
+                        if args.sysid is None or s in args.sysid]
             text = format_status_table([v.status() for v in vehicles])
             if not vehicles:
                 text += f"\n(waiting for vehicles on {', '.join(team.urls)})"
