@@ -136,6 +136,32 @@ def wait_armed(c, armed: bool, timeout_s: float) -> bool:
     return False
 
 
+def until_counted(c, n_target: int, timeout_s: float = 6.0) -> tuple[int | None, list, bool]:
+    """Read what the vehicle sends until its SIGN_REJ reaches `n_target` and a HEARTBEAT came
+    after that: by then it has handled every message it counted (an ACK of one it took would
+    have come before), so there is no fixed window to wait out. (The last SIGN_REJ, the
+    COMMAND_ACKs seen, whether any HEARTBEAT showed it armed.)"""
+    n, acks, armed, counted = None, [], False, False
+    deadline, next_hb = time.monotonic() + timeout_s, 0.0
+    while time.monotonic() < deadline:
+        if time.monotonic() >= next_hb:
+            heartbeat(c)
+            next_hb = time.monotonic() + 1.0
+        m = c.recv_match(type=["NAMED_VALUE_INT", "COMMAND_ACK", "HEARTBEAT"], blocking=True, timeout=0.2)
+        if m is None or m.get_srcSystem() != c.target_system:
+            continue
+        if m.get_type() == "COMMAND_ACK":
+            acks.append(m)
+        elif m.get_type() == "HEARTBEAT":
+            armed |= bool(m.base_mode & ARMED)
+            if counted:
+                break
+        elif m.name == "SIGN_REJ":
+            n = m.value
+            counted = n >= n_target
+    return n, acks, armed
+
+
 def fly(c, what: str) -> None:
     """Arm, take off to 1 m above home, land, disarmed: each step acknowledged."""
     home = recv(c, "HOME_POSITION", 5.0)
@@ -187,15 +213,13 @@ def test_pymavlink_without_the_key_cannot_arm(signed, key):
                 m = recv(c, ["COMMAND_ACK", "STATUSTEXT"], 0.2)
                 if m is not None:
                     seen.append(m)
+        # the counter the vehicle reports: our 5 commands (+ whatever else we sent unsigned)
+        n1, acks, armed = until_counted(c, n0 + 5)
+        seen += acks
         assert not [m for m in seen if m.get_type() == "COMMAND_ACK"], seen      # not even an answer
         assert any("refused: signing required" in m.text for m in seen if m.get_type() == "STATUSTEXT"), seen
-        assert not wait_armed(c, True, 2.0)
-        # the counter the vehicle reports: our 5 commands (+ whatever else we sent unsigned)
-        deadline = time.monotonic() + 4.0
-        n1 = n0
-        while time.monotonic() < deadline and n1 < n0 + 5:
-            n1 = sign_rej(c)
-        assert n1 >= n0 + 5, (n0, n1)
+        assert not armed
+        assert n1 is not None and n1 >= n0 + 5, (n0, n1)
     finally:
         c.close()
 
@@ -230,6 +254,9 @@ def _run_mavproxy(work: Path, port: int, script: list[tuple[str, float, str | No
                     break
                 time.sleep(0.1)
     finally:
+        # an interactive MAVProxy waits in input() and ignores the SIGTERM's stop until a line
+        # comes: end its input first, and it shuts down at once (else the whole grace)
+        proc.stdin.close()
         _stop_mavproxy(proc, children, grace_s=5.0)
     return out_path.read_text(errors="replace")
 
@@ -338,18 +365,18 @@ def test_mavsdk_flies_over_the_unsigned_local_link(signed):
 # --------------------------------------------------------------------------- gcs status
 
 def test_gcs_status_shows_signing(signed, keyfile, tmp_path):
-    url = signed.gcs_url
-    r = _gcs("--connect", url, "--signing-key", str(keyfile), "status")
+    url, sysid = signed.gcs_url, str(signed.sysid)        # named: no discovery settle window
+    r = _gcs("--connect", url, "--sysid", sysid, "--signing-key", str(keyfile), "status")
     assert r.returncode == 0, r.stderr
     head, row = r.stdout.strip().splitlines()[:2]
     cols = dict(zip(head.split(), row.split()))
     assert cols["signed"] == "yes" and cols["sig_rej"].isdigit(), r.stdout
-    r = _gcs("--connect", url, "status")
+    r = _gcs("--connect", url, "--sysid", sysid, "status")
     head, row = r.stdout.strip().splitlines()[:2]
     assert dict(zip(head.split(), row.split()))["signed"] == "nokey", r.stdout
     other = tmp_path / "other.key"
     assert _gcs("signing", "keygen", str(other)).returncode == 0
-    r = _gcs("--connect", url, "--signing-key", str(other), "status")
+    r = _gcs("--connect", url, "--sysid", sysid, "--signing-key", str(other), "status")
     head, row = r.stdout.strip().splitlines()[:2]
     assert dict(zip(head.split(), row.split()))["signed"] == "wrongkey", r.stdout
     # a key file other users can read is refused before anything is sent
@@ -364,12 +391,13 @@ def test_gcs_signed_commands_and_tlog(signed, keyfile, tmp_path):
     rec = subprocess.Popen([sys.executable, "-m", "gcs.cli", "--connect", f"udpin:127.0.0.1:{signed.api_port}",
                             "--signing-key", str(keyfile), "log", "record", str(tlog), "--duration-s", "8"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    one = ("--connect", signed.gcs_url, "--sysid", str(signed.sysid))     # named: no discovery settle window
     try:
-        r = _gcs("--connect", signed.gcs_url, "--signing-key", str(keyfile), "arm")
+        r = _gcs(*one, "--signing-key", str(keyfile), "arm")
         assert r.returncode == 0 and "arm accepted" in r.stdout, r.stdout + r.stderr
-        r = _gcs("--connect", signed.gcs_url, "--signing-key", str(keyfile), "disarm")
+        r = _gcs(*one, "--signing-key", str(keyfile), "disarm")
         assert r.returncode == 0, r.stdout + r.stderr
-        r = _gcs("--connect", signed.gcs_url, "arm")
+        r = _gcs(*one, "arm")
         assert r.returncode == 1, r.stdout + r.stderr          # unsigned: refused (no answer)
     finally:
         out, err = rec.communicate(timeout=30)
@@ -377,6 +405,15 @@ def test_gcs_signed_commands_and_tlog(signed, keyfile, tmp_path):
 
 
 # ------------------------------------------------------------------ replay and restart
+
+def replay(c, wires: list[bytes], n_before: int) -> tuple[int | None, list, bool]:
+    """Send `wires` again, byte for byte; then `until_counted` all of them."""
+    addr = next(iter(c.clients))                              # the vehicle's address
+    for w in wires:
+        c.port.sendto(w, addr)
+        time.sleep(0.05)
+    return until_counted(c, n_before + len(wires))
+
 
 def test_replay_refused_in_session_and_after_restart(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("replay")
@@ -397,15 +434,8 @@ def test_replay_refused_in_session_and_after_restart(tmp_path_factory):
         captured.append(wire)
         assert recv(c, "PARAM_VALUE", 3.0, lambda m: m.param_id == "MIS_TAKEOFF_ALT") is not None
         n0 = sign_rej(c)
-        addr = next(iter(c.clients))                              # the vehicle's address
-        for w in captured:                                        # the same session
-            c.port.sendto(w, addr)
-            time.sleep(0.05)
-        assert ack(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 2.0) is None
-        assert not wait_armed(c, True, 2.0)
-        deadline, n1 = time.monotonic() + 4.0, n0
-        while time.monotonic() < deadline and n1 < n0 + len(captured):
-            n1 = sign_rej(c)
+        n1, acks, armed = replay(c, captured, n0)                 # the same session
+        assert not acks and not armed, acks
         assert n1 - n0 == len(captured), (n0, n1)                 # 100 %, and nothing else
         c.close()
     finally:
@@ -417,15 +447,8 @@ def test_replay_refused_in_session_and_after_restart(tmp_path_factory):
     try:
         obs = connect(second.gcs_port, secret, link_id=22)
         assert recv(obs, "HOME_POSITION", 10.0) is not None           # ready to arm: a replay would
-        addr = next(iter(obs.clients))
-        for w in captured:                                        # after the restart
-            obs.port.sendto(w, addr)
-            time.sleep(0.05)
-        assert ack(obs, M.MAV_CMD_COMPONENT_ARM_DISARM, 2.0) is None
-        assert not wait_armed(obs, True, 2.0)
-        deadline, n = time.monotonic() + 4.0, 0
-        while time.monotonic() < deadline and n < len(captured):
-            n = sign_rej(obs)
+        n, acks, armed = replay(obs, captured, 0)                 # after the restart
+        assert not acks and not armed, acks
         assert n == len(captured), n
         # the replayed PARAM_SET of 3.0 did nothing: the new process has the default again
         obs.mav.param_request_read_send(obs.target_system, 1, b"MIS_TAKEOFF_ALT", -1)
@@ -544,7 +567,23 @@ def test_a_signed_team_hears_itself_and_refuses_forgeries(tmp_path_factory, keyf
             forger.sendto(w, ("127.0.0.1", hub_port))
             time.sleep(0.001)
         forger.close()
-        time.sleep(2.0)
+        # until each vehicle's SIGN_REJ counts every forgery sent to it (what the summaries
+        # are then checked for), instead of a fixed wait
+        parsers = {sysid: M.MAVLink(None) for sysid in by_sys}
+        for parser in parsers.values():
+            parser.robust_parsing = True
+        rej = {sysid: 0 for sysid in by_sys}
+        deadline = time.monotonic() + 10.0
+        while min(rej.values()) < n_gcs + n_team and time.monotonic() < deadline:
+            try:
+                data, _ = sock.recvfrom(65535)
+            except _socket.timeout:
+                continue
+            if data[:1] != b"\xfd" or len(data) <= 6 or data[5] not in parsers:
+                continue
+            for m in parsers[data[5]].parse_buffer(data) or []:
+                if m.get_type() == "NAMED_VALUE_INT" and m.name == "SIGN_REJ":
+                    rej[data[5]] = m.value
         sock.close()
     finally:
         stop_sitl(team)
