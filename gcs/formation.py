@@ -411,6 +411,12 @@ def cmd_status(args, team) -> int:
         return _watch(args, team)
     vehicles = _status_vehicles(team, args)
     params = _followers_of(team, args, vehicles)
+    if args.followers is not None:        # only they were waited for: their leaders are measured too
+        unheard = {p[0] for p in params.values() if not isinstance(p, GcsError) and p[0]} - set(team.vehicles)
+        try:
+            team.wait_for_vehicles(unheard, timeout_s=args.timeout_s)
+        except GcsError:
+            pass                          # the row says "vehicle N not heard"
     t_end = time.monotonic() + 1.5
     for sysid, p in params.items():
         ids = [sysid] + ([p[0]] if not isinstance(p, GcsError) and p[0] else [])

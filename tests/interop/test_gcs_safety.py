@@ -9,9 +9,9 @@ included, read from each onboard's log — after a `gcs session` kept the ground
 alive past both timers (nothing happened then). The follower's side (its leader landing,
 losing its mocap, killed): test_follower_safety.py.
 
-The gap is 6 s with COM_DL_LOSS_T 2 s and TDM_DL_LAND_T 4 s (both stages would have
-fired three times over); TANDEM_ISSUE11_FULL=1 runs the issue's 60 s with the default 5 s and
-15 s."""
+The gap is 5 s with COM_DL_LOSS_T 2 s and TDM_DL_LAND_T 3 s (both stages would have fired,
+the later 2 s before its end); TANDEM_ISSUE11_FULL=1 runs the issue's 60 s with the default 5 s
+and 15 s."""
 
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def test_the_issue_sequence_failsafe_off_by_default_then_on_for_both(tmp_path):
     with running_sitl(2, *timers, *SPEEDUP, tmp=tmp_path) as s:
         fly_formation(s)
         time.sleep(GAP_S)                      # "a minute of looking at plots": no ground station at all
-        rows = status_rows(ok(gcs(s, "status")))
+        rows = status_rows(ok(gcs(s, "--sysid", "1,2", "status")))
         print(f"after {GAP_S:g} s without a ground station:\n" + "\n".join(str(r) for r in rows.values()))
         for sysid, mode in ((1, "LOITER"), (2, "FOLLOWME")):
             r = rows[sysid]
@@ -51,7 +51,7 @@ def test_the_issue_sequence_failsafe_off_by_default_then_on_for_both(tmp_path):
             return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True, text=True,
                                   timeout=60, env=env)
         ok(via_session("--connect", s.gcs_url, "session", "start"))
-        ok(via_session("--sysid", "all", "params", "set", "NAV_DLL_ACT", "1"))      # no --connect: the session
+        ok(via_session("--sysid", "1,2", "params", "set", "NAV_DLL_ACT", "1"))      # no --connect: the session
         t_on = time.time()
         time.sleep(LAND_S + 1.0)
         for sysid in (1, 2):

@@ -16,7 +16,9 @@ from onboard.flightlog import read_csv_log
 from tests.support.sitl_run import SLOW_ARMING, SPEEDUP_4X
 
 FULL = os.environ.get("TANDEM_ISSUE11_FULL") == "1"
-HOLD_S, LAND_S, GAP_S = (5.0, 15.0, 60.0) if FULL else (2.0, 4.0, 6.0)
+# Short, as the test sets them (their defaults are not what it tests): the land stage 1 s after
+# the hold stage, and the gap 2 s past the land stage.
+HOLD_S, LAND_S, GAP_S = (5.0, 15.0, 60.0) if FULL else (2.0, 3.0, 5.0)
 MIN_ALT_M = 0.5                  # TDM_FOL_MIN_ALT's default
 LEADER_TIMEOUT_S, PERIOD_S = 1.0, 0.02
 HOVER_N = 0.5 * 9.81
@@ -69,14 +71,15 @@ def wait_count(s, sysid: int, text: str, n: int, timeout_s: float) -> None:
 
 
 def fly_formation(s) -> None:
-    ok(gcs(s, "--sysid", "all", "arm"))
-    ok(gcs(s, "--sysid", "all", "takeoff", "1.5", "--wait", "--wait-timeout-s", "40"))
+    # both named: each command's discovery ends when they are heard (`all` waits out a settle window)
+    ok(gcs(s, "--sysid", "1,2", "arm"))
+    ok(gcs(s, "--sysid", "1,2", "takeoff", "1.5", "--wait", "--wait-timeout-s", "40"))
     out = ok(gcs(s, "--timeout-s", "5", "formation", "start", "--leader", "1", "--followers", "2",
                  "--d", "2", "--sigma", "90deg"))
     assert "vehicle 2: following 1 at d 2 m, rho 0 deg, sigma 90 deg: accepted" in out, out
     t_end = time.monotonic() + 20.0
     while True:
-        out = ok(gcs(s, "--timeout-s", "5", "formation", "status"))
+        out = ok(gcs(s, "--timeout-s", "5", "formation", "status", "--followers", "2"))
         lines = [line.split() for line in out.strip().splitlines()]
         row = dict(zip(lines[0], next(r for r in lines[1:] if r and r[0] == "2")))
         if row["mode"] == "FOLLOWME" and abs(float(row["meas_d_m"]) - 2.0) < 0.1:
