@@ -201,12 +201,18 @@ def _set_param(c, name: str, value: float) -> float | None:
     return None if pv is None else pv.param_value
 
 
+# Shorter than the default 5 s: what is tested is the clock it is judged on, not its value. 3 s is
+# still 3 beats of a 1 Hz ground station in wall time, but less than one gap between two beats in
+# the 4x vehicle's time (4 s), so a timer judged on the vehicle's clock would fire while it beats.
+LOSS_T_S = 3.0
+
+
 def test_gcs_failsafe_at_speedup_4_silent_with_a_live_gcs_on_time_without(run_4x):
     """At --speedup 4 a 1 Hz ground-station heartbeat is 4 s of vehicle time apart: no hold
-    while it beats; once it stops, the hold comes after COM_DL_LOSS_T (5 s) of wall time."""
+    while it beats; once it stops, the hold comes after COM_DL_LOSS_T of wall time."""
     c = _connect(run_4x)
     try:
-        assert _set_param(c, "COM_DL_LOSS_T", 5.0) == 5.0
+        assert _set_param(c, "COM_DL_LOSS_T", LOSS_T_S) == LOSS_T_S
         assert _until(c, "HOME_POSITION", 10.0) is not None
         _command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert _ack(c, M.MAV_CMD_COMPONENT_ARM_DISARM).result == M.MAV_RESULT_ACCEPTED
@@ -215,20 +221,20 @@ def test_gcs_failsafe_at_speedup_4_silent_with_a_live_gcs_on_time_without(run_4x
         if not (_in_mode(c, "TAKEOFF", 5.0) and _in_mode(c, "LOITER", 15.0)):
             _skip_if_the_host_stalled(run_4x)
             raise AssertionError(run_4x.logs())
-        # 10 s of wall time (40 s of the vehicle's) with the ground station beating at 1 Hz
-        lost = _until(c, "STATUSTEXT", 10.0, lambda m: "ground station lost" in m.text)
+        # twice COM_DL_LOSS_T of wall time (24 s of the vehicle's) with the ground station beating at 1 Hz
+        lost = _until(c, "STATUSTEXT", 2 * LOSS_T_S, lambda m: "ground station lost" in m.text)
         assert lost is None, lost.text
         _skip_if_the_host_stalled(run_4x)          # no longer in the air: nothing to hold
-        # then it stops: the hold comes after 5 s of wall time
+        # then it stops: the hold comes after COM_DL_LOSS_T of wall time
         _gcs_heartbeat(c)
         t_last = time.monotonic()
-        lost = _until(c, "STATUSTEXT", 12.0, lambda m: "ground station lost" in m.text, heartbeat=False)
+        lost = _until(c, "STATUSTEXT", LOSS_T_S + 7.0, lambda m: "ground station lost" in m.text, heartbeat=False)
         if lost is None:
             _skip_if_the_host_stalled(run_4x)
         assert lost is not None, run_4x.logs()
         waited = time.monotonic() - t_last
         print(f"\n--speedup 4: ground station lost after {waited:.2f} s of wall time: {lost.text!r}")
-        assert 5.0 <= waited <= 6.5, waited
+        assert LOSS_T_S <= waited <= LOSS_T_S + 1.5, waited
         assert "holding" in lost.text
         c.set_mode("LAND")
         assert _until(c, "HEARTBEAT", 30.0, lambda m: m.get_srcSystem() == c.target_system and
