@@ -24,39 +24,46 @@ def rows(status_out: str) -> dict[int, dict[str, str]]:
     return {int(r[0]): dict(zip(head, r)) for r in lines[1:] if r and r[0].isdigit()}
 
 
-def test_two_vehicles_take_off_and_land_together_and_status_shows_both():
+@pytest.fixture(scope="module")
+def team():
+    """One pair for the module: the refusal (first) needs no vehicle of its own, only a disarmed one."""
     with running_sitl(2, *SPEEDUP_4X, *SLOW_ARMING) as s:
-        st = gcs(s, "status")
-        assert st.returncode == 0, st.stderr
-        before = rows(st.stdout)
-        assert sorted(before) == [1, 2]
-        assert all(r["landed"] == "ON_GROUND" and r["armed"] == "no" for r in before.values())
-        # spaced start positions: vehicle 2 stands 2 m east of vehicle 1
-        assert float(before[2]["east_m"]) - float(before[1]["east_m"]) == pytest.approx(2.0, abs=0.05)
-
-        assert gcs(s, "--sysid", "all", "arm").returncode == 0
-        # the rest names both: discovery ends when each is heard (`all` waits out its settle window)
-        up = gcs(s, "--sysid", "1,2", "takeoff", "1.5", "--wait")
-        assert up.returncode == 0, up.stdout + up.stderr
-        air = rows(gcs(s, "--sysid", "1,2", "status").stdout)
-        assert sorted(air) == [1, 2]
-        for r in air.values():
-            assert r["landed"] == "IN_AIR" and r["armed"] == "yes"
-            assert float(r["rel_alt_m"]) == pytest.approx(1.5, abs=0.2)
-
-        down = gcs(s, "--sysid", "1,2", "land", "--wait")
-        assert down.returncode == 0, down.stdout + down.stderr
-        after = rows(gcs(s, "--sysid", "1,2", "status").stdout)
-        assert sorted(after) == [1, 2]
-        assert all(r["landed"] == "ON_GROUND" and r["armed"] == "no" for r in after.values())
+        yield s
 
 
-def test_a_refused_command_exits_non_zero_with_the_vehicles_reason():
-    with running_sitl(1) as s:
-        p = gcs(s, "--sysid", str(s.sysid), "takeoff", "1.5")      # not armed
-        assert p.returncode == 1
-        assert "vehicle 1: refused (DENIED)" in p.stdout + p.stderr
-        assert "not armed" in p.stdout + p.stderr
+def test_a_refused_command_exits_non_zero_with_the_vehicles_reason(team):
+    s = team
+    p = gcs(s, "--sysid", str(s.sysid), "takeoff", "1.5")      # not armed
+    assert p.returncode == 1
+    assert "vehicle 1: refused (DENIED)" in p.stdout + p.stderr
+    assert "not armed" in p.stdout + p.stderr
+
+
+def test_two_vehicles_take_off_and_land_together_and_status_shows_both(team):
+    s = team
+    st = gcs(s, "status")
+    assert st.returncode == 0, st.stderr
+    before = rows(st.stdout)
+    assert sorted(before) == [1, 2]
+    assert all(r["landed"] == "ON_GROUND" and r["armed"] == "no" for r in before.values())
+    # spaced start positions: vehicle 2 stands 2 m east of vehicle 1
+    assert float(before[2]["east_m"]) - float(before[1]["east_m"]) == pytest.approx(2.0, abs=0.05)
+
+    assert gcs(s, "--sysid", "all", "arm").returncode == 0
+    # the rest names both: discovery ends when each is heard (`all` waits out its settle window)
+    up = gcs(s, "--sysid", "1,2", "takeoff", "1.5", "--wait")
+    assert up.returncode == 0, up.stdout + up.stderr
+    air = rows(gcs(s, "--sysid", "1,2", "status").stdout)
+    assert sorted(air) == [1, 2]
+    for r in air.values():
+        assert r["landed"] == "IN_AIR" and r["armed"] == "yes"
+        assert float(r["rel_alt_m"]) == pytest.approx(1.5, abs=0.2)
+
+    down = gcs(s, "--sysid", "1,2", "land", "--wait")
+    assert down.returncode == 0, down.stdout + down.stderr
+    after = rows(gcs(s, "--sysid", "1,2", "status").stdout)
+    assert sorted(after) == [1, 2]
+    assert all(r["landed"] == "ON_GROUND" and r["armed"] == "no" for r in after.values())
 
 
 @pytest.mark.slow
