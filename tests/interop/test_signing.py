@@ -30,6 +30,7 @@ import asyncio  # noqa: E402
 import hashlib  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
+import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -386,10 +387,12 @@ def test_gcs_status_shows_signing(signed, keyfile, tmp_path):
 
 
 def test_gcs_signed_commands_and_tlog(signed, keyfile, tmp_path):
-    """`gcs --signing-key` arms and disarms it; `gcs log record` of the signed link."""
+    """`gcs --signing-key` arms and disarms it; `gcs log record` of the signed link meanwhile,
+    ended by Ctrl-C (its normal end, exit 0) once the commands are done: it records just their
+    span, where a fixed --duration-s would have to guess it (--duration-s: the unit tests)."""
     tlog = tmp_path / "gcs.tlog"
     rec = subprocess.Popen([sys.executable, "-m", "gcs.cli", "--connect", f"udpin:127.0.0.1:{signed.api_port}",
-                            "--signing-key", str(keyfile), "log", "record", str(tlog), "--duration-s", "8"],
+                            "--signing-key", str(keyfile), "log", "record", str(tlog), "--duration-s", "60"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     one = ("--connect", signed.gcs_url, "--sysid", str(signed.sysid))     # named: no discovery settle window
     try:
@@ -400,6 +403,7 @@ def test_gcs_signed_commands_and_tlog(signed, keyfile, tmp_path):
         r = _gcs(*one, "arm")
         assert r.returncode == 1, r.stdout + r.stderr          # unsigned: refused (no answer)
     finally:
+        rec.send_signal(signal.SIGINT)
         out, err = rec.communicate(timeout=30)
     assert rec.returncode == 0 and tlog.stat().st_size > 0, err
 
