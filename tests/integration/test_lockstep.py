@@ -5,6 +5,7 @@ process only pauses time; a dead one ends the flight naming it."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -35,6 +36,20 @@ def _short(tmp_path: Path, name: str, duration_s: float) -> Path:
     return path
 
 
+@functools.lru_cache(maxsize=None)
+def _in_process(name: str, duration_s: float):
+    """The in-process flight of `name` cut to `duration_s`, flown once per module: the reference
+    of every lock-step flight of that scenario and length (the in-process runner is
+    deterministic; nothing changes the result)."""
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        sc = load_scenario(str(_short(Path(tmp), name, duration_s)))
+        if sc.formation is not None:
+            from sim_vehicle.flights.team import fly_team_in_process
+            return fly_team_in_process(sc)
+        return fly_in_process(sc)
+
+
 def _figures(result: dict) -> dict:
     return {vid: {k: v for k, v in fig.items() if k not in ("control_step_ms", "onboard_scheduling")}
             for vid, fig in result["vehicles"].items()}
@@ -50,7 +65,7 @@ def path1_twice(tmp_path_factory):
     in-process result, [(lock-step result, its work dir)] * 2); several tests read these flights."""
     tmp = tmp_path_factory.mktemp("path1-twice")
     sc = load_scenario(str(_short(tmp, "hinf-quat-path1", 6.0)))
-    ref = fly_in_process(sc)
+    ref = _in_process("hinf-quat-path1", 6.0)
     runs = []
     for i in range(2):
         work = tmp / f"run{i}"
@@ -91,14 +106,15 @@ def _stop_twice(work: Path, victim: str, stops_s, gap_s: float, stops: list) -> 
 
 
 def test_a_stopped_onboard_only_pauses_time(tmp_path):
-    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 5.0)))
-    ref = fly_in_process(sc).to_json()
+    # paced (at 2x: the stops take 1.2 s of the 5 s of flight left once the onboard flies)
+    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 6.0)))
+    ref = _in_process("hinf-quat-path1", 6.0).to_json()
     work = tmp_path / "work"
     stops = []
 
     th = threading.Thread(target=_stop_twice, args=(work, "onboard.cli", (0.6, 0.4), 0.3, stops))
     th.start()
-    r = fly_lockstep(sc, work_dir=work, speedup=1.0)
+    r = fly_lockstep(sc, work_dir=work, speedup=2.0)
     th.join()
     j = r.to_json()
     print(f"stops {stops}: pauses {j['pauses']}, paused {j['paused_s']:.2f} s")
@@ -112,7 +128,7 @@ def test_a_stopped_process_only_pauses_a_flight_at_max_speed(tmp_path, victim):
     # at --speedup max a single vehicle's serve grants its onboard over their pair channel
     # (lockstep.ClockMaster._run_pair): a stop of either still only pauses time
     sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 40.0)))
-    ref = fly_in_process(sc).to_json()
+    ref = _in_process("hinf-quat-path1", 40.0).to_json()
     work = tmp_path / "work"
     stops = []
 
@@ -237,9 +253,8 @@ def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
     the right length with a wrong pose, and unsigned ODOMETRY from the leader's system id.
     The fences read only the run's own senders (simclock.FencedSocket): every figure is the
     in-process team flight's, and each onboard's summary counts what it dropped."""
-    from sim_vehicle.flights.team import fly_team_in_process
     sc = load_scenario(str(_short(tmp_path, "hinf-quat-formation1", 6.0)))
-    ref = fly_team_in_process(sc).to_json()
+    ref = _in_process("hinf-quat-formation1", 6.0).to_json()
     work = tmp_path / "work"
     done = threading.Event()
     sent = {"mocap": 0, "team": 0}
@@ -298,8 +313,9 @@ def test_datagrams_from_outside_a_pair_run_change_nothing(tmp_path):
     """The same for one vehicle at max speed, where the serve grants its onboard over the pair
     channel: the serve names its Vicon socket in its first grant, and forged frames sent to the
     onboard's mocap port are dropped."""
-    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 30.0)))
-    ref = fly_in_process(sc).to_json()
+    # (the 40 s of the stop tests: their in-process reference serves this flight too)
+    sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 40.0)))
+    ref = _in_process("hinf-quat-path1", 40.0).to_json()
     work = tmp_path / "work"
     done = threading.Event()
     sent = {"mocap": 0}
