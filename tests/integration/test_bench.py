@@ -19,7 +19,8 @@ from sim_vehicle.links.ports import free_udp_port
 pytestmark = pytest.mark.processes
 
 
-def bench(tmp_path, faults=(), signs=True):
+def start_bench(tmp_path, faults=(), signs=True):
+    """`serve --hand-tilt` and `onboard --bench` against it, running: (serve, onboard, summary)."""
     port = free_udp_port()
     summary = tmp_path / "vehicle.json"
     cmd = [sys.executable, "-m", "sim_vehicle.cli", "serve", "sitl", "--mocap-port", str(port),
@@ -32,10 +33,27 @@ def bench(tmp_path, faults=(), signs=True):
         argv = [sys.executable, "-m", "onboard.cli", "--vehicle", link, "--mocap", f"udp:127.0.0.1:{port}", "--bench"]
         if not signs:
             argv.append("--bench-no-signs")
-        proc = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    except BaseException:
+        stop_process(serve)
+        serve.stdout.close()
+        raise
+    return serve, proc, summary
+
+
+def finish_bench(serve, proc, summary):
+    """Until the bench check is done: (its CompletedProcess, {row: (verdict, detail)}, the vehicle's counters)."""
+    try:
+        try:
+            out, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            raise
     finally:
         stop_process(serve)
         serve.stdout.close()
+    proc = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     counters = json.loads(summary.read_text())
     # never started: no MOTORS packet reached the HLP, no control packet, no motor start
     assert counters["motors_packets"] == 0 and counters["control_packets"] == 0, counters
@@ -49,8 +67,33 @@ def bench(tmp_path, faults=(), signs=True):
     return proc, rows, counters
 
 
-def test_a_healthy_vehicle_passes_every_check(tmp_path):
-    proc, rows, _ = bench(tmp_path)
+def bench(tmp_path, faults=(), signs=True):
+    return finish_bench(*start_bench(tmp_path, faults, signs))
+
+
+@pytest.fixture(scope="module")
+def benches(tmp_path_factory):
+    """The healthy vehicle's and the swapped axis' bench checks, run side by side: each is 15 s
+    of the scripted hand in real time, mostly waiting; each test below reads its own."""
+    started = {}
+    try:
+        for name, faults in (("healthy", ()), ("swapped", ("swap-roll-pitch",))):
+            started[name] = start_bench(tmp_path_factory.mktemp(name), faults)
+    except BaseException:
+        for serve, proc, _ in started.values():
+            proc.kill()
+            proc.communicate()
+            stop_process(serve)
+            serve.stdout.close()
+        raise
+    done = {}
+    for name in list(started):
+        done[name] = finish_bench(*started.pop(name))
+    return done
+
+
+def test_a_healthy_vehicle_passes_every_check(benches):
+    proc, rows, _ = benches["healthy"]
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "bench check: PASS" in proc.stdout
     names = {"link: BAUDRATE acknowledged", "link: SUBSCRIPTION acknowledged", "link: IMU rate",
@@ -62,8 +105,8 @@ def test_a_healthy_vehicle_passes_every_check(tmp_path):
     assert ">>> IMU roll sign: tilt the vehicle RIGHT side down" in proc.stdout
 
 
-def test_a_swapped_axis_fails_the_sign_test_naming_the_axes(tmp_path):
-    proc, rows, _ = bench(tmp_path, ["swap-roll-pitch"])
+def test_a_swapped_axis_fails_the_sign_test_naming_the_axes(benches):
+    proc, rows, _ = benches["swapped"]
     assert proc.returncode == 1
     assert rows["IMU roll sign"][0] == "FAIL" and "swapped (roll/pitch)" in rows["IMU roll sign"][1]
     assert rows["IMU pitch sign"][0] == "FAIL"
