@@ -63,7 +63,8 @@ def test_with_15_percent_loss_and_100_ms_delay_the_distance_holds_within_ten_cen
 
 
 def test_leader_link_cut_holds_after_the_timeout_never_before_and_rejoins():
-    sc = load_scenario(SCENARIO)
+    # 20 s of the scenario: the cut, the hold, the rejoin and 5 s of formation after it
+    sc = dataclasses.replace(load_scenario(SCENARIO), duration_s=20.0)
     timeout = sc.formation.timeout_s
     cut = (12.0, 15.0)
     result = fly_team_in_process(sc, "nominal", leader_cut_s=cut)
