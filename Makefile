@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow test-all venv bench fuzz clean
+.PHONY: demo test test-slow test-all venv bytecode bench fuzz clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -15,7 +15,14 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-demo: $(STAMP)
+# Byte-compile the project once: a run starts hundreds of Python processes (every serve,
+# onboard and gcs), and where PYTHONDONTWRITEBYTECODE is set (container images often set it) each of them
+# would compile every module from source again. compileall writes the caches regardless and only
+# recompiles what changed; Python still reads them with that variable set.
+bytecode: $(STAMP)
+	$(BIN)/python -m compileall -q -j 0 onboard sim_vehicle gcs benchmarks
+
+demo: $(STAMP) bytecode
 	$(BIN)/sim_vehicle fly hinf-quat-path1 --processes --plot out/demo --json out/demo/results.json
 
 # `make test` leaves out the tests marked slow: the long wall-clock flights with real clients
@@ -26,13 +33,13 @@ demo: $(STAMP)
 # module's SITL fixture starts once; most process-level tests wait on paced simulated time, so
 # they overlap well. OPENBLAS_NUM_THREADS=1: numpy's BLAS threads would only fight the workers.
 PYTEST_WORKERS ?= auto
-test: $(STAMP)
+test: $(STAMP) bytecode
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow" -n $(PYTEST_WORKERS) --dist loadfile
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) bytecode
 	$(BIN)/python -m pytest -q -m slow
 
-test-all: $(STAMP)
+test-all: $(STAMP) bytecode
 	$(BIN)/python -m pytest -q
 
 # Every fuzz harness (fuzz/README.md) for FUZZ_S seconds each (or FUZZ_RUNS executions if
