@@ -24,7 +24,10 @@ class PeriodicFsync:
 
     def mark_dirty(self) -> None:
         """Something was written (and flushed to the OS) since the last fsync."""
-        self._dirty.set()
+        # Event.set takes a lock; a flag already set needs nothing. Safe against the thread's
+        # clear(): whatever was flushed before it clears is covered by the fsync that follows.
+        if not self._dirty.is_set():
+            self._dirty.set()
 
     def _run(self) -> None:
         while not self._stop.wait(self._period_s):

@@ -26,9 +26,10 @@ class CsvLog(SyncedWriter):
         self._writer.writerow(columns)
 
     def write(self, values) -> None:
-        # repr: the shortest text that reads back as the same float (wall-clock stamps need
-        # all 16 digits to be joined across processes).
-        self._writer.writerow([repr(v) if isinstance(v, float) else v for v in values])
+        # The csv module writes a float (numpy's float64 too) as its repr: the shortest text
+        # that reads back as the same float (wall-clock stamps need all 16 digits to be joined
+        # across processes).
+        self._writer.writerow(values)
         self._written()
 
 

@@ -9,6 +9,8 @@ this code.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from onboard.control.attitude_mode import AttitudeCommander, AttitudeSetpoint
@@ -22,6 +24,12 @@ LOG_COLUMNS = ["t_s", "wall_s", "path_t_s", "mode",
                "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "q0", "q1", "q2", "q3",
                "wx_rad_s", "wy_rad_s", "wz_rad_s", "ref_x_m", "ref_y_m", "ref_z_m",
                "thrust_n", "tau_x_nm", "tau_y_nm", "tau_z_nm", "ref_yaw_rad"]
+
+
+def _floats(v) -> list[float]:
+    """A log row's floats of a vector: tolist() where it is an array (the same values as
+    float() of each element, without a numpy scalar per element)."""
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
 
 
 def mocap_object_name(vehicle_id: int) -> str:
@@ -127,15 +135,15 @@ class OnboardNode:
     def _write_log(self, t_s: float, wall_time_s: float | None) -> None:
         core = self.core
         st, ref, cmd = core.last_state, core.last_reference, core.last_command
-        nan3, nan4 = [np.nan] * 3, [np.nan] * 4
-        row = [t_s, wall_time_s if wall_time_s is not None else np.nan,
-               core.path_time_s(t_s) if core.path_t0_s is not None else np.nan, core.mode.value]
-        row += list(st.position_m) + list(st.velocity_m_s) + list(st.quaternion) + list(st.angular_velocity_rad_s) \
-            if st is not None else nan3 + nan3 + nan4 + nan3
-        row += list(ref.position_m) if ref is not None else nan3
-        row += [cmd.thrust_n] + list(cmd.torque_body_nm) if cmd is not None else [np.nan] + nan3
-        row.append(ref.yaw_rad if ref is not None else np.nan)
-        self._log.write([float(v) if not isinstance(v, str) else v for v in row])
+        nan3, nan4 = [math.nan] * 3, [math.nan] * 4
+        row = [t_s, wall_time_s if wall_time_s is not None else math.nan,
+               core.path_time_s(t_s) if core.path_t0_s is not None else math.nan, core.mode.value]
+        row += _floats(st.position_m) + _floats(st.velocity_m_s) + _floats(st.quaternion) \
+            + _floats(st.angular_velocity_rad_s) if st is not None else nan3 + nan3 + nan4 + nan3
+        row += _floats(ref.position_m) if ref is not None else nan3
+        row += [float(cmd.thrust_n)] + _floats(cmd.torque_body_nm) if cmd is not None else [math.nan] + nan3
+        row.append(float(ref.yaw_rad) if ref is not None else math.nan)
+        self._log.write(row)
 
     def warm_up(self) -> None:
         """Run every compiled kernel once before the links open: a first call that compiles

@@ -255,7 +255,7 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
                 if not mocap_cut["on"]:
                     sender.send(datagram)
             if log is not None and now >= next_truth:
-                log.write([time.time(), vehicle.t_s] + [float(v) for v in x])
+                log.write([time.time(), vehicle.t_s] + x.tolist())
                 next_truth += TRUTH_PERIOD_S
             if duration_s is not None and now >= duration_s:
                 break
@@ -381,7 +381,7 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
         t = side.step_until(t, t_s, to_pty, to_mocap)
         flush_pty()
         if log is not None:
-            log.write([math.nan, t] + [float(v) for v in side.x_view])
+            log.write([math.nan, t] + side.x_view.tolist())
         done = {"op": "done", "t_s": t, "inputs": delivered, "t_before_s": side.t_before_tick}
         if mocap_from is not None:
             done["mocap_from"], mocap_from = mocap_from, None

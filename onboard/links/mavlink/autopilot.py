@@ -428,7 +428,8 @@ class MavlinkAutopilot:
         """Home is where the vehicle stands when it becomes ready, then where it arms."""
         core = self.core
         if core.home_m is not None:
-            if not self._home_set or not np.array_equal(core.home_m, self.telemetry.home_position_m):
+            # lists, not np.array_equal (this runs every tick): the same answer for 3 floats
+            if not self._home_set or core.home_m.tolist() != self.telemetry.home_position_m.tolist():
                 self.telemetry.set_home(core.home_m, core.home_yaw_rad)
                 self._home_set = True
         elif not self._home_set and core.mode is Mode.ON_GROUND:
