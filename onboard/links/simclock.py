@@ -65,8 +65,13 @@ def parse_speedup(text) -> float | None:
     return k
 
 
+# One encoder for every message: json.dumps with options builds a new one per call, and the
+# clock master encodes a few hundred messages per simulated second.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=True)
+
+
 def encode(msg: dict) -> bytes:
-    return (json.dumps(msg, separators=(",", ":"), allow_nan=True) + "\n").encode()
+    return (_ENCODER.encode(msg) + "\n").encode()
 
 
 class LineReader:
@@ -100,7 +105,7 @@ class LineReader:
     def take(self) -> dict:
         line, _, self._buf = self._buf.partition(b"\n")
         try:
-            msg = json.loads(line)
+            msg = json.loads(line.decode())        # str: json skips guessing the encoding
         except ValueError as exc:
             raise SimClockError(f"malformed clock message {line[:80]!r}: {exc}") from None
         if not isinstance(msg, dict) or "op" not in msg:
