@@ -61,7 +61,8 @@ def test_unknown_path_exits_2_and_sends_nothing(listener, capsys):
 
 
 @pytest.mark.parametrize("argv", [
-    ["--sysid", "0", "arm"], ["--sysid", "x", "arm"], ["--timeout-s", "-1", "arm"],
+    ["--sysid", "0", "arm"], ["--sysid", "x", "arm"], ["--sysid", "1,all", "arm"], ["--sysid", "1,,2", "arm"],
+    ["--sysid", "1,256", "arm"], ["--timeout-s", "-1", "arm"],
     ["takeoff", "-2"], ["takeoff", "nan"], ["frobnicate"], [], ["mission"], ["params", "set", "X"],
     ["log", "plot", "f.tlog"], ["--source-system", "256", "status"],
 ])
@@ -69,6 +70,12 @@ def test_argument_errors_exit_2(argv, listener):
     url = f"udpout:127.0.0.1:{listener.getsockname()[1]}"
     assert main(["--connect", url] + argv) == 2
     assert not received_anything(listener)
+
+
+@pytest.mark.parametrize("text, wanted", [("all", None), ("ALL", None), ("3", [3]), ("2,1,2", [1, 2]), (" 1 , 5", [1, 5])])
+def test_sysid_selects_one_a_list_or_all(text, wanted):
+    from gcs.cli import build_parser
+    assert build_parser().parse_args(["--sysid", text, "status"]).sysid == wanted
 
 
 def test_bad_mission_file_exits_2_naming_the_line(tmp_path, listener, capsys):
