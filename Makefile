@@ -28,10 +28,10 @@ demo: $(STAMP) bytecode
 # `make test` leaves out the tests marked slow: the long wall-clock flights with real clients
 # (each capability keeps a shorter test in `make test`); `make test-slow` runs them, `make
 # test-all` everything.
-# The suite runs on every core it may use (pytest-xdist; tests/conftest.py counts the affinity
-# mask and a cgroup CPU quota), one test file per worker at a time so that a
+# The suite runs on every core it may use and one worker more (pytest-xdist; tests/conftest.py
+# counts the affinity mask and a cgroup CPU quota), one test file per worker at a time so that a
 # module's SITL fixture starts once; most process-level tests wait on paced simulated time, so
-# they overlap well. OPENBLAS_NUM_THREADS=1: numpy's BLAS threads would only fight the workers.
+# they overlap well, and the extra worker fills those waits. OPENBLAS_NUM_THREADS=1: numpy's BLAS threads would only fight the workers.
 PYTEST_WORKERS ?= auto
 test: $(STAMP) bytecode
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow" -n $(PYTEST_WORKERS) --dist loadfile

@@ -33,11 +33,14 @@ def _cgroup_cpu_quota() -> float | None:
 def pytest_xdist_auto_num_workers(config):
     """`-n auto` (make test): one worker per CPU this process may really use, its affinity mask
     capped by a cgroup CPU quota (a CI container of 2 CPUs on a large host sees the host's CPUs
-    in os.cpu_count)."""
+    in os.cpu_count), and one more: the process-level tests spend much of their time waiting
+    on paced simulated time or on a real-time client, and the extra worker runs another test
+    file meanwhile (measured on 2 cores: 2 workers kept 1.5 cores busy, 373 s; 3 workers 1.8,
+    343 s). The lock-step flights do not mind the extra load: their time only pauses."""
     import math
     import os
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     quota = _cgroup_cpu_quota()
     if quota is not None:
         cpus = min(cpus, math.ceil(quota))
-    return max(1, cpus)
+    return max(1, cpus) + 1
