@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow test-all venv bytecode bench fuzz clean
+.PHONY: demo test test-slow test-all venv bytecode kernels bench fuzz clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,12 @@ venv: $(STAMP)
 bytecode: $(STAMP)
 	$(BIN)/python -m compileall -q -j 0 onboard sim_vehicle gcs benchmarks
 
+# Compile the numba kernels once, in one process, before the suite's workers and their SITL
+# processes would all compile the same ones at once (tests/support/warm_kernels.py; a no-op
+# of about a second once they are cached).
+kernels: bytecode
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m tests.support.warm_kernels
+
 demo: $(STAMP) bytecode
 	$(BIN)/sim_vehicle fly hinf-quat-path1 --processes --plot out/demo --json out/demo/results.json
 
@@ -33,13 +39,13 @@ demo: $(STAMP) bytecode
 # module's SITL fixture starts once; most process-level tests wait on paced simulated time, so
 # they overlap well, and the extra worker fills those waits. OPENBLAS_NUM_THREADS=1: numpy's BLAS threads would only fight the workers.
 PYTEST_WORKERS ?= auto
-test: $(STAMP) bytecode
+test: $(STAMP) kernels
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow" -n $(PYTEST_WORKERS) --dist loadfile
 
-test-slow: $(STAMP) bytecode
+test-slow: $(STAMP) kernels
 	$(BIN)/python -m pytest -q -m slow
 
-test-all: $(STAMP) bytecode
+test-all: $(STAMP) kernels
 	$(BIN)/python -m pytest -q
 
 # Every fuzz harness (fuzz/README.md) for FUZZ_S seconds each (or FUZZ_RUNS executions if
