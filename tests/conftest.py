@@ -44,3 +44,18 @@ def pytest_xdist_auto_num_workers(config):
     if quota is not None:
         cpus = min(cpus, math.ceil(quota))
     return max(1, cpus) + 1
+
+
+def pytest_configure(config):
+    """Each pytest-xdist worker picks its UDP ports from its own slice of the range below the
+    ephemeral ports (TANDEM_PORT_RANGE, sim_vehicle/links/ports.py; inherited by every SITL,
+    onboard and gcs process it starts): two workers' runs starting at the same moment could
+    otherwise pick the same port between its check and its bind ("Address already in use")."""
+    import os
+    worker, count = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if worker is None or count is None or "TANDEM_PORT_RANGE" in os.environ:
+        return
+    from sim_vehicle.links.ports import LOWEST_PORT, ephemeral_low
+    i, n = int(worker.removeprefix("gw")), int(count)
+    width = (ephemeral_low() - LOWEST_PORT) // n
+    os.environ["TANDEM_PORT_RANGE"] = f"{LOWEST_PORT + i * width}-{LOWEST_PORT + (i + 1) * width}"

@@ -5,10 +5,15 @@ kernel hands out again to the next socket bound to port 0 anywhere on the host â
 vehicle's, another test's â€” before the process it was meant for binds it ("Address already
 in use": the team hub's member ports, the mocap and ground-station ports of a run). A random
 port below that range, checked free, is taken only by an explicit bind to that very port.
+
+Several runs started at once on one host (a lab's SITL sets, the test suite's workers) can
+still pick the same port between the check and the bind; ``TANDEM_PORT_RANGE=LOW-HIGH`` gives
+each its own slice to pick from (tests/conftest.py gives every pytest-xdist worker one).
 """
 
 from __future__ import annotations
 
+import os
 import random
 import socket
 
@@ -26,14 +31,30 @@ def ephemeral_low() -> int:
         return _DEFAULT_EPHEMERAL_LOW
 
 
+def port_range() -> tuple[int, int]:
+    """[low, high) the ports are picked from: TANDEM_PORT_RANGE if set, else LOWEST_PORT up to
+    the ephemeral range. ValueError naming the variable for a malformed one."""
+    text = os.environ.get("TANDEM_PORT_RANGE")
+    if not text:
+        return LOWEST_PORT, ephemeral_low()
+    try:
+        low, high = (int(part) for part in text.split("-"))
+    except ValueError:
+        raise ValueError(f"TANDEM_PORT_RANGE={text!r}: expected LOW-HIGH, e.g. 20000-25000") from None
+    if not 1024 <= low < high <= 65536:
+        raise ValueError(f"TANDEM_PORT_RANGE={text!r}: expected 1024 <= LOW < HIGH <= 65536")
+    return low, high
+
+
 def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port on `host` that is free now and outside the ephemeral range (see above); the
-    OS's own pick (bound and released) if that range leaves no room or no try succeeds."""
+    """A UDP port on `host` that is free now, from `port_range()` (outside the ephemeral range,
+    see above); the OS's own pick (bound and released) if the range leaves no room or no try
+    succeeds."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    high = ephemeral_low()
+    low, high = port_range()
     rng = random.SystemRandom()
-    for _ in range(_TRIES if high - LOWEST_PORT > 1000 else 0):
-        port = rng.randrange(LOWEST_PORT, high)
+    for _ in range(_TRIES if high - low > 1000 else 0):
+        port = rng.randrange(low, high)
         with socket.socket(family, socket.SOCK_DGRAM) as sock:
             try:
                 sock.bind((host, port))

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from sim_vehicle.flights.supervisor import parent_death_preexec
+from sim_vehicle.links.ports import port_range
 
 READY_TIMEOUT_S = 60.0
 # The test machines are shared 2-core VMs that deschedule a process for 200+ ms now and
@@ -45,8 +46,9 @@ SLOW_ARMING = ("--param", "COM_DISARM_PRFLT=60")
 
 def free_base(n: int, taken: set[int]) -> int:
     """A base port P with P..P+n-1 free on 127.0.0.1 (UDP) and clear of `taken`."""
+    low, high = port_range()         # this worker's slice, below the ephemeral range (conftest.py)
     for _ in range(200):
-        base = random.randrange(20000, 60000)
+        base = random.randrange(low, high - n)
         ports = range(base, base + n)
         if taken.intersection(ports):
             continue

@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import socket
 
+import pytest
+
 from sim_vehicle.links import ports
+
+
+@pytest.fixture(autouse=True)
+def _no_port_range(monkeypatch):
+    """The suite's workers each have a TANDEM_PORT_RANGE (tests/conftest.py); these tests set
+    their own."""
+    monkeypatch.delenv("TANDEM_PORT_RANGE", raising=False)
 
 
 def test_a_free_port_is_below_the_ephemeral_range_and_bindable():
@@ -23,3 +32,17 @@ def test_a_port_in_use_is_not_given_and_no_room_falls_back_to_the_os(monkeypatch
         monkeypatch.setattr(ports, "ephemeral_low", lambda: ports.LOWEST_PORT + 1)   # room for one port only
         p = ports.free_udp_port()
         assert p != ports.LOWEST_PORT and p >= 1024       # the OS's own pick
+
+
+def test_a_port_range_in_the_environment_is_where_ports_are_picked(monkeypatch):
+    monkeypatch.setenv("TANDEM_PORT_RANGE", "21000-23000")
+    assert ports.port_range() == (21000, 23000)
+    got = {ports.free_udp_port() for _ in range(30)}
+    assert all(21000 <= p < 23000 for p in got) and len(got) > 10, got
+
+
+@pytest.mark.parametrize("text", ["21000", "a-b", "21100-21000", "80-2000", "21000-70000", "1-2-3"])
+def test_a_malformed_port_range_is_refused_naming_the_variable(monkeypatch, text):
+    monkeypatch.setenv("TANDEM_PORT_RANGE", text)
+    with pytest.raises(ValueError, match="TANDEM_PORT_RANGE"):
+        ports.free_udp_port()
