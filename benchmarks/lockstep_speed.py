@@ -38,10 +38,9 @@ def _cpu() -> float:
 
 
 def in_process(sc) -> dict:
-    from sim_vehicle.flights.runner import fly_in_process
-    from sim_vehicle.flights.team import fly_team_in_process
+    from sim_vehicle.flights.team import fly_scenario_in_process
     cpu0 = _cpu()
-    r = (fly_team_in_process if sc.formation is not None else fly_in_process)(sc)
+    r = fly_scenario_in_process(sc)
     cpu = _cpu() - cpu0
     sim = sc.duration_s
     return {"realtime_factor": sim / r.wall_s, "wall_s": r.wall_s, "cpu_s_per_sim_s": cpu / sim}

@@ -100,7 +100,7 @@ def _progress_bar(total_s: float, label: str, enabled: bool):
 
 
 def cmd_fly(args) -> int:
-    from sim_vehicle.flights.runner import fly_in_process
+    from sim_vehicle.flights.team import fly_scenario_in_process
     from sim_vehicle.experiments.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -159,12 +159,8 @@ def cmd_fly(args) -> int:
     else:
         update, close = _progress_bar(scenario.duration_s, f"{scenario.name} (sim s)", show)
         try:
-            if scenario.formation is not None:
-                from sim_vehicle.flights.team import fly_team_in_process
-                result = fly_team_in_process(scenario, args.condition, seed=args.seed, progress=update,
+            result = fly_scenario_in_process(scenario, args.condition, seed=args.seed, progress=update,
                                              record=args.record)
-            else:
-                result = fly_in_process(scenario, args.condition, seed=args.seed, progress=update, record=args.record)
         finally:
             close()
     data = result.to_json()

@@ -389,12 +389,8 @@ def fly_row(spec: dict, settings: dict) -> dict:
             if time.perf_counter() > deadline:
                 raise FlightTimeout(f"over the per-flight timeout of {settings['timeout_s']:g} s wall time "
                                     f"(at {_t_s:.1f} s simulated)")
-        if sc.formation is not None:
-            from sim_vehicle.flights.team import fly_team_in_process
-            result = fly_team_in_process(sc, f["condition"], seed=spec["flight_seed"], progress=watchdog)
-        else:
-            from sim_vehicle.flights.runner import fly_in_process
-            result = fly_in_process(sc, f["condition"], seed=spec["flight_seed"], progress=watchdog)
+        from sim_vehicle.flights.team import fly_scenario_in_process
+        result = fly_scenario_in_process(sc, f["condition"], seed=spec["flight_seed"], progress=watchdog)
         data = result.to_json()
         status, reason, derived = classify(data, settings["success"], settings["diverged_m"])
         row.update({k: v for k, v in flatten(data).items() if k not in MACHINE_KEYS})

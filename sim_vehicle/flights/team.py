@@ -34,8 +34,16 @@ from onboard.links.mavlink.leader_link import flown_reference
 from sim_vehicle.links.impairment import ImpairedChannel
 from sim_vehicle.experiments import metrics
 from sim_vehicle.experiments.metrics import CAUGHT_POSITION_M, FlightRecord
-from sim_vehicle.flights.runner import FlightError, FlightResult, VehicleSim
+from sim_vehicle.flights.runner import FlightError, FlightResult, VehicleSim, fly_in_process
 from sim_vehicle.experiments.scenario import Scenario
+
+
+def fly_scenario_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,
+                            progress=None, record: str | None = None) -> FlightResult:
+    """The in-process flight `sim_vehicle fly` makes of any scenario: its team
+    (`fly_team_in_process`) when it has a [formation] table, else its one vehicle (`fly_in_process`)."""
+    fly = fly_team_in_process if scenario.formation is not None else fly_in_process
+    return fly(scenario, condition, seed=seed, progress=progress, record=record)
 
 
 def fly_team_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int | None = None,

@@ -22,7 +22,8 @@ import pytest
 
 from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
 from sim_vehicle.flights.processes import assemble_vehicle_lockstep, fly_lockstep
-from sim_vehicle.flights.runner import FlightError, fly_in_process
+from sim_vehicle.flights.runner import FlightError
+from sim_vehicle.flights.team import fly_scenario_in_process
 from tests.support.sitl_run import children_of
 
 pytestmark = pytest.mark.processes
@@ -43,11 +44,7 @@ def _in_process(name: str, duration_s: float):
     deterministic; nothing changes the result)."""
     import tempfile
     with tempfile.TemporaryDirectory() as tmp:
-        sc = load_scenario(str(_short(Path(tmp), name, duration_s)))
-        if sc.formation is not None:
-            from sim_vehicle.flights.team import fly_team_in_process
-            return fly_team_in_process(sc)
-        return fly_in_process(sc)
+        return fly_scenario_in_process(load_scenario(str(_short(Path(tmp), name, duration_s))))
 
 
 def _figures(result: dict) -> dict:

@@ -22,12 +22,11 @@ FLIGHT_S = 0.5
 
 def main() -> int:
     from sim_vehicle.experiments.scenario import load_scenario
-    from sim_vehicle.flights.runner import fly_in_process
-    from sim_vehicle.flights.team import fly_team_in_process
+    from sim_vehicle.flights.team import fly_scenario_in_process
     t0 = time.perf_counter()
     for name in SCENARIOS:
         sc = dataclasses.replace(load_scenario(name), duration_s=FLIGHT_S)
-        (fly_team_in_process if sc.formation is not None else fly_in_process)(sc)
+        fly_scenario_in_process(sc)
     print(f"numba kernels ready ({len(SCENARIOS)} short flights, {time.perf_counter() - t0:.1f} s)")
     return 0
 
