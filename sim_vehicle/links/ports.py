@@ -46,21 +46,40 @@ def port_range() -> tuple[int, int]:
     return low, high
 
 
-def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port on `host` that is free now, from `port_range()` (outside the ephemeral range,
-    see above); the OS's own pick (bound and released) if the range leaves no room or no try
-    succeeds."""
+def free_udp_base(n: int = 1, host: str = "127.0.0.1", taken: set[int] | None = None) -> int:
+    """A port P with P..P+n-1 free on `host` now, from `port_range()` (outside the ephemeral range,
+    see above) and none of them in `taken` (ports already handed out and not yet bound; the n
+    are added to it). For one port, the OS's own pick (bound and released) if the default range
+    has no free port left; OSError when TANDEM_PORT_RANGE has none."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     low, high = port_range()
+    taken = set() if taken is None else taken
     rng = random.SystemRandom()
-    for _ in range(_TRIES if high - low > 1000 else 0):
-        port = rng.randrange(low, high)
-        with socket.socket(family, socket.SOCK_DGRAM) as sock:
-            try:
+    for _ in range(_TRIES if high - low >= n else 0):
+        base = rng.randrange(low, high - n + 1)
+        ports = range(base, base + n)
+        if taken.intersection(ports):
+            continue
+        socks = [socket.socket(family, socket.SOCK_DGRAM) for _ in ports]
+        try:
+            for sock, port in zip(socks, ports):
                 sock.bind((host, port))
-            except OSError:
-                continue
-            return port
-    with socket.socket(family, socket.SOCK_DGRAM) as sock:
-        sock.bind((host, 0))
-        return sock.getsockname()[1]
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+        taken.update(ports)
+        return base
+    from_env = bool(os.environ.get("TANDEM_PORT_RANGE"))
+    if n == 1 and not from_env:
+        with socket.socket(family, socket.SOCK_DGRAM) as sock:
+            sock.bind((host, 0))
+            return sock.getsockname()[1]
+    what = "port" if n == 1 else f"block of {n} ports"
+    raise OSError(f"no free UDP {what} on {host} in {low}-{high}" + (" (TANDEM_PORT_RANGE)" if from_env else ""))
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """One free UDP port on `host` for a process that binds it later (`free_udp_base`)."""
+    return free_udp_base(1, host)

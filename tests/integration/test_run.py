@@ -14,18 +14,11 @@ import time
 
 import pytest
 
-from tests.support.sitl_run import children_of, free_base
+from tests.support.sitl_run import children_of, port_args
 
 pytestmark = pytest.mark.processes
 
 READY_TIMEOUT_S = 30.0
-
-
-def _port_args(n: int) -> list[str]:
-    taken: set[int] = set()
-    return ["--mocap-base-port", str(free_base(n, taken)), "--mavlink-base-port", str(free_base(n, taken)),
-            "--mavlink-local-base-port", str(free_base(n, taken)), "--gcs-port", str(free_base(1, taken)),
-            "--gcs-local-base-port", str(free_base(n, taken))]
 
 
 def _state(pid: int) -> str | None:
@@ -58,7 +51,7 @@ class Launch:
         self.n = n
         t0 = time.monotonic()
         self.proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "run", "-n", str(n),
-                                      "--work-dir", str(self.work), *_port_args(n), *extra],
+                                      "--work-dir", str(self.work), *port_args(n), *extra],
                                      stdout=subprocess.PIPE, stderr=open(self.err_path, "wb"))
         self.lines: list[str] = []
         self.children: dict[int, str] = {}

@@ -10,17 +10,15 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
-import random
 import select
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from sim_vehicle.flights.supervisor import parent_death_preexec
-from sim_vehicle.links.ports import port_range
+from sim_vehicle.links.ports import free_udp_base
 
 READY_TIMEOUT_S = 60.0
 # The test machines are shared 2-core VMs that deschedule a process for 200+ ms now and
@@ -42,30 +40,6 @@ SPEEDUP_4X = ("--speedup", "4")
 # process (~4 s apart: start-up and the discovery window) or a scripted MAVProxy pause. Those
 # tests give it its maximum, 60 s (15 s of wall at 4x).
 SLOW_ARMING = ("--param", "COM_DISARM_PRFLT=60")
-
-
-def free_base(n: int, taken: set[int]) -> int:
-    """A base port P with P..P+n-1 free on 127.0.0.1 (UDP) and clear of `taken`."""
-    low, high = port_range()         # this worker's slice, below the ephemeral range (conftest.py)
-    for _ in range(200):
-        base = random.randrange(low, high - n)
-        ports = range(base, base + n)
-        if taken.intersection(ports):
-            continue
-        socks = []
-        try:
-            for port in ports:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-        taken.update(ports)
-        return base
-    raise RuntimeError("no free UDP ports")
 
 
 def children_of(pid: int) -> dict[int, str]:
@@ -128,18 +102,31 @@ class Sitl:
         return "\n".join(out)
 
 
-def start_sitl(tmp: Path, n: int = 1, *extra: str) -> Sitl:
+# `sim_vehicle run`'s port options and how many consecutive ports each takes for n vehicles
+PORT_OPTIONS = (("--mocap-base-port", "n"), ("--mavlink-base-port", "n"), ("--mavlink-local-base-port", "n"),
+                ("--gcs-port", 1), ("--gcs-local-base-port", "n"))
+
+
+def free_ports(n: int) -> dict[str, int]:
+    """Each of PORT_OPTIONS → a base port with its ports free on loopback, none shared."""
     taken: set[int] = set()
-    mocap, api, api_local = free_base(n, taken), free_base(n, taken), free_base(n, taken)
-    gcs, gcs_local = free_base(1, taken), free_base(n, taken)
+    return {opt: free_udp_base(n if k == "n" else k, taken=taken) for opt, k in PORT_OPTIONS}
+
+
+def port_args(n: int, ports: dict[str, int] | None = None) -> list[str]:
+    """`sim_vehicle run -n n` options putting every link on free loopback ports (`ports`, or new ones)."""
+    return [a for opt, port in (ports or free_ports(n)).items() for a in (opt, str(port))]
+
+
+def start_sitl(tmp: Path, n: int = 1, *extra: str) -> Sitl:
+    ports = free_ports(n)
+    api, gcs = ports["--mavlink-base-port"], ports["--gcs-port"]
     work, err_path = tmp / "run", tmp / "launcher.err"
     tmp.mkdir(parents=True, exist_ok=True)
     with open(err_path, "wb") as err:
         proc = subprocess.Popen(
             [sys.executable, "-m", "sim_vehicle.cli", "run", "-n", str(n), "--work-dir", str(work),
-             "--mocap-base-port", str(mocap), "--mavlink-base-port", str(api), "--mavlink-local-base-port",
-             str(api_local), "--gcs-port", str(gcs), "--gcs-local-base-port", str(gcs_local), *SITL_PARAMS,
-             *extra],
+             *port_args(n, ports), *SITL_PARAMS, *extra],
             stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, stderr=err, preexec_fn=parent_death_preexec())
     lines: list[str] = []
     buf = b""

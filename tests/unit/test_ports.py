@@ -46,3 +46,27 @@ def test_a_malformed_port_range_is_refused_naming_the_variable(monkeypatch, text
     monkeypatch.setenv("TANDEM_PORT_RANGE", text)
     with pytest.raises(ValueError, match="TANDEM_PORT_RANGE"):
         ports.free_udp_port()
+
+
+def test_a_block_of_ports_is_free_in_a_row_and_clear_of_those_handed_out():
+    taken: set[int] = set()
+    a = ports.free_udp_base(5, taken=taken)
+    b = ports.free_udp_base(5, taken=taken)
+    assert not set(range(a, a + 5)) & set(range(b, b + 5))
+    assert taken == set(range(a, a + 5)) | set(range(b, b + 5))
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(10)]
+    try:
+        for s, p in zip(socks, sorted(taken)):
+            s.bind(("127.0.0.1", p))                    # every one of them bindable
+    finally:
+        for s in socks:
+            s.close()
+
+
+def test_a_port_range_with_no_free_port_is_refused_not_left(monkeypatch):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        p = busy.getsockname()[1]
+        monkeypatch.setenv("TANDEM_PORT_RANGE", f"{p}-{p + 1}")
+        with pytest.raises(OSError, match="no free UDP port on 127.0.0.1"):
+            ports.free_udp_port()
