@@ -545,19 +545,30 @@ def test_a_signed_team_hears_itself_and_refuses_forgeries(tmp_path_factory, keyf
     import socket as _socket
     try:
         # each vehicle's GCS link: raw datagrams on the ground-station port, sent back to the
-        # address each vehicle sends from (byte 5 of a MAVLink 2 header is the system id)
+        # address each vehicle sends from
         sock = _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", team.gcs_port))
         sock.settimeout(0.5)
+        parser = M.MAVLink(None)
+        parser.robust_parsing = True
+
+        def heard(timeout_s: float):
+            """(message, sender address) of what the vehicles send to the port, for timeout_s."""
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except _socket.timeout:
+                    continue
+                for m in parser.parse_buffer(data) or []:
+                    if m.get_type() != "BAD_DATA":
+                        yield m, addr
+
         by_sys = {}
-        deadline = time.monotonic() + 15
-        while len(by_sys) < 2 and time.monotonic() < deadline:
-            try:
-                data, addr = sock.recvfrom(65535)
-            except _socket.timeout:
-                continue
-            if data[:1] == b"\xfd" and len(data) > 6:
-                by_sys[data[5]] = addr
+        for m, addr in heard(15.0):
+            by_sys[m.get_srcSystem()] = addr
+            if len(by_sys) == 2:
+                break
         assert set(by_sys) == {1, 2}, by_sys
         for sysid, addr in by_sys.items():
             for w in _forged_wires(sysid, n_gcs, rng):
@@ -573,21 +584,12 @@ def test_a_signed_team_hears_itself_and_refuses_forgeries(tmp_path_factory, keyf
         forger.close()
         # until each vehicle's SIGN_REJ counts every forgery sent to it (what the summaries
         # are then checked for), instead of a fixed wait
-        parsers = {sysid: M.MAVLink(None) for sysid in by_sys}
-        for parser in parsers.values():
-            parser.robust_parsing = True
         rej = {sysid: 0 for sysid in by_sys}
-        deadline = time.monotonic() + 10.0
-        while min(rej.values()) < n_gcs + n_team and time.monotonic() < deadline:
-            try:
-                data, _ = sock.recvfrom(65535)
-            except _socket.timeout:
-                continue
-            if data[:1] != b"\xfd" or len(data) <= 6 or data[5] not in parsers:
-                continue
-            for m in parsers[data[5]].parse_buffer(data) or []:
-                if m.get_type() == "NAMED_VALUE_INT" and m.name == "SIGN_REJ":
-                    rej[data[5]] = m.value
+        for m, _ in heard(10.0):
+            if m.get_type() == "NAMED_VALUE_INT" and m.name == "SIGN_REJ" and m.get_srcSystem() in rej:
+                rej[m.get_srcSystem()] = m.value
+                if min(rej.values()) >= n_gcs + n_team:
+                    break
         sock.close()
     finally:
         stop_sitl(team)
