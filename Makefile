@@ -16,15 +16,15 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 # Byte-compile the project once: a run starts hundreds of Python processes (every serve,
-# onboard and gcs), and where PYTHONDONTWRITEBYTECODE is set (container images often set it) each of them
-# would compile every module from source again. compileall writes the caches regardless and only
-# recompiles what changed; Python still reads them with that variable set.
+# onboard and gcs), and where PYTHONDONTWRITEBYTECODE is set (container images often set it)
+# each of them would compile every module from source again. compileall writes the caches
+# regardless and only recompiles what changed; Python still reads them with that variable set.
 bytecode: $(STAMP)
 	$(BIN)/python -m compileall -q -j 0 onboard sim_vehicle gcs benchmarks
 
-# Compile the numba kernels once, in one process, before the suite's workers and their SITL
-# processes would all compile the same ones at once (tests/support/warm_kernels.py; a no-op
-# of about a second once they are cached).
+# Compile the numba kernels once, in one process, before the parallel suite's workers and their
+# SITL processes would all compile the same ones at once (tests/support/warm_kernels.py; about a
+# second once they are cached).
 kernels: bytecode
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m tests.support.warm_kernels
 
@@ -37,15 +37,16 @@ demo: $(STAMP) bytecode
 # The suite runs on every core it may use and one worker more (pytest-xdist; tests/conftest.py
 # counts the affinity mask and a cgroup CPU quota), one test file per worker at a time so that a
 # module's SITL fixture starts once; most process-level tests wait on paced simulated time, so
-# they overlap well, and the extra worker fills those waits. OPENBLAS_NUM_THREADS=1: numpy's BLAS threads would only fight the workers.
+# they overlap well, and the extra worker fills those waits. OPENBLAS_NUM_THREADS=1: numpy's BLAS
+# threads would only fight the workers.
 PYTEST_WORKERS ?= auto
 test: $(STAMP) kernels
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow" -n $(PYTEST_WORKERS) --dist loadfile
 
-test-slow: $(STAMP) kernels
+test-slow: $(STAMP) bytecode
 	$(BIN)/python -m pytest -q -m slow
 
-test-all: $(STAMP) kernels
+test-all: $(STAMP) bytecode
 	$(BIN)/python -m pytest -q
 
 # Every fuzz harness (fuzz/README.md) for FUZZ_S seconds each (or FUZZ_RUNS executions if
