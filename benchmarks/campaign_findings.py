@@ -37,19 +37,24 @@ def _cols(table, *names):
     return [column(table, n) for n in names]
 
 
+def _distinct(values: np.ndarray) -> list:
+    """The values a column takes, in their first order of appearance (laws) or sorted (numbers)."""
+    seen = list(dict.fromkeys(values.tolist()))
+    return seen if values.dtype.kind in "OUS" else sorted(seen)
+
+
 def formation(table) -> None:
     law, status, loss, burst, err, sep = _cols(table, "scenario", "status", "link_loss", "link_burst_s",
                                                "worst_distance_max_error_after_capture_m", "min_separation_m")
-    ok = status == "ok"
-    losses = sorted(set(loss.tolist()))
+    ok, laws, losses = status == "ok", _distinct(law), _distinct(loss)
     print("success % by link_loss (" + ", ".join(f"{x:g}" for x in losses) + ")")
-    for name in dict.fromkeys(law):
-        for b in sorted(set(burst.tolist())):
+    for name in laws:
+        for b in _distinct(burst):
             m = (law == name) & (burst == b)
             cells = " ".join(_pct(ok, m & (loss == x)) for x in losses)
             print(f"  {name:22s} {'i.i.d.' if b == 0 else f'bursts {b:g} s':12s} {cells}")
     print("distance max error after capture under i.i.d. loss (cm): median / max; smallest separation (m)")
-    for name in dict.fromkeys(law):
+    for name in laws:
         m = (law == name) & (burst == 0)
         print(f"  {name:22s} {_cm(err, m)} / {_cm(err, m, np.max)}; separation {sep[law == name].min():.2f}")
 
@@ -57,10 +62,9 @@ def formation(table) -> None:
 def single(table) -> None:
     law, status, mass, inertia, push, rmse = _cols(table, "scenario", "status", "mass_factor", "inertia_factor",
                                                    "push_n", "worst_rmse_after_capture_m")
-    ok = status == "ok"
-    pushes = sorted(set(push.tolist()))
+    ok, laws, pushes = status == "ok", _distinct(law), _distinct(push)
     print("success % (diverged %) by push_n (" + ", ".join(f"{p:g} N" for p in pushes) + ")")
-    for name in dict.fromkeys(law):
+    for name in laws:
         cells = []
         for p in pushes:
             m = (law == name) & (push == p)
@@ -70,7 +74,7 @@ def single(table) -> None:
     bins = list(zip(edges, edges[1:]))
     label = " ".join(f"{a:.2f}-{b:.2f}" for a, b in bins)
     print(f"no push: success % over inertia (rows: {label}) x mass (columns, the same bins)")
-    for name in dict.fromkeys(law):
+    for name in laws:
         rows = []
         for a, b in bins:
             cells = []
@@ -81,7 +85,7 @@ def single(table) -> None:
         print(f"  {name:18s} " + " | ".join(rows))
     near = (mass > 5 / 6) & (mass < 7 / 6) & (inertia > 5 / 6) & (inertia < 7 / 6)
     print("plant within ±17 %: median worst-axis RMSE after capture (cm) by push_n")
-    for name in dict.fromkeys(law):
+    for name in laws:
         cells = [_cm(rmse, (law == name) & near & (push == p)) for p in pushes]
         print(f"  {name:18s} " + " ".join(cells))
 
