@@ -1,6 +1,6 @@
 """How fast a whole in-process flight runs: wall time, realtime factor, physics steps/s.
 
-    python benchmarks/inprocess_speed.py [--runs N] [--scenario NAME ...] [--all] [--json FILE]
+    python benchmarks/inprocess_speed.py [--runs N] [--scenario NAME ...] [--all] [--split] [--json FILE]
 
 Flies `fly_in_process(load_scenario(name), condition)` — the real plant, the emulated
 HLP/LLP firmware, the byte link, the Vicon emulator, the AscTec codec and the onboard node
@@ -15,8 +15,16 @@ realtime factor is path duration / that wall time. The runner's own `realtime_fa
 (results JSON) times only its event loop; it is in the JSON as `realtime_loop_best`.
 Physics steps/s counts the plant's 1 ms steps over the whole simulated time.
 
+`--split` flies once more per scenario with a timer around each call the runner makes into
+the onboard node (its inputs and its control tick) and into the vehicle side (plant,
+firmware, serial-link and Vicon emulation), and says how the flight's time divides between
+them and the runner's own loop (the timers' own cost, calibrated, taken off). The node's
+share bounds what compiling the vehicle side alone can give: `node ceiling` is the
+realtime factor if everything but the node cost nothing.
+
 Requirement (README, DESIGN.md §8): in-process runs at least 50× faster than real time at
-1 kHz physics on a 2-core machine, with margin; the target of this benchmark is 80×.
+1 kHz physics on a 2-core machine, with margin. The target is 150×: a robustness campaign's
+cost is this flight (docs/results.md, "In-process speed").
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ from sim_vehicle.experiments.scenario import load_scenario  # noqa: E402
 DEFAULT_SCENARIOS = ("hinf-quat-path1",)
 ALL_SCENARIOS = ("hinf-quat-path1", "hinf-quat-attitude", "exp-circle")
 REQUIRED_REALTIME = 50.0
-TARGET_REALTIME = 80.0
+TARGET_REALTIME = 150.0
 PHYSICS_DT_S = 0.001
 
 
@@ -78,12 +86,81 @@ def measure(name: str, condition: str, runs: int) -> dict:
     }
 
 
+def split(name: str, condition: str) -> dict:
+    """One more flight with every runner → node and runner → vehicle-side call timed
+    (exclusive: the node's inputs are delivered from inside the vehicle side's step)."""
+    from onboard.node import OnboardNode
+    from sim_vehicle.flights.runner import VehicleSide
+
+    clock = time.perf_counter
+    spent = {"node": 0.0, "vehicle": 0.0}
+    calls = {"node": 0, "vehicle": 0}
+    in_step = [0.0]          # node time spent inside the vehicle side's current step
+
+    def node_call(f):
+        def timed(*args):
+            t0 = clock()
+            r = f(*args)
+            dt = clock() - t0
+            spent["node"] += dt
+            calls["node"] += 1
+            in_step[0] += dt
+            return r
+        return timed
+
+    def vehicle_call(f):
+        def timed(*args):
+            in_step[0] = 0.0
+            t0 = clock()
+            f(*args)
+            spent["vehicle"] += clock() - t0 - in_step[0]
+            calls["vehicle"] += 1
+        return timed
+
+    # what one timer costs: a timed no-op against a bare one (taken off every timed call)
+    def nop(*args):
+        return None
+    n, timed_nop = 200_000, node_call(nop)
+    t0 = clock()
+    for _ in range(n):
+        nop(1)
+    bare = clock() - t0
+    t0 = clock()
+    for _ in range(n):
+        timed_nop(1)
+    per_call = max((clock() - t0 - bare) / n, 0.0)
+    spent["node"], calls["node"] = 0.0, 0
+
+    patched = [(OnboardNode, a, node_call) for a in ("receive_vehicle", "receive_mocap", "tick", "idle")]
+    patched += [(VehicleSide, "step", vehicle_call), (VehicleSide, "uplink", vehicle_call)]
+    originals = [(cls, attr, getattr(cls, attr)) for cls, attr, _ in patched]
+    scenario = load_scenario(name)
+    for cls, attr, wrap in patched:
+        setattr(cls, attr, wrap(getattr(cls, attr)))
+    try:
+        t0 = clock()
+        fly_in_process(scenario, condition)
+        wall = clock() - t0
+    finally:
+        for cls, attr, original in originals:
+            setattr(cls, attr, original)
+    node = spent["node"] - calls["node"] * per_call
+    # the node's timers ran inside the vehicle side's steps: their cost is in that time too
+    vehicle = spent["vehicle"] - (calls["vehicle"] + calls["node"]) * per_call
+    total = wall - (calls["node"] + calls["vehicle"]) * per_call
+    return {"total_s": total, "node_s": node, "vehicle_side_s": vehicle, "runner_s": total - node - vehicle,
+            "node_calls": calls["node"], "vehicle_side_calls": calls["vehicle"], "timer_cost_s": per_call,
+            "node_ceiling_realtime": scenario.duration_s / node}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3, help="timed runs per scenario after the warm-up (default 3)")
     ap.add_argument("--scenario", action="append", help=f"scenario name (repeatable; default {DEFAULT_SCENARIOS[0]})")
     ap.add_argument("--all", action="store_true", help=f"fly {', '.join(ALL_SCENARIOS)}")
     ap.add_argument("--condition", default="nominal", help="condition (default nominal)")
+    ap.add_argument("--split", action="store_true",
+                    help="also say how a flight's time divides between the onboard node, the vehicle side and the runner")
     ap.add_argument("--json", metavar="FILE", help="also write the numbers as JSON ('-' = stdout)")
     args = ap.parse_args(argv)
     if args.runs < 1:
@@ -102,6 +179,13 @@ def main(argv=None) -> int:
         print(f"{name:<20} {r['duration_s']:>7.1f} {r['simulated_s']:>7.2f} {r['wall_best_s']:>9.3f}s "
               f"{r['wall_median_s']:>8.3f}s {r['realtime_best']:>7.1f}x {r['realtime_median']:>6.1f}x "
               f"{r['physics_steps_per_s_best']:>10,.0f} {r['realtime_cpu_best']:>6.1f}x")
+        if args.split:
+            r["split"] = sp = split(name, args.condition)
+            tot = sp["total_s"]
+            print(f"{'':<20} split of one more flight ({tot:.3f}s): node {sp['node_s']:.3f}s "
+                  f"({100 * sp['node_s'] / tot:.0f} %), vehicle side {sp['vehicle_side_s']:.3f}s "
+                  f"({100 * sp['vehicle_side_s'] / tot:.0f} %), runner {sp['runner_s']:.3f}s "
+                  f"({100 * sp['runner_s'] / tot:.0f} %); node ceiling {sp['node_ceiling_realtime']:.0f}x")
     print(f"load average {os.getloadavg()[0]:.1f}; RT cpu = path duration / the process' CPU time")
     print(f"realtime factor = path duration / wall time; requirement ≥ {REQUIRED_REALTIME:g}x, "
           f"target ≥ {TARGET_REALTIME:g}x")
