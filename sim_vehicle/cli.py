@@ -271,6 +271,9 @@ def cmd_serve(args) -> int:
         faults = parse_faults(args.fault)
     except ValueError as exc:
         raise SystemExit(f"sim_vehicle serve: {exc}") from None
+    if args.pty_fds is not None and args.link != "pty":
+        print("sim_vehicle serve: --pty-fds is a pty link's (--link pty)", file=sys.stderr)
+        return 2
     kind, address = args.clock
     if kind == "lockstep":
         if args.link != "pty":
@@ -288,8 +291,8 @@ def cmd_serve(args) -> int:
         return serve_lockstep(scenario, args.condition, address, mocap_host=args.mocap_host,
                               mocap_port=args.mocap_port, truth_log=args.truth_log, summary=args.summary,
                               seed=args.seed, out=lambda s: print(s, flush=True), vehicle_id=args.vehicle_id,
-                              position_m=args.position_m)
-    return serve(scenario, args.condition, link=args.link, mocap_host=args.mocap_host, mocap_port=args.mocap_port,
+                              position_m=args.position_m, pty_fds=args.pty_fds)
+    return serve(scenario, args.condition, link=args.link, pty_fds=args.pty_fds, mocap_host=args.mocap_host, mocap_port=args.mocap_port,
                  truth_log=args.truth_log, capture=args.capture, summary=args.summary, seed=args.seed,
                  duration_s=args.duration_s, out=lambda s: print(s, flush=True),
                  vehicle_id=args.vehicle_id, position_m=args.position_m, speedup=args.speedup,
@@ -403,6 +406,26 @@ def _positive(text: str) -> float:
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"expected a positive number (got {text!r})")
     return value
+
+
+def _pty_fds(text: str) -> tuple[int, int]:
+    """--pty-fds: two open file descriptors, MASTER,SLAVE."""
+    try:
+        fds = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        fds = ()
+    if len(fds) != 2 or not all(_is_open(fd) for fd in fds):
+        raise argparse.ArgumentTypeError(f"expected two open file descriptors MASTER,SLAVE (got {text!r})")
+    return fds
+
+
+def _is_open(fd: int) -> bool:
+    import os
+    try:
+        os.fstat(fd)
+    except (OSError, OverflowError, ValueError):
+        return False
+    return fd > 2
 
 
 def _vehicle_id(text: str) -> int:
@@ -526,6 +549,10 @@ def main(argv=None) -> int:
     srv.add_argument("scenario", help="a scenario name or a TOML file (initial conditions, sensors, link)")
     srv.add_argument("--condition", default="nominal")
     srv.add_argument("--link", default="pty", help="pty (default) or udp:HOST:PORT")
+    srv.add_argument("--pty-fds", type=_pty_fds, default=None, metavar="MASTER,SLAVE",
+                     help="--link pty: serve the pseudo-terminal its launcher opened and passed down as these "
+                          "two file descriptors (the launcher knows the link at once and starts the onboard "
+                          "alongside, instead of after this process is up)")
     srv.add_argument("--mocap-host", default="127.0.0.1", help="where to send the Vicon stream")
     srv.add_argument("--mocap-port", type=int, default=51001)
     srv.add_argument("--truth-log", default=None, help="CSV log of the truth state at 100 Hz")

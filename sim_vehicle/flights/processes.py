@@ -29,7 +29,7 @@ from sim_vehicle.flights.runner import (FlightError, FlightResult, VehicleResult
                                  reference_quaternion)
 from sim_vehicle.experiments.scenario import Scenario
 from sim_vehicle.flights.stall_probe import StallProbe
-from sim_vehicle.flights.supervisor import StartupError, read_endpoints, stop_process
+from sim_vehicle.flights.supervisor import StartupError, launcher_pty, read_endpoints, stop_process
 from sim_vehicle.links.ports import free_udp_port
 
 STARTUP_TIMEOUT_S = 60.0
@@ -319,8 +319,8 @@ class _Children:
     def __init__(self):
         self.procs: dict[tuple[str, int], tuple[subprocess.Popen, Path]] = {}
 
-    def start(self, role: str, vid: int, cmd: list[str], err: Path, stdout=None) -> subprocess.Popen:
-        p = subprocess.Popen(cmd, stdout=stdout, stderr=open(err, "wb"))
+    def start(self, role: str, vid: int, cmd: list[str], err: Path, stdout=None, pass_fds=()) -> subprocess.Popen:
+        p = subprocess.Popen(cmd, stdout=stdout, stderr=open(err, "wb"), pass_fds=pass_fds)
         self.procs[(role, vid)] = (p, err)
         return p
 
@@ -392,17 +392,26 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
     wall0 = time.perf_counter()
     try:
         ports = {spec.id: free_udp_port() for spec in specs}
+        links = {}
         for spec in specs:
-            children.start("vehicle", spec.id, _serve_cmd(scenario, condition, ports[spec.id], files[spec.id], address,
-                                                          vehicle_id=None if form is None else spec.id, seed=seed),
-                           files[spec.id]["serve_err"], stdout=subprocess.PIPE)
+            links[spec.id], fds = launcher_pty(scenario.link.baud)
+            try:
+                children.start("vehicle", spec.id,
+                               _serve_cmd(scenario, condition, ports[spec.id], files[spec.id], address,
+                                          vehicle_id=None if form is None else spec.id, seed=seed)
+                               + ["--pty-fds", f"{fds[0]},{fds[1]}"],
+                               files[spec.id]["serve_err"], stdout=subprocess.PIPE, pass_fds=fds)
+            finally:
+                for fd in fds:
+                    os.close(fd)
         if form is not None:
             from sim_vehicle.links.team_hub import LockstepHub
             hub = LockstepHub(impairment=scenario.mavlink_link, seed=scenario.seed if seed is None else seed,
                               members=[spec.id for spec in specs])
+        # Each onboard starts alongside its serve, on the link the launcher opened: nothing
+        # moves before the master's first grant, and the two start-ups (imports, compiled
+        # kernels) overlap instead of adding up.
         for spec in specs:
-            serve_p = children.procs[("vehicle", spec.id)][0]
-            endpoints = _read_endpoints(serve_p, STARTUP_TIMEOUT_S)
             extra = []
             if form is not None:
                 extra = _team_args(form, spec, hub.member_url(spec.id))
@@ -411,9 +420,14 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
                 target.parent.mkdir(parents=True, exist_ok=True)
                 extra = list(extra) + ["--record", str(target.resolve())]
             children.start("onboard", spec.id,
-                           _onboard_cmd(scenario, spec, endpoints["LINK"], ports[spec.id], files[spec.id], address,
+                           _onboard_cmd(scenario, spec, links[spec.id], ports[spec.id], files[spec.id], address,
                                         extra),
                            files[spec.id]["onboard_err"])
+        for spec in specs:
+            endpoints = _read_endpoints(children.procs[("vehicle", spec.id)][0], STARTUP_TIMEOUT_S)
+            if endpoints.get("LINK") != links[spec.id]:
+                raise FlightError(f"{children.name('vehicle', spec.id)} serves {endpoints.get('LINK')}, "
+                                  f"not the launcher's {links[spec.id]}")
         from sim_vehicle.links.team_hub import HubError
         expected = {(r, spec.id) for spec in specs for r in ("vehicle", "onboard")}
         try:

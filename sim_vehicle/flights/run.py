@@ -29,7 +29,8 @@ import time
 from pathlib import Path
 
 from sim_vehicle.experiments.scenario import Scenario
-from sim_vehicle.flights.supervisor import StartupError, Supervisor, describe_returncode, read_endpoints
+from sim_vehicle.flights.supervisor import (StartupError, Supervisor, describe_returncode, launcher_pty,
+                                            read_endpoints)
 from sim_vehicle.links.ports import free_udp_port
 
 SPACING_M = 2.0                      # vehicle i at y = -SPACING_M * i (east of vehicle 0)
@@ -246,21 +247,41 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
         return f"udp:{HOST}:{hub.address[1]}/{free_udp_port(HOST)}"
     try:
         try:
-            serves = [sup.start(f"serve{v.sysid}", serve_command(scenario, condition, v, time_scale, work) + clock_arg,
-                                pipe_stdout=True) for v in plans]
+            serves = []
             links: dict[int, str] = {}
-            for v, child in zip(plans, serves):
-                endpoints = read_endpoints(child.proc, SERVE_STARTUP_TIMEOUT_S, tee=child.log,
-                                           what=f"{child.name} (pid {child.pid})")
-                if "LINK" not in endpoints:
-                    raise StartupError(f"{child.name} (pid {child.pid}) reported no LINK")
-                links[v.sysid] = endpoints["LINK"]
-            onboards = [sup.start(f"onboard{v.sysid}",
+            for v in plans:
+                argv = serve_command(scenario, condition, v, time_scale, work) + clock_arg
+                fds = ()
+                if lockstep:
+                    # the launcher opens the pty: each onboard starts alongside its serve (nothing
+                    # moves before the master's first grant), their start-ups overlap
+                    links[v.sysid], fds = launcher_pty(scenario.link.baud)
+                    argv += ["--pty-fds", f"{fds[0]},{fds[1]}"]
+                try:
+                    serves.append(sup.start(f"serve{v.sysid}", argv, pipe_stdout=True, pass_fds=fds))
+                finally:
+                    for fd in fds:
+                        os.close(fd)
+
+            def start_onboards():
+                return [sup.start(f"onboard{v.sysid}",
                                   onboard_command(scenario, v, links[v.sysid], time_scale, work, params,
                                                   team=team_url(v), signing_key=signing_key, unsigned_api=unsigned_api,
                                                   record_dir=record_dir) + clock_arg,
                                   tier=1)
                         for v in plans]
+            if lockstep:
+                onboards = start_onboards()
+            for v, child in zip(plans, serves):
+                endpoints = read_endpoints(child.proc, SERVE_STARTUP_TIMEOUT_S, tee=child.log,
+                                           what=f"{child.name} (pid {child.pid})")
+                if "LINK" not in endpoints:
+                    raise StartupError(f"{child.name} (pid {child.pid}) reported no LINK")
+                if links.setdefault(v.sysid, endpoints["LINK"]) != endpoints["LINK"]:
+                    raise StartupError(f"{child.name} (pid {child.pid}) serves {endpoints['LINK']}, "
+                                       f"not the launcher's {links[v.sysid]}")
+            if not lockstep:
+                onboards = start_onboards()
             ptys = {f"onboard{v.sysid}": links[v.sysid].split(":")[1] for v in plans
                     if links[v.sysid].startswith("serial:")}
             _wait_onboards_up(sup, onboards, ptys)

@@ -164,10 +164,13 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
           mocap_host: str = "127.0.0.1", mocap_port: int = 51001, truth_log: str | None = None,
           capture: str | None = None, summary: str | None = None, seed: int | None = None,
           duration_s: float | None = None, out=print, vehicle_id: int | None = None,
-          position_m=None, speedup: float = 1.0, faults: dict | None = None, hand_tilt: bool = False) -> int:
+          position_m=None, speedup: float = 1.0, faults: dict | None = None, hand_tilt: bool = False,
+          pty_fds: tuple[int, int] | None = None) -> int:
     """`faults` (test aids of the bench check, parse_faults): injected vehicle faults;
     `hand_tilt`: while the vehicle rests on the floor with its motors off, a scripted hand
-    tilts it (HAND_TILT_SCRIPT) — the operator of the bench check's sign test."""
+    tilts it (HAND_TILT_SCRIPT) — the operator of the bench check's sign test; `pty_fds`: the
+    (master, slave) of the pty its launcher opened (serial_link.open_raw_pty), served instead of
+    a new one."""
     spec = served_vehicle(scenario, vehicle_index=vehicle_index, vehicle_id=vehicle_id, position_m=position_m)
     sim_clock = SimClock(speedup)
     cond = scenario.condition(condition)
@@ -197,7 +200,7 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
     clock = {"t0": None}
 
     if link == "pty":
-        endpoint = PtyEndpoint(params, seed=sd["link"], clock=sim_clock)
+        endpoint = PtyEndpoint(params, seed=sd["link"], clock=sim_clock, fds=pty_fds)
     elif link.startswith("udp:"):
         host, _, port = link[4:].rpartition(":")
         endpoint = UdpEndpoint(host or "127.0.0.1", int(port), params, seed=sd["link"], clock=sim_clock)
@@ -300,8 +303,9 @@ FENCE_TIMEOUT_S = 10.0      # fenced bytes are in the kernel before the grant na
 def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
                    mocap_host: str = "127.0.0.1", mocap_port: int = 51001, truth_log: str | None = None,
                    summary: str | None = None, seed: int | None = None, out=print,
-                   vehicle_id: int | None = None, position_m=None) -> int:
-    """`serve --clock lockstep:ADDRESS`: the vehicle side of a lock-step flight.
+                   vehicle_id: int | None = None, position_m=None, pty_fds: tuple[int, int] | None = None) -> int:
+    """`serve --clock lockstep:ADDRESS`: the vehicle side of a lock-step flight (`pty_fds` as
+    in `serve`).
 
     Runs exactly the in-process runner's vehicle side (runner.VehicleSide: plant, firmware,
     both BytePipes, the Vicon emulator) on the simulated time the clock master grants
@@ -328,7 +332,7 @@ def serve_lockstep(scenario: Scenario, condition: str, clock_address: str, *,
     side = VehicleSide(scenario, cond, spec, seed)
     gc.collect()
     gc.freeze()
-    endpoint = PtyEndpoint(link_params(scenario))          # its fds only: the pipes are the side's
+    endpoint = PtyEndpoint(link_params(scenario), fds=pty_fds)   # its fds only: the pipes are the side's
     sender = ViconUdpSender(mocap_host, mocap_port)
     log = CsvLog(truth_log, TRUTH_COLUMNS) if truth_log else None
     signal.signal(signal.SIGTERM, signal.SIG_DFL)

@@ -126,6 +126,15 @@ def read_endpoints(proc: subprocess.Popen, timeout_s: float, *, tee=None,
     raise StartupError(f"{what} did not report its endpoints within {timeout_s:g} s")
 
 
+def launcher_pty(baud: int) -> tuple[str, tuple[int, int]]:
+    """A pty for a `serve` to inherit (`serve --pty-fds MASTER,SLAVE`, passed with pass_fds and
+    then closed here): (the onboard's link spec, (master fd, slave fd)). The launcher knows the
+    link before the serve is up, and can start the onboard at the same time."""
+    from sim_vehicle.links.serial_link import open_raw_pty
+    fds = open_raw_pty()
+    return f"serial:{os.ttyname(fds[1])}:{baud}", fds
+
+
 @dataclasses.dataclass
 class Child:
     name: str
@@ -154,14 +163,15 @@ class Supervisor:
         self.grace_s = grace_s
         self.children: list[Child] = []
 
-    def start(self, name: str, argv: list[str], *, pipe_stdout: bool = False, env=None, tier: int = 0) -> Child:
+    def start(self, name: str, argv: list[str], *, pipe_stdout: bool = False, env=None, tier: int = 0,
+              pass_fds=()) -> Child:
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "ab", buffering=0)
         log.truncate(0)
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL,
                                 stdout=subprocess.PIPE if pipe_stdout else log, stderr=log,
                                 preexec_fn=parent_death_preexec(), process_group=0, env=env,
-                                close_fds=True)
+                                close_fds=True, pass_fds=pass_fds)
         child = Child(name, list(argv), proc, log_path, log, tier)
         self.children.append(child)
         return child

@@ -245,15 +245,22 @@ class _RealTimeEndpoint:
         self.flush(now)
 
 
+def open_raw_pty() -> tuple[int, int]:
+    """(master fd, slave fd) of a new pseudo-terminal in raw mode: no echo, no line editing,
+    no CR/LF translation — a byte pipe like a UART."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    return master, slave
+
+
 class PtyEndpoint(_RealTimeEndpoint):
     """A pseudo-terminal: the onboard side opens `slave_path` (``serial:<path>:57600``)."""
 
     def __init__(self, params: LinkParams | None = None, *, seed: int = 0,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, fds: tuple[int, int] | None = None):
+        """`fds`: (master, slave) of a pty from open_raw_pty that this process inherited."""
         super().__init__(params, seed, clock)
-        self.master_fd, self._slave_fd = os.openpty()
-        # Raw mode: no echo, no line editing, no CR/LF translation — a byte pipe like a UART.
-        tty.setraw(self._slave_fd)
+        self.master_fd, self._slave_fd = open_raw_pty() if fds is None else fds
         os.set_blocking(self.master_fd, False)
         self.slave_path = os.ttyname(self._slave_fd)
 
