@@ -329,11 +329,14 @@ def _lockstep_loop(node: OnboardNode, address: str, link, mocap, endpoints: dict
     mocap_in = FencedSocket(mocap.sock, f"onboard {node.vehicle_id} mocap")
     team_in = (FencedSocket(endpoints[team_links[0]]._sock, f"onboard {node.vehicle_id} team link",
                             sender=endpoints[team_links[0]].fixed_remote) if team_links else None)
+    # read while waiting for a grant, so that a flood from outside cannot push a fenced
+    # datagram out of the kernel's buffer (FencedSocket.drain)
+    fenced = [mocap_in] if team_in is None else [mocap_in, team_in]
     k = 0
     t_end = None
     try:
         while not stopping["flag"]:
-            msg, via_pair = client.receive_any()
+            msg, via_pair = client.receive_any(drain=fenced)
             if msg["op"] == "stop":
                 break
             if msg["op"] != "grant":

@@ -26,6 +26,7 @@ mode) or ``lockstep:PATH`` (join the master listening on the Unix socket PATH).
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -149,11 +150,12 @@ class ClockClient:
         a participant without its clock has nothing left to do."""
         return self.receive_any()[0]
 
-    def receive_any(self) -> tuple[dict, bool]:
+    def receive_any(self, drain=()) -> tuple[dict, bool]:
         """(message, whether it came over the pair channel): the next one from the master or
         from the vehicle's other process, whichever comes first (blocks). The master's
         `{"op": "pair"}` is taken here: its descriptor becomes the pair channel. EOF on the
-        pair channel (the other process died) only closes it — the master says what follows."""
+        pair channel (the other process died) only closes it — the master says what follows.
+        `drain`: FencedSockets to drain whenever they have datagrams while this waits."""
         import select
         while True:
             if self.reader.pending():
@@ -166,9 +168,12 @@ class ClockClient:
                 return self._pair_reader.take(), True
             socks = [self.sock] if self.pair is None else [self.sock, self.pair]
             try:
-                ready, _, _ = select.select(socks, [], [])
+                ready, _, _ = select.select(socks + [f.sock for f in drain], [], [])
             except InterruptedError:
                 continue
+            for f in drain:
+                if f.sock in ready:
+                    f.drain()
             if self.sock in ready and not self.reader.feed():
                 return {"op": "stop", "reason": "clock connection closed"}, False
             if self.pair is not None and self.pair in ready and not self._pair_reader.feed():
@@ -244,20 +249,81 @@ class FencedSocket:
     from another address than `sender` are dropped and counted in `foreign`. The team link's
     sender is the hub (the link's fixed remote); the mocap's is the serve's Vicon socket, which
     the master's first grant names (`mocap_from`); until a sender is known, the first fenced
-    datagram's is kept."""
+    datagram's is kept.
+
+    While the participant waits for a grant it `drain`s the socket: a flood from outside must
+    not fill the kernel's buffer (a few hundred datagrams) and make it drop the run's next
+    datagram. What drain reads from the sender, or before the sender is known, is held here
+    for the fences, at most MAX_HELD datagrams; past that the oldest of the address holding
+    the most is dropped (and counted in `foreign`), so a flooder evicts its own."""
+
+    MAX_HELD = 4096
 
     def __init__(self, sock: socket.socket, what: str, sender=None):
         self.sock = sock
         self.what = what
-        self.sender = tuple(sender) if sender is not None else None
         self.foreign = 0
+        self._held: dict = {}            # address -> deque of (arrival number, datagram)
+        self._n_held = 0
+        self._arrivals = 0
+        self._sender = None
+        self.sender = sender
+
+    @property
+    def sender(self):
+        return self._sender
+
+    @sender.setter
+    def sender(self, address) -> None:
+        self._sender = tuple(address) if address is not None else None
+        if self._sender is not None:
+            for addr in [a for a in self._held if a != self._sender]:
+                self._n_held -= len(self._held[addr])
+                self.foreign += len(self._held.pop(addr))
+
+    def drain(self) -> None:
+        """Read every datagram the socket has now, without waiting (see the class)."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:
+                continue
+            if self._sender is not None and addr != self._sender:
+                self.foreign += 1
+                continue
+            self._held.setdefault(addr, collections.deque()).append((self._arrivals, data))
+            self._arrivals += 1
+            self._n_held += 1
+            if self._n_held > self.MAX_HELD:
+                most = max(self._held, key=lambda a: len(self._held[a]))
+                self._held[most].popleft()
+                if not self._held[most]:
+                    del self._held[most]
+                self._n_held -= 1
+                self.foreign += 1
+
+    def _take_held(self) -> bytes | None:
+        if self._sender is None:
+            # the first datagram read names the sender, as in recv
+            self.sender = min(self._held, key=lambda a: self._held[a][0][0])
+        queue = self._held.get(self._sender)
+        if not queue:
+            return None
+        data = queue.popleft()[1]
+        self._n_held -= 1
+        if not queue:
+            del self._held[self._sender]
+        return data
 
     def recv(self, length: int, timeout_s: float) -> bytes:
         """The next fenced datagram, which must be `length` bytes long; SimClockError when it
         does not come within `timeout_s` or has another length."""
         import select
+        data = self._take_held() if self._n_held else None
         deadline = time.monotonic() + timeout_s
-        while True:
+        while data is None:
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -268,14 +334,14 @@ class FencedSocket:
                 continue
             except ConnectionRefusedError:
                 continue
-            if self.sender is None:
-                self.sender = addr
-            elif addr != self.sender:
+            if self._sender is None:
+                self._sender = addr
+            elif addr != self._sender:
                 self.foreign += 1
-                continue
-            if len(data) != length:
-                raise SimClockError(f"{self.what}: a {len(data)}-byte datagram where the fence says {length}")
-            return data
+                data = None
+        if len(data) != length:
+            raise SimClockError(f"{self.what}: a {len(data)}-byte datagram where the fence says {length}")
+        return data
 
 
 __all__ = ["ClockClient", "SimClockError", "parse_clock", "parse_speedup", "read_exactly", "FencedSocket",

@@ -7,6 +7,7 @@ import json
 import math
 import socket
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -185,6 +186,91 @@ def test_a_fenced_socket_without_a_sender_keeps_the_first():
         assert fenced.foreign == 1 and fenced.sender == vicon.getsockname()
     finally:
         for s in (rx, vicon, outsider):
+            s.close()
+
+
+def test_a_flood_before_the_sender_is_known_does_not_push_out_the_runs_datagram():
+    """A process outside the run floods the port with many times what the kernel's buffer holds
+    while the participant waits for its first grant (drain, as ClockClient.receive_any does);
+    then the serve's frame comes, and the first grant names its sender: the fence reads it,
+    and the flood is dropped and counted."""
+    rx, vicon, outsider = _udp(), _udp(), _udp()
+    rx.setblocking(False)
+    try:
+        fenced = FencedSocket(rx, "test mocap")
+        dest = rx.getsockname()
+        sent = 0
+        for _ in range(40):                     # 40 waits of 100 forged frames: 4,000 in all
+            for _ in range(100):
+                outsider.sendto(b"forged!", dest)
+                sent += 1
+            fenced.drain()
+        vicon.sendto(b"frame-1", dest)
+        fenced.drain()
+        fenced.sender = vicon.getsockname()      # the first grant's mocap_from
+        assert fenced.recv(7, 2.0) == b"frame-1"
+        assert fenced.foreign == sent
+        with pytest.raises(SimClockError, match="did not arrive"):
+            fenced.recv(7, 0.05)
+    finally:
+        for s in (rx, vicon, outsider):
+            s.close()
+
+
+def test_a_full_hold_drops_the_oldest_of_the_address_holding_the_most(monkeypatch):
+    monkeypatch.setattr(FencedSocket, "MAX_HELD", 8)
+    rx, vicon, outsider = _udp(), _udp(), _udp()
+    rx.setblocking(False)
+    try:
+        fenced = FencedSocket(rx, "test mocap")
+        dest = rx.getsockname()
+        vicon.sendto(b"frame-1", dest)
+        for i in range(20):
+            outsider.sendto(b"forged%d" % (i % 10), dest)
+            if i % 4 == 3:
+                fenced.drain()
+        fenced.drain()
+        assert fenced.foreign == 13                   # 21 read, 8 held: the first 13 forged dropped
+        # no sender named: the first datagram held names it, as in recv
+        assert fenced.recv(7, 2.0) == b"frame-1"
+        assert fenced.sender == vicon.getsockname() and fenced.foreign == 20
+    finally:
+        for s in (rx, vicon, outsider):
+            s.close()
+
+
+def test_a_participant_drains_its_fenced_sockets_while_it_waits_for_a_grant(tmp_path):
+    """ClockClient.receive_any(drain=...) reads the fenced sockets whenever they have
+    datagrams and returns on the master's message."""
+    rx, outsider = _udp(), _udp()
+    rx.setblocking(False)
+    fenced = FencedSocket(rx, "test mocap", sender=("127.0.0.1", 9))
+    got = {}
+
+    def participant(address):
+        c = ClockClient(address, "onboard", 1)
+        got["msg"] = c.receive_any(drain=[fenced])[0]
+        c.close()
+
+    server, conn, th = _master_with_one_participant(tmp_path, participant)
+    try:
+        conn.recv(4096)                           # the hello
+        # 20 batches of 100: far more in all than the kernel's buffer holds, so they are all
+        # counted only if the waiting participant read them
+        deadline = time.monotonic() + 10.0
+        for batch in range(1, 21):
+            for _ in range(100):
+                outsider.sendto(b"forged!", rx.getsockname())
+            while fenced.foreign < 100 * batch and time.monotonic() < deadline:
+                time.sleep(0.001)
+        assert fenced.foreign == 2000 and "msg" not in got
+        conn.sendall(encode({"op": "grant", "t_s": 0.02}))
+        th.join(5)
+        assert got["msg"]["op"] == "grant"
+    finally:
+        conn.close()
+        server.close()
+        for s in (rx, outsider):
             s.close()
 
 
