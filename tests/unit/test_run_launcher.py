@@ -99,11 +99,27 @@ def test_served_vehicle_id_and_position():
 
 
 @pytest.mark.parametrize("args", [["--position-m", "1,2"], ["--vehicle-id", "0"], ["--speedup", "0"],
-                                  ["--speedup", "x"]])
+                                  ["--speedup", "x"], ["--pty-fds", "x"], ["--pty-fds", "7"],
+                                  ["--pty-fds", "1,2"], ["--pty-fds", "9998,9999"]])
 def test_serve_refuses_bad_options(args, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["serve", "sitl", *args])
     assert exc.value.code == 2
+    if args[0] == "--pty-fds":
+        assert "two open file descriptors MASTER,SLAVE" in capsys.readouterr().err
+
+
+def test_serve_refuses_a_launchers_pty_for_a_udp_link(capsys):
+    import os
+
+    from sim_vehicle.links.serial_link import open_raw_pty
+    fds = open_raw_pty()
+    try:
+        assert main(["serve", "sitl", "--link", "udp:127.0.0.1:5760", "--pty-fds", f"{fds[0]},{fds[1]}"]) == 2
+    finally:
+        for fd in fds:
+            os.close(fd)
+    assert "--pty-fds is a pty link's" in capsys.readouterr().err
 
 
 def test_run_refuses_an_unknown_condition_before_starting_anything(capsys):
