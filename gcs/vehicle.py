@@ -466,6 +466,20 @@ class VehicleLink:
                 deadline = min(deadline, time.monotonic() + 0.05)
         return "; ".join(t for t in dict.fromkeys(texts) if t)
 
+    def _replies(self, sub: Subscription, request, retries: int, resend_s: float, texts: list[str]):
+        """Send ``request`` up to 1 + ``retries`` times, each followed by up to ``resend_s`` of
+        waiting: yields (t, msg) of every message ``sub`` gets meanwhile but STATUSTEXTs, whose
+        texts go into ``texts`` (the reason a refusal gives). The caller returns on its answer."""
+        for _ in range(retries + 1):
+            self.send(request)
+            deadline = time.monotonic() + resend_s
+            while (got := sub.get(deadline)) is not None:
+                t, msg = got
+                if msg.get_type() == "STATUSTEXT":
+                    texts.append(_statustext_text(msg))
+                    continue
+                yield t, msg
+
     # -- commands ----------------------------------------------------------------------------
     def command_long(self, command: int, params: Sequence[float] = (), *,
                      retries: int = COMMAND_RETRIES, resend_s: float = COMMAND_RESEND_S):
@@ -698,20 +712,11 @@ class VehicleLink:
         """PARAM_REQUEST_READ by name (resent after 1 s, 3 times)."""
         self._check_param_name(name)
         texts: list[str] = []
+        request = M.MAVLink_param_request_read_message(self.sysid, self.compid, name.encode("ascii"), -1)
         with self.subscribe("PARAM_VALUE", "STATUSTEXT") as sub:
-            for _ in range(PARAM_RETRIES + 1):
-                self.send(M.MAVLink_param_request_read_message(
-                    self.sysid, self.compid, name.encode("ascii"), -1))
-                deadline = time.monotonic() + PARAM_RESEND_S
-                while True:
-                    item = sub.get(deadline)
-                    if item is None:
-                        break
-                    msg = item[1]
-                    if msg.get_type() == "STATUSTEXT":
-                        texts.append(_statustext_text(msg))
-                    elif self._param_name(msg) == name:
-                        return self._param_from(msg)
+            for _, msg in self._replies(sub, request, PARAM_RETRIES, PARAM_RESEND_S, texts):
+                if self._param_name(msg) == name:
+                    return self._param_from(msg)
         said = "; ".join(dict.fromkeys(t for t in texts if t))
         raise self._error(f"no PARAM_VALUE for {name}" + (f": {said}" if said else
                           f" after {PARAM_RETRIES + 1} requests"), "TIMEOUT")
@@ -739,30 +744,18 @@ class VehicleLink:
         msg_set = M.MAVLink_param_set_message(self.sysid, self.compid, name.encode("ascii"),
                                               wire, mav_type)
         with self.subscribe("PARAM_VALUE", "STATUSTEXT", "PARAM_ERROR") as sub:
-            for _ in range(PARAM_RETRIES + 1):
-                self.send(msg_set)
-                deadline = time.monotonic() + PARAM_RESEND_S
-                while True:
-                    item = sub.get(deadline)
-                    if item is None:
-                        break
-                    t, msg = item
-                    kind = msg.get_type()
-                    if kind == "STATUSTEXT":
-                        texts.append(_statustext_text(msg))
-                        continue
-                    if self._param_name(msg) != name:
-                        continue
-                    if kind == "PARAM_ERROR":
-                        code = _enum_name("MAV_PARAM_ERROR", msg.error, "MAV_PARAM_ERROR_")
-                        reason = self._collect_reason(sub, texts, t)
-                        raise self._error(reason or f"{name}: {code}", code)
-                    p = self._param_from(msg)
-                    if p.mav_type == mav_type and _same_value(p.value, expect):
-                        return p
+            for t, msg in self._replies(sub, msg_set, PARAM_RETRIES, PARAM_RESEND_S, texts):
+                if self._param_name(msg) != name:
+                    continue
+                if msg.get_type() == "PARAM_ERROR":
+                    code = _enum_name("MAV_PARAM_ERROR", msg.error, "MAV_PARAM_ERROR_")
                     reason = self._collect_reason(sub, texts, t)
-                    raise self._error(reason or f"{name} stayed {p.value} ({p.type_name})",
-                                      "REJECTED")
+                    raise self._error(reason or f"{name}: {code}", code)
+                p = self._param_from(msg)
+                if p.mav_type == mav_type and _same_value(p.value, expect):
+                    return p
+                reason = self._collect_reason(sub, texts, t)
+                raise self._error(reason or f"{name} stayed {p.value} ({p.type_name})", "REJECTED")
         raise self._error(f"no PARAM_VALUE echo for {name} after {PARAM_RETRIES + 1} "
                           "PARAM_SET", "TIMEOUT")
 
@@ -847,22 +840,12 @@ class VehicleLink:
         msg_clear = M.MAVLink_mission_clear_all_message(self.sysid, self.compid,
                                                         M.MAV_MISSION_TYPE_MISSION)
         with self.subscribe("MISSION_ACK", "STATUSTEXT") as sub:
-            for _ in range(MISSION_RETRIES + 1):
-                self.send(msg_clear)
-                deadline = time.monotonic() + MISSION_TIMEOUT_S
-                while True:
-                    item = sub.get(deadline)
-                    if item is None:
-                        break
-                    t, msg = item
-                    if msg.get_type() == "STATUSTEXT":
-                        texts.append(_statustext_text(msg))
-                        continue
-                    if not self._for_us(msg, self.source_system):
-                        continue
-                    if msg.type == M.MAV_MISSION_ACCEPTED:
-                        return
-                    raise self._mission_error(msg, sub, texts, t)
+            for t, msg in self._replies(sub, msg_clear, MISSION_RETRIES, MISSION_TIMEOUT_S, texts):
+                if not self._for_us(msg, self.source_system):
+                    continue
+                if msg.type == M.MAV_MISSION_ACCEPTED:
+                    return
+                raise self._mission_error(msg, sub, texts, t)
         raise self._error("no MISSION_ACK for MISSION_CLEAR_ALL", "TIMEOUT")
 
     def mission_download(self, progress: Callable[[int, int], None] | None = None) -> list[MissionItem]:
@@ -872,25 +855,15 @@ class VehicleLink:
         with self.subscribe("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK",
                             "STATUSTEXT") as sub:
             def wait_for(kind: str, resend, timeout_s: float, what: str, seq=None):
-                for _ in range(MISSION_RETRIES + 1):
-                    self.send(resend)
-                    deadline = time.monotonic() + timeout_s
-                    while True:
-                        got = sub.get(deadline)
-                        if got is None:
-                            break
-                        t, msg = got
-                        k = msg.get_type()
-                        if k == "STATUSTEXT":
-                            texts.append(_statustext_text(msg))
-                            continue
-                        if not self._for_us(msg, self.source_system) or \
-                                getattr(msg, "mission_type", 0) != M.MAV_MISSION_TYPE_MISSION:
-                            continue
-                        if k == "MISSION_ACK":
-                            raise self._mission_error(msg, sub, texts, t)
-                        if k == kind and (seq is None or int(msg.seq) == seq):
-                            return msg
+                for t, msg in self._replies(sub, resend, MISSION_RETRIES, timeout_s, texts):
+                    if not self._for_us(msg, self.source_system) or \
+                            getattr(msg, "mission_type", 0) != M.MAV_MISSION_TYPE_MISSION:
+                        continue
+                    k = msg.get_type()
+                    if k == "MISSION_ACK":
+                        raise self._mission_error(msg, sub, texts, t)
+                    if k == kind and (seq is None or int(msg.seq) == seq):
+                        return msg
                 raise self._error(f"mission download timed out waiting for {what}", "TIMEOUT")
 
             count_msg = wait_for("MISSION_COUNT", M.MAVLink_mission_request_list_message(
