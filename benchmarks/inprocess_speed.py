@@ -97,7 +97,11 @@ def split(name: str, condition: str) -> dict:
     calls = {"node": 0, "vehicle": 0}
     in_step = [0.0]          # node time spent inside the vehicle side's current step
 
+    per_input: dict[str, list] = {}      # node entry point -> [seconds, calls]
+
     def node_call(f):
+        mine = per_input.setdefault(f.__name__, [0.0, 0])
+
         def timed(*args):
             t0 = clock()
             r = f(*args)
@@ -105,6 +109,8 @@ def split(name: str, condition: str) -> dict:
             spent["node"] += dt
             calls["node"] += 1
             in_step[0] += dt
+            mine[0] += dt
+            mine[1] += 1
             return r
         return timed
 
@@ -130,6 +136,7 @@ def split(name: str, condition: str) -> dict:
         timed_nop(1)
     per_call = max((clock() - t0 - bare) / n, 0.0)
     spent["node"], calls["node"] = 0.0, 0
+    per_input.clear()
 
     patched = [(OnboardNode, a, node_call) for a in ("receive_vehicle", "receive_mocap", "tick", "idle")]
     patched += [(VehicleSide, "step", vehicle_call), (VehicleSide, "uplink", vehicle_call)]
@@ -150,7 +157,10 @@ def split(name: str, condition: str) -> dict:
     total = wall - (calls["node"] + calls["vehicle"]) * per_call
     return {"total_s": total, "node_s": node, "vehicle_side_s": vehicle, "runner_s": total - node - vehicle,
             "node_calls": calls["node"], "vehicle_side_calls": calls["vehicle"], "timer_cost_s": per_call,
-            "node_ceiling_realtime": scenario.duration_s / node}
+            "node_ceiling_realtime": scenario.duration_s / node,
+            # what one call of each node input costs, and how many a flight makes
+            "node_us_per_call": {k: max(1e6 * (t / n - per_call), 0.0) for k, (t, n) in per_input.items() if n},
+            "node_calls_by_input": {k: n for k, (_, n) in per_input.items()}}
 
 
 def main(argv=None) -> int:
@@ -186,6 +196,8 @@ def main(argv=None) -> int:
                   f"({100 * sp['node_s'] / tot:.0f} %), vehicle side {sp['vehicle_side_s']:.3f}s "
                   f"({100 * sp['vehicle_side_s'] / tot:.0f} %), runner {sp['runner_s']:.3f}s "
                   f"({100 * sp['runner_s'] / tot:.0f} %); node ceiling {sp['node_ceiling_realtime']:.0f}x")
+            print(f"{'':<20} node per call: " + ", ".join(
+                f"{k} {us:.1f} us x {sp['node_calls_by_input'][k]}" for k, us in sp["node_us_per_call"].items()))
     print(f"load average {os.getloadavg()[0]:.1f}; RT cpu = path duration / the process' CPU time")
     print(f"realtime factor = path duration / wall time; requirement ≥ {REQUIRED_REALTIME:g}x, "
           f"target ≥ {TARGET_REALTIME:g}x")

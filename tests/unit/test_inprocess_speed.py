@@ -30,3 +30,8 @@ def test_the_split_adds_up_and_leaves_the_classes_as_they_were():
     assert sp["node_calls"] > 5 * 50 * duration_s
     assert sp["vehicle_side_calls"] > 4 * 50 * duration_s
     assert sp["node_ceiling_realtime"] == duration_s / sp["node_s"]
+    by_input = sp["node_calls_by_input"]
+    assert set(by_input) == {"receive_vehicle", "receive_mocap", "tick", "idle"}
+    assert by_input["tick"] == by_input["idle"] and sum(by_input.values()) == sp["node_calls"]
+    assert by_input["receive_vehicle"] > 1.8 * by_input["receive_mocap"]      # 100 Hz IMU, 50 Hz Vicon
+    assert all(sp["node_us_per_call"][k] > 0 for k in ("receive_vehicle", "receive_mocap", "tick"))
