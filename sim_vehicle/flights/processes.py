@@ -29,7 +29,7 @@ from sim_vehicle.flights.runner import (FlightError, FlightResult, VehicleResult
                                  reference_quaternion)
 from sim_vehicle.experiments.scenario import Scenario
 from sim_vehicle.flights.stall_probe import StallProbe
-from sim_vehicle.flights.supervisor import StartupError, launcher_pty, read_endpoints, stop_process
+from sim_vehicle.flights.supervisor import StartupError, exit_report, launcher_pty, read_endpoints, stop_process
 from sim_vehicle.links.ports import free_udp_port
 
 STARTUP_TIMEOUT_S = 60.0
@@ -107,8 +107,8 @@ def _wait_for_flights(procs: dict, files: dict, timeout_s: float, wall0: float, 
             next_progress += 1.0
     for vid, (_, onboard_p) in procs.items():
         if onboard_p.returncode != 0:
-            raise FlightError(f"onboard of vehicle {vid} exited with {onboard_p.returncode}: "
-                              f"{files[vid]['onboard_err'].read_text()[-2000:]}")
+            raise FlightError(exit_report(f"onboard of vehicle {vid}", onboard_p.returncode,
+                                          files[vid]["onboard_err"]))
 
 
 def _work_dir(work_dir, prefix: str):
@@ -345,8 +345,7 @@ class _Children:
     def check_alive(self) -> None:
         for (role, vid), (p, err) in self.procs.items():
             if p.poll() is not None:
-                raise FlightError(f"{self.name(role, vid)} exited with {p.returncode}: "
-                                  f"{err.read_text()[-2000:] if err.exists() else ''}")
+                raise FlightError(exit_report(self.name(role, vid), p.returncode, err))
 
     def wait_all(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -448,8 +447,7 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
         children.wait_all(CLOCK_STOP_TIMEOUT_S)
         for (role, vid), (p, err) in children.procs.items():
             if p.returncode != 0:
-                raise FlightError(f"{children.name(role, vid)} exited with {p.returncode}: "
-                                  f"{err.read_text()[-2000:]}")
+                raise FlightError(exit_report(children.name(role, vid), p.returncode, err))
     finally:
         master.close()
         children.stop_all()

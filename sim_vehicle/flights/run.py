@@ -157,6 +157,11 @@ def _has_open(pid: int, path: str) -> bool | None:
     return False
 
 
+def _died_while_starting(dead) -> StartupError:
+    return StartupError("; ".join(f"{c.name} (pid {c.pid}) exited with {describe_returncode(c.returncode)} "
+                                  "while starting" for c in dead))
+
+
 def _wait_onboards_up(sup: Supervisor, onboards, ptys: dict[str, str]) -> None:
     """Until every onboard has opened its vehicle's pty (it has warmed up and is talking)."""
     t_start = time.monotonic()
@@ -165,8 +170,7 @@ def _wait_onboards_up(sup: Supervisor, onboards, ptys: dict[str, str]) -> None:
         sup.pump(0.05)
         dead = sup.exited()
         if dead:
-            raise StartupError("; ".join(f"{c.name} (pid {c.pid}) exited with "
-                                         f"{describe_returncode(c.returncode)} while starting" for c in dead))
+            raise _died_while_starting(dead)
         for child in onboards:
             if child.name not in pending:
                 continue
@@ -292,8 +296,7 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
                     sup.pump(0.0)
                     dead = sup.exited()
                     if dead:
-                        raise StartupError("; ".join(f"{c.name} (pid {c.pid}) exited with "
-                                                     f"{describe_returncode(c.returncode)} while starting" for c in dead))
+                        raise _died_while_starting(dead)
                 try:
                     master.accept({(r, v.sysid) for v in plans for r in ("vehicle", "onboard")},
                                   ONBOARD_STARTUP_TIMEOUT_S, alive=_alive)

@@ -86,6 +86,16 @@ def describe_returncode(rc: int | None) -> str:
     return f"exit code {rc}"
 
 
+def exit_report(name: str, returncode: int | None, err_path=None) -> str:
+    """"NAME exited with exit code -9 (killed by SIGKILL): <the end of its stderr>", for a
+    child that died: the error a launcher raises."""
+    text = f"{name} exited with {describe_returncode(returncode)}"
+    tail = ""
+    if err_path is not None and os.path.exists(err_path):
+        tail = open(err_path, errors="replace").read()[-2000:].strip()
+    return f"{text}: {tail}" if tail else f"{text} (nothing on its stderr)"
+
+
 def stop_process(proc: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> None:
     """SIGTERM, wait up to `grace_s`, then SIGKILL; by pid (a reaped child is not signalled)."""
     if proc.poll() is None:
@@ -108,7 +118,7 @@ def read_endpoints(proc: subprocess.Popen, timeout_s: float, *, tee=None,
     fd = proc.stdout.fileno()
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise StartupError(f"{what} exited with {proc.returncode} before it was ready")
+            raise StartupError(f"{what} exited with {describe_returncode(proc.returncode)} before it was ready")
         ready, _, _ = select.select([fd], [], [], 0.2)
         if not ready:
             continue

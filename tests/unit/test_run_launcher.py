@@ -13,7 +13,7 @@ from sim_vehicle.cli import main
 from sim_vehicle.flights.run import (PortPlan, onboard_command, plan_vehicles, serve_command, vehicle_line)
 from sim_vehicle.experiments.scenario import load_scenario
 from sim_vehicle.flights.serve import SimClock, served_vehicle
-from sim_vehicle.flights.supervisor import describe_returncode, parent_death_preexec, pdeathsig_available
+from sim_vehicle.flights.supervisor import describe_returncode, exit_report, parent_death_preexec, pdeathsig_available
 
 WORK = Path("/tmp/w")
 
@@ -133,3 +133,15 @@ def test_supervisor_helpers():
     assert callable(parent_death_preexec())
     if sys.platform.startswith("linux"):
         assert pdeathsig_available()
+
+
+def test_a_dead_childs_report_says_how_it_died_and_the_end_of_its_stderr(tmp_path):
+    err = tmp_path / "onboard.err"
+    err.write_text("x" * 3000 + "\nonboard: cannot open serial:/dev/pts/9\n")
+    report = exit_report("onboard of vehicle 2", 1, err)
+    assert report.startswith("onboard of vehicle 2 exited with exit code 1: ")
+    assert report.endswith("cannot open serial:/dev/pts/9") and len(report) < 2100
+    err.write_text("")
+    assert exit_report("serve", -9, err) == "serve exited with exit code -9 (killed by SIGKILL) (nothing on its stderr)"
+    assert exit_report("serve", -15, tmp_path / "missing") == \
+        "serve exited with exit code -15 (killed by SIGTERM) (nothing on its stderr)"
