@@ -251,11 +251,13 @@ class FencedSocket:
     the master's first grant names (`mocap_from`); until a sender is known, the first fenced
     datagram's is kept.
 
-    While the participant waits for a grant it `drain`s the socket: a flood from outside must
-    not fill the kernel's buffer (a few hundred datagrams) and make it drop the run's next
-    datagram. What drain reads from the sender, or before the sender is known, is held here
-    for the fences, at most MAX_HELD datagrams; past that the oldest of the address holding
-    the most is dropped (and counted in `foreign`), so a flooder evicts its own."""
+    A flood from outside must not fill the kernel's buffer (a few hundred datagrams) and make
+    it drop the run's next datagram. Once the sender is known the socket is connected to it,
+    so the kernel itself turns everyone else's datagrams away (they are no longer counted);
+    before that, while the participant waits for a grant, it `drain`s the socket. What drain
+    reads from the sender, or before the sender is known, is held here for the fences, at
+    most MAX_HELD datagrams; past that the oldest of the address holding the most is dropped
+    (and counted in `foreign`), so a flooder evicts its own."""
 
     MAX_HELD = 4096
 
@@ -277,9 +279,23 @@ class FencedSocket:
     def sender(self, address) -> None:
         self._sender = tuple(address) if address is not None else None
         if self._sender is not None:
+            self._connect()
             for addr in [a for a in self._held if a != self._sender]:
                 self._n_held -= len(self._held[addr])
                 self.foreign += len(self._held.pop(addr))
+
+    @property
+    def held(self) -> int:
+        """Datagrams read ahead of the fences that name them (drain)."""
+        return self._n_held
+
+    def _connect(self) -> None:
+        # A connected UDP socket receives from its peer only (what the kernel queued before
+        # stays in the queue: drain and recv still filter it)
+        try:
+            self.sock.connect(self._sender)
+        except OSError:
+            pass
 
     def drain(self) -> None:
         """Read every datagram the socket has now, without waiting (see the class)."""
@@ -335,7 +351,7 @@ class FencedSocket:
             except ConnectionRefusedError:
                 continue
             if self._sender is None:
-                self._sender = addr
+                self.sender = addr
             elif addr != self._sender:
                 self.foreign += 1
                 data = None

@@ -248,8 +248,9 @@ def _intrude(sc, done: threading.Event, sent: dict, n_onboards: int, period_s: f
 def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
     """A process outside the run writes into the onboards' lock-step UDP ports: Vicon frames of
     the right length with a wrong pose, and unsigned ODOMETRY from the leader's system id.
-    The fences read only the run's own senders (simclock.FencedSocket): every figure is the
-    in-process team flight's, and each onboard's summary counts what it dropped."""
+    The fences read only the run's own senders (simclock.FencedSocket: what came before the
+    sender was known is dropped and counted, and then the kernel turns the rest away): every
+    figure is the in-process team flight's."""
     sc = load_scenario(str(_short(tmp_path, "hinf-quat-formation1", 6.0)))
     ref = _in_process("hinf-quat-formation1", 6.0).to_json()
     work = tmp_path / "work"
@@ -274,7 +275,7 @@ def test_datagrams_from_outside_the_run_change_nothing(tmp_path):
     foreign = [json.loads(p.read_text())["lockstep"]["foreign_datagrams"] for p in sorted(work.glob("onboard*.json"))]
     print(f"sent {sent}; dropped per onboard {foreign}")
     assert sent["mocap"] > 50 and sent["team"] > 50
-    assert len(foreign) == 2 and all(f["mocap"] > 0 for f in foreign) and any(f["team"] > 0 for f in foreign)
+    assert len(foreign) == 2 and all(set(f) == {"mocap", "team"} for f in foreign)
     got, want = _figures(j), _figures(ref)
     for vid in want:
         diff = {k: (got[vid].get(k), v) for k, v in want[vid].items() if got[vid].get(k) != v}
@@ -309,7 +310,8 @@ def test_a_team_round_without_a_barrier_is_the_same_flight(tmp_path, monkeypatch
 def test_datagrams_from_outside_a_pair_run_change_nothing(tmp_path):
     """The same for one vehicle at max speed, where the serve grants its onboard over the pair
     channel: the serve names its Vicon socket in its first grant, and forged frames sent to the
-    onboard's mocap port are dropped."""
+    onboard's mocap port are dropped (benchmarks/lockstep_flood.py floods it as fast as a
+    socket sends)."""
     # (the 40 s of the stop tests: their in-process reference serves this flight too)
     sc = load_scenario(str(_short(tmp_path, "hinf-quat-path1", 40.0)))
     ref = _in_process("hinf-quat-path1", 40.0).to_json()
@@ -329,7 +331,7 @@ def test_datagrams_from_outside_a_pair_run_change_nothing(tmp_path):
         th.join()
     foreign = json.loads((work / "onboard.json").read_text())["lockstep"]["foreign_datagrams"]
     print(f"sent {sent}; dropped {foreign}")
-    assert foreign["mocap"] > 0
+    assert sent["mocap"] > 50
     assert _figures(r.to_json()) == _figures(ref)
 
 

@@ -148,15 +148,18 @@ def _udp():
 
 def test_a_fenced_socket_reads_only_its_senders_datagrams():
     """A process outside the run writing into a lock-step port cannot take a fenced datagram's
-    place: its datagrams are dropped and counted, the run's are read in order."""
+    place: what it sent before the sender was known is dropped and counted, and once the socket
+    is connected to the sender the kernel turns it away; the run's are read in order."""
     rx, run, outsider = _udp(), _udp(), _udp()
     rx.setblocking(False)
     try:
-        fenced = FencedSocket(rx, "test team link", sender=run.getsockname())
+        fenced = FencedSocket(rx, "test team link")
         dest = rx.getsockname()
         outsider.sendto(b"forged-1", dest)
         run.sendto(b"first", dest)
         outsider.sendto(b"forged", dest)      # the same length as the next fenced one
+        fenced.sender = run.getsockname()
+        outsider.sendto(b"forge", dest)       # after the connect: never queued
         run.sendto(b"secnd", dest)
         assert fenced.recv(5, 2.0) == b"first"
         assert fenced.recv(5, 2.0) == b"secnd"
@@ -180,10 +183,28 @@ def test_a_fenced_socket_without_a_sender_keeps_the_first():
         fenced = FencedSocket(rx, "test mocap")
         vicon.sendto(b"frame-1", rx.getsockname())
         assert fenced.recv(7, 2.0) == b"frame-1"
+        assert fenced.sender == vicon.getsockname()
         outsider.sendto(b"frame-x", rx.getsockname())
         vicon.sendto(b"frame-2", rx.getsockname())
         assert fenced.recv(7, 2.0) == b"frame-2"
-        assert fenced.foreign == 1 and fenced.sender == vicon.getsockname()
+        fenced.drain()
+        assert fenced.foreign == 0 and fenced.held == 0      # frame-x never reached the socket
+    finally:
+        for s in (rx, vicon, outsider):
+            s.close()
+
+
+def test_a_connected_fenced_socket_is_not_flooded():
+    """Once the sender is known, a flood of many times the kernel's buffer from elsewhere does
+    not push the run's next datagram out: the kernel drops the flood before it queues."""
+    rx, vicon, outsider = _udp(), _udp(), _udp()
+    rx.setblocking(False)
+    try:
+        fenced = FencedSocket(rx, "test mocap", sender=vicon.getsockname())
+        for _ in range(5000):
+            outsider.sendto(b"forged!", rx.getsockname())
+        vicon.sendto(b"frame-1", rx.getsockname())
+        assert fenced.recv(7, 2.0) == b"frame-1"
     finally:
         for s in (rx, vicon, outsider):
             s.close()
@@ -244,7 +265,7 @@ def test_a_participant_drains_its_fenced_sockets_while_it_waits_for_a_grant(tmp_
     datagrams and returns on the master's message."""
     rx, outsider = _udp(), _udp()
     rx.setblocking(False)
-    fenced = FencedSocket(rx, "test mocap", sender=("127.0.0.1", 9))
+    fenced = FencedSocket(rx, "test mocap")       # no sender yet: the wait before the first grant
     got = {}
 
     def participant(address):
@@ -256,17 +277,19 @@ def test_a_participant_drains_its_fenced_sockets_while_it_waits_for_a_grant(tmp_
     try:
         conn.recv(4096)                           # the hello
         # 20 batches of 100: far more in all than the kernel's buffer holds, so they are all
-        # counted only if the waiting participant read them
+        # read only if the waiting participant read them
         deadline = time.monotonic() + 10.0
         for batch in range(1, 21):
             for _ in range(100):
                 outsider.sendto(b"forged!", rx.getsockname())
-            while fenced.foreign < 100 * batch and time.monotonic() < deadline:
+            while fenced.held < 100 * batch and time.monotonic() < deadline:
                 time.sleep(0.001)
-        assert fenced.foreign == 2000 and "msg" not in got
+        assert fenced.held == 2000 and "msg" not in got
         conn.sendall(encode({"op": "grant", "t_s": 0.02}))
         th.join(5)
         assert got["msg"]["op"] == "grant"
+        fenced.sender = ("127.0.0.1", 9)          # the grant's mocap_from: none of them was its
+        assert fenced.held == 0 and fenced.foreign == 2000
     finally:
         conn.close()
         server.close()
