@@ -3,7 +3,7 @@ socket sends, and compare the flight with the same flight undisturbed: under loc
 must be the same flight (the fences read only the serve's datagrams, simclock.FencedSocket),
 and no fence may time out because the kernel's buffer overflowed.
 
-    python benchmarks/lockstep_flood.py [--scenario hinf-quat-path1] [--runs 3]
+    python benchmarks/lockstep_flood.py [--scenario hinf-quat-path1] [--runs 3] [--pause-s 0]
 
 Each run: `fly --processes` with a thread that, from the moment the onboard process exists
 until the flight ends, sends Vicon frames of the right length with a wrong pose to the port
@@ -49,9 +49,9 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
-def _flood(proc: subprocess.Popen, sent: dict) -> None:
+def _flood(proc: subprocess.Popen, sent: dict, pause_s: float = 0.0) -> None:
     """From the moment the fly process has an onboard child until it exits: forged frames to
-    that onboard's mocap port, back to back."""
+    that onboard's mocap port, in bursts of 100 back to back, `pause_s` between bursts."""
     frame = vicon.encode_frame(vicon.ViconFrame(7, (vicon.object_from_pose("hummingbird", (5.0, 5.0, 3.0),
                                                                            (1.0, 0.0, 0.0, 0.0)),)))
     port = None
@@ -69,9 +69,11 @@ def _flood(proc: subprocess.Popen, sent: dict) -> None:
                     sent["n"] += 1
                 except OSError:
                     pass
+            if pause_s:
+                time.sleep(pause_s)
 
 
-def fly(scenario: str, work: Path, flood: bool) -> tuple[dict, dict]:
+def fly(scenario: str, work: Path, flood: bool, pause_s: float = 0.0) -> tuple[dict, dict]:
     out = work / "result.json"
     cmd = [sys.executable, "-m", "sim_vehicle.cli", "fly", scenario, "--processes", "--json", str(out),
            "--work-dir", str(work / "logs"), "--quiet"]
@@ -79,7 +81,7 @@ def fly(scenario: str, work: Path, flood: bool) -> tuple[dict, dict]:
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
     sent = {"n": 0}
-    th = threading.Thread(target=_flood, args=(proc, sent)) if flood else None
+    th = threading.Thread(target=_flood, args=(proc, sent, pause_s)) if flood else None
     if th is not None:
         th.start()
     proc.wait()
@@ -107,6 +109,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="hinf-quat-path1")
     ap.add_argument("--runs", type=int, default=3, help="flooded flights (default 3)")
+    ap.add_argument("--pause-s", type=float, default=0.0,
+                    help="pause after each burst of 100 datagrams (default 0: as fast as the socket sends)")
     args = ap.parse_args()
     ok = True
     with tempfile.TemporaryDirectory(prefix="tandem-flood-") as tmp:
@@ -118,7 +122,7 @@ def main() -> int:
         for i in range(args.runs):
             work = Path(tmp) / f"flooded{i}"
             work.mkdir()
-            run, result = fly(args.scenario, work, flood=True)
+            run, result = fly(args.scenario, work, flood=True, pause_s=args.pause_s)
             run["identical"] = bool(result) and _strip(result) == _strip(base)
             ok &= run["identical"]
             print(json.dumps({"run": i + 1, **run}), flush=True)
