@@ -260,9 +260,15 @@ class FencedSocket:
     (and counted in `foreign`), so a flooder evicts its own."""
 
     MAX_HELD = 4096
+    RECEIVE_BUFFER_BYTES = 4 << 20   # asked of the kernel (net.core.rmem_max caps it): room before the first drain
 
     def __init__(self, sock: socket.socket, what: str, sender=None):
         self.sock = sock
+        try:
+            if sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) < self.RECEIVE_BUFFER_BYTES:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.RECEIVE_BUFFER_BYTES)
+        except OSError:
+            pass
         self.what = what
         self.foreign = 0
         self._held: dict = {}            # address -> deque of (arrival number, datagram)

@@ -201,7 +201,7 @@ def test_a_connected_fenced_socket_is_not_flooded():
     rx.setblocking(False)
     try:
         fenced = FencedSocket(rx, "test mocap", sender=vicon.getsockname())
-        for _ in range(5000):
+        for _ in range(20000):                   # more than even a 4 MiB buffer holds
             outsider.sendto(b"forged!", rx.getsockname())
         vicon.sendto(b"frame-1", rx.getsockname())
         assert fenced.recv(7, 2.0) == b"frame-1"
@@ -276,8 +276,7 @@ def test_a_participant_drains_its_fenced_sockets_while_it_waits_for_a_grant(tmp_
     server, conn, th = _master_with_one_participant(tmp_path, participant)
     try:
         conn.recv(4096)                           # the hello
-        # 20 batches of 100: far more in all than the kernel's buffer holds, so they are all
-        # read only if the waiting participant read them
+        # 20 batches of 100: `held` counts what the waiting participant has read
         deadline = time.monotonic() + 10.0
         for batch in range(1, 21):
             for _ in range(100):
