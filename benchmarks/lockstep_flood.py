@@ -27,27 +27,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.lockstep_stalls import flown_figures  # noqa: E402
 from onboard.links import vicon  # noqa: E402
-
-IGNORED = ("wall_s", "realtime_factor", "startup_s", "paused_s", "pauses", "host_stalls", "cpu_s",
-           "serve_grants_ahead")
-
-
-def _children(pid: int) -> list[int]:
-    try:
-        with open(f"/proc/{pid}/task/{pid}/children") as fh:
-            return [int(p) for p in fh.read().split()]
-    except OSError:
-        return []
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as fh:
-            return fh.read().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
+from sim_vehicle.flights.supervisor import children_of  # noqa: E402
 
 def _flood(proc: subprocess.Popen, sent: dict, pause_s: float = 0.0) -> None:
     """From the moment the fly process has an onboard child until it exits: forged frames to
@@ -56,8 +38,8 @@ def _flood(proc: subprocess.Popen, sent: dict, pause_s: float = 0.0) -> None:
                                                                            (1.0, 0.0, 0.0, 0.0)),)))
     port = None
     while port is None and proc.poll() is None:
-        for c in _children(proc.pid):
-            m = re.search(r"onboard\.cli .*--mocap udp:127\.0\.0\.1:(\d+)", _cmdline(c))
+        for cmd in children_of(proc.pid).values():
+            m = re.search(r"onboard\.cli .*--mocap udp:127\.0\.0\.1:(\d+)", cmd)
             if m:
                 port = int(m.group(1))
         time.sleep(0.005)
@@ -97,14 +79,6 @@ def fly(scenario: str, work: Path, flood: bool, pause_s: float = 0.0) -> tuple[d
     return run, json.loads(out.read_text())
 
 
-def _strip(d: dict) -> dict:
-    d = {k: v for k, v in d.items() if k not in IGNORED}
-    for v in d.get("vehicles", {}).values():
-        v.pop("control_step_ms", None)
-        v.pop("onboard_scheduling", None)
-    return d
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="hinf-quat-path1")
@@ -123,7 +97,7 @@ def main() -> int:
             work = Path(tmp) / f"flooded{i}"
             work.mkdir()
             run, result = fly(args.scenario, work, flood=True, pause_s=args.pause_s)
-            run["identical"] = bool(result) and _strip(result) == _strip(base)
+            run["identical"] = bool(result) and flown_figures(result) == flown_figures(base)
             ok &= run["identical"]
             print(json.dumps({"run": i + 1, **run}), flush=True)
     print(f"{'every flooded flight was the undisturbed one' if ok else 'a flooded flight failed or differed'}")

@@ -21,23 +21,12 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sim_vehicle.flights.supervisor import children_of  # noqa: E402
+
+# what differs between two runs of one flight without its figures differing (the machine, the pacing)
 IGNORED = ("wall_s", "realtime_factor", "startup_s", "paused_s", "pauses", "host_stalls", "cpu_s")
-
-
-def _children(pid: int) -> list[int]:
-    try:
-        with open(f"/proc/{pid}/task/{pid}/children") as fh:
-            return [int(p) for p in fh.read().split()]
-    except OSError:
-        return []
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as fh:
-            return fh.read().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
 
 
 def _rows(path: Path) -> int:
@@ -60,8 +49,8 @@ def fly(scenario: str, clock: str, work: Path, target: str | None, stops: list[f
         victim = proc.pid if target == "master" else None     # the fly process: clock master and team radio
         deadline = time.monotonic() + 120
         while victim is None and time.monotonic() < deadline and proc.poll() is None:
-            for c in _children(proc.pid):
-                if key in _cmdline(c):
+            for c, cmd in children_of(proc.pid).items():
+                if key in cmd:
                     victim = c
             time.sleep(0.1)
         # stop it in flight: once the onboard has logged 5 s of control ticks
@@ -84,7 +73,8 @@ def fly(scenario: str, clock: str, work: Path, target: str | None, stops: list[f
     return json.loads(out.read_text())
 
 
-def _strip(d: dict) -> dict:
+def flown_figures(d: dict) -> dict:
+    """A results JSON without IGNORED: what two runs of one lock-step flight must share."""
     d = {k: v for k, v in d.items() if k not in IGNORED}
     for v in d["vehicles"].values():
         v.pop("control_step_ms", None)
@@ -116,7 +106,7 @@ def main() -> int:
                                              "deadline_misses": v["deadline_misses"],
                                              "rmse_after_capture": v["rmse_after_capture"]}
                                        for vid, v in r["vehicles"].items()}}))
-    same = _strip(base) == _strip(hit)
+    same = flown_figures(base) == flown_figures(hit)
     print(json.dumps({"stopped": args.target, "stops_s": stops, "clock": args.clock, "identical": same}))
     return 0 if same or args.clock == "wall" else 1
 

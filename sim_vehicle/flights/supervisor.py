@@ -86,13 +86,37 @@ def describe_returncode(rc: int | None) -> str:
     return f"exit code {rc}"
 
 
+def children_of(pid: int) -> dict[int, str]:
+    """pid → command line of every process whose parent is `pid` (/proc; {} where there is none)."""
+    out = {}
+    try:
+        names = os.listdir("/proc")
+    except OSError:
+        return out
+    for name in names:
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            if ppid != pid:
+                continue
+            with open(f"/proc/{name}/cmdline", "rb") as fh:
+                out[int(name)] = fh.read().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
 def exit_report(name: str, returncode: int | None, err_path=None) -> str:
     """"NAME exited with exit code -9 (killed by SIGKILL): <the end of its stderr>", for a
     child that died: the error a launcher raises."""
     text = f"{name} exited with {describe_returncode(returncode)}"
-    tail = ""
-    if err_path is not None and os.path.exists(err_path):
-        tail = open(err_path, errors="replace").read()[-2000:].strip()
+    try:
+        with open(err_path, errors="replace") as fh:
+            tail = fh.read()[-2000:].strip()
+    except (OSError, TypeError):          # no file (or none named): nothing to quote
+        tail = ""
     return f"{text}: {tail}" if tail else f"{text} (nothing on its stderr)"
 
 

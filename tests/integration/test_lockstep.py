@@ -24,7 +24,7 @@ from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
 from sim_vehicle.flights.processes import assemble_vehicle_lockstep, fly_lockstep
 from sim_vehicle.flights.runner import FlightError
 from sim_vehicle.flights.team import fly_scenario_in_process
-from tests.support.sitl_run import children_of
+from sim_vehicle.flights.supervisor import children_of
 
 pytestmark = pytest.mark.processes
 

@@ -28,4 +28,4 @@ def test_a_flooded_lockstep_flight_is_the_undisturbed_one(tmp_path):
     assert base and quiet["sent"] == 0
     assert "error" not in run, run
     assert run["sent"] > 5_000, run           # the flood found the onboard's port
-    assert bench._strip(flooded) == bench._strip(base)
+    assert bench.flown_figures(flooded) == bench.flown_figures(base)

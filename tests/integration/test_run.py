@@ -14,7 +14,8 @@ import time
 
 import pytest
 
-from tests.support.sitl_run import children_of, port_args
+from sim_vehicle.flights.supervisor import children_of
+from tests.support.sitl_run import port_args
 
 pytestmark = pytest.mark.processes
 

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as M
 
 from onboard.guidance.paths import PATHS
 from onboard.links.mavlink.params import tandem_parameters
-from tests.support.sitl_run import children_of
+from sim_vehicle.flights.supervisor import children_of
 
 pytestmark = pytest.mark.processes
 

@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim_vehicle.flights.supervisor import parent_death_preexec
+from sim_vehicle.flights.supervisor import children_of, parent_death_preexec
 from sim_vehicle.links.ports import free_udp_base
 
 READY_TIMEOUT_S = 60.0
@@ -40,24 +40,6 @@ SPEEDUP_4X = ("--speedup", "4")
 # process (~4 s apart: start-up and the discovery window) or a scripted MAVProxy pause. Those
 # tests give it its maximum, 60 s (15 s of wall at 4x).
 SLOW_ARMING = ("--param", "COM_DISARM_PRFLT=60")
-
-
-def children_of(pid: int) -> dict[int, str]:
-    """pid → command line of every process whose parent is `pid` (/proc)."""
-    out = {}
-    for name in os.listdir("/proc"):
-        if not name.isdigit():
-            continue
-        try:
-            with open(f"/proc/{name}/stat") as fh:
-                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-            if ppid != pid:
-                continue
-            with open(f"/proc/{name}/cmdline", "rb") as fh:
-                out[int(name)] = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except (FileNotFoundError, ProcessLookupError, IndexError, ValueError):
-            continue
-    return out
 
 
 def alive(pid: int) -> bool:
