@@ -393,16 +393,11 @@ def fly_lockstep(scenario: Scenario, condition: str = "nominal", *, seed: int | 
         ports = {spec.id: free_udp_port() for spec in specs}
         links = {}
         for spec in specs:
-            links[spec.id], fds = launcher_pty(scenario.link.baud)
-            try:
+            with launcher_pty(scenario.link.baud) as (links[spec.id], pty_args, fds):
                 children.start("vehicle", spec.id,
                                _serve_cmd(scenario, condition, ports[spec.id], files[spec.id], address,
-                                          vehicle_id=None if form is None else spec.id, seed=seed)
-                               + ["--pty-fds", f"{fds[0]},{fds[1]}"],
+                                          vehicle_id=None if form is None else spec.id, seed=seed) + pty_args,
                                files[spec.id]["serve_err"], stdout=subprocess.PIPE, pass_fds=fds)
-            finally:
-                for fd in fds:
-                    os.close(fd)
         if form is not None:
             from sim_vehicle.links.team_hub import LockstepHub
             hub = LockstepHub(impairment=scenario.mavlink_link, seed=scenario.seed if seed is None else seed,

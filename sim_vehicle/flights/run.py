@@ -255,17 +255,13 @@ def run_vehicles(scenario: Scenario, n: int, *, condition: str = "nominal", spee
             links: dict[int, str] = {}
             for v in plans:
                 argv = serve_command(scenario, condition, v, time_scale, work) + clock_arg
-                fds = ()
-                if lockstep:
-                    # the launcher opens the pty: each onboard starts alongside its serve (nothing
-                    # moves before the master's first grant), their start-ups overlap
-                    links[v.sysid], fds = launcher_pty(scenario.link.baud)
-                    argv += ["--pty-fds", f"{fds[0]},{fds[1]}"]
-                try:
-                    serves.append(sup.start(f"serve{v.sysid}", argv, pipe_stdout=True, pass_fds=fds))
-                finally:
-                    for fd in fds:
-                        os.close(fd)
+                if not lockstep:
+                    serves.append(sup.start(f"serve{v.sysid}", argv, pipe_stdout=True))
+                    continue
+                # the launcher opens the pty: each onboard starts alongside its serve (nothing
+                # moves before the master's first grant), their start-ups overlap
+                with launcher_pty(scenario.link.baud) as (links[v.sysid], pty_args, fds):
+                    serves.append(sup.start(f"serve{v.sysid}", argv + pty_args, pipe_stdout=True, pass_fds=fds))
 
             def start_onboards():
                 return [sup.start(f"onboard{v.sysid}",

@@ -19,6 +19,7 @@ a client (onboard) is stopped before the server it talks to (serve).
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import dataclasses
@@ -160,13 +161,19 @@ def read_endpoints(proc: subprocess.Popen, timeout_s: float, *, tee=None,
     raise StartupError(f"{what} did not report its endpoints within {timeout_s:g} s")
 
 
-def launcher_pty(baud: int) -> tuple[str, tuple[int, int]]:
-    """A pty for a `serve` to inherit (`serve --pty-fds MASTER,SLAVE`, passed with pass_fds and
-    then closed here): (the onboard's link spec, (master fd, slave fd)). The launcher knows the
-    link before the serve is up, and can start the onboard at the same time."""
+@contextlib.contextmanager
+def launcher_pty(baud: int):
+    """A pty for a `serve` to inherit: yields (the onboard's link spec, the serve's extra
+    arguments `--pty-fds MASTER,SLAVE`, the fds to pass with pass_fds); this process's copies
+    are closed when the block that starts the serve ends. The launcher knows the link before
+    the serve is up, and can start the onboard at the same time."""
     from sim_vehicle.links.serial_link import open_raw_pty
     fds = open_raw_pty()
-    return f"serial:{os.ttyname(fds[1])}:{baud}", fds
+    try:
+        yield f"serial:{os.ttyname(fds[1])}:{baud}", ["--pty-fds", f"{fds[0]},{fds[1]}"], fds
+    finally:
+        for fd in fds:
+            os.close(fd)
 
 
 @dataclasses.dataclass
