@@ -93,11 +93,9 @@ def split(name: str, condition: str) -> dict:
     from sim_vehicle.flights.runner import VehicleSide
 
     clock = time.perf_counter
-    spent = {"node": 0.0, "vehicle": 0.0}
-    calls = {"node": 0, "vehicle": 0}
-    in_step = [0.0]          # node time spent inside the vehicle side's current step
-
     per_input: dict[str, list] = {}      # node entry point -> [seconds, calls]
+    vehicle = [0.0, 0]                   # the vehicle side's own [seconds, calls]
+    in_step = [0.0]                      # node time spent inside the vehicle side's current step
 
     def node_call(f):
         mine = per_input.setdefault(f.__name__, [0.0, 0])
@@ -106,8 +104,6 @@ def split(name: str, condition: str) -> dict:
             t0 = clock()
             r = f(*args)
             dt = clock() - t0
-            spent["node"] += dt
-            calls["node"] += 1
             in_step[0] += dt
             mine[0] += dt
             mine[1] += 1
@@ -119,8 +115,8 @@ def split(name: str, condition: str) -> dict:
             in_step[0] = 0.0
             t0 = clock()
             f(*args)
-            spent["vehicle"] += clock() - t0 - in_step[0]
-            calls["vehicle"] += 1
+            vehicle[0] += clock() - t0 - in_step[0]
+            vehicle[1] += 1
         return timed
 
     # what one timer costs: a timed no-op against a bare one (taken off every timed call)
@@ -135,7 +131,6 @@ def split(name: str, condition: str) -> dict:
     for _ in range(n):
         timed_nop(1)
     per_call = max((clock() - t0 - bare) / n, 0.0)
-    spent["node"], calls["node"] = 0.0, 0
     per_input.clear()
 
     patched = [(OnboardNode, a, node_call) for a in ("receive_vehicle", "receive_mocap", "tick", "idle")]
@@ -151,12 +146,13 @@ def split(name: str, condition: str) -> dict:
     finally:
         for cls, attr, original in originals:
             setattr(cls, attr, original)
-    node = spent["node"] - calls["node"] * per_call
+    node_calls = sum(k for _, k in per_input.values())
+    node = sum(t for t, _ in per_input.values()) - node_calls * per_call
     # the node's timers ran inside the vehicle side's steps: their cost is in that time too
-    vehicle = spent["vehicle"] - (calls["vehicle"] + calls["node"]) * per_call
-    total = wall - (calls["node"] + calls["vehicle"]) * per_call
-    return {"total_s": total, "node_s": node, "vehicle_side_s": vehicle, "runner_s": total - node - vehicle,
-            "node_calls": calls["node"], "vehicle_side_calls": calls["vehicle"], "timer_cost_s": per_call,
+    vehicle_s = vehicle[0] - (vehicle[1] + node_calls) * per_call
+    total = wall - (node_calls + vehicle[1]) * per_call
+    return {"total_s": total, "node_s": node, "vehicle_side_s": vehicle_s, "runner_s": total - node - vehicle_s,
+            "node_calls": node_calls, "vehicle_side_calls": vehicle[1], "timer_cost_s": per_call,
             "node_ceiling_realtime": scenario.duration_s / node,
             # what one call of each node input costs, and how many a flight makes
             "node_us_per_call": {k: max(1e6 * (t / n - per_call), 0.0) for k, (t, n) in per_input.items() if n},

@@ -146,125 +146,109 @@ def _udp():
     return s
 
 
-def test_a_fenced_socket_reads_only_its_senders_datagrams():
+@pytest.fixture
+def udp3():
+    """(the fenced receiver, non-blocking; the run's sender; an outsider): loopback UDP sockets."""
+    socks = [_udp() for _ in range(3)]
+    socks[0].setblocking(False)
+    yield socks
+    for s in socks:
+        s.close()
+
+
+def test_a_fenced_socket_reads_only_its_senders_datagrams(udp3):
     """A process outside the run writing into a lock-step port cannot take a fenced datagram's
     place: what it sent before the sender was known is dropped and counted, and once the socket
     is connected to the sender the kernel turns it away; the run's are read in order."""
-    rx, run, outsider = _udp(), _udp(), _udp()
-    rx.setblocking(False)
-    try:
-        fenced = FencedSocket(rx, "test team link")
-        dest = rx.getsockname()
-        outsider.sendto(b"forged-1", dest)
-        run.sendto(b"first", dest)
-        outsider.sendto(b"forged", dest)      # the same length as the next fenced one
-        fenced.sender = run.getsockname()
-        outsider.sendto(b"forge", dest)       # after the connect: never queued
-        run.sendto(b"secnd", dest)
-        assert fenced.recv(5, 2.0) == b"first"
-        assert fenced.recv(5, 2.0) == b"secnd"
-        assert fenced.foreign == 2
-        with pytest.raises(SimClockError, match="did not arrive"):
-            fenced.recv(5, 0.05)
-        run.sendto(b"longer!", dest)
-        with pytest.raises(SimClockError, match="7-byte datagram where the fence says 5"):
-            fenced.recv(5, 2.0)
-    finally:
-        for s in (rx, run, outsider):
-            s.close()
+    rx, run, outsider = udp3
+    fenced = FencedSocket(rx, "test team link")
+    dest = rx.getsockname()
+    outsider.sendto(b"forged-1", dest)
+    run.sendto(b"first", dest)
+    outsider.sendto(b"forged", dest)      # the same length as the next fenced one
+    fenced.sender = run.getsockname()
+    outsider.sendto(b"forge", dest)       # after the connect: never queued
+    run.sendto(b"secnd", dest)
+    assert fenced.recv(5, 2.0) == b"first"
+    assert fenced.recv(5, 2.0) == b"secnd"
+    assert fenced.foreign == 2
+    with pytest.raises(SimClockError, match="did not arrive"):
+        fenced.recv(5, 0.05)
+    run.sendto(b"longer!", dest)
+    with pytest.raises(SimClockError, match="7-byte datagram where the fence says 5"):
+        fenced.recv(5, 2.0)
 
 
-def test_a_fenced_socket_without_a_sender_keeps_the_first():
+def test_a_fenced_socket_without_a_sender_keeps_the_first(udp3):
     """Until the master names the serve's Vicon socket, the first fenced datagram's sender is
     taken for the run's, and only its datagrams are read after it."""
-    rx, vicon, outsider = _udp(), _udp(), _udp()
-    rx.setblocking(False)
-    try:
-        fenced = FencedSocket(rx, "test mocap")
-        vicon.sendto(b"frame-1", rx.getsockname())
-        assert fenced.recv(7, 2.0) == b"frame-1"
-        assert fenced.sender == vicon.getsockname()
-        outsider.sendto(b"frame-x", rx.getsockname())
-        vicon.sendto(b"frame-2", rx.getsockname())
-        assert fenced.recv(7, 2.0) == b"frame-2"
-        fenced.drain()
-        assert fenced.foreign == 0 and fenced.held == 0      # frame-x never reached the socket
-    finally:
-        for s in (rx, vicon, outsider):
-            s.close()
+    rx, vicon, outsider = udp3
+    fenced = FencedSocket(rx, "test mocap")
+    vicon.sendto(b"frame-1", rx.getsockname())
+    assert fenced.recv(7, 2.0) == b"frame-1"
+    assert fenced.sender == vicon.getsockname()
+    outsider.sendto(b"frame-x", rx.getsockname())
+    vicon.sendto(b"frame-2", rx.getsockname())
+    assert fenced.recv(7, 2.0) == b"frame-2"
+    fenced.drain()
+    assert fenced.foreign == 0 and fenced.held == 0      # frame-x never reached the socket
 
 
-def test_a_connected_fenced_socket_is_not_flooded():
+def test_a_connected_fenced_socket_is_not_flooded(udp3):
     """Once the sender is known, a flood of many times the kernel's buffer from elsewhere does
     not push the run's next datagram out: the kernel drops the flood before it queues."""
-    rx, vicon, outsider = _udp(), _udp(), _udp()
-    rx.setblocking(False)
-    try:
-        fenced = FencedSocket(rx, "test mocap", sender=vicon.getsockname())
-        for _ in range(20000):                   # more than even a 4 MiB buffer holds
-            outsider.sendto(b"forged!", rx.getsockname())
-        vicon.sendto(b"frame-1", rx.getsockname())
-        assert fenced.recv(7, 2.0) == b"frame-1"
-    finally:
-        for s in (rx, vicon, outsider):
-            s.close()
+    rx, vicon, outsider = udp3
+    fenced = FencedSocket(rx, "test mocap", sender=vicon.getsockname())
+    for _ in range(20000):                   # more than even a 4 MiB buffer holds
+        outsider.sendto(b"forged!", rx.getsockname())
+    vicon.sendto(b"frame-1", rx.getsockname())
+    assert fenced.recv(7, 2.0) == b"frame-1"
 
 
-def test_a_flood_before_the_sender_is_known_does_not_push_out_the_runs_datagram():
+def test_a_flood_before_the_sender_is_known_does_not_push_out_the_runs_datagram(udp3):
     """A process outside the run floods the port with many times what the kernel's buffer holds
     while the participant waits for its first grant (drain, as ClockClient.receive_any does);
     then the serve's frame comes, and the first grant names its sender: the fence reads it,
     and the flood is dropped and counted."""
-    rx, vicon, outsider = _udp(), _udp(), _udp()
-    rx.setblocking(False)
-    try:
-        fenced = FencedSocket(rx, "test mocap")
-        dest = rx.getsockname()
-        sent = 0
-        for _ in range(40):                     # 40 waits of 100 forged frames: 4,000 in all
-            for _ in range(100):
-                outsider.sendto(b"forged!", dest)
-                sent += 1
-            fenced.drain()
-        vicon.sendto(b"frame-1", dest)
+    rx, vicon, outsider = udp3
+    fenced = FencedSocket(rx, "test mocap")
+    dest = rx.getsockname()
+    sent = 0
+    for _ in range(40):                     # 40 waits of 100 forged frames: 4,000 in all
+        for _ in range(100):
+            outsider.sendto(b"forged!", dest)
+            sent += 1
         fenced.drain()
-        fenced.sender = vicon.getsockname()      # the first grant's mocap_from
-        assert fenced.recv(7, 2.0) == b"frame-1"
-        assert fenced.foreign == sent
-        with pytest.raises(SimClockError, match="did not arrive"):
-            fenced.recv(7, 0.05)
-    finally:
-        for s in (rx, vicon, outsider):
-            s.close()
+    vicon.sendto(b"frame-1", dest)
+    fenced.drain()
+    fenced.sender = vicon.getsockname()      # the first grant's mocap_from
+    assert fenced.recv(7, 2.0) == b"frame-1"
+    assert fenced.foreign == sent
+    with pytest.raises(SimClockError, match="did not arrive"):
+        fenced.recv(7, 0.05)
 
 
-def test_a_full_hold_drops_the_oldest_of_the_address_holding_the_most(monkeypatch):
+def test_a_full_hold_drops_the_oldest_of_the_address_holding_the_most(monkeypatch, udp3):
     monkeypatch.setattr(FencedSocket, "MAX_HELD", 8)
-    rx, vicon, outsider = _udp(), _udp(), _udp()
-    rx.setblocking(False)
-    try:
-        fenced = FencedSocket(rx, "test mocap")
-        dest = rx.getsockname()
-        vicon.sendto(b"frame-1", dest)
-        for i in range(20):
-            outsider.sendto(b"forged%d" % (i % 10), dest)
-            if i % 4 == 3:
-                fenced.drain()
-        fenced.drain()
-        assert fenced.foreign == 13                   # 21 read, 8 held: the first 13 forged dropped
-        # no sender named: the first datagram held names it, as in recv
-        assert fenced.recv(7, 2.0) == b"frame-1"
-        assert fenced.sender == vicon.getsockname() and fenced.foreign == 20
-    finally:
-        for s in (rx, vicon, outsider):
-            s.close()
+    rx, vicon, outsider = udp3
+    fenced = FencedSocket(rx, "test mocap")
+    dest = rx.getsockname()
+    vicon.sendto(b"frame-1", dest)
+    for i in range(20):
+        outsider.sendto(b"forged%d" % (i % 10), dest)
+        if i % 4 == 3:
+            fenced.drain()
+    fenced.drain()
+    assert fenced.foreign == 13                   # 21 read, 8 held: the first 13 forged dropped
+    # no sender named: the first datagram held names it, as in recv
+    assert fenced.recv(7, 2.0) == b"frame-1"
+    assert fenced.sender == vicon.getsockname() and fenced.foreign == 20
 
 
-def test_a_participant_drains_its_fenced_sockets_while_it_waits_for_a_grant(tmp_path):
+def test_a_participant_drains_its_fenced_sockets_while_it_waits_for_a_grant(tmp_path, udp3):
     """ClockClient.receive_any(drain=...) reads the fenced sockets whenever they have
     datagrams and returns on the master's message."""
-    rx, outsider = _udp(), _udp()
-    rx.setblocking(False)
+    rx, _, outsider = udp3
     fenced = FencedSocket(rx, "test mocap")       # no sender yet: the wait before the first grant
     got = {}
 
@@ -292,8 +276,6 @@ def test_a_participant_drains_its_fenced_sockets_while_it_waits_for_a_grant(tmp_
     finally:
         conn.close()
         server.close()
-        for s in (rx, outsider):
-            s.close()
 
 
 def _master_with_one_participant(tmp_path, participant):
