@@ -19,6 +19,15 @@ from sim_vehicle.links.ports import free_udp_port
 pytestmark = pytest.mark.processes
 
 
+def _stop(serve, proc=None) -> None:
+    """Stop a bench check's processes (the onboard killed: its check is abandoned)."""
+    if proc is not None:
+        proc.kill()
+        proc.communicate()
+    stop_process(serve)
+    serve.stdout.close()
+
+
 def start_bench(tmp_path, faults=(), signs=True):
     """`serve --hand-tilt` and `onboard --bench` against it, running: (serve, onboard, summary)."""
     port = free_udp_port()
@@ -35,8 +44,7 @@ def start_bench(tmp_path, faults=(), signs=True):
             argv.append("--bench-no-signs")
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     except BaseException:
-        stop_process(serve)
-        serve.stdout.close()
+        _stop(serve)
         raise
     return serve, proc, summary
 
@@ -51,8 +59,7 @@ def finish_bench(serve, proc, summary):
             proc.communicate()
             raise
     finally:
-        stop_process(serve)
-        serve.stdout.close()
+        _stop(serve)
     proc = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     counters = json.loads(summary.read_text())
     # never started: no MOTORS packet reached the HLP, no control packet, no motor start
@@ -81,10 +88,7 @@ def benches(tmp_path_factory):
             started[name] = start_bench(tmp_path_factory.mktemp(name), faults)
     except BaseException:
         for serve, proc, _ in started.values():
-            proc.kill()
-            proc.communicate()
-            stop_process(serve)
-            serve.stdout.close()
+            _stop(serve, proc)
         raise
     done = {}
     for name in list(started):
