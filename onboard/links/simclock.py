@@ -328,7 +328,7 @@ class FencedSocket:
 
     def _take_held(self) -> bytes | None:
         if self._sender is None:
-            # the first datagram read names the sender, as in recv
+            # until a sender is known, the first fenced datagram's is kept (the class)
             self.sender = min(self._held, key=lambda a: self._held[a][0][0])
         queue = self._held.get(self._sender)
         if not queue:
@@ -341,26 +341,21 @@ class FencedSocket:
 
     def recv(self, length: int, timeout_s: float) -> bytes:
         """The next fenced datagram, which must be `length` bytes long; SimClockError when it
-        does not come within `timeout_s` or has another length."""
+        does not come within `timeout_s` or has another length. (Read through `drain`: one
+        place where datagrams come off the socket and foreign ones are told apart.)"""
         import select
-        data = self._take_held() if self._n_held else None
         deadline = time.monotonic() + timeout_s
-        while data is None:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise SimClockError(f"{self.what}: a fenced datagram did not arrive within {timeout_s:g} s")
-                select.select([self.sock], [], [], min(left, 1.0))
+        while True:
+            data = self._take_held() if self._n_held else None
+            if data is not None:
+                break
+            self.drain()
+            if self._n_held:
                 continue
-            except ConnectionRefusedError:
-                continue
-            if self._sender is None:
-                self.sender = addr
-            elif addr != self._sender:
-                self.foreign += 1
-                data = None
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise SimClockError(f"{self.what}: a fenced datagram did not arrive within {timeout_s:g} s")
+            select.select([self.sock], [], [], min(left, 1.0))
         if len(data) != length:
             raise SimClockError(f"{self.what}: a {len(data)}-byte datagram where the fence says {length}")
         return data
