@@ -18,7 +18,8 @@ from onboard.flight import Action, FlightCore, FlightSettings, Mode
 from onboard.flightlog import CsvLog
 from onboard.estimation.estimator import EstimatorSettings, StateEstimator
 from onboard.links.asctec import protocol as hl
-from onboard.links.vicon import ViconError, decode_frame, pose_from_object
+from onboard.links.asctec.protocol import Imu
+from onboard.links.vicon import ViconError, decode_frame, pose_floats
 
 LOG_COLUMNS = ["t_s", "wall_s", "path_t_s", "mode",
                "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "q0", "q1", "q2", "q3",
@@ -64,10 +65,13 @@ class OnboardNode:
 
     # -- inputs --------------------------------------------------------------------------
     def receive_vehicle(self, data: bytes, t_s: float) -> None:
+        frames = self.parser.feed_frames(data)
+        if not frames:
+            return
         core = self.core
-        for pkt, _ in self.parser.feed_frames(data):
-            core.on_telemetry(t_s)
-            if type(pkt) is hl.Imu:      # the parser builds exactly its classes: cheaper than isinstance
+        core.on_telemetry(t_s)           # once for the frames of one read: they share its time
+        for pkt, _ in frames:
+            if type(pkt) is Imu:         # the parser builds exactly its classes: cheaper than isinstance
                 self.estimator.on_imu(t_s, pkt.angular_velocity_body_rad_s, pkt.specific_force_body_m_s2,
                                       pkt.rotor_speed_rad_s)
                 tel = core.telemetry
@@ -90,7 +94,7 @@ class OnboardNode:
         if obj is None:
             self.mocap_frames_without_object += 1
             return
-        position_m, q = pose_from_object(obj)
+        position_m, q = pose_floats(obj)
         self.estimator.on_mocap(t_s, position_m, q)
 
     # -- the control instant ---------------------------------------------------------------

@@ -35,26 +35,34 @@ class EstimatorSettings:
     max_prediction_s: float = 0.1          # never predict further than this on stale inputs
 
 
+def _floats(v) -> tuple[float, ...]:
+    """A vector input as a tuple of Python floats (the values np.asarray(v, float) holds)."""
+    return tuple(map(float, v)) if type(v) is tuple else tuple(np.asarray(v, dtype=float).tolist())
+
+
 class StateEstimator:
     def __init__(self, settings: EstimatorSettings = EstimatorSettings()):
         self.settings = settings
         self.reset()
 
     def reset(self) -> None:
-        self._pos = np.zeros(3)
-        self._vel = np.zeros(3)
+        # The state is kept in tuples of Python floats, arrays made only by estimate(): every
+        # input runs a few dozen scalar operations, for which numpy's per-call cost on 3- and
+        # 4-vectors was several times the arithmetic. The operations are those of the array
+        # form, element by element in the same order, so the floats are the same.
+        self._pos = (0.0, 0.0, 0.0)
+        self._vel = (0.0, 0.0, 0.0)
         # The three axes see the same time steps and the same measurement noise, so their
         # covariances are equal: one symmetric 2×2 [[p00, p01], [p01, p11]] serves all.
         self._p00, self._p01, self._p11 = 1.0, 0.0, 1.0
         self._t_filter: float | None = None
-        # (x, y, z) Python floats: read by _predict twice per IMU sample, never as an array
         self._accel_world = (0.0, 0.0, 0.0)
         self._gravity_world = (0.0, 0.0, float(self.settings.gravity_m_s2))
-        self._force_body: np.ndarray | None = None
-        self._q = np.array([1.0, 0.0, 0.0, 0.0])
+        self._force_body: tuple[float, float, float] | None = None
+        self._q = (1.0, 0.0, 0.0, 0.0)
         self._t_q: float | None = None
-        self._omega = np.zeros(3)
-        self._rotor = None
+        self._omega = (0.0, 0.0, 0.0)
+        self._rotor: tuple[float, ...] | None = None
         self.t_last_mocap: float | None = None
         self.t_last_imu: float | None = None
         self.mocap_frames = 0
@@ -69,19 +77,20 @@ class StateEstimator:
                rotor_speed_rad_s=None) -> None:
         self._propagate_attitude(t_s)
         self._predict(t_s)
-        self._omega = np.asarray(angular_velocity_rad_s, dtype=float)
-        self._force_body = np.asarray(specific_force_body_m_s2, dtype=float)
+        self._omega = _floats(angular_velocity_rad_s)
+        self._force_body = _floats(specific_force_body_m_s2)
         self._update_accel_world()
         if rotor_speed_rad_s is not None:
-            self._rotor = np.asarray(rotor_speed_rad_s, dtype=float)
+            self._rotor = _floats(rotor_speed_rad_s)
         self.t_last_imu = t_s
         self.imu_samples += 1
 
     def on_mocap(self, t_s: float, position_m, quaternion) -> None:
-        q = np.asarray(quaternion, dtype=float)
+        q0, q1, q2, q3 = q = _floats(quaternion)
         # Keep the hemisphere continuous: q and −q are one attitude (DESIGN.md §3).
-        if np.dot(q, self._q) < 0.0:
-            q = -q
+        s0, s1, s2, s3 = self._q
+        if q0 * s0 + q1 * s1 + q2 * s2 + q3 * s3 < 0.0:
+            q = (-q0, -q1, -q2, -q3)
         first_attitude = self._t_q is None
         self._q = q
         self._t_q = t_s
@@ -89,10 +98,10 @@ class StateEstimator:
             # An IMU sample that came before the first frame was rotated by the identity
             # (the attitude was unknown): take it again with the measured attitude.
             self._update_accel_world()
-        z = np.asarray(position_m, dtype=float)
+        z0, z1, z2 = _floats(position_m)
         if self._t_filter is None:
-            self._pos[:] = z
-            self._vel[:] = 0.0
+            self._pos = (z0, z1, z2)
+            self._vel = (0.0, 0.0, 0.0)
             self._t_filter = t_s
         else:
             self._predict(t_s)
@@ -100,16 +109,12 @@ class StateEstimator:
             p00, p01, p11 = self._p00, self._p01, self._p11
             s = p00 + self.settings.mocap_position_noise_m ** 2
             k0, k1 = p00 / s, p01 / s
-            # innovation = z − p; p += k0 innovation; v += k1 innovation — on Python floats
-            # (once per frame, numpy's per-call cost dominated), element by element the same
-            # operations, so the same floats.
-            z0, z1, z2 = z.tolist()
-            pos, vel = self._pos, self._vel
-            p0, p1, p2 = pos.tolist()
-            v0, v1, v2 = vel.tolist()
+            # innovation = z − p; p += k0 innovation; v += k1 innovation
+            p0, p1, p2 = self._pos
+            v0, v1, v2 = self._vel
             i0, i1, i2 = z0 - p0, z1 - p1, z2 - p2
-            pos[0], pos[1], pos[2] = p0 + k0 * i0, p1 + k0 * i1, p2 + k0 * i2
-            vel[0], vel[1], vel[2] = v0 + k1 * i0, v1 + k1 * i1, v2 + k1 * i2
+            self._pos = (p0 + k0 * i0, p1 + k0 * i1, p2 + k0 * i2)
+            self._vel = (v0 + k1 * i0, v1 + k1 * i1, v2 + k1 * i2)
             self._p00, self._p01, self._p11 = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
         self.t_last_mocap = t_s
         self.mocap_frames += 1
@@ -122,11 +127,11 @@ class StateEstimator:
         self._predict(t_s)
         return VehicleState(
             t_s=t_s,
-            position_m=self._pos.copy(),
-            velocity_m_s=self._vel.copy(),
-            quaternion=self._q.copy(),
-            angular_velocity_rad_s=self._omega.copy(),
-            rotor_speed_rad_s=None if self._rotor is None else self._rotor.copy(),
+            position_m=np.array(self._pos),
+            velocity_m_s=np.array(self._vel),
+            quaternion=np.array(self._q),
+            angular_velocity_rad_s=np.array(self._omega),
+            rotor_speed_rad_s=None if self._rotor is None else np.array(self._rotor),
         )
 
     def mocap_age_s(self, t_s: float) -> float:
@@ -138,10 +143,10 @@ class StateEstimator:
     # -- internals ------------------------------------------------------------------
     def _update_accel_world(self) -> None:
         # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
-        # R_q (B.12) as quat.rotation_matrix writes it, times f_b, on Python floats (the
-        # numba call and the 3×3 array cost more than the math; the same floats).
-        q0, q1, q2, q3 = self._q.tolist()
-        f0, f1, f2 = self._force_body.tolist()
+        # R_q (B.12) as quat.rotation_matrix writes it, times f_b (the numba call and the
+        # 3×3 array cost more than the math; the same floats).
+        q0, q1, q2, q3 = self._q
+        f0, f1, f2 = self._force_body
         r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
         r01 = 2.0 * (q1 * q2 - q0 * q3)
         r02 = 2.0 * (q1 * q3 + q0 * q2)
@@ -163,20 +168,13 @@ class StateEstimator:
         if dt <= 0.0:
             return
         dt = min(dt, self.settings.max_prediction_s)
-        # p += v dt + ½ dt² a; v += a dt — on Python floats (twice per IMU sample and per
-        # control tick: numpy's per-call cost on 3-vectors dominated), the same operations
-        # in the same order as the array form, so the same floats.
+        # p += v dt + ½ dt² a; v += a dt
         a0, a1, a2 = self._accel_world
-        pos, vel = self._pos, self._vel
-        p0, p1, p2 = pos.tolist()
-        v0, v1, v2 = vel.tolist()
+        p0, p1, p2 = self._pos
+        v0, v1, v2 = self._vel
         h = 0.5 * dt * dt
-        pos[0] = p0 + (v0 * dt + h * a0)
-        pos[1] = p1 + (v1 * dt + h * a1)
-        pos[2] = p2 + (v2 * dt + h * a2)
-        vel[0] = v0 + a0 * dt
-        vel[1] = v1 + a1 * dt
-        vel[2] = v2 + a2 * dt
+        self._pos = (p0 + (v0 * dt + h * a0), p1 + (v1 * dt + h * a1), p2 + (v2 * dt + h * a2))
+        self._vel = (v0 + a0 * dt, v1 + a1 * dt, v2 + a2 * dt)
         # P ← F P Fᵀ + Q with F = [[1, dt], [0, 1]] and white-acceleration Q.
         qa = self.settings.accel_noise_m_s2 ** 2
         p00, p01, p11 = self._p00, self._p01, self._p11
@@ -192,20 +190,20 @@ class StateEstimator:
         if dt <= 0.0:
             return
         dt = min(dt, self.settings.max_prediction_s)
-        wx, wy, wz = self._omega.tolist()        # Python floats: numpy scalars cost ~5x per operation
+        wx, wy, wz = self._omega
         rate = math.sqrt(wx * wx + wy * wy + wz * wz)
         if rate * dt > 1e-12:
             half = 0.5 * rate * dt
             k = math.sin(half) / rate
             # q ⊗ dq, dq = [cos, ω̂ sin] (B.5), then q/|q|: quat.multiply and quat.normalize
-            # written out on Python floats (their numba dispatch cost more than the math),
-            # term for term in their order, so the same floats.
+            # written out (their numba dispatch cost more than the math), term for term in
+            # their order, so the same floats.
             b0, b1, b2, b3 = math.cos(half), wx * k, wy * k, wz * k
-            a0, a1, a2, a3 = self._q.tolist()
+            a0, a1, a2, a3 = self._q
             m0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
             m1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
             m2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
             m3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
             n = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
-            self._q = np.array((m0 / n, m1 / n, m2 / n, m3 / n))
+            self._q = (m0 / n, m1 / n, m2 / n, m3 / n)
         self._t_q = t_s

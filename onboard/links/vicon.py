@@ -60,8 +60,7 @@ class ViconObject:
 
     @property
     def position_m(self) -> np.ndarray:
-        x, y, z = self.translation_mm          # (the same products as array * 1e-3, one array fewer)
-        return np.array((x * 1e-3, y * 1e-3, z * 1e-3))
+        return np.array(_position_m(self.translation_mm))
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -93,16 +92,25 @@ def _qmul(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
             a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
 
 
-def quaternion_from_vicon_rotation(rot_x: float, rot_y: float, rot_z: float) -> np.ndarray:
-    """Scalar-first body→world quaternion of R = Rx(rot_x) Ry(rot_y) Rz(rot_z)."""
+def _position_m(translation_mm) -> tuple[float, float, float]:
+    x, y, z = translation_mm               # (the same products as array * 1e-3)
+    return (x * 1e-3, y * 1e-3, z * 1e-3)
+
+
+def _quaternion(rot_x: float, rot_y: float, rot_z: float) -> tuple[float, float, float, float]:
     # The axis quaternions [cos, sin e_axis] multiplied as full quaternions (zeros included,
     # so that even the signs of zero components are those of the general product).
     q = _qmul(math.cos(rot_x / 2.0), math.sin(rot_x / 2.0), 0.0, 0.0,
               math.cos(rot_y / 2.0), 0.0, math.sin(rot_y / 2.0), 0.0)
     q = _qmul(*q, math.cos(rot_z / 2.0), 0.0, 0.0, math.sin(rot_z / 2.0))
     if q[0] < 0.0:
-        return np.array((-q[0], -q[1], -q[2], -q[3]))
-    return np.array(q)
+        return (-q[0], -q[1], -q[2], -q[3])
+    return q
+
+
+def quaternion_from_vicon_rotation(rot_x: float, rot_y: float, rot_z: float) -> np.ndarray:
+    """Scalar-first body→world quaternion of R = Rx(rot_x) Ry(rot_y) Rz(rot_z)."""
+    return np.array(_quaternion(rot_x, rot_y, rot_z))
 
 
 def vicon_rotation_from_quaternion(q) -> tuple[float, float, float]:
@@ -131,6 +139,12 @@ def object_from_pose(name: str, position_m, quaternion) -> ViconObject:
 def pose_from_object(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
     """(position_m (3,), quaternion (4,) scalar first, body→world)."""
     return obj.position_m, obj.quaternion
+
+
+def pose_floats(obj: ViconObject) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """pose_from_object's values as tuples of floats: what the estimator takes once per frame,
+    without the two arrays."""
+    return _position_m(obj.translation_mm), _quaternion(*obj.rotation_rad)
 
 
 @functools.lru_cache(maxsize=64)      # object names repeat every frame
@@ -173,6 +187,7 @@ def decode_frame(data: bytes) -> ViconFrame:
         raise ViconError(f"datagram too short for a header ({len(data)} bytes)")
     frame_number, count = _HEAD.unpack_from(data, 0)
     off = _HEAD.size
+    isfinite = math.isfinite
     objects = []
     for i in range(count):
         if off + _ITEM_HEAD.size > len(data):
@@ -185,15 +200,15 @@ def decode_frame(data: bytes) -> ViconFrame:
         if item_id == OBJECT_ITEM_ID:
             if size < OBJECT_DATA_SIZE:
                 raise ViconError(f"item {i}: object data size {size} < {OBJECT_DATA_SIZE}")
-            raw_name, *values = _OBJECT.unpack_from(data, off)
+            raw_name, x, y, z, rx, ry, rz = _OBJECT.unpack_from(data, off)
             raw_name = raw_name.split(b"\0", 1)[0]
             try:
                 name = raw_name.decode("ascii")
             except UnicodeDecodeError:
                 raise ViconError(f"item {i}: object name is not ASCII: {raw_name!r}") from None
-            values = tuple(values)
-            if not all(map(math.isfinite, values)):
-                raise ViconError(f"item {i} ({name!r}): non-finite pose {values}")
-            objects.append(ViconObject(name, values[:3], values[3:]))
+            if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(rx) and isfinite(ry)
+                    and isfinite(rz)):
+                raise ViconError(f"item {i} ({name!r}): non-finite pose {(x, y, z, rx, ry, rz)}")
+            objects.append(ViconObject(name, (x, y, z), (rx, ry, rz)))
         off += size
     return ViconFrame(frame_number, tuple(objects))

@@ -49,6 +49,7 @@ CRC_INIT = 0x00FF
 # goes through it; this costs ~0.3 µs per frame against ~3 µs for a numba call (whose
 # dispatch dominates on 20..70-byte frames). Tests check it against crc16_bitwise.
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+_REV_CRC_INIT = (_REV8[CRC_INIT & 0xFF] << 8) | _REV8[CRC_INIT >> 8]     # rev16(CRC_INIT)
 _crc_hqx = binascii.crc_hqx
 
 
@@ -723,6 +724,12 @@ class FrameParser:
             buf = held
         else:
             buf = data if type(data) is bytes or type(data) is bytearray else bytes(data)
+        # The CRC check on the bit-reflected bytes (see crc16): crc16(body) == c exactly when
+        # crc_hqx(rev8(body), rev16(CRC_INIT)) == rev16(c), and rev16 of the little-endian c
+        # is (rev8(low byte) << 8) | rev8(high byte) — bytes of the same reflected copy, made
+        # once per call instead of a translate and a reflection per frame.
+        rbuf = buf.translate(_REV8)
+        crc_hqx = _crc_hqx
         out = []
         n = len(buf)
         hdr = self._header
@@ -755,7 +762,7 @@ class FrameParser:
             end = body + meta + length          # first CRC byte
             if n < end + 2:
                 break
-            if crc16(buf[body:end]) != (buf[end] | (buf[end + 1] << 8)):
+            if crc_hqx(rbuf[body:end], _REV_CRC_INIT) != (rbuf[end] << 8) | rbuf[end + 1]:
                 self.bad_crc += 1
                 self.bytes_skipped += 1
                 pos += 1
