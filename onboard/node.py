@@ -159,6 +159,10 @@ class OnboardNode:
         if self.core.descent_controller is not None:
             self.core.descent_controller.compute(state, Reference(t_s=0.0))
         self.core.controller.reset()
+        scratch = StateEstimator(self.estimator.settings)
+        scratch.on_imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, self.airframe.gravity_m_s2))
+        scratch.on_mocap(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+        scratch.estimate(0.01)
         hl.FrameParser("downlink").feed(hl.encode_downlink(hl.Imu()))
         hl.encode_uplink(hl.ControlThrustTorque(0, 1.0, (0.0, 0.0, 0.0)))
         hl.encode_uplink(self.attitude_commander.setpoint(state.quaternion, state.quaternion, 1.0).packet())

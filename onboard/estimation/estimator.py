@@ -13,7 +13,11 @@ velocity is not measured; it is estimated here.
   noise is the Vicon position noise. Between IMU samples the filter is predicted to the
   control instant with the last acceleration.
 
-The class has no I/O and no clock: every input carries its time stamp in seconds.
+The class has no I/O and no clock: every input carries its time stamp in seconds. Its state
+is one float64 vector that numba kernels update in place, one call per input: the inputs come
+at 100-150 Hz and each is a few dozen scalar operations, for which Python's (or numpy's)
+per-operation cost was several times the arithmetic. The kernels do the operations of the
+formulas below term for term, so the floats are those of the same code in Python.
 """
 
 from __future__ import annotations
@@ -22,9 +26,9 @@ import dataclasses
 import math
 
 import numpy as np
+from numba import njit
 
 from onboard.control.types import VehicleState
-from onboard.model import quaternion as quat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +37,133 @@ class EstimatorSettings:
     accel_noise_m_s2: float = 0.5          # spectral density of the acceleration input (incl. model error)
     mocap_position_noise_m: float = 0.002  # Vicon position σ (mm-level plus latency effects)
     max_prediction_s: float = 0.1          # never predict further than this on stale inputs
+
+
+# Layout of the state vector: position, velocity, the per-axis covariance [p00, p01, p11]
+# (the three axes see the same time steps and the same measurement noise, so their
+# covariances are equal: one symmetric 2×2 [[p00, p01], [p01, p11]] serves all), attitude,
+# angular velocity, world acceleration, body specific force, the times the filter and the
+# attitude were last advanced to (NaN: not yet).
+_POS, _VEL, _COV, _Q, _W, _ACC, _F = 0, 3, 6, 9, 13, 16, 19
+_T_FILTER, _T_Q = 22, 23
+_NX = 24
+
+
+@njit(cache=True)
+def _update_accel_world(x, g):
+    # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
+    # R_q (B.12) as quat.rotation_matrix writes it, times f_b.
+    q0, q1, q2, q3 = x[_Q], x[_Q + 1], x[_Q + 2], x[_Q + 3]
+    f0, f1, f2 = x[_F], x[_F + 1], x[_F + 2]
+    r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+    r01 = 2.0 * (q1 * q2 - q0 * q3)
+    r02 = 2.0 * (q1 * q3 + q0 * q2)
+    r10 = 2.0 * (q1 * q2 + q0 * q3)
+    r11 = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
+    r12 = 2.0 * (q2 * q3 - q0 * q1)
+    r20 = 2.0 * (q1 * q3 - q0 * q2)
+    r21 = 2.0 * (q2 * q3 + q0 * q1)
+    r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    x[_ACC] = (r00 * f0 + r01 * f1 + r02 * f2) - 0.0
+    x[_ACC + 1] = (r10 * f0 + r11 * f1 + r12 * f2) - 0.0
+    x[_ACC + 2] = (r20 * f0 + r21 * f1 + r22 * f2) - g
+
+
+@njit(cache=True)
+def _predict(x, t_s, max_dt_s, qa):
+    t_filter = x[_T_FILTER]
+    if t_filter != t_filter:           # NaN: no position yet
+        return
+    dt = t_s - t_filter
+    if dt <= 0.0:
+        return
+    if max_dt_s < dt:                  # min(dt, max_dt_s)
+        dt = max_dt_s
+    # p += v dt + ½ dt² a; v += a dt
+    h = 0.5 * dt * dt
+    for i in range(3):
+        a = x[_ACC + i]
+        v = x[_VEL + i]
+        x[_POS + i] = x[_POS + i] + (v * dt + h * a)
+        x[_VEL + i] = v + a * dt
+    # P ← F P Fᵀ + Q with F = [[1, dt], [0, 1]] and white-acceleration Q.
+    p00, p01, p11 = x[_COV], x[_COV + 1], x[_COV + 2]
+    x[_COV] = p00 + 2.0 * dt * p01 + dt * dt * p11 + qa * math.pow(dt, 3.0) / 3.0
+    x[_COV + 1] = p01 + dt * p11 + qa * dt * dt / 2.0
+    x[_COV + 2] = p11 + qa * dt
+    x[_T_FILTER] = t_s
+
+
+@njit(cache=True)
+def _propagate_attitude(x, t_s, max_dt_s):
+    t_q = x[_T_Q]
+    if t_q != t_q:                     # NaN: no attitude yet
+        return
+    dt = t_s - t_q
+    if dt <= 0.0:
+        return
+    if max_dt_s < dt:
+        dt = max_dt_s
+    wx, wy, wz = x[_W], x[_W + 1], x[_W + 2]
+    rate = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if rate * dt > 1e-12:
+        half = 0.5 * rate * dt
+        k = math.sin(half) / rate
+        # q ⊗ dq, dq = [cos, ω̂ sin] (B.5), then q/|q|: quat.multiply and quat.normalize
+        # term for term in their order.
+        b0, b1, b2, b3 = math.cos(half), wx * k, wy * k, wz * k
+        a0, a1, a2, a3 = x[_Q], x[_Q + 1], x[_Q + 2], x[_Q + 3]
+        m0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+        m1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+        m2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+        m3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+        n = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
+        x[_Q], x[_Q + 1], x[_Q + 2], x[_Q + 3] = m0 / n, m1 / n, m2 / n, m3 / n
+    x[_T_Q] = t_s
+
+
+@njit(cache=True)
+def _advance(x, t_s, max_dt_s, qa):
+    """Attitude and filter to t_s with the latest gyro and acceleration."""
+    _propagate_attitude(x, t_s, max_dt_s)
+    _predict(x, t_s, max_dt_s, qa)
+
+
+@njit(cache=True)
+def _imu_step(x, t_s, w0, w1, w2, f0, f1, f2, max_dt_s, qa, g):
+    _advance(x, t_s, max_dt_s, qa)
+    x[_W], x[_W + 1], x[_W + 2] = w0, w1, w2
+    x[_F], x[_F + 1], x[_F + 2] = f0, f1, f2
+    _update_accel_world(x, g)
+
+
+@njit(cache=True)
+def _mocap_step(x, t_s, z0, z1, z2, q0, q1, q2, q3, have_force, max_dt_s, qa, g, r2):
+    # Keep the hemisphere continuous: q and −q are one attitude (DESIGN.md §3).
+    if q0 * x[_Q] + q1 * x[_Q + 1] + q2 * x[_Q + 2] + q3 * x[_Q + 3] < 0.0:
+        q0, q1, q2, q3 = -q0, -q1, -q2, -q3
+    first_attitude = x[_T_Q] != x[_T_Q]
+    x[_Q], x[_Q + 1], x[_Q + 2], x[_Q + 3] = q0, q1, q2, q3
+    x[_T_Q] = t_s
+    if first_attitude and have_force:
+        # An IMU sample that came before the first frame was rotated by the identity
+        # (the attitude was unknown): take it again with the measured attitude.
+        _update_accel_world(x, g)
+    if x[_T_FILTER] != x[_T_FILTER]:
+        x[_POS], x[_POS + 1], x[_POS + 2] = z0, z1, z2
+        x[_VEL], x[_VEL + 1], x[_VEL + 2] = 0.0, 0.0, 0.0
+        x[_T_FILTER] = t_s
+        return
+    _predict(x, t_s, max_dt_s, qa)
+    # Kalman update with H = [1, 0]: gain k = P Hᵀ / (H P Hᵀ + r).
+    p00, p01, p11 = x[_COV], x[_COV + 1], x[_COV + 2]
+    s = p00 + r2
+    k0, k1 = p00 / s, p01 / s
+    # innovation = z − p; p += k0 innovation; v += k1 innovation
+    i0, i1, i2 = z0 - x[_POS], z1 - x[_POS + 1], z2 - x[_POS + 2]
+    x[_POS], x[_POS + 1], x[_POS + 2] = x[_POS] + k0 * i0, x[_POS + 1] + k0 * i1, x[_POS + 2] + k0 * i2
+    x[_VEL], x[_VEL + 1], x[_VEL + 2] = x[_VEL] + k1 * i0, x[_VEL + 1] + k1 * i1, x[_VEL + 2] + k1 * i2
+    x[_COV], x[_COV + 1], x[_COV + 2] = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
 
 
 def _floats(v) -> tuple[float, ...]:
@@ -46,22 +177,18 @@ class StateEstimator:
         self.reset()
 
     def reset(self) -> None:
-        # The state is kept in tuples of Python floats, arrays made only by estimate(): every
-        # input runs a few dozen scalar operations, for which numpy's per-call cost on 3- and
-        # 4-vectors was several times the arithmetic. The operations are those of the array
-        # form, element by element in the same order, so the floats are the same.
-        self._pos = (0.0, 0.0, 0.0)
-        self._vel = (0.0, 0.0, 0.0)
-        # The three axes see the same time steps and the same measurement noise, so their
-        # covariances are equal: one symmetric 2×2 [[p00, p01], [p01, p11]] serves all.
-        self._p00, self._p01, self._p11 = 1.0, 0.0, 1.0
-        self._t_filter: float | None = None
-        self._accel_world = (0.0, 0.0, 0.0)
-        self._gravity_world = (0.0, 0.0, float(self.settings.gravity_m_s2))
-        self._force_body: tuple[float, float, float] | None = None
-        self._q = (1.0, 0.0, 0.0, 0.0)
-        self._t_q: float | None = None
-        self._omega = (0.0, 0.0, 0.0)
+        s = self.settings
+        # the kernels' constants, as the Python expressions computed them
+        self._max_dt_s = float(s.max_prediction_s)
+        self._qa = float(s.accel_noise_m_s2 ** 2)
+        self._r2 = float(s.mocap_position_noise_m ** 2)
+        self._g = float(s.gravity_m_s2)
+        x = np.zeros(_NX)
+        x[_COV], x[_COV + 2] = 1.0, 1.0
+        x[_Q] = 1.0
+        x[_T_FILTER] = x[_T_Q] = math.nan
+        self._x = x
+        self._have_force = False
         self._rotor: tuple[float, ...] | None = None
         self.t_last_mocap: float | None = None
         self.t_last_imu: float | None = None
@@ -75,47 +202,20 @@ class StateEstimator:
     # -- inputs ---------------------------------------------------------------------
     def on_imu(self, t_s: float, angular_velocity_rad_s, specific_force_body_m_s2,
                rotor_speed_rad_s=None) -> None:
-        self._propagate_attitude(t_s)
-        self._predict(t_s)
-        self._omega = _floats(angular_velocity_rad_s)
-        self._force_body = _floats(specific_force_body_m_s2)
-        self._update_accel_world()
+        w0, w1, w2 = _floats(angular_velocity_rad_s)
+        f0, f1, f2 = _floats(specific_force_body_m_s2)
+        _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, self._max_dt_s, self._qa, self._g)
+        self._have_force = True
         if rotor_speed_rad_s is not None:
             self._rotor = _floats(rotor_speed_rad_s)
         self.t_last_imu = t_s
         self.imu_samples += 1
 
     def on_mocap(self, t_s: float, position_m, quaternion) -> None:
-        q0, q1, q2, q3 = q = _floats(quaternion)
-        # Keep the hemisphere continuous: q and −q are one attitude (DESIGN.md §3).
-        s0, s1, s2, s3 = self._q
-        if q0 * s0 + q1 * s1 + q2 * s2 + q3 * s3 < 0.0:
-            q = (-q0, -q1, -q2, -q3)
-        first_attitude = self._t_q is None
-        self._q = q
-        self._t_q = t_s
-        if first_attitude and self._force_body is not None:
-            # An IMU sample that came before the first frame was rotated by the identity
-            # (the attitude was unknown): take it again with the measured attitude.
-            self._update_accel_world()
+        q0, q1, q2, q3 = _floats(quaternion)
         z0, z1, z2 = _floats(position_m)
-        if self._t_filter is None:
-            self._pos = (z0, z1, z2)
-            self._vel = (0.0, 0.0, 0.0)
-            self._t_filter = t_s
-        else:
-            self._predict(t_s)
-            # Kalman update with H = [1, 0]: gain k = P Hᵀ / (H P Hᵀ + r).
-            p00, p01, p11 = self._p00, self._p01, self._p11
-            s = p00 + self.settings.mocap_position_noise_m ** 2
-            k0, k1 = p00 / s, p01 / s
-            # innovation = z − p; p += k0 innovation; v += k1 innovation
-            p0, p1, p2 = self._pos
-            v0, v1, v2 = self._vel
-            i0, i1, i2 = z0 - p0, z1 - p1, z2 - p2
-            self._pos = (p0 + k0 * i0, p1 + k0 * i1, p2 + k0 * i2)
-            self._vel = (v0 + k1 * i0, v1 + k1 * i1, v2 + k1 * i2)
-            self._p00, self._p01, self._p11 = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
+        _mocap_step(self._x, float(t_s), z0, z1, z2, q0, q1, q2, q3, self._have_force, self._max_dt_s,
+                    self._qa, self._g, self._r2)
         self.t_last_mocap = t_s
         self.mocap_frames += 1
 
@@ -123,14 +223,14 @@ class StateEstimator:
     def estimate(self, t_s: float) -> VehicleState | None:
         if not self.initialised:
             return None
-        self._propagate_attitude(t_s)
-        self._predict(t_s)
+        x = self._x
+        _advance(x, float(t_s), self._max_dt_s, self._qa)
         return VehicleState(
             t_s=t_s,
-            position_m=np.array(self._pos),
-            velocity_m_s=np.array(self._vel),
-            quaternion=np.array(self._q),
-            angular_velocity_rad_s=np.array(self._omega),
+            position_m=x[_POS:_POS + 3].copy(),
+            velocity_m_s=x[_VEL:_VEL + 3].copy(),
+            quaternion=x[_Q:_Q + 4].copy(),
+            angular_velocity_rad_s=x[_W:_W + 3].copy(),
             rotor_speed_rad_s=None if self._rotor is None else np.array(self._rotor),
         )
 
@@ -139,71 +239,3 @@ class StateEstimator:
 
     def imu_age_s(self, t_s: float) -> float:
         return float("inf") if self.t_last_imu is None else t_s - self.t_last_imu
-
-    # -- internals ------------------------------------------------------------------
-    def _update_accel_world(self) -> None:
-        # a = R_q f_b − g e: the translational part of (3.7) with the measured force.
-        # R_q (B.12) as quat.rotation_matrix writes it, times f_b (the numba call and the
-        # 3×3 array cost more than the math; the same floats).
-        q0, q1, q2, q3 = self._q
-        f0, f1, f2 = self._force_body
-        r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
-        r01 = 2.0 * (q1 * q2 - q0 * q3)
-        r02 = 2.0 * (q1 * q3 + q0 * q2)
-        r10 = 2.0 * (q1 * q2 + q0 * q3)
-        r11 = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
-        r12 = 2.0 * (q2 * q3 - q0 * q1)
-        r20 = 2.0 * (q1 * q3 - q0 * q2)
-        r21 = 2.0 * (q2 * q3 + q0 * q1)
-        r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
-        g0, g1, g2 = self._gravity_world
-        self._accel_world = ((r00 * f0 + r01 * f1 + r02 * f2) - g0,
-                             (r10 * f0 + r11 * f1 + r12 * f2) - g1,
-                             (r20 * f0 + r21 * f1 + r22 * f2) - g2)
-
-    def _predict(self, t_s: float) -> None:
-        if self._t_filter is None:
-            return
-        dt = t_s - self._t_filter
-        if dt <= 0.0:
-            return
-        dt = min(dt, self.settings.max_prediction_s)
-        # p += v dt + ½ dt² a; v += a dt
-        a0, a1, a2 = self._accel_world
-        p0, p1, p2 = self._pos
-        v0, v1, v2 = self._vel
-        h = 0.5 * dt * dt
-        self._pos = (p0 + (v0 * dt + h * a0), p1 + (v1 * dt + h * a1), p2 + (v2 * dt + h * a2))
-        self._vel = (v0 + a0 * dt, v1 + a1 * dt, v2 + a2 * dt)
-        # P ← F P Fᵀ + Q with F = [[1, dt], [0, 1]] and white-acceleration Q.
-        qa = self.settings.accel_noise_m_s2 ** 2
-        p00, p01, p11 = self._p00, self._p01, self._p11
-        self._p00 = p00 + 2.0 * dt * p01 + dt * dt * p11 + qa * dt ** 3 / 3.0
-        self._p01 = p01 + dt * p11 + qa * dt * dt / 2.0
-        self._p11 = p11 + qa * dt
-        self._t_filter = t_s
-
-    def _propagate_attitude(self, t_s: float) -> None:
-        if self._t_q is None:
-            return
-        dt = t_s - self._t_q
-        if dt <= 0.0:
-            return
-        dt = min(dt, self.settings.max_prediction_s)
-        wx, wy, wz = self._omega
-        rate = math.sqrt(wx * wx + wy * wy + wz * wz)
-        if rate * dt > 1e-12:
-            half = 0.5 * rate * dt
-            k = math.sin(half) / rate
-            # q ⊗ dq, dq = [cos, ω̂ sin] (B.5), then q/|q|: quat.multiply and quat.normalize
-            # written out (their numba dispatch cost more than the math), term for term in
-            # their order, so the same floats.
-            b0, b1, b2, b3 = math.cos(half), wx * k, wy * k, wz * k
-            a0, a1, a2, a3 = self._q
-            m0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
-            m1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
-            m2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
-            m3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
-            n = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
-            self._q = (m0 / n, m1 / n, m2 / n, m3 / n)
-        self._t_q = t_s
