@@ -81,6 +81,9 @@ AIRBORNE_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.F
 GUIDED_MODES = (Mode.TAKEOFF, Mode.FLYING, Mode.MISSION, Mode.OFFBOARD, Mode.FOLLOWING, Mode.HOLDING,
                 Mode.RETURNING, Mode.LANDING)
 DISARMED_MODES = (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED)
+# modes in which a silent vehicle link is not a failsafe (a module constant: step() asks every
+# tick, and each Mode.X lookup goes through EnumType's __getattr__ hook)
+LINK_UNWATCHED_MODES = (Mode.WAITING, Mode.LINK_LOST, Mode.LANDED, Mode.ON_GROUND)
 
 # A controller switch in the air is bumpless when the new law, asked about the present state
 # and reference, commands within these of the active law (≈ 10 % of hover thrust; the torque
@@ -534,8 +537,7 @@ class FlightCore:
         self._dt_s = 0.0 if self._t_last_step is None else min(max(t_s - self._t_last_step, 0.0), 0.1)
         self._t_last_step = t_s
 
-        if self.mode not in (Mode.WAITING, Mode.LINK_LOST, Mode.LANDED, Mode.ON_GROUND) and \
-                link_age > s.link_timeout_s:
+        if self.mode not in LINK_UNWATCHED_MODES and link_age > s.link_timeout_s:
             self._set_mode(t_s, Mode.LINK_LOST, "critical",
                            f"vehicle link lost ({link_age * 1000:.0f} ms without telemetry): "
                            "not commanding; the vehicle's own failsafe descends it")

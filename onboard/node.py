@@ -110,7 +110,8 @@ class OnboardNode:
 
     def _encode(self, action: Action) -> bytes:
         s = self.core.settings
-        if action.kind == "control" and self.core.command_mode == "attitude":
+        kind = action.kind
+        if kind == "control" and self.core.command_mode == "attitude":
             # CONTROL_LL (stock ETH firmware): the law's q_d and f for the LLP's own attitude
             # controller; no Tandem extension packet goes up in this mode.
             core = self.core
@@ -122,19 +123,19 @@ class OnboardNode:
                 sp = self.attitude_commander.from_command(cmd, state, None if ref is None else ref.quaternion)
             self.last_attitude_setpoint = sp
             return hl.encode_uplink(sp.packet())
-        if action.kind == "control":
+        if kind == "control":
             cmd = action.command
             self._sequence = (self._sequence + 1) & 0xFFFF
             tau = cmd.torque_body_nm
             tau = tuple(tau.tolist()) if type(tau) is np.ndarray else tuple(float(v) for v in tau)
             return hl.encode_uplink(hl.ControlThrustTorque(self._sequence, float(cmd.thrust_n), tau))
-        if action.kind == "motors":
+        if kind == "motors":
             return hl.encode_uplink(hl.Motors(start=bool(action.start)), ack=True)
-        if action.kind == "subscribe":
+        if kind == "subscribe":
             return hl.encode_uplink(hl.Subscription(imu_period_ms=s.imu_period_ms, rc_period_ms=0,
                                                     debug_period_ms=0, gps_period_ms=0,
                                                     status_period_ms=s.status_period_ms), ack=True)
-        raise ValueError(f"unknown action {action.kind!r}")
+        raise ValueError(f"unknown action {kind!r}")
 
     def _write_log(self, t_s: float, wall_time_s: float | None) -> None:
         core = self.core

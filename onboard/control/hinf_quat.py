@@ -274,6 +274,7 @@ class _HinfQuatBase(Controller):
         p[_R33_MIN] = 0.5                       # cos 60°: at most doubles the thrust (3.25)
         p[_TZ_MIN] = p[_FMIN] / airframe.mass_kg
         self._params = p
+        self._f_min_n, self._f_max_n = float(p[_FMIN]), float(p[_FMAX])   # Python floats: compared every step
         self._spin = airframe.rotor_spin.astype(np.float64)
         # Without rotor telemetry, assume hover: the spins cancel and G = 0.
         self._hover = np.full(4, airframe.hover_rotor_speed_rad_s)
@@ -355,6 +356,6 @@ class HinfQuatPath(_HinfQuatBase):
             _as_vec(state.angular_velocity_rad_s, 3), p_d, _as_vec(ref.velocity_m_s, 3),
             _as_vec(ref.acceleration_m_s2, 3), _as_vec(ref.jerk_m_s3, 3), float(ref.yaw_rad),
             float(ref.yaw_rate_rad_s), self._i_z, self._params, self._rotors(state), self._spin)
-        self._saturated = f <= self._params[_FMIN] or f >= self._params[_FMAX]
+        self._saturated = f <= self._f_min_n or f >= self._f_max_n
         return Command(thrust_n=float(f), torque_body_nm=tau, desired_quaternion=q_d,
                        desired_angular_velocity_rad_s=w_d)
