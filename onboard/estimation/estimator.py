@@ -202,8 +202,11 @@ class StateEstimator:
     # -- inputs ---------------------------------------------------------------------
     def on_imu(self, t_s: float, angular_velocity_rad_s, specific_force_body_m_s2,
                rotor_speed_rad_s=None) -> None:
-        w0, w1, w2 = _floats(angular_velocity_rad_s)
-        f0, f1, f2 = _floats(specific_force_body_m_s2)
+        # The kernels take the components as they come (the codec's Python floats; numpy
+        # scalars of an array): each is widened to float64 where it is stored or first meets a
+        # float64, exactly as np.asarray(v, float) would have widened it.
+        w0, w1, w2 = angular_velocity_rad_s
+        f0, f1, f2 = specific_force_body_m_s2
         _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, self._max_dt_s, self._qa, self._g)
         self._have_force = True
         if rotor_speed_rad_s is not None:
@@ -212,8 +215,8 @@ class StateEstimator:
         self.imu_samples += 1
 
     def on_mocap(self, t_s: float, position_m, quaternion) -> None:
-        q0, q1, q2, q3 = _floats(quaternion)
-        z0, z1, z2 = _floats(position_m)
+        q0, q1, q2, q3 = quaternion
+        z0, z1, z2 = position_m
         _mocap_step(self._x, float(t_s), z0, z1, z2, q0, q1, q2, q3, self._have_force, self._max_dt_s,
                     self._qa, self._g, self._r2)
         self.t_last_mocap = t_s
