@@ -10,8 +10,8 @@ as fast as the machine allows.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
-import heapq
 import math
 import time
 
@@ -170,51 +170,71 @@ class VehicleSide:
         self.vicon = make_vicon(scenario, spec, sd["vicon"])
         self.link = LinkPair(link_params(scenario), seed=sd["link"])
         self.x_view = self.vehicle.plant.x_view
-        self.up_due = self.down_due = math.inf  # completion times of chunks in the two pipes
-        self.up_q: list[float] = []
-        self.down_q: list[float] = []
+        # Completion times of the chunks in the two pipes, in write order, which is their time
+        # order (a pipe sends its bytes one after another): a deque, not a heap.
+        self.up_q: collections.deque[float] = collections.deque()
+        self.down_q: collections.deque[float] = collections.deque()
+        self.up_due = self.down_due = math.inf  # the first of each queue
+        # The next instant of the firmware and of the Vicon emulator, and the first of all four:
+        # only step and uplink change them, and they are asked at every instant.
+        self.fw_s = self.vehicle.next_event_s()
+        self.vicon_s = self.vicon.next_event_s()
+        self.next_s = self.fw_s if self.fw_s < self.vicon_s else self.vicon_s
 
     def next_event_s(self) -> float:
-        # asked at every event of a flight: comparisons, not min() (its call and tuple cost more)
-        t = self.vehicle.next_event_s()
-        v = self.vicon.next_event_s()
-        if v < t:
-            t = v
-        if self.up_due < t:
-            t = self.up_due
-        if self.down_due < t:
-            t = self.down_due
-        return t
+        return self.next_s
 
     def step(self, t: float, tick_due: bool, deliver_vehicle, deliver_mocap) -> None:
-        vehicle, link = self.vehicle, self.link
-        if tick_due or t >= vehicle.next_event_s() or t >= self.vicon.next_event_s() or t >= self.up_due:
-            for t_emit, data in vehicle.advance_to(t):
-                link.downlink.write(data, t_emit)
-                heapq.heappush(self.down_q, link.downlink.last_delivery_s())
-                self.down_due = self.down_q[0]
+        vehicle = self.vehicle
+        vicon_due = t >= self.vicon_s
+        moved = tick_due or vicon_due or t >= self.fw_s or t >= self.up_due
+        if moved:
+            emitted = vehicle.advance_to(t)
+            if emitted:
+                downlink, down_q = self.link.downlink, self.down_q
+                for t_emit, data in emitted:
+                    downlink.write(data, t_emit)
+                    down_q.append(downlink.last_delivery_s())
+                self.down_due = down_q[0]
         if t >= self.down_due:
-            while self.down_q and self.down_q[0] <= t + 1e-12:
-                heapq.heappop(self.down_q)
-            self.down_due = self.down_q[0] if self.down_q else math.inf
-            data = link.downlink.read_chunks(t)
+            self.down_due = self._pop_due(self.down_q, t)
+            data = self.link.downlink.read_chunks(t)
             if data:
                 deliver_vehicle(data, t)
         if t >= self.up_due:
-            while self.up_q and self.up_q[0] <= t + 1e-12:
-                heapq.heappop(self.up_q)
-            self.up_due = self.up_q[0] if self.up_q else math.inf
-            vehicle.receive(link.uplink.read_chunks(t), t)
-        if t >= self.vicon.next_event_s():
+            self.up_due = self._pop_due(self.up_q, t)
+            vehicle.receive(self.link.uplink.read_chunks(t), t)
+        if moved:
+            self.fw_s = vehicle.next_event_s()
+        if vicon_due:
             for t_deliver, datagram in self.vicon.sample(t, self.x_view):
                 deliver_mocap(datagram, t_deliver)
+            self.vicon_s = self.vicon.next_event_s()
+        n = self.fw_s
+        if self.vicon_s < n:        # comparisons, not min() (its call and tuple cost more)
+            n = self.vicon_s
+        if self.up_due < n:
+            n = self.up_due
+        if self.down_due < n:
+            n = self.down_due
+        self.next_s = n
+
+    @staticmethod
+    def _pop_due(q: collections.deque, t: float) -> float:
+        """Drop the chunks complete by t from a pipe's queue; the next one's completion time."""
+        while q and q[0] <= t + 1e-12:
+            q.popleft()
+        return q[0] if q else math.inf
 
     def uplink(self, data: bytes, t: float) -> None:
         """What the node wrote at its control tick t."""
         if data:
-            self.link.uplink.write(data, t)
-            heapq.heappush(self.up_q, self.link.uplink.last_delivery_s())
+            uplink = self.link.uplink
+            uplink.write(data, t)
+            self.up_q.append(uplink.last_delivery_s())
             self.up_due = self.up_q[0]
+            if self.up_due < self.next_s:
+                self.next_s = self.up_due
 
     def step_until(self, t_from: float, t_tick: float, deliver_vehicle, deliver_mocap) -> float:
         """Every instant from `t_from` (the last one run) up to and including the node's next
@@ -251,27 +271,26 @@ class VehicleSim:
         self.period = 1.0 / scenario.control_rate_hz
         self.builder = FlightRecordBuilder()
         self.k_ctrl = 0
+        self.t_ctrl = 0.0                       # k_ctrl * period: the next control tick
         self.t_end = math.inf                   # path start + duration (or a second after landing)
         self.x_view = self.side.x_view
         self.ticked = False                     # the last step ran a control tick
 
     def next_event_s(self) -> float:
-        t = self.k_ctrl * self.period
-        s = self.side.next_event_s()
+        t = self.t_ctrl
+        s = self.side.next_s
         return s if s < t else t
 
     def step(self, t: float) -> None:
         node = self.node
-        t_ctrl = self.k_ctrl * self.period
-        self.ticked = False
-        tick_due = t >= t_ctrl - 1e-12
+        tick_due = self.ticked = t >= self.t_ctrl - 1e-12
         self.side.step(t, tick_due, node.receive_vehicle, node.receive_mocap)
         if tick_due:
             out = node.tick(t)
-            self.ticked = True
             self.side.uplink(out, t)
             node.idle()
             self.k_ctrl += 1
+            self.t_ctrl = self.k_ctrl * self.period
             self.record_tick(t)
 
     def record_tick(self, t: float) -> None:

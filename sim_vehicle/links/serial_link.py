@@ -80,6 +80,10 @@ class BytePipe:
     def __init__(self, params: LinkParams | None = None, *, seed: int | np.random.SeedSequence = 0):
         self.params = params or LinkParams()
         self._period = 1.0 / self.params.bytes_per_s
+        # the parameters write and _take read at every chunk, as attributes of the pipe
+        self._latency_s = self.params.latency_s
+        self._buffer_bytes = self.params.buffer_bytes
+        self._loss = self.params.loss
         self._rng = np.random.default_rng(seed)
         self._segments: collections.deque[_Segment] = collections.deque()
         self._line_free_s = -math.inf        # when the last accepted byte is off the air
@@ -105,19 +109,21 @@ class BytePipe:
         dropped and counted). Times must not go backwards."""
         if t_s < self._last_t - 1e-12:
             raise ValueError(f"time went backwards ({t_s} < {self._last_t})")
-        self._last_t = max(self._last_t, t_s)
+        if t_s > self._last_t:
+            self._last_t = t_s
         n = len(data)
         if n == 0:
             return 0
         self.bytes_written += n
-        free = self.params.buffer_bytes - self.buffered_bytes(t_s)
+        line_free_s = self._line_free_s
+        free = self._buffer_bytes if line_free_s <= t_s else self._buffer_bytes - self.buffered_bytes(t_s)
         if n > free:
             self.bytes_dropped_overflow += n - free
             data = data[:max(free, 0)]
             n = len(data)
             if n == 0:
                 return 0
-        p = self.params.loss
+        p = self._loss
         if p <= 0.0:
             lost = False
         elif self.params.loss_mode == "chunk":
@@ -128,23 +134,29 @@ class BytePipe:
             lost = self._rng.random(n) < p
             if not lost.any():
                 lost = False
-        start = self._line_free_s if self._line_free_s > t_s else t_s
+        start = line_free_s if line_free_s > t_s else t_s
         self._segments.append(_Segment(bytes(data), start + self._period, lost))
         self._line_free_s = start + n * self._period
         return n
 
     def _take(self, t_s: float, timed: bool, whole: bool = False):
         out = []
-        horizon = t_s - self.params.latency_s
         segs = self._segments
+        if not segs:
+            return out
+        latency_s, period = self._latency_s, self._period
+        horizon = t_s - latency_s
+        limit = horizon + 1e-12
         while segs:
             seg = segs[0]
-            if seg.first_done_s + seg.next * self._period > horizon + 1e-12:
+            first, n = seg.first_done_s, len(seg.data)
+            if first + seg.next * period > limit:
                 break
-            if whole and seg.first_done_s + (len(seg.data) - 1) * self._period > horizon + 1e-12:
+            if whole and first + (n - 1) * period > limit:
                 break
-            k = math.floor((horizon - seg.first_done_s) / self._period + 1e-9) + 1
-            k = min(k, len(seg.data))
+            k = math.floor((horizon - first) / period + 1e-9) + 1
+            if k > n:
+                k = n
             chunk = seg.data[seg.next:k]
             if seg.lost is True:
                 self.bytes_lost += len(chunk)
@@ -154,12 +166,11 @@ class BytePipe:
                 if mask.any():
                     self.bytes_lost += int(mask.sum())
                     chunk = bytes(b for b, m in zip(chunk, mask) if not m)
-            t_last = seg.first_done_s + (k - 1) * self._period + self.params.latency_s
             seg.next = k
             if chunk:
                 self.bytes_delivered += len(chunk)
-                out.append((t_last, chunk) if timed else chunk)
-            if k >= len(seg.data):
+                out.append((first + (k - 1) * period + latency_s, chunk) if timed else chunk)
+            if k >= n:
                 segs.popleft()
             else:
                 break
