@@ -236,19 +236,30 @@ class VehicleSide:
             if self.up_due < self.next_s:
                 self.next_s = self.up_due
 
+    def run_before(self, t: float, t_limit: float, deliver_vehicle, deliver_mocap) -> float | None:
+        """Every instant after `t` (the last one run) and before `t_limit`, with no control tick
+        among them (the caller's limit is at most a hair before the node's next tick); returns
+        the last instant run (None: none)."""
+        last = None
+        while True:
+            n = self.next_s
+            if n > t:               # never before the last instant run (the loops' max)
+                t = n
+            if t >= t_limit:
+                return last
+            self.step(t, False, deliver_vehicle, deliver_mocap)
+            last = t
+
     def step_until(self, t_from: float, t_tick: float, deliver_vehicle, deliver_mocap) -> float:
         """Every instant from `t_from` (the last one run) up to and including the node's next
         control tick `t_tick`, exactly as the in-process loop visits them; returns the instant
         the tick runs at (the loop's tolerance can make it a hair before `t_tick`)."""
-        t = t_from
-        self.t_before_tick = None
-        while True:
-            t = max(t, min(self.next_event_s(), t_tick))
-            tick_due = t >= t_tick - 1e-12
-            self.step(t, tick_due, deliver_vehicle, deliver_mocap)
-            if tick_due:
-                return t
-            self.t_before_tick = t      # the last instant before the tick (the in-process loop's end rule)
+        # the last instant before the tick (the in-process loop's end rule)
+        self.t_before_tick = self.run_before(t_from, t_tick - 1e-12, deliver_vehicle, deliver_mocap)
+        t = t_from if self.t_before_tick is None else self.t_before_tick
+        t = max(t, min(self.next_s, t_tick))
+        self.step(t, True, deliver_vehicle, deliver_mocap)
+        return t
 
 
 class VehicleSim:
@@ -292,6 +303,18 @@ class VehicleSim:
             self.k_ctrl += 1
             self.t_ctrl = self.k_ctrl * self.period
             self.record_tick(t)
+
+    def run_side(self, t: float) -> float:
+        """After the control tick at t, every instant of the vehicle side before the next tick
+        and before the flight's end (the loop's end rule: the first instant at or past t_end is
+        the loop's own), as step would run them, in one call: for a vehicle flying alone, whose
+        instants need not be interleaved with other vehicles'. Returns the last instant run."""
+        node = self.node
+        t_limit = self.t_ctrl - 1e-12              # step's tolerance: from here on it is a tick
+        if self.t_end < t_limit:
+            t_limit = self.t_end
+        last = self.side.run_before(t, t_limit, node.receive_vehicle, node.receive_mocap)
+        return t if last is None else last
 
     def record_tick(self, t: float) -> None:
         """The flight record's sample of the control tick at t (and the end of the flight)."""
@@ -345,9 +368,11 @@ def fly_in_process(scenario: Scenario, condition: str = "nominal", *, seed: int 
             if t_next > t:
                 t = t_next
             sim.step(t)
-            if sim.ticked and progress is not None and t >= next_progress:
-                progress(t)
-                next_progress += 1.0
+            if sim.ticked:
+                if progress is not None and t >= next_progress:
+                    progress(t)
+                    next_progress += 1.0
+                t = sim.run_side(t)
     finally:
         if record:
             sim.node.close()
