@@ -58,42 +58,32 @@ class FlightRecord:
 
 
 class FlightRecordBuilder:
-    """Appends samples cheaply (lists), then freezes into arrays."""
+    """Appends samples cheaply (a tuple of copies each), then freezes into arrays."""
+
+    COLUMNS = ("t_s", "truth", "ref_position_m", "ref_quaternion", "thrust_n", "torque_body_nm",
+               "estimate_position_m", "commanded_quaternion")      # a sample tuple's order
 
     def __init__(self):
-        self.rows: dict[str, list] = {f.name: [] for f in dataclasses.fields(FlightRecord)}
+        self._samples: list[tuple] = []
 
     def append(self, t_s, truth, ref_position_m, ref_quaternion, thrust_n, torque_body_nm,
                estimate_position_m=None, commanded_quaternion=None) -> None:
-        r = self.rows
-        r["t_s"].append(t_s)
-        r["truth"].append(np.array(truth, dtype=float))
-        r["ref_position_m"].append(np.array(ref_position_m, dtype=float))
-        r["ref_quaternion"].append(np.array(ref_quaternion, dtype=float))
-        r["thrust_n"].append(float(thrust_n))
-        r["torque_body_nm"].append(np.array(torque_body_nm, dtype=float))
-        r["estimate_position_m"].append(np.full(3, np.nan) if estimate_position_m is None
-                                        else np.array(estimate_position_m, dtype=float))
-        r["commanded_quaternion"].append(np.full(4, np.nan) if commanded_quaternion is None
-                                         else np.array(commanded_quaternion, dtype=float))
+        self._samples.append((
+            t_s, np.array(truth, dtype=float), np.array(ref_position_m, dtype=float),
+            np.array(ref_quaternion, dtype=float), float(thrust_n), np.array(torque_body_nm, dtype=float),
+            np.full(3, np.nan) if estimate_position_m is None else np.array(estimate_position_m, dtype=float),
+            np.full(4, np.nan) if commanded_quaternion is None else np.array(commanded_quaternion, dtype=float)))
 
     def __len__(self) -> int:
-        return len(self.rows["t_s"])
+        return len(self._samples)
 
     def build(self) -> FlightRecord:
-        r = self.rows
-        if not r["t_s"]:
+        if not self._samples:
             raise ValueError("the flight recorded no samples")
-        return FlightRecord(
-            t_s=np.asarray(r["t_s"], dtype=float),
-            truth=np.vstack(r["truth"]),
-            ref_position_m=np.vstack(r["ref_position_m"]),
-            ref_quaternion=np.vstack(r["ref_quaternion"]),
-            thrust_n=np.asarray(r["thrust_n"], dtype=float),
-            torque_body_nm=np.vstack(r["torque_body_nm"]),
-            estimate_position_m=np.vstack(r["estimate_position_m"]),
-            commanded_quaternion=np.vstack(r["commanded_quaternion"]),
-        )
+        # one (N,) or (N, k) array per field: np.array of the rows (the values of np.vstack,
+        # without its per-row atleast_2d)
+        return FlightRecord(**{name: np.array(column, dtype=float)
+                               for name, column in zip(self.COLUMNS, zip(*self._samples))})
 
 
 def errors(record: FlightRecord) -> dict[str, np.ndarray]:

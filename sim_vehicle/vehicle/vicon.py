@@ -87,7 +87,8 @@ class ViconEmulator:
         p = (x0 + s * n0, x1 + s * n1, x2 + s * n2)
         q = x[6:10]
         if rot > 0.0:
-            rv = rot * n[3:6]
+            rv = n[3:6]
+            rv *= rot                                 # rot * n[3:6], in place (n is ours)
             a = math.sqrt(rv.dot(rv))                 # float(np.linalg.norm(rv))
             if a > 0.0:
                 sa = math.sin(a / 2)
@@ -100,13 +101,14 @@ class ViconEmulator:
         datagrams whose delivery time is ≤ t_s, as (deliver_t_s, bytes)."""
         while self._next_capture_s <= t_s + 1e-9:
             k = self._next_k
+            t_capture = self._next_capture_s          # capture_time_s(k)
             self._next_k += 1
             self._next_capture_s = self.capture_time_s(self._next_k)
             self.frames_captured += 1
             if self.dropout > 0.0 and self._rng.random() < self.dropout:
                 self.frames_dropped += 1
                 continue
-            if self.outage_s is not None and self.outage_s[0] <= k / self.rate_hz < self.outage_s[1]:
+            if self.outage_s is not None and self.outage_s[0] <= t_capture < self.outage_s[1]:
                 self.frames_dropped += 1
                 continue
             (p0, p1, p2), q = self._measure(truth_x)
@@ -114,7 +116,7 @@ class ViconEmulator:
             obj = vc.ViconObject(self.object_name, (p0 * 1e3, p1 * 1e3, p2 * 1e3),
                                  vc.vicon_rotation_from_quaternion(q))
             frame = vc.ViconFrame((self._first_frame + k) & 0xFFFFFFFF, (obj,))
-            self._queue.append((self.capture_time_s(k) + self.latency_s, vc.encode_frame(frame, self.pad_to)))
+            self._queue.append((t_capture + self.latency_s, vc.encode_frame(frame, self.pad_to)))
         out = []
         while self._queue and self._queue[0][0] <= t_s + 1e-9:
             out.append(self._queue.popleft())
