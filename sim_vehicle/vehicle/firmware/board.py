@@ -14,7 +14,8 @@ advance the LLP's motors-on clock (the HLP changes nothing before its next_event
 without new input; direct mode runs no controller, timer, sensor read or random draw). A
 runner stopped at such a tick for another reason (a Vicon frame, a control instant) gets
 just the clock advance there — the same outcome as the full mainloop, at a fraction of
-the cost. Uplink bytes (receive) or a direct update() end that until the next full one.
+the cost. Uplink bytes (receive) end that at the tick they are parsed at, a direct
+update() at once, until the next full mainloop.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from onboard.model.airframe import Airframe
 from sim_vehicle.vehicle.firmware.hlp import Hlp
 from sim_vehicle.vehicle.firmware.llp import Llp, LlpMode
 from sim_vehicle.vehicle.firmware.settings import FirmwareSettings
+
+_DIRECT = LlpMode.DIRECT
 
 
 class AutopilotBoard:
@@ -40,6 +43,10 @@ class AutopilotBoard:
         self.hlp = Hlp(airframe, self.llp, self.settings.hlp, in_control=airborne,
                        hover_command=airborne)
         self._steady_until = 0       # ticks before this one only count time (see step)
+        # next_event_tick(tick) of the last such call (a runner asks it before the step at
+        # that tick too); valid until the state changes (a mainloop or received bytes)
+        self._memo_tick = -1
+        self._memo_next = 0
         if airborne:
             # the hover command must reach the LLP before the plant's first step
             self.hlp._write_llp_command(0)
@@ -51,11 +58,16 @@ class AutopilotBoard:
 
     def receive(self, data: bytes, tick: int) -> None:
         self.hlp.receive(data, tick)
-        self._steady_until = 0               # new input: the next mainloop runs in full
+        # new input: the mainloop that parses it runs in full (the ticks before it see no
+        # change: the HLP leaves bytes of a later tick pending)
+        if tick < self._steady_until:
+            self._steady_until = tick
+        self._memo_tick = -1
 
     def update(self, tick: int, x: np.ndarray, specific_force) -> bytes:
         """The full mainloop of `tick` (HLP, then LLP); returns the downlink bytes."""
         self._steady_until = 0
+        self._memo_tick = -1
         out = self.hlp.update(tick, x, specific_force)
         self.llp.update(tick, self.hlp.command, x, specific_force)
         return out
@@ -67,14 +79,16 @@ class AutopilotBoard:
             return b"", self.next_event_tick(tick)
         out = self.update(tick, x, specific_force)
         nxt = self.next_event_tick(tick)
-        if self.llp.mode == LlpMode.DIRECT:
+        if self.llp.mode == _DIRECT:
             self._steady_until = nxt
         return out, nxt
 
     def next_event_tick(self, tick: int) -> int:
-        if self.llp.needs_tick:
-            return tick + 1
-        return self.hlp.next_event_tick(tick)
+        if tick == self._memo_tick:
+            return self._memo_next
+        nxt = tick + 1 if self.llp.needs_tick else self.hlp.next_event_tick(tick)
+        self._memo_tick, self._memo_next = tick, nxt
+        return nxt
 
     def counters(self) -> dict[str, int]:
         h, l, p = self.hlp, self.llp, self.hlp.parser
