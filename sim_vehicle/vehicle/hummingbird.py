@@ -14,6 +14,7 @@ rotor command is constant.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -49,6 +50,12 @@ class SimulatedHummingbird:
         self.board = AutopilotBoard(airframe_firmware or airframe_truth, firmware_settings,
                                     seed=seed, airborne=airborne, boot_height_m=float(x0[2]))
         self._tick = 0
+        # What advance_to hands the firmware and the plant at every event: the live state
+        # view, the specific force (computed on demand, into one reused buffer) and the
+        # LLP's rotor command (updated in place).
+        self._x = self.plant.x_view
+        self._specific_force = functools.partial(self.plant.specific_force_body_m_s2, np.empty(3))
+        self._rotor_cmd = self.board.rotor_command_rad_s
         # next_event_s() is asked several times per runner event while nothing changed; the
         # firmware's next event moves only when it runs (advance_to) or gets input (receive).
         self._next_event_s: float | None = None
@@ -70,8 +77,7 @@ class SimulatedHummingbird:
             return out
         self._next_event_s = None
         plant, board = self.plant, self.board
-        x = plant.x_view
-        sf = plant.specific_force_body_m_s2
+        x, sf, rotor_cmd = self._x, self._specific_force, self._rotor_cmd
         # Called at every event of a run (the hot path): one board.step (mainloop + next
         # event) and one plant call per firmware event.
         while k < target:
@@ -80,7 +86,7 @@ class SimulatedHummingbird:
                 out.append((k * TICK_S, data))
             if nxt > target:
                 nxt = target
-            plant.advance(nxt - k, board.rotor_command_rad_s)
+            plant.advance(nxt - k, rotor_cmd)
             k = self._tick = nxt
         return out
 

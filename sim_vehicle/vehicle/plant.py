@@ -253,19 +253,20 @@ def _advance(buf, prm, n_steps, cmd):
 
 
 @njit(cache=True)
-def _specific_force(buf, prm, t):
+def _specific_force(buf, prm, out):
+    """The specific force now (t = t0 + steps·dt, as Plant.t_s) into out (3,)."""
     x = buf[_B_X:_B_X + 17]
     if buf[_B_GROUND] != 0.0:
         # Resting: the floor carries what the rotors do not; the sensor reads R_qᵀ g e.
         q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
         g = prm[dyn.P_G]
-        out = np.empty(3)
         out[0] = 2.0 * (q1 * q3 - q0 * q2) * g
         out[1] = 2.0 * (q2 * q3 + q0 * q1) * g
         out[2] = (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * g
-        return out
-    return dyn._specific_force_body(x, prm, _pulse_force(prm, t, 0), _pulse_force(prm, t, 1),
-                                    _pulse_force(prm, t, 2))
+        return
+    t = prm[_Q_T0] + buf[_B_STEP] * prm[_Q_DT]
+    out[:] = dyn._specific_force_body(x, prm, _pulse_force(prm, t, 0), _pulse_force(prm, t, 1),
+                                      _pulse_force(prm, t, 2))
 
 
 def _tie_cache_to_sources(dispatchers, *modules) -> None:
@@ -409,9 +410,16 @@ class Plant:
                 break
             r = _advance(self._buf, self._prm, n_steps, rotor_cmd_rad_s)
 
-    def specific_force_body_m_s2(self) -> np.ndarray:
-        """What an ideal accelerometer reads now, body frame (hover and resting ≈ [0, 0, g])."""
-        return _specific_force(self._buf, self._prm, self.t_s)
+    def specific_force_body_m_s2(self, out: np.ndarray | None = None) -> np.ndarray:
+        """What an ideal accelerometer reads now, body frame (hover and resting ≈ [0, 0, g]).
+
+        Pass `out` (float64 (3,), reused) to avoid an allocation: the firmware reads one
+        for every IMU packet, and a fresh array from the kernel costs more than the physics.
+        """
+        if out is None:
+            out = np.empty(3)
+        _specific_force(self._buf, self._prm, out)
+        return out
 
     def disturbance_wrench(self, t_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(force_world_n, torque_body_nm) of the disturbances at t_s (default: now), for logs."""

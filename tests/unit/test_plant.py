@@ -250,6 +250,9 @@ def test_pulse_shows_in_the_accelerometer(af):
     sf = plant.specific_force_body_m_s2()
     assert sf[0] == pytest.approx(2.0 / af.mass_kg, rel=1e-6)
     assert sf[2] == pytest.approx(af.gravity_m_s2, rel=1e-6)
+    out = np.empty(3)                                   # the firmware's reused buffer: the same reading
+    assert plant.specific_force_body_m_s2(out) is out
+    np.testing.assert_array_equal(out, sf)
 
 
 # ------------------------------------------------------------------ ground
