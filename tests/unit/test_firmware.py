@@ -298,6 +298,23 @@ def test_direct_bytes_map_to_rpm_in_the_llp(af):
     np.testing.assert_allclose(llp.rotor_command_rad_s, expect)
 
 
+def test_direct_commands_follow_bytes_and_exact_speeds(af):
+    llp = Llp(af, LlpSettings(), SensorSettings.noiseless(), motors_on=True)
+    cmd = LlCommand()
+    b = (1, 50, 100, 200)
+    cmd.set_direct(b)
+    llp.update(0, cmd, state(), G)
+    from_bytes = llp.rotor_command_rad_s.copy()
+    exact = np.full(4, 500.0)
+    cmd.set_direct(b, exact)
+    llp.update(1, cmd, state(), G)
+    np.testing.assert_array_equal(llp.rotor_command_rad_s, exact)
+    cmd.set_direct(b)                           # the same byte tuple again: its speeds, not the exact ones
+    llp.update(2, cmd, state(), G)
+    np.testing.assert_array_equal(llp.rotor_command_rad_s, from_bytes)
+    assert llp.mode == LlpMode.DIRECT
+
+
 def test_control_ll_runs_the_llp_attitude_controller(af):
     b = airborne(af)
     for k in range(0, 400, 20):
@@ -367,6 +384,14 @@ def test_sensor_noise_and_bias_are_seeded(af):
     assert np.mean(a[:, 0]) == pytest.approx(0.05, abs=0.001)
     assert np.std(a[:, 1]) == pytest.approx(0.01, rel=0.05)
     assert not np.array_equal(a, samples(2))
+
+
+def test_fusion_noise_is_the_generators_stream_in_order(af):
+    # 11 variates per sample, in the Generator's order, however many the LLP draws at a time
+    llp = Llp(af, LlpSettings(), SensorSettings(gyro_noise_rad_s=0.01), rng=np.random.default_rng(3))
+    z = np.random.default_rng(3).standard_normal((150, 11))
+    rates = np.array([llp.fusion(state(), G).rates for _ in range(150)])
+    np.testing.assert_array_equal(rates, 0.01 * z[:, 3:6])
 
 
 def test_commands_ending_after_the_motors_stopped_are_no_timeout(af):

@@ -105,13 +105,18 @@ _C_BOOT_HEIGHT, _C_HEIGHT_BIAS, _C_HEIGHT_NOISE, _C_CLIMB_NOISE = 12, 13, 14, 15
 _C_SIZE = 16
 
 
+# Fusion samples per block of standard normal variates drawn from the LLP's Generator.
+_NOISE_ROWS = 64
+
+
 @njit(cache=True)
-def _fusion_kernel(x, sf, n, c, out):
+def _fusion_kernel(x, sf, noise, row, c, out):
     """One fusion sample into out: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb.
 
     Runs for every IMU packet and every tick of the LLP's own controllers, so the scalar
-    arithmetic is compiled; the Euler angles are quaternion.to_euler's. `n`: 11 standard
-    normal variates (drawn by the caller from the LLP's Generator)."""
+    arithmetic is compiled; the Euler angles are quaternion.to_euler's. `noise[row]`: the
+    sample's 11 standard normal variates (drawn by the caller from the LLP's Generator)."""
+    n = noise[row]
     # quaternion.to_euler (B.14), written out: calling it allocates per sample and costs
     # ~25 % of an in-process flight's speed (measured with benchmarks/inprocess_speed.py).
     q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
@@ -132,8 +137,12 @@ def _fusion_kernel(x, sf, n, c, out):
     out[10] = x[5] + c[_C_CLIMB_NOISE] * n[10]
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _f64(v) -> np.ndarray:
-    if type(v) is np.ndarray and v.dtype == np.float64:
+    # `is`: a native float64 array's dtype is this one object (== with a type costs more)
+    if type(v) is np.ndarray and v.dtype is _FLOAT64:
         return v
     return np.asarray(v, dtype=np.float64)
 
@@ -181,11 +190,16 @@ class Llp:
         self._jx, self._jy, self._jz = float(j[0]), float(j[1]), float(j[2])
         self._torque = np.zeros(3)
         # Direct motor bytes -> rotor speeds, converted once per command tuple (the HLP hands
-        # the same tuple every tick until the next control packet).
+        # the same tuple every tick until the next control packet). In DIRECT mode the rotor
+        # command holds these speeds unless it is None (exact speeds, or bytes not in a tuple).
         self._direct_bytes: tuple | None = None
         self._direct_speeds = np.zeros(4)
-        # fusion work buffers; the constants follow self.sensors (rebuilt if it is replaced)
-        self._noise = np.empty(11)
+        # Fusion work buffers; the constants follow self.sensors (rebuilt if it is replaced).
+        # The noise is drawn _NOISE_ROWS samples at a time, a row per sample: the Generator
+        # fills an array in order, so the samples see the same variates as with 11 draws
+        # each, for one Generator call per block (the fusion is the Generator's only user).
+        self._noise = np.empty((_NOISE_ROWS, 11))
+        self._noise_row = _NOISE_ROWS        # next unused row (none drawn yet)
         self._fusion_out = np.empty(11)
         self._fusion_c = np.empty(_C_SIZE)
         self._fusion_c_for = None
@@ -193,7 +207,7 @@ class Llp:
     # ------------------------------------------------------------------ sensing
 
     def fusion(self, x: np.ndarray, specific_force_body_m_s2) -> FusionSample:
-        """Truth + bias + noise. One sample; draws 11 normal variates."""
+        """Truth + bias + noise. One sample; takes 11 normal variates of the LLP's stream."""
         roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.fusion_values(x, specific_force_body_m_s2)
         return FusionSample(roll, pitch, yaw, (p, q, r), (ax, ay, az), h, climb)
 
@@ -202,10 +216,13 @@ class Llp:
         c = self._fusion_c
         if self._fusion_c_for != (self.sensors, self._boot_height_m):
             self._fusion_constants()
-        n = self._noise
-        self._rng.standard_normal(out=n)
+        row = self._noise_row
+        if row == _NOISE_ROWS:
+            self._rng.standard_normal(out=self._noise)
+            row = 0
+        self._noise_row = row + 1
         out = self._fusion_out
-        _fusion_kernel(_f64(x), _f64(specific_force_body_m_s2), n, c, out)
+        _fusion_kernel(_f64(x), _f64(specific_force_body_m_s2), self._noise, row, c, out)
         return out.tolist()
 
     def _fusion_constants(self) -> None:
@@ -252,6 +269,12 @@ class Llp:
         evaluated when a controller needs a fusion sample).
         """
         self.count_tick(tick)
+        if self.mode == _DIRECT and cmd.motor_bytes is self._direct_bytes and cmd.enabled \
+                and cmd.kind == _KIND_DIRECT and cmd.rotor_speed_rad_s is None:
+            # direct mode holding the bytes its last mainloop applied (the HLP hands the same
+            # tuple every tick until the next control packet): no stick rule, the same rotor
+            # command; only the clock above moves
+            return
         s = self.settings
 
         # stick rule (attitude commands only: ETH/CCNY send the gesture as CTRL_INPUT)
@@ -271,13 +294,14 @@ class Llp:
                 self._enter(LlpMode.DIRECT)
             if cmd.rotor_speed_rad_s is not None:
                 self.rotor_command_rad_s[:] = cmd.rotor_speed_rad_s
+                self._direct_bytes = None            # the rotor command holds no bytes' speeds
             else:
                 b = cmd.motor_bytes
-                if b is not self._direct_bytes or type(b) is not tuple:   # same tuple: same bytes
+                if b is not self._direct_bytes:      # same tuple: same bytes
                     speeds = self._direct_speeds
                     for i in range(4):
                         speeds[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S
-                    self._direct_bytes = b
+                    self._direct_bytes = b if type(b) is tuple else None
                 self.rotor_command_rad_s[:] = self._direct_speeds
             self._last_flying_command = True
             return
