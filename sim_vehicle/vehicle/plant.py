@@ -414,7 +414,8 @@ class Plant:
         """What an ideal accelerometer reads now, body frame (hover and resting ≈ [0, 0, g]).
 
         Pass `out` (float64 (3,), reused) to avoid an allocation: the firmware reads one
-        for every IMU packet, and a fresh array from the kernel costs more than the physics.
+        for every IMU packet, and boxing a fresh array out of the kernel costs more than
+        the kernel's arithmetic.
         """
         if out is None:
             out = np.empty(3)
