@@ -32,7 +32,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from onboard.config import ConfigReader, read_family
 from onboard.control.base import Controller
@@ -172,9 +172,22 @@ def _attitude_kernel(q, omega, q_d, omega_d, params, rotor_speed, spin):
     return params[_MASS] * params[_G], tau, w_d
 
 
-@njit(cache=True)
+# The path kernel is compiled for exactly this signature (C-contiguous float64 vectors, float
+# scalars) and checks the vectors' lengths itself, so that a step can hand it the estimate's
+# and the reference's arrays as they are: numba's dispatcher refuses any other type with a
+# TypeError, the kernel a wrong length with a ValueError, and only then does compute() convert
+# (or refuse with the reason) through _as_vec — nine conversions a step cost more than the law.
+_VEC = types.float64[::1]
+_PATH_SIGNATURE = (_VEC,) * 8 + (types.float64,) * 3 + (_VEC,) * 3
+_PATH_VECTOR_LENGTHS = (3, 3, 4, 3, 3, 3, 3, 3)
+
+
+@njit([_PATH_SIGNATURE], cache=True)
 def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, params, rotor_speed, spin):
     """One step of the path law: (3.20) translational part → q_d, ω_d; (3.25) thrust; (3.26) torque."""
+    if (p.shape[0] != 3 or v.shape[0] != 3 or q.shape[0] != 4 or omega.shape[0] != 3 or p_d.shape[0] != 3
+            or v_d.shape[0] != 3 or a_d.shape[0] != 3 or j_d.shape[0] != 3 or rotor_speed.shape[0] != 4):
+        raise ValueError("a vector of the wrong length")
     g = params[_G]
     a = np.empty(3)     # desired acceleration: a_d + K_p p̃ + K_v ṽ (u of (3.20), sign as in docs)
     ep = np.empty(3)
@@ -235,7 +248,13 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, par
     # Yaw rate: ψ̇ = (sin φ ω_y + cos φ ω_z)/cos θ (Z-Y-X), written with R_d's last row.
     w_d[2] = (yaw_rate_d * (1.0 - r_d[2, 0] * r_d[2, 0]) - r_d[2, 1] * w_d[1]) / r_d[2, 2]
     tau, e, w_body = _attitude_torque(q, omega, q_d, w_d, params, rotor_speed, spin)
-    return f, tau, q_d, w_body
+    # One array back, [τ, q_d, ω_d in the body frame], which the caller slices: each array a
+    # kernel returns costs a boxing, more than the slice.
+    out = np.empty(10)
+    out[0:3] = tau
+    out[3:7] = q_d
+    out[7:10] = w_body
+    return f, out
 
 
 def _as_vec(x, n: int) -> np.ndarray:
@@ -351,11 +370,18 @@ class HinfQuatPath(_HinfQuatBase):
             if abs(ez) < g.integral_zone_m and not self._saturated:
                 lim = g.integral_limit_m_s2
                 self._i_z = min(max(self._i_z + g.k_iz * ez * dt, -lim), lim)
-        f, tau, q_d, w_d = _path_kernel(
-            p, _as_vec(state.velocity_m_s, 3), _as_vec(state.quaternion, 4),
-            _as_vec(state.angular_velocity_rad_s, 3), p_d, _as_vec(ref.velocity_m_s, 3),
-            _as_vec(ref.acceleration_m_s2, 3), _as_vec(ref.jerk_m_s3, 3), float(ref.yaw_rad),
-            float(ref.yaw_rate_rad_s), self._i_z, self._params, self._rotors(state), self._spin)
+        vectors = (p, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s, p_d,
+                   ref.velocity_m_s, ref.acceleration_m_s2, ref.jerk_m_s3)
+        rotors = self._hover if state.rotor_speed_rad_s is None else state.rotor_speed_rad_s
+        yaw_d, yaw_rate_d = float(ref.yaw_rad), float(ref.yaw_rate_rad_s)
+        try:
+            f, out = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, self._params, rotors, self._spin)
+        except (TypeError, ValueError):
+            # not all float64 C arrays of the right lengths: converted (a copy, so also from a
+            # read-only array), or refused with the reason
+            vectors = tuple(np.array(_as_vec(x, n)) for x, n in zip(vectors, _PATH_VECTOR_LENGTHS))
+            f, out = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, self._params,
+                                  np.array(self._rotors(state)), self._spin)
         self._saturated = f <= self._f_min_n or f >= self._f_max_n
-        return Command(thrust_n=float(f), torque_body_nm=tau, desired_quaternion=q_d,
-                       desired_angular_velocity_rad_s=w_d)
+        return Command(thrust_n=float(f), torque_body_nm=out[0:3], desired_quaternion=out[3:7],
+                       desired_angular_velocity_rad_s=out[7:10])
