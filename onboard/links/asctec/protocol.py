@@ -459,7 +459,10 @@ class Imu:
         m0, m1, m2, m3 = self.rotor_speed_rad_s
         roll, pitch, yaw, h, dh = self.roll_rad, self.pitch_rad, self.yaw_rad, self.height_m, self.climb_rate_m_s
         isfinite = math.isfinite
-        if not (isfinite(a0) and isfinite(a1) and isfinite(a2) and isfinite(w0) and isfinite(w1)
+        # A finite sum means every term is finite (an inf or NaN term makes it inf or NaN);
+        # only a sum that is not (or overflowed) needs the values one by one.
+        if not isfinite(a0 + a1 + a2 + w0 + w1 + w2 + roll + pitch + yaw + h + dh) and not (
+                isfinite(a0) and isfinite(a1) and isfinite(a2) and isfinite(w0) and isfinite(w1)
                 and isfinite(w2) and isfinite(roll) and isfinite(pitch) and isfinite(yaw)
                 and isfinite(h) and isfinite(dh)):
             raise ValueError(f"IMU values must be finite: {self}")
@@ -618,12 +621,17 @@ DownlinkPacket = Imu | Status | TimeSync | Ack
 # --------------------------------------------------------------------------- encoding
 
 _U8 = struct.Struct("<B")
-_CRC = struct.Struct("<H")
+
+
+def _rev16(c: int) -> int:
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
 
 
 # Per (type, flag, length): the frame's bytes before the payload and the running CRC over
-# the bytes of the body before the payload (type, and flag on the uplink). The same few
-# keys repeat on every frame, so each encode is one CRC over the payload and one join.
+# the bytes of the body before the payload (type, and flag on the uplink), bit-reflected.
+# The same few keys repeat on every frame, so each encode is one crc_hqx over the reflected
+# payload and one join: crc16 continued from c is rev16(crc_hqx(rev8(payload), rev16(c)))
+# (see crc16), and the little-endian bytes of rev16(r) are rev8 of r's big-endian bytes.
 _UPLINK_PREFIX: dict[tuple[int, int, int], tuple[bytes, int]] = {}
 _DOWNLINK_PREFIX: dict[tuple[int, int], tuple[bytes, int]] = {}
 
@@ -638,8 +646,9 @@ def encode_uplink(packet: UplinkPacket, ack: bool = False, flag: int = 0) -> byt
     pre = _UPLINK_PREFIX.get(key)
     if pre is None:
         meta = bytes((key[0], key[1]))
-        pre = _UPLINK_PREFIX[key] = (UPLINK_HEADER + _U8.pack(key[2]) + meta, crc16(meta))
-    return b"".join((pre[0], payload, _CRC.pack(crc16(payload, pre[1]))))
+        pre = _UPLINK_PREFIX[key] = (UPLINK_HEADER + _U8.pack(key[2]) + meta, _rev16(crc16(meta)))
+    crc = _crc_hqx(payload.translate(_REV8), pre[1]).to_bytes(2, "big").translate(_REV8)
+    return b"".join((pre[0], payload, crc))
 
 
 def encode_downlink(packet: DownlinkPacket) -> bytes:
@@ -652,8 +661,9 @@ def encode_downlink(packet: DownlinkPacket) -> bytes:
     pre = _DOWNLINK_PREFIX.get(key)
     if pre is None:
         meta = _U8.pack(key[0])
-        pre = _DOWNLINK_PREFIX[key] = (DOWNLINK_HEADER + _U8.pack(key[1]) + meta, crc16(meta))
-    return b"".join((pre[0], payload, _CRC.pack(crc16(payload, pre[1]))))
+        pre = _DOWNLINK_PREFIX[key] = (DOWNLINK_HEADER + _U8.pack(key[1]) + meta, _rev16(crc16(meta)))
+    crc = _crc_hqx(payload.translate(_REV8), pre[1]).to_bytes(2, "big").translate(_REV8)
+    return b"".join((pre[0], payload, crc))
 
 
 def frame_length(packet, direction: str = "downlink") -> int:
