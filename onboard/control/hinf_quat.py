@@ -146,8 +146,8 @@ def _read_design(cfg: ConfigReader, path_law: bool) -> DesignWeights:
 
 # Layout of the parameter vector the kernels read (built once per controller).
 _KQ, _KW, _KP, _KV = 0, 3, 6, 9
-_MASS, _G, _TAN_TILT, _FMIN, _FMAX, _JR, _ZFF, _RATE_FF, _R33_MIN, _TZ_MIN = range(12, 22)
-_NPARAM = 22
+_MASS, _G, _TAN_TILT, _FMIN, _FMAX, _JR, _ZFF, _RATE_FF, _R33_MIN, _TZ_MIN, _KIZ, _IZONE, _ILIM = range(12, 25)
+_NPARAM = 25
 
 
 @njit(cache=True)
@@ -178,16 +178,29 @@ def _attitude_kernel(q, omega, q_d, omega_d, params, rotor_speed, spin):
 # TypeError, the kernel a wrong length with a ValueError, and only then does compute() convert
 # (or refuse with the reason) through _as_vec — nine conversions a step cost more than the law.
 _VEC = types.float64[::1]
-_PATH_SIGNATURE = (_VEC,) * 8 + (types.float64,) * 3 + (_VEC,) * 3
+_PATH_SIGNATURE = (_VEC,) * 8 + (types.float64,) * 3 + (types.boolean, types.float64) + (_VEC,) * 3
 _PATH_VECTOR_LENGTHS = (3, 3, 4, 3, 3, 3, 3, 3)
 
 
 @njit([_PATH_SIGNATURE], cache=True)
-def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, params, rotor_speed, spin):
-    """One step of the path law: (3.20) translational part → q_d, ω_d; (3.25) thrust; (3.26) torque."""
+def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, integrate, dt, params,
+                 rotor_speed, spin):
+    """One step of the path law: (3.20) translational part → q_d, ω_d; (3.25) thrust; (3.26) torque.
+    With `integrate`, first the Euler step of i_z = k_iz ∫ z̃ dt over `dt`, frozen outside the
+    zone (anti-wind-up); returns (f, [τ, q_d, ω_d in the body frame], i_z)."""
     if (p.shape[0] != 3 or v.shape[0] != 3 or q.shape[0] != 4 or omega.shape[0] != 3 or p_d.shape[0] != 3
             or v_d.shape[0] != 3 or a_d.shape[0] != 3 or j_d.shape[0] != 3 or rotor_speed.shape[0] != 4):
         raise ValueError("a vector of the wrong length")
+    if integrate:
+        ez = p_d[2] - p[2]
+        if abs(ez) < params[_IZONE]:
+            # min(max(i_z + k_iz z̃ dt, −lim), lim), as Python's min and max pick
+            lim = params[_ILIM]
+            i_z = i_z + params[_KIZ] * ez * dt
+            if -lim > i_z:
+                i_z = -lim
+            if lim < i_z:
+                i_z = lim
     g = params[_G]
     a = np.empty(3)     # desired acceleration: a_d + K_p p̃ + K_v ṽ (u of (3.20), sign as in docs)
     ep = np.empty(3)
@@ -254,7 +267,7 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, par
     out[0:3] = tau
     out[3:7] = q_d
     out[7:10] = w_body
-    return f, out
+    return f, out, i_z
 
 
 def _as_vec(x, n: int) -> np.ndarray:
@@ -292,6 +305,9 @@ class _HinfQuatBase(Controller):
         p[_RATE_FF] = float(RATE_FEEDFORWARD.index(g.rate_feedforward))
         p[_R33_MIN] = 0.5                       # cos 60°: at most doubles the thrust (3.25)
         p[_TZ_MIN] = p[_FMIN] / airframe.mass_kg
+        p[_KIZ] = g.k_iz
+        p[_IZONE] = g.integral_zone_m
+        p[_ILIM] = g.integral_limit_m_s2
         self._params = p
         self._f_min_n, self._f_max_n = float(p[_FMIN]), float(p[_FMAX])   # Python floats: compared every step
         self._spin = airframe.rotor_spin.astype(np.float64)
@@ -357,31 +373,29 @@ class HinfQuatPath(_HinfQuatBase):
         return self._i_z
 
     def compute(self, state: VehicleState, ref: Reference) -> Command:
-        p = _as_vec(state.position_m, 3)
-        p_d = _as_vec(ref.position_m, 3)
-        g = self.gains
-        if g.k_iz > 0.0:
-            # Euler step of i_z = k_iz ∫ z̃ dt over the time since the last call; frozen
-            # outside the zone and while the last thrust command was saturated (anti-wind-up).
+        # i_z's step runs in the kernel, over the time since the last call; frozen while the
+        # last thrust command was saturated (anti-wind-up).
+        integrate, dt = False, 0.0
+        if self.gains.k_iz > 0.0:
             t = float(state.t_s)
             dt = 0.0 if self._t_prev is None else min(max(t - self._t_prev, 0.0), 0.1)
-            self._t_prev = t
-            ez = float(p_d[2] - p[2])
-            if abs(ez) < g.integral_zone_m and not self._saturated:
-                lim = g.integral_limit_m_s2
-                self._i_z = min(max(self._i_z + g.k_iz * ez * dt, -lim), lim)
-        vectors = (p, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s, p_d,
-                   ref.velocity_m_s, ref.acceleration_m_s2, ref.jerk_m_s3)
+            integrate = not self._saturated
+        vectors = (state.position_m, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s,
+                   ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2, ref.jerk_m_s3)
         rotors = self._hover if state.rotor_speed_rad_s is None else state.rotor_speed_rad_s
         yaw_d, yaw_rate_d = float(ref.yaw_rad), float(ref.yaw_rate_rad_s)
         try:
-            f, out = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, self._params, rotors, self._spin)
+            f, out, i_z = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, integrate, dt, self._params,
+                                       rotors, self._spin)
         except (TypeError, ValueError):
             # not all float64 C arrays of the right lengths: converted (a copy, so also from a
             # read-only array), or refused with the reason
             vectors = tuple(np.array(_as_vec(x, n)) for x, n in zip(vectors, _PATH_VECTOR_LENGTHS))
-            f, out = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, self._params,
-                                  np.array(self._rotors(state)), self._spin)
+            f, out, i_z = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, integrate, dt, self._params,
+                                       np.array(self._rotors(state)), self._spin)
+        if self.gains.k_iz > 0.0:
+            self._t_prev = t
+        self._i_z = i_z
         self._saturated = f <= self._f_min_n or f >= self._f_max_n
         return Command(thrust_n=float(f), torque_body_nm=out[0:3], desired_quaternion=out[3:7],
                        desired_angular_velocity_rad_s=out[7:10])
