@@ -130,6 +130,13 @@ def _advance(x, t_s, max_dt_s, qa):
 
 
 @njit(cache=True)
+def _estimate(x, t_s, max_dt_s, qa):
+    """_advance, then a copy of the state (position to angular velocity) for the estimate."""
+    _advance(x, t_s, max_dt_s, qa)
+    return x[:_W + 3].copy()
+
+
+@njit(cache=True)
 def _imu_step(x, t_s, w0, w1, w2, f0, f1, f2, max_dt_s, qa, g):
     _advance(x, t_s, max_dt_s, qa)
     x[_W], x[_W + 1], x[_W + 2] = w0, w1, w2
@@ -226,16 +233,11 @@ class StateEstimator:
     def estimate(self, t_s: float) -> VehicleState | None:
         if not self.initialised:
             return None
-        x = self._x
-        _advance(x, float(t_s), self._max_dt_s, self._qa)
-        return VehicleState(
-            t_s=t_s,
-            position_m=x[_POS:_POS + 3].copy(),
-            velocity_m_s=x[_VEL:_VEL + 3].copy(),
-            quaternion=x[_Q:_Q + 4].copy(),
-            angular_velocity_rad_s=x[_W:_W + 3].copy(),
-            rotor_speed_rad_s=None if self._rotor is None else np.array(self._rotor),
-        )
+        # one copy, whose slices the state's vectors are (each its own contiguous float64
+        # vector; one allocation instead of four)
+        y = _estimate(self._x, float(t_s), self._max_dt_s, self._qa)
+        return VehicleState(t_s, y[_POS:_POS + 3], y[_VEL:_VEL + 3], y[_Q:_Q + 4], y[_W:_W + 3],
+                            None if self._rotor is None else np.array(self._rotor))
 
     def mocap_age_s(self, t_s: float) -> float:
         return float("inf") if self.t_last_mocap is None else t_s - self.t_last_mocap
