@@ -19,7 +19,7 @@ from onboard.flightlog import CsvLog
 from onboard.estimation.estimator import EstimatorSettings, StateEstimator
 from onboard.links.asctec import protocol as hl
 from onboard.links.asctec.protocol import Imu
-from onboard.links.vicon import ViconError, decode_frame, pose_floats
+from onboard.links.vicon import ViconError, ViconObject, decode_frame, pose_floats
 
 LOG_COLUMNS = ["t_s", "wall_s", "path_t_s", "mode",
                "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "q0", "q1", "q2", "q3",
@@ -164,6 +164,7 @@ class OnboardNode:
         scratch.on_imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, self.airframe.gravity_m_s2))
         scratch.on_mocap(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
         scratch.estimate(0.01)
+        pose_floats(ViconObject(self.mocap_object, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
         hl.FrameParser("downlink").feed(hl.encode_downlink(hl.Imu()))
         hl.encode_uplink(hl.ControlThrustTorque(0, 1.0, (0.0, 0.0, 0.0)))
         hl.encode_uplink(self.attitude_commander.setpoint(state.quaternion, state.quaternion, 1.0).packet())

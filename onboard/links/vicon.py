@@ -35,6 +35,7 @@ import math
 import struct
 
 import numpy as np
+from numba import njit
 
 
 DEFAULT_PORT = 51001
@@ -79,11 +80,14 @@ class ViconFrame:
         return None
 
 
-# Both conversions run once per mocap frame on each side of the stream; they are written on
-# Python floats (numpy calls on 4-vectors cost more than the arithmetic) with exactly the
+# Both conversions run once per mocap frame on each side of the stream, with exactly the
 # operations of quaternion.multiply / quaternion.rotation_matrix, so the results are the
-# same floats.
+# same floats: the inverse on Python floats (numpy calls on 4-vectors cost more than the
+# arithmetic), the onboard one compiled (its trigonometry and products on Python floats cost
+# several µs per frame in a flight; numba without fastmath keeps every operation, and its
+# math.sin / math.cos are the C library's, as Python's).
 
+@njit(cache=True)
 def _qmul(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
     """quaternion.multiply on scalars (same operations in the same order)."""
     return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
@@ -97,15 +101,16 @@ def _position_m(translation_mm) -> tuple[float, float, float]:
     return (x * 1e-3, y * 1e-3, z * 1e-3)
 
 
+@njit(cache=True)
 def _quaternion(rot_x: float, rot_y: float, rot_z: float) -> tuple[float, float, float, float]:
     # The axis quaternions [cos, sin e_axis] multiplied as full quaternions (zeros included,
     # so that even the signs of zero components are those of the general product).
-    q = _qmul(math.cos(rot_x / 2.0), math.sin(rot_x / 2.0), 0.0, 0.0,
-              math.cos(rot_y / 2.0), 0.0, math.sin(rot_y / 2.0), 0.0)
-    q = _qmul(*q, math.cos(rot_z / 2.0), 0.0, 0.0, math.sin(rot_z / 2.0))
-    if q[0] < 0.0:
-        return (-q[0], -q[1], -q[2], -q[3])
-    return q
+    q0, q1, q2, q3 = _qmul(math.cos(rot_x / 2.0), math.sin(rot_x / 2.0), 0.0, 0.0,
+                           math.cos(rot_y / 2.0), 0.0, math.sin(rot_y / 2.0), 0.0)
+    q0, q1, q2, q3 = _qmul(q0, q1, q2, q3, math.cos(rot_z / 2.0), 0.0, 0.0, math.sin(rot_z / 2.0))
+    if q0 < 0.0:
+        return (-q0, -q1, -q2, -q3)
+    return (q0, q1, q2, q3)
 
 
 def quaternion_from_vicon_rotation(rot_x: float, rot_y: float, rot_z: float) -> np.ndarray:
