@@ -173,11 +173,6 @@ def _mocap_step(x, t_s, z0, z1, z2, q0, q1, q2, q3, have_force, max_dt_s, qa, g,
     x[_COV], x[_COV + 1], x[_COV + 2] = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
 
 
-def _floats(v) -> tuple[float, ...]:
-    """A vector input as a tuple of Python floats (the values np.asarray(v, float) holds)."""
-    return tuple(map(float, v)) if type(v) is tuple else tuple(np.asarray(v, dtype=float).tolist())
-
-
 class StateEstimator:
     def __init__(self, settings: EstimatorSettings = EstimatorSettings()):
         self.settings = settings
@@ -196,7 +191,7 @@ class StateEstimator:
         x[_T_FILTER] = x[_T_Q] = math.nan
         self._x = x
         self._have_force = False
-        self._rotor: tuple[float, ...] | None = None
+        self._rotor = None          # the latest rotor speeds: an array or a tuple, copied by estimate()
         self.t_last_mocap: float | None = None
         self.t_last_imu: float | None = None
         self.mocap_frames = 0
@@ -217,7 +212,9 @@ class StateEstimator:
         _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, self._max_dt_s, self._qa, self._g)
         self._have_force = True
         if rotor_speed_rad_s is not None:
-            self._rotor = _floats(rotor_speed_rad_s)
+            # a tuple (the codec's) cannot change before estimate() converts it
+            self._rotor = (rotor_speed_rad_s if type(rotor_speed_rad_s) is tuple
+                           else np.asarray(rotor_speed_rad_s, dtype=float))
         self.t_last_imu = t_s
         self.imu_samples += 1
 
@@ -237,7 +234,7 @@ class StateEstimator:
         # vector; one allocation instead of four)
         y = _estimate(self._x, float(t_s), self._max_dt_s, self._qa)
         return VehicleState(t_s, y[_POS:_POS + 3], y[_VEL:_VEL + 3], y[_Q:_Q + 4], y[_W:_W + 3],
-                            None if self._rotor is None else np.array(self._rotor))
+                            None if self._rotor is None else np.array(self._rotor, dtype=float))
 
     def mocap_age_s(self, t_s: float) -> float:
         return float("inf") if self.t_last_mocap is None else t_s - self.t_last_mocap
