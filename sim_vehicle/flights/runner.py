@@ -267,7 +267,8 @@ class VehicleSim:
     emulation, Vicon emulator: VehicleSide) and onboard node, joined by direct calls and
     serviced only at its own instants (firmware events, link deliveries, Vicon frames,
     control ticks). `next_event_s()` says when it next has something to do; `step(t)` does
-    everything due at t. A team flight interleaves several.
+    everything due at t. A team flight interleaves several; a vehicle flying alone runs the
+    instants between two ticks in one `run_side` call.
     """
 
     def __init__(self, scenario: Scenario, cond, spec, seed: int | None, team=None, follower=None):
