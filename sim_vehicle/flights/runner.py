@@ -175,14 +175,12 @@ class VehicleSide:
         self.up_q: collections.deque[float] = collections.deque()
         self.down_q: collections.deque[float] = collections.deque()
         self.up_due = self.down_due = math.inf  # the first of each queue
-        # The next instant of the firmware and of the Vicon emulator, and the first of all four:
-        # only step and uplink change them, and they are asked at every instant.
+        # The next instant of the firmware and of the Vicon emulator, and `next_s`, the first of
+        # all four (the side's next instant): only step and uplink change them, and they are
+        # asked at every instant.
         self.fw_s = self.vehicle.next_event_s()
         self.vicon_s = self.vicon.next_event_s()
         self.next_s = self.fw_s if self.fw_s < self.vicon_s else self.vicon_s
-
-    def next_event_s(self) -> float:
-        return self.next_s
 
     def step(self, t: float, tick_due: bool, deliver_vehicle, deliver_mocap) -> None:
         vehicle = self.vehicle
