@@ -46,11 +46,19 @@ CRC_INIT = 0x00FF
 # which the standard library computes in C with a 256-entry table (binascii.crc_hqx).
 # Reflecting the input bytes, the initial value and the result turns one into the other
 # exactly: crc16(d, c) = rev16(crc_hqx(rev8(d), rev16(c))). Every frame of both directions
-# goes through it; this costs ~0.3 µs per frame against ~3 µs for a numba call (whose
+# is checked or signed that way (the encoders and FrameParser apply the identity to reflected
+# bytes themselves); this costs ~0.3 µs per frame against ~3 µs for a numba call (whose
 # dispatch dominates on 20..70-byte frames). Tests check it against crc16_bitwise.
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-_REV_CRC_INIT = (_REV8[CRC_INIT & 0xFF] << 8) | _REV8[CRC_INIT >> 8]     # rev16(CRC_INIT)
 _crc_hqx = binascii.crc_hqx
+
+
+def _rev16(c: int) -> int:
+    """The 16 bits of c in reverse order."""
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
+
+_REV_CRC_INIT = _rev16(CRC_INIT)
 
 
 def crc16(data, crc: int = CRC_INIT) -> int:
@@ -61,10 +69,7 @@ def crc16(data, crc: int = CRC_INIT) -> int:
     """
     if type(data) is not bytes and type(data) is not bytearray:
         data = bytes(memoryview(data).cast("B"))
-    rev = _REV8
-    crc &= 0xFFFF
-    r = _crc_hqx(data.translate(rev), (rev[crc & 0xFF] << 8) | rev[crc >> 8])
-    return (rev[r & 0xFF] << 8) | rev[r >> 8]
+    return _rev16(_crc_hqx(data.translate(_REV8), _rev16(crc & 0xFFFF)))
 
 
 def crc16_bitwise(data, crc: int = CRC_INIT) -> int:
@@ -621,10 +626,6 @@ DownlinkPacket = Imu | Status | TimeSync | Ack
 # --------------------------------------------------------------------------- encoding
 
 _U8 = struct.Struct("<B")
-
-
-def _rev16(c: int) -> int:
-    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
 
 
 # Per (type, flag, length): the frame's bytes before the payload and the running CRC over
