@@ -64,8 +64,8 @@ def _update_accel_world(x, g):
     r20 = 2.0 * (q1 * q3 - q0 * q2)
     r21 = 2.0 * (q2 * q3 + q0 * q1)
     r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
-    x[_ACC] = (r00 * f0 + r01 * f1 + r02 * f2) - 0.0
-    x[_ACC + 1] = (r10 * f0 + r11 * f1 + r12 * f2) - 0.0
+    x[_ACC] = r00 * f0 + r01 * f1 + r02 * f2          # − g·0: x − 0.0 is x, even for −0.0
+    x[_ACC + 1] = r10 * f0 + r11 * f1 + r12 * f2
     x[_ACC + 2] = (r20 * f0 + r21 * f1 + r22 * f2) - g
 
 
