@@ -70,15 +70,24 @@ def _update_accel_world(x, g):
 
 
 @njit(cache=True)
-def _predict(x, t_s, max_dt_s, qa):
-    t_filter = x[_T_FILTER]
-    if t_filter != t_filter:           # NaN: no position yet
-        return
-    dt = t_s - t_filter
+def _step_s(t_last, t_s, max_dt_s):
+    """min(t_s − t_last, max_dt_s), or NaN when there is no step: t_last NaN (not yet set)
+    or t_s not after it."""
+    if t_last != t_last:
+        return math.nan
+    dt = t_s - t_last
     if dt <= 0.0:
-        return
+        return math.nan
     if max_dt_s < dt:                  # min(dt, max_dt_s)
         dt = max_dt_s
+    return dt
+
+
+@njit(cache=True)
+def _predict(x, t_s, max_dt_s, qa):
+    dt = _step_s(x[_T_FILTER], t_s, max_dt_s)
+    if dt != dt:                       # no position yet, or no time passed
+        return
     # p += v dt + ½ dt² a; v += a dt
     h = 0.5 * dt * dt
     for i in range(3):
@@ -96,14 +105,9 @@ def _predict(x, t_s, max_dt_s, qa):
 
 @njit(cache=True)
 def _propagate_attitude(x, t_s, max_dt_s):
-    t_q = x[_T_Q]
-    if t_q != t_q:                     # NaN: no attitude yet
+    dt = _step_s(x[_T_Q], t_s, max_dt_s)
+    if dt != dt:                       # no attitude yet, or no time passed
         return
-    dt = t_s - t_q
-    if dt <= 0.0:
-        return
-    if max_dt_s < dt:
-        dt = max_dt_s
     wx, wy, wz = x[_W], x[_W + 1], x[_W + 2]
     rate = math.sqrt(wx * wx + wy * wy + wz * wz)
     if rate * dt > 1e-12:
