@@ -35,7 +35,7 @@ import math
 import struct
 
 import numpy as np
-from numba import njit
+from onboard.model.quaternion import from_xyz_rotation_scalars
 
 
 DEFAULT_PORT = 51001
@@ -83,39 +83,20 @@ class ViconFrame:
 # Both conversions run once per mocap frame on each side of the stream, with exactly the
 # operations of quaternion.multiply / quaternion.rotation_matrix, so the results are the
 # same floats: the inverse on Python floats (numpy calls on 4-vectors cost more than the
-# arithmetic), the onboard one compiled (its trigonometry and products on Python floats cost
-# several µs per frame in a flight; numba without fastmath keeps every operation, and its
-# math.sin / math.cos are the C library's, as Python's).
-
-@njit(cache=True)
-def _qmul(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
-    """quaternion.multiply on scalars (same operations in the same order)."""
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
+# arithmetic), the onboard one compiled (quaternion.from_xyz_rotation_scalars: its
+# trigonometry and products on Python floats cost several µs per frame in a flight). The
+# kernel lives in the quaternion module so that this one, the decoder of what comes off the
+# network, imports no numba and stays instrumented for the coverage-guided fuzzer
+# (fuzz/_harness.py leaves numba modules alone).
 
 def _position_m(translation_mm) -> tuple[float, float, float]:
     x, y, z = translation_mm               # (the same products as array * 1e-3)
     return (x * 1e-3, y * 1e-3, z * 1e-3)
 
 
-@njit(cache=True)
-def _quaternion(rot_x: float, rot_y: float, rot_z: float) -> tuple[float, float, float, float]:
-    # The axis quaternions [cos, sin e_axis] multiplied as full quaternions (zeros included,
-    # so that even the signs of zero components are those of the general product).
-    q0, q1, q2, q3 = _qmul(math.cos(rot_x / 2.0), math.sin(rot_x / 2.0), 0.0, 0.0,
-                           math.cos(rot_y / 2.0), 0.0, math.sin(rot_y / 2.0), 0.0)
-    q0, q1, q2, q3 = _qmul(q0, q1, q2, q3, math.cos(rot_z / 2.0), 0.0, 0.0, math.sin(rot_z / 2.0))
-    if q0 < 0.0:
-        return (-q0, -q1, -q2, -q3)
-    return (q0, q1, q2, q3)
-
-
 def quaternion_from_vicon_rotation(rot_x: float, rot_y: float, rot_z: float) -> np.ndarray:
     """Scalar-first body→world quaternion of R = Rx(rot_x) Ry(rot_y) Rz(rot_z)."""
-    return np.array(_quaternion(rot_x, rot_y, rot_z))
+    return np.array(from_xyz_rotation_scalars(rot_x, rot_y, rot_z))
 
 
 def vicon_rotation_from_quaternion(q) -> tuple[float, float, float]:
@@ -149,7 +130,7 @@ def pose_from_object(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
 def pose_floats(obj: ViconObject) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
     """pose_from_object's values as tuples of floats: what the estimator takes once per frame,
     without the two arrays."""
-    return _position_m(obj.translation_mm), _quaternion(*obj.rotation_rad)
+    return _position_m(obj.translation_mm), from_xyz_rotation_scalars(*obj.rotation_rad)
 
 
 @functools.lru_cache(maxsize=64)      # object names repeat every frame

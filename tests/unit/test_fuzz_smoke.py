@@ -91,3 +91,14 @@ def test_autopilot_harness_invariants_catch_what_they_claim_to():
     sim.ap.params._values[i] = float("nan")
     with pytest.raises(fa.Violation, match="MIS_TAKEOFF_ALT"):
         fa._check_params(sim)
+
+
+def test_every_module_a_fuzzer_reports_coverage_of_is_instrumented():
+    # fuzz/_harness.py leaves modules that import numba uninstrumented: a numba kernel moved
+    # into a decoder's module would silently blind its fuzzer (the Vicon decoder's once was)
+    import _harness
+    import coverage_report
+
+    excluded = {m.replace(".", "/") + ".py" for m in _harness._numba_modules()}
+    blind = {t: sorted(set(mods) & excluded) for t, mods in coverage_report.TARGET_MODULES.items()}
+    assert not {t: m for t, m in blind.items() if m}, blind
