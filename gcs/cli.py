@@ -25,6 +25,7 @@ from gcs.output import ProgressLine as _ProgressLine
 from gcs.output import for_each as _for_each
 from gcs.output import print_results as _print_results
 from gcs.output import report_error as _report_error
+from gcs.output import stop_on_signals
 
 __all__ = ["main", "build_parser", "format_status_table"]
 
@@ -654,13 +655,14 @@ def _cmd_log_record(args, team) -> int:
     team.add_packet_listener(listener)
     t0 = time.monotonic()
     line = _ProgressLine()
+    stop = threading.Event()
     try:
-        while args.duration_s is None or time.monotonic() - t0 < args.duration_s:
-            time.sleep(0.2)
-            line.update(0, f"{count[0]} packets, {len(team.vehicles)} vehicles, "
-                           f"{time.monotonic() - t0:.0f} s")
-    except KeyboardInterrupt:
-        pass
+        # Ctrl-C is this command's normal end: it sets `stop` (never a KeyboardInterrupt inside
+        # the progress line's or the writer's lock), then the tlog is closed and synced
+        with stop_on_signals(stop):
+            while not stop.wait(0.2) and (args.duration_s is None or time.monotonic() - t0 < args.duration_s):
+                line.update(0, f"{count[0]} packets, {len(team.vehicles)} vehicles, "
+                               f"{time.monotonic() - t0:.0f} s")
     finally:
         team.remove_packet_listener(listener)
         with lock:

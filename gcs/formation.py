@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-import signal
 import sys
 import threading
 import time
@@ -575,17 +574,12 @@ def cmd_relay(args, team) -> int:
                              + (to or "nobody"))
             return "; ".join(parts)
 
-    # Ctrl-C / SIGINT / SIGTERM set `stop` instead of raising KeyboardInterrupt wherever the
-    # main thread happens to be (inside a write to stderr, a lock): the relay then always shuts
-    # down the same way, promptly.
-    old_handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while not stop.is_set() and (args.duration_s is None or time.monotonic() - t0 < args.duration_s):
-            stop.wait(0.2)
-            line.update(0, f"{time.monotonic() - t0:.0f} s: {summary()}")
+        with output.stop_on_signals(stop):
+            while not stop.is_set() and (args.duration_s is None or time.monotonic() - t0 < args.duration_s):
+                stop.wait(0.2)
+                line.update(0, f"{time.monotonic() - t0:.0f} s: {summary()}")
     finally:
-        for sig, handler in old_handlers.items():
-            signal.signal(sig, handler)
         stop.set()
         for th in threads:
             th.join(timeout=1.0)

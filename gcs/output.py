@@ -8,6 +8,8 @@ imports them.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
+import signal
 import sys
 import threading
 import time
@@ -50,6 +52,21 @@ class ProgressLine:
             if self.drawn and self.tty:
                 self.stream.write("\n")
                 self.stream.flush()
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event):
+    """While inside, Ctrl-C / SIGINT / SIGTERM set `stop` instead of raising KeyboardInterrupt
+    wherever the main thread happens to be: inside a write to stderr, holding a lock (a
+    ProgressLine's, a log writer's), where an exception would leave the lock held and the
+    command's clean-up waiting for it for ever. A long-running command then always ends the
+    same way, promptly. The previous handlers come back on the way out."""
+    old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def report_error(e: GcsError, sysid: int | None = None) -> str:

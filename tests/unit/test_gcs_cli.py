@@ -148,3 +148,24 @@ def test_log_record_writes_both_directions(vehicle, tmp_path, capsys):
     s = summarize_tlog(f)
     assert s.counts_by_system.get(2, 0) >= 4            # the vehicle's 5 Hz heartbeats
     assert s.counts_by_system.get(255, 0) >= 1          # our own GCS heartbeats
+
+
+def test_a_signal_inside_stop_on_signals_sets_stop_and_raises_nothing():
+    # `gcs log record` and `formation relay` end on Ctrl-C: inside this the signal is a flag,
+    # never a KeyboardInterrupt in the middle of a held lock (which hung `log record`'s clean-up)
+    import os
+    import signal
+    import threading
+
+    from gcs.output import ProgressLine, stop_on_signals
+
+    before = signal.getsignal(signal.SIGINT)
+    line = ProgressLine()
+    stop = threading.Event()
+    with stop_on_signals(stop):
+        with line.lock:                      # where a KeyboardInterrupt would have left it held
+            os.kill(os.getpid(), signal.SIGINT)
+            assert stop.wait(1.0)
+        os.kill(os.getpid(), signal.SIGTERM)
+    assert stop.is_set()
+    assert signal.getsignal(signal.SIGINT) is before
