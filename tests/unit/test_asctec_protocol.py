@@ -161,6 +161,67 @@ def test_imu_wire_units_and_signs():
     assert motors == [0] * 6
 
 
+def _imu_frame_reference(ts, a, w, roll, pitch, yaw, h, dh, m):
+    """IMU frame from the wire spec, written plainly: clamped counts, crc16_bitwise."""
+    def count(v, k, lo, hi):
+        return max(lo, min(hi, round(v * k)))
+    i16, i32 = (-32768, 32767), (-2 ** 31, 2 ** 31 - 1)
+    k_acc, k_w, k_ang = 1.0 / P.G_PER_MG_M_S2, 1.0 / P.RATE_RAD_S_PER_COUNT, 1.0 / P.ANGLE_RAD_PER_COUNT
+    motors = [P.motor_byte_from_rpm(v * P.RPM_PER_RAD_S) if v * P.RPM_PER_RAD_S >= 1000.0 else 0
+              for v in m]
+    payload = struct.pack("<q3h3h2hHih6B", ts, *(count(v, k_acc, *i16) for v in a),
+                          *(count(v, k_w, *i16) for v in w), count(roll, k_ang, *i16),
+                          count(pitch, k_ang, *i16), round(yaw * k_ang) % 36000,
+                          count(h, 1000.0, *i32), count(dh, 1000.0, *i16), *motors, 0, 0)
+    body = bytes((P.TYPE_IMU,)) + payload
+    return b"\xff\x09" + bytes((38,)) + body + struct.pack("<H", P.crc16_bitwise(body))
+
+
+def test_imu_encoder_matches_the_wire_spec_on_random_and_edge_values():
+    # encode_imu (the HLP's path), encode_downlink(Imu) and Imu.payload are one encoder:
+    # byte for byte the plain reference above, also at the count limits and beyond them.
+    rng = np.random.default_rng(7)
+    edges = [0.0, -0.0, 5e-324, -5e-324, 0.5, -0.5, 1.5, -2.5, math.pi, -math.pi, 2 * math.pi,
+             1e20, -1e20, 3.4e38, -1e300, 1e300, 104.7, 104.8, 900.0]
+    for k in (1.0 / P.G_PER_MG_M_S2, 1.0 / P.RATE_RAD_S_PER_COUNT, 1.0 / P.ANGLE_RAD_PER_COUNT, 1000.0):
+        for c in (32767, 32767.5, 32768, -32768, -32768.5, -32769, 35999.5, 36000,
+                  2 ** 31 - 1, 2 ** 31, -2 ** 31, -2 ** 31 - 1):
+            edges += [c / k, math.nextafter(c / k, math.inf), math.nextafter(c / k, -math.inf)]
+    edges += [P.rpm_from_motor_byte(b) / P.RPM_PER_RAD_S for b in range(202)]
+
+    def value():
+        u = rng.random()
+        return (float(rng.choice(edges)) if u < 0.4 else float(rng.uniform(-50.0, 50.0)) if u < 0.7
+                else float(rng.uniform(-1e5, 1e5)) if u < 0.85 else float(10.0 ** rng.uniform(-8, 40)))
+
+    for i in range(20000):
+        ts = int(rng.choice([0, 1, 2 ** 63 - 1, -2 ** 63, int(rng.integers(0, 2 ** 62))]))
+        v = [value() for _ in range(11)]
+        m = [abs(value()) if i % 2 else float(rng.uniform(0.0, 1000.0)) for _ in range(4)]
+        pkt = P.Imu(ts, tuple(v[0:3]), tuple(v[3:6]), *v[6:11], tuple(m))
+        want = _imu_frame_reference(ts, v[0:3], v[3:6], *v[6:11], m)
+        assert P.encode_imu(ts, *v, *m) == want, (ts, v, m)
+        assert P.encode_downlink(pkt) == want and pkt.payload() == want[4:-2]
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_imu_encoder_refuses_non_finite_values(bad):
+    for k in range(11):
+        v = [0.0, 0.0, 9.81, 0.1, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0]
+        v[k] = bad
+        pkt = P.Imu(5, tuple(v[0:3]), tuple(v[3:6]), *v[6:11], (400.0,) * 4)
+        with pytest.raises(ValueError) as direct:
+            P.encode_imu(5, *v, 400.0, 400.0, 400.0, 400.0)
+        with pytest.raises(ValueError) as via_packet:
+            P.encode_downlink(pkt)
+        assert str(direct.value) == str(via_packet.value) == f"IMU values must be finite: {pkt}"
+    if not bad > 0.0:
+        # a rotor speed that is NaN or -inf reads as below 1000 rpm: motor byte 0
+        frame = P.encode_imu(5, 0.0, 0.0, 9.81, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+                             bad, 400.0, 0.0, 0.0)
+        assert frame[4 + 32] == 0 and frame[4 + 33] > 0
+
+
 def test_control_ll_scaling_and_clamping():
     c = P.ControlLL(roll_rad=math.radians(51.175), pitch_rad=-math.radians(10.0),
                     yaw_rate_rad_s=math.radians(1000.0), thrust_n=10.0)

@@ -456,44 +456,14 @@ class Imu:
     _S: ClassVar[struct.Struct] = struct.Struct("<q3h3h2hHih6B")
 
     def payload(self) -> bytes:
-        # The HLP encodes one every 10 ms of simulated time: the fast path packs the rounded
-        # counts directly and lets struct refuse a count out of range; only then are they
-        # clamped (the slow path below, which gives the same bytes for in-range values).
-        a0, a1, a2 = self.specific_force_body_m_s2
-        w0, w1, w2 = self.angular_velocity_body_rad_s
+        return self.frame()[4:-2]
+
+    def frame(self) -> bytes:
+        """The whole downlink frame (encode_downlink(imu)), encoded by encode_imu."""
+        (a0, a1, a2), (w0, w1, w2) = self.specific_force_body_m_s2, self.angular_velocity_body_rad_s
         m0, m1, m2, m3 = self.rotor_speed_rad_s
-        roll, pitch, yaw, h, dh = self.roll_rad, self.pitch_rad, self.yaw_rad, self.height_m, self.climb_rate_m_s
-        isfinite = math.isfinite
-        # A finite sum means every term is finite (an inf or NaN term makes it inf or NaN);
-        # only a sum that is not (or overflowed) needs the values one by one.
-        if not isfinite(a0 + a1 + a2 + w0 + w1 + w2 + roll + pitch + yaw + h + dh) and not (
-                isfinite(a0) and isfinite(a1) and isfinite(a2) and isfinite(w0) and isfinite(w1)
-                and isfinite(w2) and isfinite(roll) and isfinite(pitch) and isfinite(yaw)
-                and isfinite(h) and isfinite(dh)):
-            raise ValueError(f"IMU values must be finite: {self}")
-        k_acc, k_w, k_ang = _IMU_K_ACC, _IMU_K_RATE, _IMU_K_ANGLE
-        mb = _telemetry_motor_byte
-        try:
-            return self._S.pack(int(self.timestamp_us), round(a0 * k_acc), round(a1 * k_acc), round(a2 * k_acc),
-                                round(w0 * k_w), round(w1 * k_w), round(w2 * k_w), round(roll * k_ang),
-                                round(pitch * k_ang), round(yaw * k_ang) % 36000, round(h * 1000.0),
-                                round(dh * 1000.0), mb(m0), mb(m1), mb(m2), mb(m3), 0, 0)
-        except struct.error:
-            pass
-        a, w, m = self.specific_force_body_m_s2, self.angular_velocity_body_rad_s, self.rotor_speed_rad_s
-        return self._S.pack(
-            int(self.timestamp_us),
-            _clamp_int(a[0] * k_acc, -32768, 32767), _clamp_int(a[1] * k_acc, -32768, 32767),
-            _clamp_int(a[2] * k_acc, -32768, 32767),
-            _clamp_int(w[0] * k_w, -32768, 32767), _clamp_int(w[1] * k_w, -32768, 32767),
-            _clamp_int(w[2] * k_w, -32768, 32767),
-            _clamp_int(self.roll_rad * k_ang, -32768, 32767),
-            _clamp_int(self.pitch_rad * k_ang, -32768, 32767),
-            round(self.yaw_rad * k_ang) % 36000,
-            _clamp_int(self.height_m * 1000.0, -2 ** 31, 2 ** 31 - 1),
-            _clamp_int(self.climb_rate_m_s * 1000.0, -32768, 32767),
-            _telemetry_motor_byte(m[0]), _telemetry_motor_byte(m[1]),
-            _telemetry_motor_byte(m[2]), _telemetry_motor_byte(m[3]), 0, 0)
+        return encode_imu(self.timestamp_us, a0, a1, a2, w0, w1, w2, self.roll_rad, self.pitch_rad,
+                          self.yaw_rad, self.height_m, self.climb_rate_m_s, m0, m1, m2, m3)
 
     @classmethod
     def decode(cls, buf, off: int, n: int) -> "Imu":
@@ -655,6 +625,8 @@ def encode_uplink(packet: UplinkPacket, ack: bool = False, flag: int = 0) -> byt
 def encode_downlink(packet: DownlinkPacket) -> bytes:
     """One HLP→ground frame."""
     cls = type(packet)
+    if cls is Imu:
+        return packet.frame()
     if DOWNLINK_PACKETS.get(cls.TYPE) is not cls:
         raise TypeError(f"{cls.__name__} is not a downlink packet")
     payload = packet.payload()
@@ -665,6 +637,61 @@ def encode_downlink(packet: DownlinkPacket) -> bytes:
         pre = _DOWNLINK_PREFIX[key] = (DOWNLINK_HEADER + _U8.pack(key[1]) + meta, _rev16(crc16(meta)))
     crc = _crc_hqx(payload.translate(_REV8), pre[1]).to_bytes(2, "big").translate(_REV8)
     return b"".join((pre[0], payload, crc))
+
+
+_IMU_S = Imu._S
+_IMU_PREFIX = DOWNLINK_HEADER + bytes((_IMU_S.size, TYPE_IMU))
+_IMU_REV_CRC_START = _rev16(crc16(bytes((TYPE_IMU,))))
+
+
+def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float,
+               p_rad_s: float, q_rad_s: float, r_rad_s: float, roll_rad: float, pitch_rad: float,
+               yaw_rad: float, height_m: float, climb_rate_m_s: float, m0_rad_s: float,
+               m1_rad_s: float, m2_rad_s: float, m3_rad_s: float) -> bytes:
+    """The IMU downlink frame of these values (Imu's fields in its order: specific force and
+    angular velocity in the body frame, angles, height, climb rate, the four rotor speeds).
+
+    The one IMU encoder: encode_downlink(Imu(...)) and Imu.payload call it, and the HLP calls
+    it straight from its fusion values every 10 ms of simulated time, building no Imu. Same
+    ValueError as ever for a non-finite value. The fast path packs the rounded counts
+    directly and lets struct refuse one out of range; only then are they clamped (which gives
+    the same bytes for in-range values)."""
+    isfinite = math.isfinite
+    # A finite sum means every term is finite (an inf or NaN term makes it inf or NaN);
+    # only a sum that is not (or overflowed) needs the values one by one.
+    if not isfinite(ax_m_s2 + ay_m_s2 + az_m_s2 + p_rad_s + q_rad_s + r_rad_s + roll_rad
+                    + pitch_rad + yaw_rad + height_m + climb_rate_m_s) and not (
+            isfinite(ax_m_s2) and isfinite(ay_m_s2) and isfinite(az_m_s2) and isfinite(p_rad_s)
+            and isfinite(q_rad_s) and isfinite(r_rad_s) and isfinite(roll_rad)
+            and isfinite(pitch_rad) and isfinite(yaw_rad) and isfinite(height_m)
+            and isfinite(climb_rate_m_s)):
+        imu = Imu(timestamp_us, (ax_m_s2, ay_m_s2, az_m_s2), (p_rad_s, q_rad_s, r_rad_s), roll_rad,
+                  pitch_rad, yaw_rad, height_m, climb_rate_m_s,
+                  (m0_rad_s, m1_rad_s, m2_rad_s, m3_rad_s))
+        raise ValueError(f"IMU values must be finite: {imu}")
+    k_acc, k_w, k_ang = _IMU_K_ACC, _IMU_K_RATE, _IMU_K_ANGLE
+    mb = _telemetry_motor_byte
+    try:
+        payload = _IMU_S.pack(
+            int(timestamp_us), round(ax_m_s2 * k_acc), round(ay_m_s2 * k_acc),
+            round(az_m_s2 * k_acc), round(p_rad_s * k_w), round(q_rad_s * k_w),
+            round(r_rad_s * k_w), round(roll_rad * k_ang), round(pitch_rad * k_ang),
+            round(yaw_rad * k_ang) % 36000, round(height_m * 1000.0),
+            round(climb_rate_m_s * 1000.0), mb(m0_rad_s), mb(m1_rad_s), mb(m2_rad_s),
+            mb(m3_rad_s), 0, 0)
+    except struct.error:
+        i16, i32 = (-32768, 32767), (-2 ** 31, 2 ** 31 - 1)
+        payload = _IMU_S.pack(
+            int(timestamp_us), _clamp_int(ax_m_s2 * k_acc, *i16),
+            _clamp_int(ay_m_s2 * k_acc, *i16), _clamp_int(az_m_s2 * k_acc, *i16),
+            _clamp_int(p_rad_s * k_w, *i16), _clamp_int(q_rad_s * k_w, *i16),
+            _clamp_int(r_rad_s * k_w, *i16), _clamp_int(roll_rad * k_ang, *i16),
+            _clamp_int(pitch_rad * k_ang, *i16), round(yaw_rad * k_ang) % 36000,
+            _clamp_int(height_m * 1000.0, *i32), _clamp_int(climb_rate_m_s * 1000.0, *i16),
+            mb(m0_rad_s), mb(m1_rad_s), mb(m2_rad_s), mb(m3_rad_s), 0, 0)
+    # signed as encode_downlink signs every frame, from the type byte's constant reflected CRC
+    crc = _crc_hqx(payload.translate(_REV8), _IMU_REV_CRC_START).to_bytes(2, "big").translate(_REV8)
+    return _IMU_PREFIX + payload + crc
 
 
 def frame_length(packet, direction: str = "downlink") -> int:

@@ -119,7 +119,7 @@ class Hlp:
         # 4. telemetry
         p = self.imu_period_ms
         if p and tick % p == 0:
-            out.append(proto.encode_downlink(self._imu(tick, x, specific_force)))
+            out.append(self._imu_frame(tick, x, specific_force))
         p = self.status_period_ms
         if p and (tick + 20) % p == 0:
             out.append(proto.encode_downlink(self.status(tick)))
@@ -265,13 +265,15 @@ class Hlp:
 
     # ------------------------------------------------------------------ telemetry
 
-    def _imu(self, tick: int, x: np.ndarray, specific_force) -> proto.Imu:
+    def _imu_frame(self, tick: int, x: np.ndarray, specific_force) -> bytes:
+        """The IMU frame of this tick, encoded straight from the LLP's fusion values."""
         sf = specific_force() if callable(specific_force) else specific_force
         roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.llp.fusion_values(x, sf)
         if self.settings.fault_swap_roll_pitch:
             roll, pitch, p, q = pitch, roll, q, p
-        return proto.Imu(self.clock_us(tick), (ax, ay, az), (p, q, r), roll, pitch, yaw, h, climb,
-                         (float(x[13]), float(x[14]), float(x[15]), float(x[16])))
+        m0, m1, m2, m3 = x[13:17].tolist()
+        return proto.encode_imu(self.clock_us(tick), ax, ay, az, p, q, r, roll, pitch, yaw, h,
+                                climb, m0, m1, m2, m3)
 
     def status(self, tick: int) -> proto.Status:
         p = self.parser
