@@ -182,7 +182,7 @@ def test_imu_encoder_matches_the_wire_spec_on_random_and_edge_values():
     # byte for byte the plain reference above, also at the count limits and beyond them.
     rng = np.random.default_rng(7)
     edges = [0.0, -0.0, 5e-324, -5e-324, 0.5, -0.5, 1.5, -2.5, math.pi, -math.pi, 2 * math.pi,
-             1e20, -1e20, 3.4e38, -1e300, 1e300, 104.7, 104.8, 900.0]
+             1e20, -1e20, 3.4e38, -1e300, 1e300, 1.7e308, 104.7, 104.8, 900.0]
     for k in (1.0 / P.G_PER_MG_M_S2, 1.0 / P.RATE_RAD_S_PER_COUNT, 1.0 / P.ANGLE_RAD_PER_COUNT, 1000.0):
         for c in (32767, 32767.5, 32768, -32768, -32768.5, -32769, 35999.5, 36000,
                   2 ** 31 - 1, 2 ** 31, -2 ** 31, -2 ** 31 - 1):
@@ -194,14 +194,23 @@ def test_imu_encoder_matches_the_wire_spec_on_random_and_edge_values():
         return (float(rng.choice(edges)) if u < 0.4 else float(rng.uniform(-50.0, 50.0)) if u < 0.7
                 else float(rng.uniform(-1e5, 1e5)) if u < 0.85 else float(10.0 ** rng.uniform(-8, 40)))
 
+    def outcome(f, *args):
+        # a finite value whose count is no float (1.7e308 m/s²) fails in round(), everywhere
+        try:
+            return f(*args)
+        except OverflowError:
+            return OverflowError
+
     for i in range(20000):
         ts = int(rng.choice([0, 1, 2 ** 63 - 1, -2 ** 63, int(rng.integers(0, 2 ** 62))]))
         v = [value() for _ in range(11)]
         m = [abs(value()) if i % 2 else float(rng.uniform(0.0, 1000.0)) for _ in range(4)]
         pkt = P.Imu(ts, tuple(v[0:3]), tuple(v[3:6]), *v[6:11], tuple(m))
-        want = _imu_frame_reference(ts, v[0:3], v[3:6], *v[6:11], m)
-        assert P.encode_imu(ts, *v, *m) == want, (ts, v, m)
-        assert P.encode_downlink(pkt) == want and pkt.payload() == want[4:-2]
+        want = outcome(_imu_frame_reference, ts, v[0:3], v[3:6], *v[6:11], m)
+        assert outcome(P.encode_imu, ts, *v, *m) == want, (ts, v, m)
+        assert outcome(P.encode_downlink, pkt) == want
+        if want is not OverflowError:
+            assert pkt.payload() == want[4:-2]
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])

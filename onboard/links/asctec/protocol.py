@@ -656,19 +656,6 @@ def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float
     ValueError as ever for a non-finite value. The fast path packs the rounded counts
     directly and lets struct refuse one out of range; only then are they clamped (which gives
     the same bytes for in-range values)."""
-    isfinite = math.isfinite
-    # A finite sum means every term is finite (an inf or NaN term makes it inf or NaN);
-    # only a sum that is not (or overflowed) needs the values one by one.
-    if not isfinite(ax_m_s2 + ay_m_s2 + az_m_s2 + p_rad_s + q_rad_s + r_rad_s + roll_rad
-                    + pitch_rad + yaw_rad + height_m + climb_rate_m_s) and not (
-            isfinite(ax_m_s2) and isfinite(ay_m_s2) and isfinite(az_m_s2) and isfinite(p_rad_s)
-            and isfinite(q_rad_s) and isfinite(r_rad_s) and isfinite(roll_rad)
-            and isfinite(pitch_rad) and isfinite(yaw_rad) and isfinite(height_m)
-            and isfinite(climb_rate_m_s)):
-        imu = Imu(timestamp_us, (ax_m_s2, ay_m_s2, az_m_s2), (p_rad_s, q_rad_s, r_rad_s), roll_rad,
-                  pitch_rad, yaw_rad, height_m, climb_rate_m_s,
-                  (m0_rad_s, m1_rad_s, m2_rad_s, m3_rad_s))
-        raise ValueError(f"IMU values must be finite: {imu}")
     k_acc, k_w, k_ang = _IMU_K_ACC, _IMU_K_RATE, _IMU_K_ANGLE
     mb = _telemetry_motor_byte
     try:
@@ -689,6 +676,19 @@ def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float
             _clamp_int(pitch_rad * k_ang, *i16), round(yaw_rad * k_ang) % 36000,
             _clamp_int(height_m * 1000.0, *i32), _clamp_int(climb_rate_m_s * 1000.0, *i16),
             mb(m0_rad_s), mb(m1_rad_s), mb(m2_rad_s), mb(m3_rad_s), 0, 0)
+    except (ValueError, OverflowError):
+        # round() refuses NaN and infinity: the values are checked only then (a finite value
+        # whose count overflows, or a rotor speed, raises what round raised, as it always did)
+        isfinite = math.isfinite
+        if (isfinite(ax_m_s2) and isfinite(ay_m_s2) and isfinite(az_m_s2) and isfinite(p_rad_s)
+                and isfinite(q_rad_s) and isfinite(r_rad_s) and isfinite(roll_rad)
+                and isfinite(pitch_rad) and isfinite(yaw_rad) and isfinite(height_m)
+                and isfinite(climb_rate_m_s)):
+            raise
+        imu = Imu(timestamp_us, (ax_m_s2, ay_m_s2, az_m_s2), (p_rad_s, q_rad_s, r_rad_s), roll_rad,
+                  pitch_rad, yaw_rad, height_m, climb_rate_m_s,
+                  (m0_rad_s, m1_rad_s, m2_rad_s, m3_rad_s))
+        raise ValueError(f"IMU values must be finite: {imu}") from None
     # signed as encode_downlink signs every frame, from the type byte's constant reflected CRC
     crc = _crc_hqx(payload.translate(_REV8), _IMU_REV_CRC_START).to_bytes(2, "big").translate(_REV8)
     return _IMU_PREFIX + payload + crc
