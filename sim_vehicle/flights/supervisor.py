@@ -88,23 +88,20 @@ def describe_returncode(rc: int | None) -> str:
 
 
 def children_of(pid: int) -> dict[int, str]:
-    """pid → command line of every process whose parent is `pid` (/proc; {} where there is none)."""
-    out = {}
+    """pid → command line of every process whose parent is `pid` ({} where there is none; a
+    zombie's is "")."""
+    import psutil
     try:
-        names = os.listdir("/proc")
-    except OSError:
-        return out
-    for name in names:
-        if not name.isdigit():
-            continue
+        kids = psutil.Process(pid).children()
+    except psutil.NoSuchProcess:
+        return {}
+    out = {}
+    for child in kids:
         try:
-            with open(f"/proc/{name}/stat") as fh:
-                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-            if ppid != pid:
-                continue
-            with open(f"/proc/{name}/cmdline", "rb") as fh:
-                out[int(name)] = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except (OSError, IndexError, ValueError):
+            out[child.pid] = " ".join(child.cmdline())
+        except psutil.ZombieProcess:
+            out[child.pid] = ""
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
             continue
     return out
 
