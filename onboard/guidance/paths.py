@@ -61,20 +61,9 @@ class Path(Protocol):
     def reference(self, t_s: float) -> Reference: ...
 
 
-# (yaw, from_euler(0, 0, yaw)) of the last call: most paths fly a constant yaw, the same
-# float object at every call, whose quaternion a copy gives for less than the numba call.
-# One tuple, replaced whole, so that paths evaluated from several threads never mix entries.
-_last_yaw_quaternion: tuple[float, np.ndarray] = (math.nan, np.full(4, math.nan))
-
-
 def _yaw_reference(t: float, p, v, a, j, yaw: float, yaw_rate: float) -> Reference:
-    global _last_yaw_quaternion
-    cached_yaw, q = _last_yaw_quaternion
-    if yaw is not cached_yaw:
-        q = from_euler(0.0, 0.0, yaw)
-        _last_yaw_quaternion = (yaw, q)
     return Reference(t_s=t, position_m=p, velocity_m_s=v, acceleration_m_s2=a, jerk_m_s3=j,
-                     yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, quaternion=q.copy(),
+                     yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, quaternion=from_euler(0.0, 0.0, yaw),
                      angular_velocity_rad_s=np.array((0.0, 0.0, yaw_rate)))
 
 
