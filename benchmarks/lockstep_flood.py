@@ -59,10 +59,10 @@ def fly(scenario: str, work: Path, flood: bool, pause_s: float = 0.0) -> tuple[d
     out = work / "result.json"
     cmd = [sys.executable, "-m", "sim_vehicle.cli", "fly", scenario, "--processes", "--json", str(out),
            "--work-dir", str(work / "logs"), "--quiet"]
-    err = open(work / "fly.err", "wb")
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
     sent = {"n": 0}
+    with open(work / "fly.err", "wb") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
     th = threading.Thread(target=_flood, args=(proc, sent, pause_s)) if flood else None
     if th is not None:
         th.start()
