@@ -1,28 +1,32 @@
 """How a campaign scales on Dask: 1 vs 2 local workers, and Dask's overhead against a bare loop.
 
     python benchmarks/campaign_scaling.py [--flights 200] [--scenario hinf-quat-path1]
-                                          [--duration-s 40] [--json FILE]
+                                          [--duration-s 40] [--rounds 1] [--batch N] [--json FILE]
 
 Builds a campaign of `--flights` flights of one scenario (a grid over the `seed` replicate,
 so each flight has its own noise and all cost the same) and flies it three ways:
 
-1. **bare loop**: `campaign.fly_row` over the design in this process, nothing else;
+1. **bare loop**: `campaign.fly_row` over the design in one process, nothing else;
 2. **Dask, 1 worker**: the sweep's own path — `campaign.fan_out` on a LocalCluster of one
    single-threaded worker process, rows through the RowWriter into a parquet dataset;
 3. **Dask, 2 workers**: the same with two.
 
-Each Dask time includes starting and stopping the cluster (what a user waits for); the
-cluster start alone is reported beside it. Speed-up = (1 worker) / (2 workers); overhead =
-(1 worker − bare loop) / bare loop. Requirements (issue 14): speed-up ≥ 1.8, overhead ≤ 5 %.
-Beside the wall times it reports CPU seconds — the workers' (flights and Dask's own threads)
-and the client's against the bare loop's — which a shared machine's load disturbs far less:
-the CPU overhead of Dask for the same flights; and the CPU of the threads that flew the
-flights alone (`time.thread_time` around each `fly_row`), which says whether a flight itself
-costs more inside a worker than in a plain process. Every way flies the same rows: the script
-checks that their figures are identical.
+Each way runs in a fresh Python process of its own, and its time ("whole") is that process'
+life, from its start to its exit, as a user waits for it: the interpreter, the imports, the
+numba kernels loaded from their cache by the first flight, and for Dask the cluster's start
+and stop. So all three pay the same fixed costs but Dask's own; nothing is warmed up for one
+way and not for another. Beside it, each way reports its flights alone (from its first
+flight — for Dask, the cluster's first task — to its last row) and its CPU seconds, all
+processes included (the bare loop's process, or the client, its scheduler and the workers):
+the figure the machine's other load disturbs least. Speed-up = (1 worker) / (2 workers);
+overhead = (1 worker − bare loop) / bare loop. Requirements (issue 14): speed-up ≥ 1.8,
+overhead ≤ 5 %. Every way flies the same rows: the script checks that their figures are
+identical.
 
-The machine's load changes all three: run it on an idle machine, or compare the numbers of
-one run only, and read the load average printed with them.
+A shared machine's speed drifts by more than 5 % within minutes, so `--rounds N` flies the
+three ways N times, alternately (bare, 1, 2, bare, 1, 2, ...), and judges each round's
+ratios and their median: a drift between two ways of one round moves one round, not the
+verdict. Read the load average printed with them.
 """
 
 from __future__ import annotations
@@ -32,6 +36,9 @@ import json
 import math
 import os
 import platform
+import resource
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -41,17 +48,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_vehicle.experiments import campaign as cp  # noqa: E402
 
+WAYS = {"bare": 0, "dask1": 1, "dask2": 2}      # way -> Dask workers (0: the bare loop)
 
-def _design(scenario: str, flights: int, duration_s: float | None, tmp: Path):
+
+def write_campaign(scenario: str, flights: int, duration_s: float | None, path: Path) -> Path:
     text = (f'[campaign]\nname = "scaling"\nseed = 1\nbatch_rows = 32\n'
             f'success = {{ rmse_after_capture_m = 0.05 }}\n[factors]\nscenario = ["{scenario}"]\n'
             f'seed = {list(range(1, flights + 1))}\n')
     if duration_s is not None:
         text += f"duration_s = {duration_s!r}\n"
-    path = tmp / "scaling.toml"
     path.write_text(text)
-    camp = cp.load_campaign(path)
-    return camp, cp.expand(camp)
+    return path
 
 
 def _figures(rows: list[dict]) -> list[dict]:
@@ -73,49 +80,96 @@ def timed_fly_row(spec: dict, settings: dict) -> tuple[dict, float]:
     return row, time.thread_time() - c0
 
 
-def bare_loop(design, settings) -> tuple[float, float, list[dict], float]:
-    t0, c0 = time.perf_counter(), time.process_time()
-    out = [timed_fly_row(spec, settings) for spec in design]
-    return (time.perf_counter() - t0, time.process_time() - c0, [r for r, _ in out],
-            sum(c for _, c in out))
+# ---------------------------------------------------------------- one way, in its own process
 
-
-def _warm(design0, settings):
-    def warm():
-        cp.fly_row(design0, settings)     # imports, numba cache load, scenario cache: as the bare loop's warm-up
-    return warm
-
-
-def dask_run(design, settings, workers: int, out: Path, batch: int | None = None) -> dict:
-    """Times of the sweep's path on `workers`: the whole (cluster start and stop included),
-    the cluster start (with each worker's warm-up flight), and the flights alone (from the
-    warmed cluster to the last row)."""
-    started = {}
+def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
+    """Fly the campaign one way in this (fresh) process; its rows and its inner times."""
     t0 = time.perf_counter()
+    camp = cp.load_campaign(toml)
+    design, settings = cp.expand(camp), cp.settings_of(camp)
+    workers = WAYS[way]
+    if workers == 0:
+        t1 = time.perf_counter()
+        out_rows = [timed_fly_row(spec, settings) for spec in design]
+        t_end = time.perf_counter()
+        return {"start_s": t1 - t0, "flights_s": t_end - t1, "stop_s": 0.0,
+                "cpu_flights_s": sum(c for _, c in out_rows), "rows": [r for r, _ in out_rows]}
+    started = {}
     writer = cp.RowWriter(out / "results.parquet", 32)
 
-    def announce(_msg: str) -> None:
-        started["t"] = time.perf_counter()
-    cpu = {}
-
-    def hook(client, phase: str) -> None:
-        # CPU seconds of every worker process (flights + Dask's own threads) and of this client
-        cpu[phase] = (sum(client.run(time.process_time).values()), time.process_time())
-    t_last = t0
-    flight_cpu = 0.0
+    def hook(_client, phase: str) -> None:
+        if phase == "start":            # the cluster is up, the first tasks go now
+            started["t"] = time.perf_counter()
+    t_last, flight_cpu = t0, 0.0
     for _spec, (row, cpu_s) in cp.fan_out(timed_fly_row, design, workers=workers, args=(settings,),
-                                          in_process=False, announce=announce, batch=batch,
-                                          warmup=_warm(design[0], settings), client_hook=hook):
+                                          in_process=False, batch=batch, client_hook=hook):
         writer.add(row)
         flight_cpu += cpu_s
         t_last = time.perf_counter()
     writer.flush()
     t_end = time.perf_counter()
-    return {"wall_s": t_end - t0, "start_s": started["t"] - t0, "flights_s": t_last - started["t"],
-            "stop_s": t_end - t_last,
-            "cpu_workers_s": cpu["end"][0] - cpu["start"][0], "cpu_client_s": cpu["end"][1] - cpu["start"][1],
-            "cpu_flights_s": flight_cpu,
-            "rows": cp.read_results(out).to_pylist()}
+    return {"start_s": started["t"] - t0, "flights_s": t_last - started["t"], "stop_s": t_end - t_last,
+            "cpu_flights_s": flight_cpu, "rows": cp.read_results(out).to_pylist()}
+
+
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def fly_way(way: str, toml: Path, tmp: Path, batch: int | None) -> dict:
+    """run_way in a fresh process: its whole life (wall) and its CPU, every process of the
+    way included (a child's own children — the Dask workers — count once it has reaped them)."""
+    out = tmp / f"{way}-{time.monotonic_ns()}"
+    out.mkdir()
+    result = out / "way.json"
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--way", way, "--campaign", str(toml),
+           "--way-out", str(out), "--way-json", str(result)]
+    if batch is not None:
+        cmd += ["--batch", str(batch)]
+    c0, t0 = _children_cpu_s(), time.perf_counter()
+    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wall, cpu = time.perf_counter() - t0, _children_cpu_s() - c0
+    if proc.returncode != 0:
+        raise SystemExit(f"campaign_scaling: the {way} run failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
+    res = json.loads(result.read_text())
+    res.update(wall_s=wall, cpu_s=cpu)
+    return res
+
+
+def one_round(toml: Path, tmp: Path, batch: int | None) -> tuple[dict, bool]:
+    ways = {way: fly_way(way, toml, tmp, batch) for way in WAYS}
+    rows = {way: _figures(w.pop("rows")) for way, w in ways.items()}
+    same = _same(rows["bare"], rows["dask1"]) and _same(rows["bare"], rows["dask2"])
+    b, d1, d2 = ways["bare"], ways["dask1"], ways["dask2"]
+    return {"bare_loop": b, "dask_1_worker": d1, "dask_2_workers": d2,
+            "speedup_2_vs_1": d1["wall_s"] / d2["wall_s"],
+            "speedup_2_vs_1_flights": d1["flights_s"] / d2["flights_s"],
+            "dask_overhead": (d1["wall_s"] - b["wall_s"]) / b["wall_s"],
+            "dask_overhead_flights": (d1["flights_s"] - b["flights_s"]) / b["flights_s"],
+            "dask_overhead_cpu_1_worker": (d1["cpu_s"] - b["cpu_s"]) / b["cpu_s"],
+            "dask_overhead_cpu_2_workers": (d2["cpu_s"] - b["cpu_s"]) / b["cpu_s"],
+            # the flights' own threads: what one flight costs inside a worker against a plain process
+            "dask_flight_cpu_ratio_1_worker": d1["cpu_flights_s"] / b["cpu_flights_s"],
+            "dask_flight_cpu_ratio_2_workers": d2["cpu_flights_s"] / b["cpu_flights_s"],
+            "loadavg_after": os.getloadavg()}, same
+
+
+RATIOS = ("speedup_2_vs_1", "speedup_2_vs_1_flights", "dask_overhead", "dask_overhead_flights",
+          "dask_overhead_cpu_1_worker", "dask_overhead_cpu_2_workers",
+          "dask_flight_cpu_ratio_1_worker", "dask_flight_cpu_ratio_2_workers")
+
+
+def _print_round(k: int, r: dict) -> None:
+    b, d1, d2 = r["bare_loop"], r["dask_1_worker"], r["dask_2_workers"]
+    print(f"round {k}  (load average {r['loadavg_after'][0]:.1f} after)")
+    print(f"  {'':24} {'whole':>7} {'start':>6} {'flights':>8} {'stop':>5} {'CPU':>7}")
+    for label, w in (("bare loop (1 process)", b), ("Dask, 1 worker", d1), ("Dask, 2 workers", d2)):
+        print(f"  {label:24} {w['wall_s']:7.1f} {w['start_s']:6.1f} {w['flights_s']:8.1f} {w['stop_s']:5.1f} {w['cpu_s']:7.1f}")
+    print(f"  Dask overhead {100 * r['dask_overhead']:+.1f} % whole, {100 * r['dask_overhead_flights']:+.1f} % flights "
+          f"only, {100 * r['dask_overhead_cpu_1_worker']:+.1f} % CPU; speed-up 2 vs 1 worker "
+          f"{r['speedup_2_vs_1']:.2f}x whole, {r['speedup_2_vs_1_flights']:.2f}x flights only; a flight's own "
+          f"thread in a worker x{r['dask_flight_cpu_ratio_1_worker']:.3f} / x{r['dask_flight_cpu_ratio_2_workers']:.3f}")
 
 
 def main(argv=None) -> int:
@@ -123,60 +177,49 @@ def main(argv=None) -> int:
     ap.add_argument("--flights", type=int, default=200)
     ap.add_argument("--scenario", default="hinf-quat-path1")
     ap.add_argument("--duration-s", type=float, default=None, help="override the scenario's length")
+    ap.add_argument("--rounds", type=int, default=1, help="fly the three ways this many times, alternately")
     ap.add_argument("--json", default=None, metavar="FILE")
     ap.add_argument("--batch", type=int, default=None, metavar="N",
                     help="flights per Dask task (default: the sweep's choice, campaign.task_batch)")
+    # one way in this process (what the rounds start)
+    ap.add_argument("--way", choices=sorted(WAYS), help=argparse.SUPPRESS)
+    ap.add_argument("--campaign", help=argparse.SUPPRESS)
+    ap.add_argument("--way-out", help=argparse.SUPPRESS)
+    ap.add_argument("--way-json", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.way:
+        res = run_way(args.way, Path(args.campaign), Path(args.way_out), args.batch)
+        Path(args.way_json).write_text(json.dumps(res))
+        return 0
+    rounds, same = [], True
+    load0 = os.getloadavg()
+    when = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
+    print(f"campaign scaling — {args.flights} flights of {args.scenario}"
+          f"{'' if args.duration_s is None else f' ({args.duration_s:g} s)'}, {os.cpu_count()} CPUs, "
+          f"flights per task {args.batch or cp.task_batch(args.flights, 1)} (1 worker) / "
+          f"{args.batch or cp.task_batch(args.flights, 2)} (2), {args.rounds} round(s), "
+          f"load average {load0[0]:.1f} before ({when} UTC); seconds, each way a fresh process", flush=True)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        camp, design = _design(args.scenario, args.flights, args.duration_s, tmp)
-        settings = cp.settings_of(camp)
-        cp.fly_row(design[0], settings)          # numba compile / cache load, scenario cache: not timed
-        load0 = os.getloadavg()
-        t_bare, cpu_bare, rows_bare, cpu_bare_flights = bare_loop(design, settings)
-        d1 = dask_run(design, settings, 1, tmp / "w1", args.batch)
-        d2 = dask_run(design, settings, 2, tmp / "w2", args.batch)
-        load1 = os.getloadavg()
-    same = _same(_figures(rows_bare), _figures(d1.pop("rows"))) and _same(_figures(rows_bare), _figures(d2.pop("rows")))
+        toml = write_campaign(args.scenario, args.flights, args.duration_s, tmp / "scaling.toml")
+        for k in range(1, args.rounds + 1):
+            r, ok = one_round(toml, tmp, args.batch)
+            same = same and ok
+            rounds.append(r)
+            _print_round(k, r)
+    med = {key: statistics.median(r[key] for r in rounds) for key in RATIOS}
     res = {"python": platform.python_version(), "cpus": os.cpu_count(), "flights": args.flights,
            "scenario": args.scenario, "duration_s": args.duration_s,
            "flights_per_task": {str(w): args.batch or cp.task_batch(args.flights, w) for w in (1, 2)},
-           "when_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
-           "loadavg_before": load0, "loadavg_after": load1,
-           "bare_loop_s": t_bare, "dask_1_worker": d1, "dask_2_workers": d2,
-           "speedup_2_vs_1": d1["wall_s"] / d2["wall_s"],
-           "speedup_2_vs_1_flights": d1["flights_s"] / d2["flights_s"],
-           "dask_overhead": (d1["wall_s"] - t_bare) / t_bare,
-           "dask_overhead_flights": (d1["flights_s"] - t_bare) / t_bare,
-           "bare_loop_cpu_s": cpu_bare,
-           # CPU time is what the machine's other load disturbs least: Dask's overhead as the CPU
-           # its workers and client spent beyond the bare loop's, for the same flights
-           "dask_overhead_cpu_1_worker": (d1["cpu_workers_s"] + d1["cpu_client_s"] - cpu_bare) / cpu_bare,
-           "dask_overhead_cpu_2_workers": (d2["cpu_workers_s"] + d2["cpu_client_s"] - cpu_bare) / cpu_bare,
-           # the flights' own threads: what one flight costs inside a worker against a plain process
-           "bare_loop_cpu_flights_s": cpu_bare_flights,
-           "dask_flight_cpu_ratio_1_worker": d1["cpu_flights_s"] / cpu_bare_flights,
-           "dask_flight_cpu_ratio_2_workers": d2["cpu_flights_s"] / cpu_bare_flights,
+           "when_utc": when, "loadavg_before": load0, "loadavg_after": os.getloadavg(),
+           "rounds": rounds, **med,
+           "bare_loop_s": statistics.median(r["bare_loop"]["wall_s"] for r in rounds),
            "rows_identical": same}
-    print(f"campaign scaling — {args.flights} flights of {args.scenario}"
-          f"{'' if args.duration_s is None else f' ({args.duration_s:g} s)'}, {os.cpu_count()} CPUs, "
-          f"flights per task {res['flights_per_task']['1']} (1 worker) / {res['flights_per_task']['2']} (2), "
-          f"load average {load0[0]:.1f} before, {load1[0]:.1f} after ({res['when_utc']} UTC)")
-    print(f"{'':24} {'whole':>8} {'start':>7} {'flights':>8} {'stop':>6}")
-    print(f"{'bare loop (1 process)':24} {t_bare:8.1f} {'':>7} {t_bare:8.1f}")
-    for label, d in (("Dask, 1 worker", d1), ("Dask, 2 workers", d2)):
-        print(f"{label:24} {d['wall_s']:8.1f} {d['start_s']:7.1f} {d['flights_s']:8.1f} {d['stop_s']:6.1f}")
-    print(f"Dask overhead vs the bare loop: {100 * res['dask_overhead']:+.1f} % whole, "
-          f"{100 * res['dask_overhead_flights']:+.1f} % flights only (requirement ≤ 5 %)")
-    print(f"CPU: bare loop {cpu_bare:.1f} s; Dask 1 worker {d1['cpu_workers_s']:.1f} s workers + {d1['cpu_client_s']:.1f} s client "
-          f"({100 * res['dask_overhead_cpu_1_worker']:+.1f} %); 2 workers {d2['cpu_workers_s']:.1f} s + {d2['cpu_client_s']:.1f} s "
-          f"({100 * res['dask_overhead_cpu_2_workers']:+.1f} %)")
-    print(f"CPU of the flights' own threads: bare loop {cpu_bare_flights:.1f} s; in a worker "
-          f"{d1['cpu_flights_s']:.1f} s (x{res['dask_flight_cpu_ratio_1_worker']:.3f}, 1 worker), "
-          f"{d2['cpu_flights_s']:.1f} s (x{res['dask_flight_cpu_ratio_2_workers']:.3f}, 2 workers)")
-    print(f"speed-up 2 vs 1 worker: {res['speedup_2_vs_1']:.2f} x whole, {res['speedup_2_vs_1_flights']:.2f} x "
-          f"flights only (requirement ≥ 1.8)")
-    print(f"rows identical in all three: {same}")
+    print(f"median of {len(rounds)} round(s): Dask overhead vs the bare loop {100 * med['dask_overhead']:+.1f} % whole, "
+          f"{100 * med['dask_overhead_flights']:+.1f} % flights only, {100 * med['dask_overhead_cpu_1_worker']:+.1f} % "
+          f"CPU (requirement ≤ 5 %); speed-up 2 vs 1 worker {med['speedup_2_vs_1']:.2f}x whole, "
+          f"{med['speedup_2_vs_1_flights']:.2f}x flights only (requirement ≥ 1.8)")
+    print(f"rows identical in all three, every round: {same}")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
     return 0 if same else 1
