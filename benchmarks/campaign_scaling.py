@@ -97,12 +97,11 @@ def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
     started = {}
     writer = cp.RowWriter(out / "results.parquet", 32)
 
-    def hook(_client, phase: str) -> None:
-        if phase == "start":            # the cluster is up, the first tasks go now
-            started["t"] = time.perf_counter()
+    def announce(_text: str) -> None:       # the cluster is up, the first tasks go now
+        started["t"] = time.perf_counter()
     t_last, flight_cpu = t0, 0.0
     for _spec, (row, cpu_s) in cp.fan_out(timed_fly_row, design, workers=workers, args=(settings,),
-                                          in_process=False, batch=batch, client_hook=hook):
+                                          in_process=False, batch=batch, announce=announce):
         writer.add(row)
         flight_cpu += cpu_s
         t_last = time.perf_counter()

@@ -450,17 +450,17 @@ def _run_batch(func, batch: list, *args) -> list:
 
 def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None, args: tuple = (),
             window: int | None = None, on_error=None, announce=None, in_process: bool | None = None,
-            warmup=None, client_hook=None, batch: int | None = 1):
+            batch: int | None = 1):
     """Yield (item, func(item, *args)) as the flights finish, on Dask: the cluster at
     `scheduler`, else a LocalCluster of `workers` single-threaded processes; workers == 1
     with no scheduler: in this process, in order. At most `window` tasks are submitted at a
     time (default 4 per worker thread). A task that fails on the cluster (e.g. its worker
     was lost more often than the scheduler's allowed-failures) yields on_error(item, exc).
-    `in_process=False` starts a LocalCluster even for one worker, `warmup()` runs on every
-    worker before the first task, and `client_hook(client, "start" | "end")` is called before
-    the first task and after the last result (benchmarks/campaign_scaling.py). `batch`:
-    items per task (None: task_batch's choice for the cluster); the items of a task come
-    out together when it finishes, and a task that fails yields on_error for each."""
+    `in_process=False` starts a LocalCluster even for one worker
+    (benchmarks/campaign_scaling.py); `announce(text)` says which cluster, once it is up and
+    before the first task. `batch`: items per task (None: task_batch's choice for the
+    cluster); the items of a task come out together when it finishes, and a task that fails
+    yields on_error for each."""
     if not items:
         return
     if in_process is None:
@@ -489,8 +489,6 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
     else:
         client = Client(scheduler)
     try:
-        if warmup is not None:
-            client.run(warmup)
         info = client.scheduler_info()
         threads = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()) or max(workers, 1)
         if announce is not None:
@@ -518,8 +516,6 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             pending[fut.key] = chunk
             ac.add(fut)
             return True
-        if client_hook is not None:
-            client_hook(client, "start")
         for _ in range(window):
             if not submit_next():
                 break
@@ -536,8 +532,6 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             for item, res in zip(chunk, results):
                 yield item, res
             submit_next()
-        if client_hook is not None:
-            client_hook(client, "end")
     finally:
         client.close()
         if cluster is not None:
