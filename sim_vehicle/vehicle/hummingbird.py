@@ -26,14 +26,6 @@ from sim_vehicle.vehicle.plant import Disturbances, Plant
 TICK_S = 0.001
 
 
-def _tick_floor(t_s: float) -> int:
-    return int(math.floor(t_s * 1000.0 + 1e-6))
-
-
-def _tick_ceil(t_s: float) -> int:
-    return int(math.ceil(t_s * 1000.0 - 1e-6))
-
-
 class SimulatedHummingbird:
     def __init__(self, airframe_truth: Airframe, x0, *, disturbances: Disturbances | None = None,
                  firmware_settings: FirmwareSettings | None = None, seed: int = 0,
@@ -56,6 +48,7 @@ class SimulatedHummingbird:
         self._x = self.plant.x_view
         self._specific_force = functools.partial(self.plant.specific_force_body_m_s2, np.empty(3))
         self._rotor_cmd = self.board.rotor_command_rad_s
+        self._step, self._advance = self.board.step, self.plant.advance
         # next_event_s() is asked several times per runner event while nothing changed; the
         # firmware's next event moves only when it runs (advance_to) or gets input (receive).
         self._next_event_s: float | None = None
@@ -66,29 +59,33 @@ class SimulatedHummingbird:
         """Uplink bytes that arrive at the HLP at t_s (parsed at the first tick ≥ t_s not yet run)."""
         if data:
             self._next_event_s = None
-            self.board.receive(data, max(_tick_ceil(t_s), self._tick))
+            tick = int(math.ceil(t_s * 1000.0 - 1e-6))     # the first tick at or after t_s (to 1 ns)
+            self.board.receive(data, tick if tick > self._tick else self._tick)
 
     def advance_to(self, t_s: float) -> list[tuple[float, bytes]]:
         """Run plant and firmware up to t_s; returns (emission time, bytes) of the downlink."""
-        target = _tick_floor(t_s)
+        target = int(math.floor(t_s * 1000.0 + 1e-6))   # the last tick at or before t_s (to 1 ns)
         k = self._tick
         out = []
         if k >= target:
             return out
-        self._next_event_s = None
-        plant, board = self.plant, self.board
+        step, advance = self._step, self._advance
         x, sf, rotor_cmd = self._x, self._specific_force, self._rotor_cmd
         # Called at every event of a run (the hot path): one board.step (mainloop + next
         # event) and one plant call per firmware event.
-        while k < target:
-            data, nxt = board.step(k, x, sf)
+        while True:
+            data, nxt = step(k, x, sf)
             if data:
                 out.append((k * TICK_S, data))
-            if nxt > target:
-                nxt = target
-            plant.advance(nxt - k, rotor_cmd)
+            if nxt >= target:
+                advance(target - k, rotor_cmd)
+                self._tick = target
+                # next_event_s: the step's next event when it is after target and less than
+                # 1000 ticks after k (then the board's answer at target, see next_event_tick)
+                self._next_event_s = nxt * TICK_S if nxt > target and nxt - k < 1000 else None
+                return out
+            advance(nxt - k, rotor_cmd)
             k = self._tick = nxt
-        return out
 
     def next_event_s(self) -> float:
         """The first tick after the pending one (at t_s, which always runs) at which the

@@ -8,14 +8,15 @@ call while the rotor command is constant. While the LLP's own controller (CONTRO
 emergency) or a stick timer runs, that is the very next tick.
 
 `step(tick, ...)` is update + next_event_tick for such runners. It also knows when a
-mainloop has nothing to do: after a full mainloop with the LLP flying direct motor
-commands, every tick before next_event_tick would only re-apply the same motor bytes and
-advance the LLP's motors-on clock (the HLP changes nothing before its next_event_tick
-without new input; direct mode runs no controller, timer, sensor read or random draw). A
-runner stopped at such a tick for another reason (a Vicon frame, a control instant) gets
-just the clock advance there — the same outcome as the full mainloop, at a fraction of
-the cost. Uplink bytes (receive) end that at the tick they are parsed at, a direct
-update() at once, until the next full mainloop.
+mainloop has nothing to change: after a full mainloop with the LLP flying direct motor
+commands, every tick before the HLP's next_change_tick (a motor sequence, the command
+timeout, bytes to parse) would only re-apply the same motor bytes, send the telemetry due
+and advance the LLP's motors-on clock (direct mode runs no controller, timer, sensor read or
+random draw; the telemetry changes nothing the mainloop reads). At such a tick — a
+telemetry tick, or one a runner stopped at for another reason (a Vicon frame, a control
+instant) — step runs just the telemetry and the clock: the same outcome as the full
+mainloop, at a fraction of the cost. Uplink bytes (receive) end that at the tick they are
+parsed at, a direct update() at once, until the next full mainloop.
 """
 
 from __future__ import annotations
@@ -42,11 +43,11 @@ class AutopilotBoard:
                        motors_on=airborne, boot_height_m=boot_height_m)
         self.hlp = Hlp(airframe, self.llp, self.settings.hlp, in_control=airborne,
                        hover_command=airborne)
-        self._steady_until = 0       # ticks before this one only count time (see step)
-        # next_event_tick(tick) of the last such call (a runner asks it before the step at
-        # that tick too); valid until the state changes (a mainloop or received bytes)
-        self._memo_tick = -1
-        self._memo_next = 0
+        self._steady_until = 0       # ticks before this one run only telemetry and the clock (step)
+        # The next event without the 1000-tick bound (see next_event_tick), the same for every
+        # tick from _next_from up to it until the state changes (a mainloop, received bytes).
+        self._next_from = 0
+        self._next_tick = -1         # -1: to be computed
         if airborne:
             # the hover command must reach the LLP before the plant's first step
             self.hlp._write_llp_command(0)
@@ -62,12 +63,12 @@ class AutopilotBoard:
         # change: the HLP leaves bytes of a later tick pending)
         if tick < self._steady_until:
             self._steady_until = tick
-        self._memo_tick = -1
+        self._next_tick = -1
 
     def update(self, tick: int, x: np.ndarray, specific_force) -> bytes:
         """The full mainloop of `tick` (HLP, then LLP); returns the downlink bytes."""
         self._steady_until = 0
-        self._memo_tick = -1
+        self._next_tick = -1
         out = self.hlp.update(tick, x, specific_force)
         self.llp.update(tick, self.hlp.command, x, specific_force)
         return out
@@ -75,20 +76,39 @@ class AutopilotBoard:
     def step(self, tick: int, x: np.ndarray, specific_force) -> tuple[bytes, int]:
         """update(tick) and next_event_tick(tick) in one call (see the module docstring)."""
         if tick < self._steady_until:
-            self.llp.count_tick(tick)        # all the mainloop would do at this tick
-            return b"", self.next_event_tick(tick)
+            self.llp.count_tick(tick)        # all the LLP's mainloop would do at this tick
+            m = self._next_tick
+            if self._next_from < tick < m:   # no event at this tick: nothing to send
+                return b"", (m if m - tick <= 1000 else tick + 1000)
+            return self.hlp.telemetry(tick, x, specific_force, []), self.next_event_tick(tick)
         out = self.update(tick, x, specific_force)
         nxt = self.next_event_tick(tick)
         if self.llp.mode == _DIRECT:
-            self._steady_until = nxt
+            self._steady_until = self.hlp.next_change_tick(tick)
         return out, nxt
 
     def next_event_tick(self, tick: int) -> int:
-        if tick == self._memo_tick:
-            return self._memo_next
-        nxt = tick + 1 if self.llp.needs_tick else self.hlp.next_event_tick(tick)
-        self._memo_tick, self._memo_next = tick, nxt
-        return nxt
+        """The first tick after `tick` at which the board may change its rotor command or
+        emit something. Until the state changes (a mainloop, received bytes), every tick t
+        with k <= t < next_event_tick(k) < k + 1000 has the same answer as k."""
+        m = self._next_tick
+        if not self._next_from <= tick < m:
+            if tick < self._steady_until:
+                # direct mode: the HLP's next change is known (step), so only telemetry
+                m = self.hlp.next_telemetry_tick(tick)
+                if m > self._steady_until:
+                    m = self._steady_until
+            elif self.llp.needs_tick:
+                m = tick + 1
+            else:
+                hlp = self.hlp
+                m = hlp.next_change_tick(tick)
+                k = hlp.next_telemetry_tick(tick)
+                if k < m:
+                    m = k
+            self._next_from, self._next_tick = tick, m
+        # at least once a second (the HLP's idle mainloop)
+        return m if m - tick <= 1000 else tick + 1000
 
     def counters(self) -> dict[str, int]:
         h, l, p = self.hlp, self.llp, self.hlp.parser

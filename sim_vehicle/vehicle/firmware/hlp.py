@@ -30,6 +30,7 @@ _RAD_S_TO_RPM = proto.RPM_PER_RAD_S
 _STARTING, _STOPPING = proto.MotorState.STARTING, proto.MotorState.STOPPING
 _RUNNING, _OFF = proto.MotorState.RUNNING, proto.MotorState.OFF
 _SRC_THRUST_TORQUE, _SRC_CONTROL_LL = proto.ControlSource.THRUST_TORQUE, proto.ControlSource.CONTROL_LL
+NEVER = 1 << 62          # "no such tick" of the next-tick rules (an int, compared with ticks)
 
 
 class Hlp:
@@ -116,7 +117,12 @@ class Hlp:
                 self.command_timeouts += 1
         # 3. motor sequence / normal operation -> LLP command
         self._write_llp_command(tick)
-        # 4. telemetry
+        return self.telemetry(tick, x, specific_force, out)
+
+    def telemetry(self, tick: int, x: np.ndarray, specific_force, out: list[bytes]) -> bytes:
+        """Step 4 of the mainloop: the frames due at `tick` after `out` (the mainloop's ACKs),
+        as sent. Changes nothing the mainloop reads, so it is also the whole HLP mainloop of a
+        tick before next_change_tick (AutopilotBoard.step)."""
         p = self.imu_period_ms
         if p and tick % p == 0:
             out.append(self._imu_frame(tick, x, specific_force))
@@ -139,20 +145,34 @@ class Hlp:
         self.frames_corrupted += 1
         return frame[:-2] + bytes((frame[-2] ^ 0xFF,)) + frame[-1:]
 
-    def next_event_tick(self, tick: int) -> int:
-        """The first tick after `tick` at which this HLP may change anything.
+    # The next-tick rules below hold their answer for every tick from `tick` up to it (each
+    # term is a fixed tick or tick + 1): AutopilotBoard keeps them until the state changes.
+    # Called on every event of a simulation (the hot path): plain comparisons, no min()/max().
 
-        Called on every event of a simulation (the hot path): no temporaries, no calls —
-        plain comparisons instead of min()/max()."""
+    def next_change_tick(self, tick: int) -> int:
+        """The first tick after `tick` at which this HLP's mainloop may change its state or
+        its LLP command (motor sequence, command timeout, bytes to parse); NEVER if none."""
         ms = self.motor_state
         if ms == _STARTING or ms == _STOPPING:
             return tick + 1
-        nxt = tick + 1000
-        p = self.imu_period_ms
-        if p:
-            k = (tick // p + 1) * p
+        nxt = NEVER
+        if self.in_control:
+            nxt = self._last_control_tick + self._timeout_ticks + 1
+            if nxt <= tick:
+                nxt = tick + 1
+        for k, _ in self._pending:
+            if k <= tick:
+                k = tick + 1
             if k < nxt:
                 nxt = k
+        return nxt
+
+    def next_telemetry_tick(self, tick: int) -> int:
+        """The first tick after `tick` at which telemetry is due; NEVER if none."""
+        nxt = NEVER
+        p = self.imu_period_ms
+        if p:
+            nxt = (tick // p + 1) * p
         p = self.status_period_ms
         if p:
             k = ((tick + 20) // p + 1) * p - 20    # smallest k > tick with (k + 20) % p == 0
@@ -161,17 +181,6 @@ class Hlp:
         p = self.timesync_period_ms
         if p:
             k = (tick // p + 1) * p
-            if k < nxt:
-                nxt = k
-        if self.in_control:
-            k = self._last_control_tick + self._timeout_ticks + 1
-            if k <= tick:
-                k = tick + 1
-            if k < nxt:
-                nxt = k
-        for k, _ in self._pending:
-            if k <= tick:
-                k = tick + 1
             if k < nxt:
                 nxt = k
         return nxt

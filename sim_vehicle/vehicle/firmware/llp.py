@@ -147,6 +147,10 @@ def _f64(v) -> np.ndarray:
     return np.asarray(v, dtype=np.float64)
 
 
+# The rotor speed of each motor byte as update() computes it (the same operations, so the
+# same floats), looked up instead of computed at every control packet.
+_BYTE_RAD_S = {b: proto.rpm_from_motor_byte(b) * RPM_TO_RAD_S for b in range(256)}
+
 _ATTITUDE, _EMERGENCY, _DIRECT = LlpMode.ATTITUDE, LlpMode.EMERGENCY, LlpMode.DIRECT
 _KIND_DIRECT = CommandKind.DIRECT
 
@@ -194,7 +198,8 @@ class Llp:
         # command holds these speeds unless it is None (exact speeds, or bytes not in a tuple).
         self._direct_bytes: tuple | None = None
         self._direct_speeds = np.zeros(4)
-        # Fusion work buffers; the constants follow self.sensors (rebuilt if it is replaced).
+        # Fusion work buffers; the constants follow self.sensors (rebuilt if it is replaced;
+        # the boot height is fixed).
         # The noise is drawn _NOISE_ROWS samples at a time, a row per sample: the Generator
         # fills an array in order, so the samples see the same variates as with 11 draws
         # each, for one Generator call per block (the fusion is the Generator's only user).
@@ -214,7 +219,7 @@ class Llp:
     def fusion_values(self, x: np.ndarray, specific_force_body_m_s2) -> list[float]:
         """`fusion` as a flat list: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb."""
         c = self._fusion_c
-        if self._fusion_c_for != (self.sensors, self._boot_height_m):
+        if self._fusion_c_for is not self.sensors:
             self._fusion_constants()
         row = self._noise_row
         if row == _NOISE_ROWS:
@@ -235,7 +240,7 @@ class Llp:
             sn.angle_noise_rad, sn.gyro_noise_rad_s, sn.accel_noise_m_s2
         c[_C_BOOT_HEIGHT], c[_C_HEIGHT_BIAS] = self._boot_height_m, sn.height_bias_m
         c[_C_HEIGHT_NOISE], c[_C_CLIMB_NOISE] = sn.height_noise_m, sn.climb_rate_noise_m_s
-        self._fusion_c_for = (sn, self._boot_height_m)
+        self._fusion_c_for = sn
 
     # ------------------------------------------------------------------ status
 
@@ -300,7 +305,8 @@ class Llp:
                 if b is not self._direct_bytes:      # same tuple: same bytes
                     speeds = self._direct_speeds
                     for i in range(4):
-                        speeds[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S
+                        w = _BYTE_RAD_S.get(b[i])
+                        speeds[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S if w is None else w
                     self._direct_bytes = b if type(b) is tuple else None
                 self.rotor_command_rad_s[:] = self._direct_speeds
             self._last_flying_command = True
