@@ -137,6 +137,28 @@ def _fusion_kernel(x, sf, noise, row, c, out):
     out[10] = x[5] + c[_C_CLIMB_NOISE] * n[10]
 
 
+# Attitude-controller constants of _attitude_torque, in this order (Llp.__init__ builds them).
+_K_P, _K_D, _K_JX, _K_JY, _K_JZ = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def _attitude_torque(f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau):
+    """The attitude controller's torque into tau (3,) from the fusion values f (as
+    _fusion_kernel writes them): PD on roll and pitch, P on yaw rate."""
+    kp, kd = k[_K_P], k[_K_D]
+    tau[0] = k[_K_JX] * (kp * (roll_d - f[0]) - kd * f[3])
+    tau[1] = k[_K_JY] * (kp * (pitch_d - f[1]) - kd * f[4])
+    tau[2] = k[_K_JZ] * yaw_rate_gain * (yaw_rate_d - f[5])
+
+
+@njit(cache=True)
+def _fusion_torque(x, sf, noise, row, c, f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau):
+    """A fusion sample into f and the attitude controller's torque on it into tau: the
+    LLP's every tick in attitude mode, one call."""
+    _fusion_kernel(x, sf, noise, row, c, f)
+    _attitude_torque(f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau)
+
+
 _FLOAT64 = np.dtype(np.float64)
 
 
@@ -188,10 +210,10 @@ class Llp:
         self.emergencies = 0
         self.touchdowns = 0
         wn, zeta = s.attitude_natural_frequency_rad_s, s.attitude_damping
-        self._kp = wn * wn
-        self._kd = 2.0 * zeta * wn
         j = airframe.inertia_kg_m2
-        self._jx, self._jy, self._jz = float(j[0]), float(j[1]), float(j[2])
+        k = self._attitude_k = np.empty(5)
+        k[_K_P], k[_K_D] = wn * wn, 2.0 * zeta * wn
+        k[_K_JX], k[_K_JY], k[_K_JZ] = float(j[0]), float(j[1]), float(j[2])
         self._torque = np.zeros(3)
         # Direct motor bytes -> rotor speeds, converted once per command tuple (the HLP hands
         # the same tuple every tick until the next control packet). In DIRECT mode the rotor
@@ -218,7 +240,14 @@ class Llp:
 
     def fusion_values(self, x: np.ndarray, specific_force_body_m_s2) -> list[float]:
         """`fusion` as a flat list: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb."""
-        c = self._fusion_c
+        row = self._next_noise_row()
+        out = self._fusion_out
+        _fusion_kernel(_f64(x), _f64(specific_force_body_m_s2), self._noise, row, self._fusion_c, out)
+        return out.tolist()
+
+    def _next_noise_row(self) -> int:
+        """The noise row of the next fusion sample (a new block drawn when all are used),
+        with the constants up to date."""
         if self._fusion_c_for is not self.sensors:
             self._fusion_constants()
         row = self._noise_row
@@ -226,9 +255,7 @@ class Llp:
             self._rng.standard_normal(out=self._noise)
             row = 0
         self._noise_row = row + 1
-        out = self._fusion_out
-        _fusion_kernel(_f64(x), _f64(specific_force_body_m_s2), self._noise, row, c, out)
-        return out.tolist()
+        return row
 
     def _fusion_constants(self) -> None:
         sn = self.sensors
@@ -314,8 +341,8 @@ class Llp:
         flying_cmd = cmd.enabled and cmd.thrust_counts > s.stick_thrust_min_counts   # (not DIRECT here)
         if cmd.enabled and flying_cmd:
             self._enter(LlpMode.ATTITUDE)
-            fs = self.fusion(x, specific_force() if callable(specific_force) else specific_force)
-            self._attitude_control(fs, cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rad_s, cmd.thrust_n)
+            self._attitude_control(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rad_s, cmd.thrust_n,
+                                   x, specific_force)
             self._last_flying_command = True
             return
         if cmd.enabled:
@@ -392,14 +419,19 @@ class Llp:
 
     # ------------------------------------------------------------------ controllers
 
-    def _attitude_control(self, fs: FusionSample, roll_d: float, pitch_d: float,
-                          yaw_rate_d: float, thrust_n: float) -> None:
-        kp, kd = self._kp, self._kd
-        p, q, r = fs.rates
+    def _attitude_control(self, roll_d: float, pitch_d: float, yaw_rate_d: float, thrust_n: float,
+                          x: np.ndarray | None = None, specific_force=None) -> None:
+        """The attitude controller on a new fusion sample of x (when given) or on the last
+        one, mixed into the rotor command."""
         tau = self._torque
-        tau[0] = self._jx * (kp * (roll_d - fs.roll) - kd * p)
-        tau[1] = self._jy * (kp * (pitch_d - fs.pitch) - kd * q)
-        tau[2] = self._jz * self.settings.yaw_rate_gain_1_s * (yaw_rate_d - r)
+        yaw_gain = self.settings.yaw_rate_gain_1_s
+        if x is None:
+            _attitude_torque(self._fusion_out, roll_d, pitch_d, yaw_rate_d, yaw_gain, self._attitude_k, tau)
+        else:
+            sf = specific_force() if callable(specific_force) else specific_force
+            row = self._next_noise_row()
+            _fusion_torque(_f64(x), _f64(sf), self._noise, row, self._fusion_c, self._fusion_out,
+                           roll_d, pitch_d, yaw_rate_d, yaw_gain, self._attitude_k, tau)
         self._mixer.mix(thrust_n, tau, self.rotor_command_rad_s)
 
     def _emergency(self, tick: int, x: np.ndarray, specific_force) -> None:
@@ -432,7 +464,7 @@ class Llp:
         acc = af.gravity_m_s2 + s.climb_rate_gain_1_s * err + s.climb_rate_integral_gain_1_s2 * self._climb_integral
         tilt = max(math.cos(fs.roll) * math.cos(fs.pitch), 0.5)
         thrust = max(af.mass_kg * acc / tilt, 0.0)
-        self._attitude_control(fs, 0.0, 0.0, 0.0, thrust)
+        self._attitude_control(0.0, 0.0, 0.0, thrust)        # on fs
         # touchdown: not moving vertically while asking for clearly less than the thrust
         # that held the vehicle (on the ground the climb-rate error pulls the thrust down)
         if abs(fs.climb_rate_m_s) < s.touchdown_speed_m_s and \
