@@ -44,11 +44,10 @@ class SimulatedHummingbird:
         self._tick = 0
         # What advance_to hands the firmware and the plant at every event: the live state
         # view, the specific force (computed on demand, into one reused buffer) and the
-        # LLP's rotor command (updated in place).
-        self._x = self.plant.x_view
-        self._specific_force = functools.partial(self.plant.specific_force_body_m_s2, np.empty(3))
-        self._rotor_cmd = self.board.rotor_command_rad_s
-        self._step, self._advance = self.board.step, self.plant.advance
+        # LLP's rotor command (updated in place); with the two calls, in one tuple.
+        self._event_args = (self.board.step, self.plant.advance, self.plant.x_view,
+                            functools.partial(self.plant.specific_force_body_m_s2, np.empty(3)),
+                            self.board.rotor_command_rad_s)
         # next_event_s() is asked several times per runner event while nothing changed; the
         # firmware's next event moves only when it runs (advance_to) or gets input (receive).
         self._next_event_s: float | None = None
@@ -69,8 +68,7 @@ class SimulatedHummingbird:
         out = []
         if k >= target:
             return out
-        step, advance = self._step, self._advance
-        x, sf, rotor_cmd = self._x, self._specific_force, self._rotor_cmd
+        step, advance, x, sf, rotor_cmd = self._event_args
         # Called at every event of a run (the hot path): one board.step (mainloop + next
         # event) and one plant call per firmware event.
         while True:

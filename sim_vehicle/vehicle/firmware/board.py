@@ -63,7 +63,10 @@ class AutopilotBoard:
         # change: the HLP leaves bytes of a later tick pending)
         if tick < self._steady_until:
             self._steady_until = tick
-        self._next_tick = -1
+        # the bytes' tick is one more term of the next event (kept from _next_from on)
+        k = tick if tick > self._next_from else self._next_from + 1
+        if k < self._next_tick:
+            self._next_tick = k
 
     def update(self, tick: int, x: np.ndarray, specific_force) -> bytes:
         """The full mainloop of `tick` (HLP, then LLP); returns the downlink bytes."""

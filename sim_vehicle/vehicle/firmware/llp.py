@@ -137,6 +137,17 @@ def _fusion_kernel(x, sf, noise, row, c, out):
     out[10] = x[5] + c[_C_CLIMB_NOISE] * n[10]
 
 
+@njit(cache=True)
+def _imu_kernel(x, sf, noise, row, c, out):
+    """A fusion sample into out (_fusion_kernel), returned with the rotor speeds of x: the
+    15 values of an IMU packet in one call (no list per sample)."""
+    if x.shape[0] < 17:
+        raise ValueError("the state must have 17 elements")
+    _fusion_kernel(x, sf, noise, row, c, out)
+    return (out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], out[9], out[10],
+            x[13], x[14], x[15], x[16])
+
+
 # Attitude-controller constants of _attitude_torque, in this order (Llp.__init__ builds them).
 _K_P, _K_D, _K_JX, _K_JY, _K_JZ = 0, 1, 2, 3, 4
 
@@ -235,15 +246,16 @@ class Llp:
 
     def fusion(self, x: np.ndarray, specific_force_body_m_s2) -> FusionSample:
         """Truth + bias + noise. One sample; takes 11 normal variates of the LLP's stream."""
-        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.fusion_values(x, specific_force_body_m_s2)
+        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.imu_values(x, specific_force_body_m_s2)[:11]
         return FusionSample(roll, pitch, yaw, (p, q, r), (ax, ay, az), h, climb)
 
-    def fusion_values(self, x: np.ndarray, specific_force_body_m_s2) -> list[float]:
-        """`fusion` as a flat list: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb."""
+    def imu_values(self, x: np.ndarray, specific_force_body_m_s2) -> tuple[float, ...]:
+        """One fusion sample as a flat tuple — roll, pitch, yaw, p, q, r, ax, ay, az,
+        height, climb — and the four rotor speeds of x (rad/s): what an IMU packet carries
+        (the LLP hands the HLP its attitude data and motor speeds)."""
         row = self._next_noise_row()
-        out = self._fusion_out
-        _fusion_kernel(_f64(x), _f64(specific_force_body_m_s2), self._noise, row, self._fusion_c, out)
-        return out.tolist()
+        return _imu_kernel(_f64(x), _f64(specific_force_body_m_s2), self._noise, row, self._fusion_c,
+                           self._fusion_out)
 
     def _next_noise_row(self) -> int:
         """The noise row of the next fusion sample (a new block drawn when all are used),
