@@ -356,6 +356,38 @@ def test_event_skipping_in_direct_mode(af):
     assert b.board.next_event_tick(1) == 20         # next IMU, nothing in between
 
 
+def test_step_sends_what_full_mainloops_send(af):
+    """AutopilotBoard.step runs only the telemetry and the LLP's clock at the direct-mode ticks
+    before the HLP's next change: at every tick the bytes (noise, and STATUS's flight time
+    read before the tick counts, included) and the rotor command are a full mainloop's."""
+    sub = P.encode_uplink(P.Subscription(imu_period_ms=10, status_period_ms=20))   # STATUS at 1000
+
+    def packet(k):
+        return P.encode_uplink(thrust_torque(af, k // 20, (0.0, 0.001 * (k % 7), 0.0)))
+
+    x = state(2.0, af.hover_rotor_speed_rad_s)
+    full = AutopilotBoard(af, FirmwareSettings(), seed=3, airborne=True)
+    stepped = AutopilotBoard(af, FirmwareSettings(), seed=3, airborne=True)
+    end = 2100
+    sent, rotors = {}, {}
+    for k in range(end):
+        if k % 20 == 5:                           # between the STATUS ticks
+            full.receive(sub if k == 5 else packet(k), k)
+        sent[k] = full.update(k, x, G)
+        rotors[k] = full.rotor_command_rad_s.copy()
+    k = 0
+    while k < end:
+        if k % 20 == 5:
+            stepped.receive(sub if k == 5 else packet(k), k)
+        data, nxt = stepped.step(k, x, G)
+        assert data == sent.pop(k), k
+        assert np.array_equal(stepped.rotor_command_rad_s, rotors[k]), k
+        # a runner also stops between events (a Vicon frame, a control instant)
+        k = min(nxt, k + 20 - (k - 5) % 20, k + 7 if k % 3 else nxt, end)
+    assert not any(sent.values())                 # the ticks step skipped send nothing
+    assert full.counters() == stepped.counters()
+
+
 def test_imu_content_is_the_fused_truth(af):
     board = AutopilotBoard(af, FirmwareSettings(sensors=SensorSettings.noiseless()), airborne=True)
     b = Bench(board, state(2.0, af.hover_rotor_speed_rad_s))

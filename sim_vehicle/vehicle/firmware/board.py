@@ -79,16 +79,18 @@ class AutopilotBoard:
     def step(self, tick: int, x: np.ndarray, specific_force) -> tuple[bytes, int]:
         """update(tick) and next_event_tick(tick) in one call (see the module docstring)."""
         if tick < self._steady_until:
-            self.llp.count_tick(tick)        # all the LLP's mainloop would do at this tick
             m = self._next_tick
             if self._next_from < tick < m:   # no event at this tick: nothing to send
+                self.llp.count_tick(tick)    # all the LLP's mainloop would do at this tick
                 return b"", (m if m - tick <= 1000 else tick + 1000)
-            return self.hlp.telemetry(tick, x, specific_force, []), self.next_event_tick(tick)
+            # the HLP first (a STATUS reads the LLP's clock before this tick counts)
+            out = self.hlp.telemetry(tick, x, specific_force, [])
+            self.llp.count_tick(tick)
+            return out, self.next_event_tick(tick)
         out = self.update(tick, x, specific_force)
-        nxt = self.next_event_tick(tick)
         if self.llp.mode == _DIRECT:
             self._steady_until = self.hlp.next_change_tick(tick)
-        return out, nxt
+        return out, self.next_event_tick(tick)
 
     def next_event_tick(self, tick: int) -> int:
         """The first tick after `tick` at which the board may change its rotor command or
