@@ -356,14 +356,19 @@ def test_event_skipping_in_direct_mode(af):
     assert b.board.next_event_tick(1) == 20         # next IMU, nothing in between
 
 
-def test_step_sends_what_full_mainloops_send(af):
-    """AutopilotBoard.step runs only the telemetry and the LLP's clock at the direct-mode ticks
-    before the HLP's next change: at every tick the bytes (noise, and STATUS's flight time
-    read before the tick counts, included) and the rotor command are a full mainloop's."""
+@pytest.mark.parametrize("mode", ["direct", "attitude"])
+def test_step_sends_what_full_mainloops_send(af, mode):
+    """AutopilotBoard.step runs only the telemetry and the LLP (in direct mode its clock) at
+    the ticks before the HLP's next change: at every tick the bytes (noise, and STATUS's
+    flight time read before the tick counts, included) and the rotor command are a full
+    mainloop's."""
     sub = P.encode_uplink(P.Subscription(imu_period_ms=10, status_period_ms=20))   # STATUS at 1000
 
     def packet(k):
-        return P.encode_uplink(thrust_torque(af, k // 20, (0.0, 0.001 * (k % 7), 0.0)))
+        if mode == "direct":
+            return P.encode_uplink(thrust_torque(af, k // 20, (0.0, 0.001 * (k % 7), 0.0)))
+        return P.encode_uplink(P.ControlLL(roll_rad=0.01 * (k % 5), pitch_rad=0.0, yaw_rate_rad_s=0.1,
+                                           thrust_n=af.mass_kg * af.gravity_m_s2))
 
     x = state(2.0, af.hover_rotor_speed_rad_s)
     full = AutopilotBoard(af, FirmwareSettings(), seed=3, airborne=True)
@@ -386,6 +391,7 @@ def test_step_sends_what_full_mainloops_send(af):
         k = min(nxt, k + 20 - (k - 5) % 20, k + 7 if k % 3 else nxt, end)
     assert not any(sent.values())                 # the ticks step skipped send nothing
     assert full.counters() == stepped.counters()
+    assert stepped.llp.mode == (LlpMode.DIRECT if mode == "direct" else LlpMode.ATTITUDE)
 
 
 def test_imu_content_is_the_fused_truth(af):

@@ -7,16 +7,18 @@ change its rotor command or emit something: a runner can advance the plant to it
 call while the rotor command is constant. While the LLP's own controller (CONTROL_LL,
 emergency) or a stick timer runs, that is the very next tick.
 
-`step(tick, ...)` is update + next_event_tick for such runners. It also knows when a
-mainloop has nothing to change: after a full mainloop with the LLP flying direct motor
-commands, every tick before the HLP's next_change_tick (a motor sequence, the command
-timeout, bytes to parse) would only re-apply the same motor bytes, send the telemetry due
-and advance the LLP's motors-on clock (direct mode runs no controller, timer, sensor read or
-random draw; the telemetry changes nothing the mainloop reads). At such a tick — a
-telemetry tick, or one a runner stopped at for another reason (a Vicon frame, a control
-instant) — step runs just the telemetry and the clock: the same outcome as the full
-mainloop, at a fraction of the cost. Uplink bytes (receive) end that at the tick they are
-parsed at, a direct update() at once, until the next full mainloop.
+`step(tick, ...)` is update + next_event_tick for such runners. It also knows when the
+HLP's mainloop has nothing to change: after a full mainloop with the LLP flying direct
+motor commands or attitude commands, every tick before the HLP's next_change_tick (a motor
+sequence, the command timeout, bytes to parse) would only hand the LLP the same command
+again and send the telemetry due (which changes nothing the mainloop reads); the LLP keeps
+its mode under that command (no stick gesture at flying thrust). At such a tick step runs
+the HLP's telemetry due and then the LLP: in attitude mode its mainloop (the controller
+runs every tick), in direct mode only its motors-on clock (it runs no controller, timer,
+sensor read or random draw; at a tick a runner stopped at for another reason, a Vicon frame
+or a control instant, that clock is all). The same outcome as the full mainloop, at a
+fraction of the cost. Uplink bytes (receive) end that at the tick they are parsed at, a direct update()
+at once, until the next full mainloop.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from sim_vehicle.vehicle.firmware.hlp import Hlp
 from sim_vehicle.vehicle.firmware.llp import Llp, LlpMode
 from sim_vehicle.vehicle.firmware.settings import FirmwareSettings
 
-_DIRECT = LlpMode.DIRECT
+_DIRECT, _ATTITUDE = LlpMode.DIRECT, LlpMode.ATTITUDE
 
 
 class AutopilotBoard:
@@ -79,16 +81,22 @@ class AutopilotBoard:
     def step(self, tick: int, x: np.ndarray, specific_force) -> tuple[bytes, int]:
         """update(tick) and next_event_tick(tick) in one call (see the module docstring)."""
         if tick < self._steady_until:
-            m = self._next_tick
-            if self._next_from < tick < m:   # no event at this tick: nothing to send
-                self.llp.count_tick(tick)    # all the LLP's mainloop would do at this tick
-                return b"", (m if m - tick <= 1000 else tick + 1000)
-            # the HLP first (a STATUS reads the LLP's clock before this tick counts)
-            out = self.hlp.telemetry(tick, x, specific_force, [])
-            self.llp.count_tick(tick)
+            llp = self.llp
+            if llp.mode == _DIRECT:
+                m = self._next_tick
+                if self._next_from < tick < m:   # no event at this tick: nothing to send
+                    llp.count_tick(tick)         # all the LLP's mainloop would do at this tick
+                    return b"", (m if m - tick <= 1000 else tick + 1000)
+                # the HLP first (a STATUS reads the LLP's clock before this tick counts)
+                out = self.hlp.telemetry(tick, x, specific_force, [])
+                llp.count_tick(tick)
+            else:
+                out = self.hlp.telemetry(tick, x, specific_force, [])
+                llp.update(tick, self.hlp.command, x, specific_force)
             return out, self.next_event_tick(tick)
         out = self.update(tick, x, specific_force)
-        if self.llp.mode == _DIRECT:
+        m = self.llp.mode
+        if m == _DIRECT or m == _ATTITUDE:
             self._steady_until = self.hlp.next_change_tick(tick)
         return out, self.next_event_tick(tick)
 
@@ -98,13 +106,13 @@ class AutopilotBoard:
         with k <= t < next_event_tick(k) < k + 1000 has the same answer as k."""
         m = self._next_tick
         if not self._next_from <= tick < m:
-            if tick < self._steady_until:
+            if self.llp.needs_tick:
+                m = tick + 1
+            elif tick < self._steady_until:
                 # direct mode: the HLP's next change is known (step), so only telemetry
                 m = self.hlp.next_telemetry_tick(tick)
                 if m > self._steady_until:
                     m = self._steady_until
-            elif self.llp.needs_tick:
-                m = tick + 1
             else:
                 hlp = self.hlp
                 m = hlp.next_change_tick(tick)
