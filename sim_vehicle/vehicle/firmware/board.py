@@ -17,8 +17,8 @@ the HLP's telemetry due and then the LLP: in attitude mode its mainloop (the con
 runs every tick), in direct mode only its motors-on clock (it runs no controller, timer,
 sensor read or random draw; at a tick a runner stopped at for another reason, a Vicon frame
 or a control instant, that clock is all). The same outcome as the full mainloop, at a
-fraction of the cost. Uplink bytes (receive) end that at the tick they are parsed at, a direct update()
-at once, until the next full mainloop.
+fraction of the cost. Uplink bytes (receive) end that at the tick they are parsed at, a
+direct update() at once, until the next full mainloop.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ class AutopilotBoard:
                        motors_on=airborne, boot_height_m=boot_height_m)
         self.hlp = Hlp(airframe, self.llp, self.settings.hlp, in_control=airborne,
                        hover_command=airborne)
-        self._steady_until = 0       # ticks before this one run only telemetry and the clock (step)
+        self._steady_until = 0       # ticks before this one skip the HLP's mainloop but its telemetry (step)
         # The next event without the 1000-tick bound (see next_event_tick), the same for every
         # tick from _next_from up to it until the state changes (a mainloop, received bytes).
         self._next_from = 0

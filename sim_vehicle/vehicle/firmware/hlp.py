@@ -30,7 +30,7 @@ _RAD_S_TO_RPM = proto.RPM_PER_RAD_S
 _STARTING, _STOPPING = proto.MotorState.STARTING, proto.MotorState.STOPPING
 _RUNNING, _OFF = proto.MotorState.RUNNING, proto.MotorState.OFF
 _SRC_THRUST_TORQUE, _SRC_CONTROL_LL = proto.ControlSource.THRUST_TORQUE, proto.ControlSource.CONTROL_LL
-NEVER = 1 << 62          # "no such tick" of the next-tick rules (an int, compared with ticks)
+_NEVER = 1 << 62          # "no such tick" of the next-tick rules (an int, compared with ticks)
 
 
 class Hlp:
@@ -151,11 +151,11 @@ class Hlp:
 
     def next_change_tick(self, tick: int) -> int:
         """The first tick after `tick` at which this HLP's mainloop may change its state or
-        its LLP command (motor sequence, command timeout, bytes to parse); NEVER if none."""
+        its LLP command (motor sequence, command timeout, bytes to parse); _NEVER if none."""
         ms = self.motor_state
         if ms == _STARTING or ms == _STOPPING:
             return tick + 1
-        nxt = NEVER
+        nxt = _NEVER
         if self.in_control:
             nxt = self._last_control_tick + self._timeout_ticks + 1
             if nxt <= tick:
@@ -168,8 +168,8 @@ class Hlp:
         return nxt
 
     def next_telemetry_tick(self, tick: int) -> int:
-        """The first tick after `tick` at which telemetry is due; NEVER if none."""
-        nxt = NEVER
+        """The first tick after `tick` at which telemetry is due; _NEVER if none."""
+        nxt = _NEVER
         p = self.imu_period_ms
         if p:
             nxt = (tick // p + 1) * p
