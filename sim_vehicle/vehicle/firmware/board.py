@@ -7,15 +7,18 @@ change its rotor command or emit something: a runner can advance the plant to it
 call while the rotor command is constant. While the LLP's own controller (CONTROL_LL,
 emergency) or a stick timer runs, that is the very next tick.
 
-`step(tick, ...)` is update + next_event_tick for such runners. It also knows when a
-mainloop has nothing to do: after a full mainloop with the LLP flying direct motor
-commands, every tick before next_event_tick would only re-apply the same motor bytes and
-advance the LLP's motors-on clock (the HLP changes nothing before its next_event_tick
-without new input; direct mode runs no controller, timer, sensor read or random draw). A
-runner stopped at such a tick for another reason (a Vicon frame, a control instant) gets
-just the clock advance there — the same outcome as the full mainloop, at a fraction of
-the cost. Uplink bytes (receive) end that at the tick they are parsed at, a direct
-update() at once, until the next full mainloop.
+`step(tick, ...)` is update + next_event_tick for such runners. It also knows when the
+HLP's mainloop has nothing to change: after a full mainloop with the LLP flying direct
+motor commands or attitude commands, every tick before the HLP's next_change_tick (a motor
+sequence, the command timeout, bytes to parse) would only hand the LLP the same command
+again and send the telemetry due (which changes nothing the mainloop reads); the LLP keeps
+its mode under that command (no stick gesture at flying thrust). At such a tick step runs
+the HLP's telemetry due and then the LLP: in attitude mode its mainloop (the controller
+runs every tick), in direct mode only its motors-on clock (it runs no controller, timer,
+sensor read or random draw; at a tick a runner stopped at for another reason, a Vicon frame
+or a control instant, that clock is all). The same outcome as the full mainloop, at a
+fraction of the cost. Uplink bytes (receive) end that at the tick they are parsed at, a
+direct update() at once, until the next full mainloop.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from sim_vehicle.vehicle.firmware.hlp import Hlp
 from sim_vehicle.vehicle.firmware.llp import Llp, LlpMode
 from sim_vehicle.vehicle.firmware.settings import FirmwareSettings
 
-_DIRECT = LlpMode.DIRECT
+_DIRECT, _ATTITUDE = LlpMode.DIRECT, LlpMode.ATTITUDE
 
 
 class AutopilotBoard:
@@ -42,11 +45,11 @@ class AutopilotBoard:
                        motors_on=airborne, boot_height_m=boot_height_m)
         self.hlp = Hlp(airframe, self.llp, self.settings.hlp, in_control=airborne,
                        hover_command=airborne)
-        self._steady_until = 0       # ticks before this one only count time (see step)
-        # next_event_tick(tick) of the last such call (a runner asks it before the step at
-        # that tick too); valid until the state changes (a mainloop or received bytes)
-        self._memo_tick = -1
-        self._memo_next = 0
+        self._steady_until = 0       # ticks before this one skip the HLP's mainloop but its telemetry (step)
+        # The next event without the 1000-tick bound (see next_event_tick), the same for every
+        # tick from _next_from up to it until the state changes (a mainloop, received bytes).
+        self._next_from = 0
+        self._next_tick = -1         # -1: to be computed
         if airborne:
             # the hover command must reach the LLP before the plant's first step
             self.hlp._write_llp_command(0)
@@ -62,12 +65,15 @@ class AutopilotBoard:
         # change: the HLP leaves bytes of a later tick pending)
         if tick < self._steady_until:
             self._steady_until = tick
-        self._memo_tick = -1
+        # the bytes' tick is one more term of the next event (kept from _next_from on)
+        k = tick if tick > self._next_from else self._next_from + 1
+        if k < self._next_tick:
+            self._next_tick = k
 
     def update(self, tick: int, x: np.ndarray, specific_force) -> bytes:
         """The full mainloop of `tick` (HLP, then LLP); returns the downlink bytes."""
         self._steady_until = 0
-        self._memo_tick = -1
+        self._next_tick = -1
         out = self.hlp.update(tick, x, specific_force)
         self.llp.update(tick, self.hlp.command, x, specific_force)
         return out
@@ -75,20 +81,47 @@ class AutopilotBoard:
     def step(self, tick: int, x: np.ndarray, specific_force) -> tuple[bytes, int]:
         """update(tick) and next_event_tick(tick) in one call (see the module docstring)."""
         if tick < self._steady_until:
-            self.llp.count_tick(tick)        # all the mainloop would do at this tick
-            return b"", self.next_event_tick(tick)
+            llp = self.llp
+            if llp.mode == _DIRECT:
+                m = self._next_tick
+                if self._next_from < tick < m:   # no event at this tick: nothing to send
+                    llp.count_tick(tick)         # all the LLP's mainloop would do at this tick
+                    return b"", (m if m - tick <= 1000 else tick + 1000)
+                # the HLP first (a STATUS reads the LLP's clock before this tick counts)
+                out = self.hlp.telemetry(tick, x, specific_force, [])
+                llp.count_tick(tick)
+            else:
+                out = self.hlp.telemetry(tick, x, specific_force, [])
+                llp.update(tick, self.hlp.command, x, specific_force)
+            return out, self.next_event_tick(tick)
         out = self.update(tick, x, specific_force)
-        nxt = self.next_event_tick(tick)
-        if self.llp.mode == _DIRECT:
-            self._steady_until = nxt
-        return out, nxt
+        m = self.llp.mode
+        if m == _DIRECT or m == _ATTITUDE:
+            self._steady_until = self.hlp.next_change_tick(tick)
+        return out, self.next_event_tick(tick)
 
     def next_event_tick(self, tick: int) -> int:
-        if tick == self._memo_tick:
-            return self._memo_next
-        nxt = tick + 1 if self.llp.needs_tick else self.hlp.next_event_tick(tick)
-        self._memo_tick, self._memo_next = tick, nxt
-        return nxt
+        """The first tick after `tick` at which the board may change its rotor command or
+        emit something. Until the state changes (a mainloop, received bytes), every tick t
+        with k <= t < next_event_tick(k) < k + 1000 has the same answer as k."""
+        m = self._next_tick
+        if not self._next_from <= tick < m:
+            if self.llp.needs_tick:
+                m = tick + 1
+            elif tick < self._steady_until:
+                # direct mode: the HLP's next change is known (step), so only telemetry
+                m = self.hlp.next_telemetry_tick(tick)
+                if m > self._steady_until:
+                    m = self._steady_until
+            else:
+                hlp = self.hlp
+                m = hlp.next_change_tick(tick)
+                k = hlp.next_telemetry_tick(tick)
+                if k < m:
+                    m = k
+            self._next_from, self._next_tick = tick, m
+        # at least once a second (the HLP's idle mainloop)
+        return m if m - tick <= 1000 else tick + 1000
 
     def counters(self) -> dict[str, int]:
         h, l, p = self.hlp, self.llp, self.hlp.parser

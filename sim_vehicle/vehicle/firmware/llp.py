@@ -137,6 +137,39 @@ def _fusion_kernel(x, sf, noise, row, c, out):
     out[10] = x[5] + c[_C_CLIMB_NOISE] * n[10]
 
 
+@njit(cache=True)
+def _imu_kernel(x, sf, noise, row, c, out):
+    """A fusion sample into out (_fusion_kernel), returned with the rotor speeds of x: the
+    15 values of an IMU packet in one call (no list per sample)."""
+    if x.shape[0] < 17:
+        raise ValueError("the state must have 17 elements")
+    _fusion_kernel(x, sf, noise, row, c, out)
+    return (out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], out[9], out[10],
+            x[13], x[14], x[15], x[16])
+
+
+# Attitude-controller constants of _attitude_torque, in this order (Llp.__init__ builds them).
+_K_P, _K_D, _K_JX, _K_JY, _K_JZ = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def _attitude_torque(f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau):
+    """The attitude controller's torque into tau (3,) from the fusion values f (as
+    _fusion_kernel writes them): PD on roll and pitch, P on yaw rate."""
+    kp, kd = k[_K_P], k[_K_D]
+    tau[0] = k[_K_JX] * (kp * (roll_d - f[0]) - kd * f[3])
+    tau[1] = k[_K_JY] * (kp * (pitch_d - f[1]) - kd * f[4])
+    tau[2] = k[_K_JZ] * yaw_rate_gain * (yaw_rate_d - f[5])
+
+
+@njit(cache=True)
+def _fusion_torque(x, sf, noise, row, c, f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau):
+    """A fusion sample into f and the attitude controller's torque on it into tau: the
+    LLP's every tick in attitude mode, one call."""
+    _fusion_kernel(x, sf, noise, row, c, f)
+    _attitude_torque(f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau)
+
+
 _FLOAT64 = np.dtype(np.float64)
 
 
@@ -146,6 +179,10 @@ def _f64(v) -> np.ndarray:
         return v
     return np.asarray(v, dtype=np.float64)
 
+
+# The rotor speed of each motor byte as update() computes it (the same operations, so the
+# same floats), looked up instead of computed at every control packet.
+_BYTE_RAD_S = {b: proto.rpm_from_motor_byte(b) * RPM_TO_RAD_S for b in range(256)}
 
 _ATTITUDE, _EMERGENCY, _DIRECT = LlpMode.ATTITUDE, LlpMode.EMERGENCY, LlpMode.DIRECT
 _KIND_DIRECT = CommandKind.DIRECT
@@ -184,17 +221,18 @@ class Llp:
         self.emergencies = 0
         self.touchdowns = 0
         wn, zeta = s.attitude_natural_frequency_rad_s, s.attitude_damping
-        self._kp = wn * wn
-        self._kd = 2.0 * zeta * wn
         j = airframe.inertia_kg_m2
-        self._jx, self._jy, self._jz = float(j[0]), float(j[1]), float(j[2])
+        k = self._attitude_k = np.empty(5)
+        k[_K_P], k[_K_D] = wn * wn, 2.0 * zeta * wn
+        k[_K_JX], k[_K_JY], k[_K_JZ] = float(j[0]), float(j[1]), float(j[2])
         self._torque = np.zeros(3)
         # Direct motor bytes -> rotor speeds, converted once per command tuple (the HLP hands
         # the same tuple every tick until the next control packet). In DIRECT mode the rotor
         # command holds these speeds unless it is None (exact speeds, or bytes not in a tuple).
         self._direct_bytes: tuple | None = None
         self._direct_speeds = np.zeros(4)
-        # Fusion work buffers; the constants follow self.sensors (rebuilt if it is replaced).
+        # Fusion work buffers; the constants follow self.sensors (rebuilt if it is replaced;
+        # the boot height is fixed).
         # The noise is drawn _NOISE_ROWS samples at a time, a row per sample: the Generator
         # fills an array in order, so the samples see the same variates as with 11 draws
         # each, for one Generator call per block (the fusion is the Generator's only user).
@@ -208,22 +246,28 @@ class Llp:
 
     def fusion(self, x: np.ndarray, specific_force_body_m_s2) -> FusionSample:
         """Truth + bias + noise. One sample; takes 11 normal variates of the LLP's stream."""
-        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.fusion_values(x, specific_force_body_m_s2)
+        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb = self.imu_values(x, specific_force_body_m_s2)[:11]
         return FusionSample(roll, pitch, yaw, (p, q, r), (ax, ay, az), h, climb)
 
-    def fusion_values(self, x: np.ndarray, specific_force_body_m_s2) -> list[float]:
-        """`fusion` as a flat list: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb."""
-        c = self._fusion_c
-        if self._fusion_c_for != (self.sensors, self._boot_height_m):
+    def imu_values(self, x: np.ndarray, specific_force_body_m_s2) -> tuple[float, ...]:
+        """One fusion sample as a flat tuple — roll, pitch, yaw, p, q, r, ax, ay, az,
+        height, climb — and the four rotor speeds of x (rad/s): what an IMU packet carries
+        (the LLP hands the HLP its attitude data and motor speeds)."""
+        row = self._next_noise_row()
+        return _imu_kernel(_f64(x), _f64(specific_force_body_m_s2), self._noise, row, self._fusion_c,
+                           self._fusion_out)
+
+    def _next_noise_row(self) -> int:
+        """The noise row of the next fusion sample (a new block drawn when all are used),
+        with the constants up to date."""
+        if self._fusion_c_for is not self.sensors:
             self._fusion_constants()
         row = self._noise_row
         if row == _NOISE_ROWS:
             self._rng.standard_normal(out=self._noise)
             row = 0
         self._noise_row = row + 1
-        out = self._fusion_out
-        _fusion_kernel(_f64(x), _f64(specific_force_body_m_s2), self._noise, row, c, out)
-        return out.tolist()
+        return row
 
     def _fusion_constants(self) -> None:
         sn = self.sensors
@@ -235,7 +279,7 @@ class Llp:
             sn.angle_noise_rad, sn.gyro_noise_rad_s, sn.accel_noise_m_s2
         c[_C_BOOT_HEIGHT], c[_C_HEIGHT_BIAS] = self._boot_height_m, sn.height_bias_m
         c[_C_HEIGHT_NOISE], c[_C_CLIMB_NOISE] = sn.height_noise_m, sn.climb_rate_noise_m_s
-        self._fusion_c_for = (sn, self._boot_height_m)
+        self._fusion_c_for = sn
 
     # ------------------------------------------------------------------ status
 
@@ -300,7 +344,8 @@ class Llp:
                 if b is not self._direct_bytes:      # same tuple: same bytes
                     speeds = self._direct_speeds
                     for i in range(4):
-                        speeds[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S
+                        w = _BYTE_RAD_S.get(b[i])
+                        speeds[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S if w is None else w
                     self._direct_bytes = b if type(b) is tuple else None
                 self.rotor_command_rad_s[:] = self._direct_speeds
             self._last_flying_command = True
@@ -308,8 +353,8 @@ class Llp:
         flying_cmd = cmd.enabled and cmd.thrust_counts > s.stick_thrust_min_counts   # (not DIRECT here)
         if cmd.enabled and flying_cmd:
             self._enter(LlpMode.ATTITUDE)
-            fs = self.fusion(x, specific_force() if callable(specific_force) else specific_force)
-            self._attitude_control(fs, cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rad_s, cmd.thrust_n)
+            self._attitude_control(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rad_s, cmd.thrust_n,
+                                   x, specific_force)
             self._last_flying_command = True
             return
         if cmd.enabled:
@@ -386,14 +431,19 @@ class Llp:
 
     # ------------------------------------------------------------------ controllers
 
-    def _attitude_control(self, fs: FusionSample, roll_d: float, pitch_d: float,
-                          yaw_rate_d: float, thrust_n: float) -> None:
-        kp, kd = self._kp, self._kd
-        p, q, r = fs.rates
+    def _attitude_control(self, roll_d: float, pitch_d: float, yaw_rate_d: float, thrust_n: float,
+                          x: np.ndarray | None = None, specific_force=None) -> None:
+        """The attitude controller on a new fusion sample of x (when given) or on the last
+        one, mixed into the rotor command."""
         tau = self._torque
-        tau[0] = self._jx * (kp * (roll_d - fs.roll) - kd * p)
-        tau[1] = self._jy * (kp * (pitch_d - fs.pitch) - kd * q)
-        tau[2] = self._jz * self.settings.yaw_rate_gain_1_s * (yaw_rate_d - r)
+        yaw_gain = self.settings.yaw_rate_gain_1_s
+        if x is None:
+            _attitude_torque(self._fusion_out, roll_d, pitch_d, yaw_rate_d, yaw_gain, self._attitude_k, tau)
+        else:
+            sf = specific_force() if callable(specific_force) else specific_force
+            row = self._next_noise_row()
+            _fusion_torque(_f64(x), _f64(sf), self._noise, row, self._fusion_c, self._fusion_out,
+                           roll_d, pitch_d, yaw_rate_d, yaw_gain, self._attitude_k, tau)
         self._mixer.mix(thrust_n, tau, self.rotor_command_rad_s)
 
     def _emergency(self, tick: int, x: np.ndarray, specific_force) -> None:
@@ -426,7 +476,7 @@ class Llp:
         acc = af.gravity_m_s2 + s.climb_rate_gain_1_s * err + s.climb_rate_integral_gain_1_s2 * self._climb_integral
         tilt = max(math.cos(fs.roll) * math.cos(fs.pitch), 0.5)
         thrust = max(af.mass_kg * acc / tilt, 0.0)
-        self._attitude_control(fs, 0.0, 0.0, 0.0, thrust)
+        self._attitude_control(0.0, 0.0, 0.0, thrust)        # on fs
         # touchdown: not moving vertically while asking for clearly less than the thrust
         # that held the vehicle (on the ground the climb-rate error pulls the thrust down)
         if abs(fs.climb_rate_m_s) < s.touchdown_speed_m_s and \
