@@ -14,12 +14,14 @@ import collections
 import math
 import socket
 
+import numba
 import numpy as np
 
 from onboard.links import vicon as vc
 from onboard.model import quaternion as quat
 
 MAX_RATE_HZ = 100.0   # Vicon Tracker 3.10 streams objects at up to 100 Hz
+NOISE_FRAMES_PER_DRAW = 64
 
 
 class ViconEmulator:
@@ -48,6 +50,8 @@ class ViconEmulator:
         self.object_name = object_name
         self.pad_to = pad_to
         self._rng = np.random.default_rng(seed)
+        self._noise = np.empty((0, 6))     # frames of noise drawn ahead (_noise_row)
+        self._noise_next = 0
         self._next_k = 0
         self._next_capture_s = 0.0          # capture_time_s(_next_k), asked at every runner event
         self._first_frame = first_frame_number
@@ -69,32 +73,25 @@ class ViconEmulator:
 
     def measure(self, truth_x) -> tuple[np.ndarray, np.ndarray]:
         """(position_m, quaternion) as the cameras see them: truth plus noise."""
-        p, q = self._measure(truth_x)
-        return np.array(p), q
+        p0, p1, p2, q = self._measure(truth_x)
+        return np.array((p0, p1, p2)), q
 
-    def _measure(self, truth_x) -> tuple[tuple[float, float, float], np.ndarray]:
-        # Once per frame: scalar math on Python floats where numpy would only add call
-        # overhead, with the operations of the array form (p = x + σ n, dq, q/|q|), so the
-        # numbers are the same floats. Norms stay numpy's sqrt(v·v) (np.linalg.norm of a
-        # vector; its dot is BLAS's, whose rounding Python floats would not reproduce).
-        x = np.asarray(truth_x, dtype=float)
-        x0, x1, x2 = x[0:3].tolist()
-        rot = self.rotation_noise_rad
-        # position noise, then rotation noise: one call, the same stream as two of 3
-        n = self._rng.standard_normal(6 if rot > 0.0 else 3)
-        n0, n1, n2 = n[0:3].tolist()
-        s = self.position_noise_m
-        p = (x0 + s * n0, x1 + s * n1, x2 + s * n2)
-        q = x[6:10]
-        if rot > 0.0:
-            rv = n[3:6]
-            rv *= rot                                 # rot * n[3:6], in place (n is ours)
-            a = math.sqrt(rv.dot(rv))                 # float(np.linalg.norm(rv))
-            if a > 0.0:
-                sa = math.sin(a / 2)
-                r0, r1, r2 = rv.tolist()
-                q = quat.multiply(q, np.array((math.cos(a / 2), sa * r0 / a, sa * r1 / a, sa * r2 / a)))
-        return p, q / math.sqrt(q.dot(q))
+    def _measure(self, truth_x) -> tuple[float, float, float, np.ndarray]:
+        return _measure_kernel(np.asarray(truth_x, dtype=float), self._noise_row(), self.position_noise_m,
+                               self.rotation_noise_rad)
+
+    def _noise_row(self) -> np.ndarray:
+        """One frame's noise (position, then rotation when there is rotation noise), a row of
+        the frames drawn in one generator call: standard_normal's stream is the same however
+        it is split into calls. With dropout a frame's draw and the dropout's alternate, so
+        then each frame draws its own."""
+        j = self._noise_next
+        if j == len(self._noise):
+            self._noise = self._rng.standard_normal((1 if self.dropout > 0.0 else NOISE_FRAMES_PER_DRAW,
+                                                     6 if self.rotation_noise_rad > 0.0 else 3))
+            j = 0
+        self._noise_next = j + 1
+        return self._noise[j]
 
     def sample(self, t_s: float, truth_x) -> list[tuple[float, bytes]]:
         """Capture every frame due by t_s (with `truth_x` as the pose) and return the
@@ -111,7 +108,7 @@ class ViconEmulator:
             if self.outage_s is not None and self.outage_s[0] <= t_capture < self.outage_s[1]:
                 self.frames_dropped += 1
                 continue
-            (p0, p1, p2), q = self._measure(truth_x)
+            p0, p1, p2, q = self._measure(truth_x)
             # vc.object_from_pose without its array round trip
             obj = vc.ViconObject(self.object_name, (p0 * 1e3, p1 * 1e3, p2 * 1e3),
                                  vc.vicon_rotation_from_quaternion(q))
@@ -121,6 +118,29 @@ class ViconEmulator:
         while self._queue and self._queue[0][0] <= t_s + 1e-9:
             out.append(self._queue.popleft())
         return out
+
+
+@numba.njit(cache=True)
+def _measure_kernel(x, n, position_noise_m, rotation_noise_rad):
+    """One frame's (p0, p1, p2, unit quaternion) from the truth state x and the frame's noise n:
+    p = x + σ n, dq of the rotation vector ρ n[3:6] (body frame), q ⊗ dq / |q ⊗ dq|, with the
+    operations of the array form in its order. Its two norms are numpy's sqrt(v·v)
+    (np.linalg.norm): OpenBLAS's ddot sums a vector this short term by term from 0.0, no FMA,
+    which the sums written out here reproduce (tests/unit/test_vicon.py holds them to v.dot(v))."""
+    s = position_noise_m
+    p0, p1, p2 = x[0] + s * n[0], x[1] + s * n[1], x[2] + s * n[2]
+    q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
+    if rotation_noise_rad > 0.0:
+        r0, r1, r2 = rotation_noise_rad * n[3], rotation_noise_rad * n[4], rotation_noise_rad * n[5]
+        a = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        if a > 0.0:
+            sa = math.sin(a / 2)
+            q0, q1, q2, q3 = quat._multiply_scalars(q0, q1, q2, q3, math.cos(a / 2), sa * r0 / a, sa * r1 / a,
+                                                    sa * r2 / a)
+    norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    q = np.empty(4)
+    q[0], q[1], q[2], q[3] = q0 / norm, q1 / norm, q2 / norm, q3 / norm
+    return p0, p1, p2, q
 
 
 class ViconUdpSender:

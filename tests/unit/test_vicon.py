@@ -163,3 +163,34 @@ def test_udp_sender_reaches_a_socket():
     assert V.decode_frame(rx.recv(2048)).frame_number == 9
     tx.close()
     rx.close()
+
+
+def _measure_array_form(rng, x, s, rot):
+    """The emulator's measurement as numpy array operations (np.linalg.norm's BLAS dot):
+    what the compiled kernel must reproduce to the bit."""
+    n = rng.standard_normal(6 if rot > 0.0 else 3)
+    p = x[0:3] + s * n[0:3]
+    q = x[6:10]
+    if rot > 0.0:
+        rv = rot * n[3:6]
+        a = float(np.linalg.norm(rv))
+        if a > 0.0:
+            q = quat.multiply(q, np.concatenate(([math.cos(a / 2)], math.sin(a / 2) * rv / a)))
+    return p, q / np.linalg.norm(q)
+
+
+@pytest.mark.parametrize("dropout", [0.0, 0.3])
+@pytest.mark.parametrize("rot", [0.0, 0.001, 0.5])
+def test_emulator_measurement_is_the_array_form_to_the_bit(rot, dropout):
+    # the noise drawn ahead in blocks must be the per-frame stream, and the kernel's written-out
+    # norms numpy's dot (a sum in another order or with FMA differs in ~20 % of these frames)
+    rng = np.random.default_rng(11)
+    emu = ViconEmulator(position_noise_m=0.002, rotation_noise_rad=rot, dropout=dropout, seed=4)
+    ref = np.random.default_rng(4)
+    for _ in range(3000):
+        x = _state(rng.uniform(-5, 5, 3), rng.standard_normal(4) * rng.uniform(0.5, 2.0))
+        if dropout > 0.0:
+            assert emu._rng.random() == ref.random()      # the draws alternate, as in sample()
+        p, q = emu.measure(x)
+        p_ref, q_ref = _measure_array_form(ref, x, 0.002, rot)
+        assert p.tobytes() == p_ref.tobytes() and q.tobytes() == q_ref.tobytes()
