@@ -64,16 +64,6 @@ class LinkParams:
         return self.baud / self.bits_per_byte
 
 
-class _Segment:
-    __slots__ = ("data", "first_done_s", "next", "lost")
-
-    def __init__(self, data: bytes, first_done_s: float, lost):
-        self.data = data
-        self.first_done_s = first_done_s   # air time of byte 0 finished
-        self.next = 0                      # first byte not yet delivered
-        self.lost = lost                   # bool (chunk mode) or bool array (byte mode)
-
-
 class BytePipe:
     """One direction of the link; see the module docstring. Times are seconds, monotonic."""
 
@@ -85,7 +75,12 @@ class BytePipe:
         self._buffer_bytes = self.params.buffer_bytes
         self._loss = self.params.loss
         self._rng = np.random.default_rng(seed)
-        self._segments: collections.deque[_Segment] = collections.deque()
+        # The chunks written and not yet wholly delivered, in write order, as (bytes, air time of
+        # byte 0 finished, lost: a bool in chunk mode, a bool array per byte in byte mode);
+        # only the first can be partly delivered: up to byte _head_next. Tuples, not objects:
+        # one is made and read per frame.
+        self._segments: collections.deque[tuple[bytes, float, bool | np.ndarray]] = collections.deque()
+        self._head_next = 0
         self._line_free_s = -math.inf        # when the last accepted byte is off the air
         self._last_t = -math.inf
         self.bytes_written = 0
@@ -135,7 +130,7 @@ class BytePipe:
             if not lost.any():
                 lost = False
         start = line_free_s if line_free_s > t_s else t_s
-        self._segments.append(_Segment(bytes(data), start + self._period, lost))
+        self._segments.append((bytes(data), start + self._period, lost))
         self._line_free_s = start + n * self._period
         return n
 
@@ -147,33 +142,35 @@ class BytePipe:
         latency_s, period = self._latency_s, self._period
         horizon = t_s - latency_s
         limit = horizon + 1e-12
+        i = self._head_next
         while segs:
-            seg = segs[0]
-            first, n = seg.first_done_s, len(seg.data)
-            if first + seg.next * period > limit:
+            data, first, lost = segs[0]
+            n = len(data)
+            if first + i * period > limit:
                 break
             if whole and first + (n - 1) * period > limit:
                 break
             k = math.floor((horizon - first) / period + 1e-9) + 1
             if k > n:
                 k = n
-            chunk = seg.data[seg.next:k]
-            if seg.lost is True:
+            chunk = data[i:k]
+            if lost is True:
                 self.bytes_lost += len(chunk)
                 chunk = b""
-            elif seg.lost is not False:
-                mask = seg.lost[seg.next:k]
+            elif lost is not False:
+                mask = lost[i:k]
                 if mask.any():
                     self.bytes_lost += int(mask.sum())
                     chunk = bytes(b for b, m in zip(chunk, mask) if not m)
-            seg.next = k
             if chunk:
                 self.bytes_delivered += len(chunk)
                 out.append((first + (k - 1) * period + latency_s, chunk) if timed else chunk)
-            if k >= n:
-                segs.popleft()
-            else:
+            if k < n:
+                i = k
                 break
+            segs.popleft()
+            i = 0
+        self._head_next = i
         return out
 
     def read(self, t_s: float) -> bytes:
@@ -194,22 +191,22 @@ class BytePipe:
         """Arrival time of the next byte still in the pipe (None when empty)."""
         if not self._segments:
             return None
-        seg = self._segments[0]
-        return seg.first_done_s + seg.next * self._period + self.params.latency_s
+        _, first, _ = self._segments[0]
+        return first + self._head_next * self._period + self._latency_s
 
     def next_chunk_delivery_s(self) -> float | None:
         """Arrival time of the last byte of the oldest chunk still in the pipe (None when
         empty): when read_chunks next has something."""
         if not self._segments:
             return None
-        seg = self._segments[0]
-        return seg.first_done_s + (len(seg.data) - 1) * self._period + self.params.latency_s
+        data, first, _ = self._segments[0]
+        return first + (len(data) - 1) * self._period + self._latency_s
 
     def last_delivery_s(self) -> float | None:
         """Arrival time of the last byte in the pipe (None when empty)."""
         if not self._segments:
             return None
-        return self._line_free_s + self.params.latency_s
+        return self._line_free_s + self._latency_s
 
     def stats(self) -> dict[str, int]:
         return {"bytes_written": self.bytes_written, "bytes_delivered": self.bytes_delivered,
