@@ -114,9 +114,10 @@ def split(name: str, condition: str) -> dict:
         def timed(*args):
             in_step[0] = 0.0
             t0 = clock()
-            f(*args)
+            r = f(*args)
             vehicle[0] += clock() - t0 - in_step[0]
             vehicle[1] += 1
+            return r
         return timed
 
     # what one timer costs: a timed no-op against a bare one (taken off every timed call)
@@ -134,7 +135,8 @@ def split(name: str, condition: str) -> dict:
     per_input.clear()
 
     patched = [(OnboardNode, a, node_call) for a in ("receive_vehicle", "receive_mocap", "tick", "idle")]
-    patched += [(VehicleSide, "step", vehicle_call), (VehicleSide, "uplink", vehicle_call)]
+    # _run: the side's instants, one (step) or a run of them between two ticks (run_before)
+    patched += [(VehicleSide, "_run", vehicle_call), (VehicleSide, "uplink", vehicle_call)]
     originals = [(cls, attr, getattr(cls, attr)) for cls, attr, _ in patched]
     scenario = load_scenario(name)
     for cls, attr, wrap in patched:

@@ -183,39 +183,56 @@ class VehicleSide:
         self.next_s = self.fw_s if self.fw_s < self.vicon_s else self.vicon_s
 
     def step(self, t: float, tick_due: bool, deliver_vehicle, deliver_mocap) -> None:
-        vehicle = self.vehicle
-        vicon_due = t >= self.vicon_s
-        moved = tick_due or vicon_due or t >= self.fw_s or t >= self.up_due
-        if moved:
-            emitted = vehicle.advance_to(t)
-            if emitted:
-                downlink, down_q = self.link.downlink, self.down_q
-                for t_emit, data in emitted:
-                    downlink.write(data, t_emit)
-                    down_q.append(downlink.last_delivery_s())
-                self.down_due = down_q[0]
-        if t >= self.down_due:
-            self.down_due = self._pop_due(self.down_q, t)
-            data = self.link.downlink.read_chunks(t)
-            if data:
-                deliver_vehicle(data, t)
-        if t >= self.up_due:
-            self.up_due = self._pop_due(self.up_q, t)
-            vehicle.receive(self.link.uplink.read_chunks(t), t)
-        if moved:
-            self.fw_s = vehicle.next_event_s()
-        if vicon_due:
-            for t_deliver, datagram in self.vicon.sample(t, self.x_view):
-                deliver_mocap(datagram, t_deliver)
-            self.vicon_s = self.vicon.next_event_s()
-        n = self.fw_s
-        if self.vicon_s < n:        # comparisons, not min() (its call and tuple cost more)
-            n = self.vicon_s
-        if self.up_due < n:
-            n = self.up_due
-        if self.down_due < n:
-            n = self.down_due
-        self.next_s = n
+        """Everything due at t (a control tick's instant when tick_due)."""
+        self._run(t, -math.inf, tick_due, deliver_vehicle, deliver_mocap)
+
+    def _run(self, t: float, t_limit: float, tick_due: bool, deliver_vehicle, deliver_mocap) -> float:
+        """The instant t, then each next one before t_limit (none when t_limit <= t); returns the
+        last instant run. The side's next instants are locals meanwhile, written back at the end:
+        only a run and uplink change them, and uplink comes between runs (after a tick; the
+        deliveries do not write to the uplink)."""
+        vehicle, vicon, x_view = self.vehicle, self.vicon, self.x_view
+        uplink, downlink = self.link.uplink, self.link.downlink
+        up_q, down_q, pop_due = self.up_q, self.down_q, self._pop_due
+        fw_s, vicon_s, up_due, down_due = self.fw_s, self.vicon_s, self.up_due, self.down_due
+        while True:
+            vicon_due = t >= vicon_s
+            moved = tick_due or vicon_due or t >= fw_s or t >= up_due
+            if moved:
+                emitted = vehicle.advance_to(t)
+                if emitted:
+                    for t_emit, data in emitted:
+                        downlink.write(data, t_emit)
+                        down_q.append(downlink.last_delivery_s())
+                    down_due = down_q[0]
+            if t >= down_due:
+                down_due = pop_due(down_q, t)
+                data = downlink.read_chunks(t)
+                if data:
+                    deliver_vehicle(data, t)
+            if t >= up_due:
+                up_due = pop_due(up_q, t)
+                vehicle.receive(uplink.read_chunks(t), t)
+            if moved:
+                fw_s = vehicle.next_event_s()
+            if vicon_due:
+                for t_deliver, datagram in vicon.sample(t, x_view):
+                    deliver_mocap(datagram, t_deliver)
+                vicon_s = vicon.next_event_s()
+            n = fw_s
+            if vicon_s < n:        # comparisons, not min() (its call and tuple cost more)
+                n = vicon_s
+            if up_due < n:
+                n = up_due
+            if down_due < n:
+                n = down_due
+            t_next = n if n > t else t      # never before the last instant run (the loops' max)
+            if t_next >= t_limit:
+                break
+            t = t_next
+            tick_due = False
+        self.fw_s, self.vicon_s, self.up_due, self.down_due, self.next_s = fw_s, vicon_s, up_due, down_due, n
+        return t
 
     @staticmethod
     def _pop_due(q: collections.deque, t: float) -> float:
@@ -238,15 +255,12 @@ class VehicleSide:
         """Every instant after `t` (the last one run) and before `t_limit`, with no control tick
         among them (the caller's limit is at most a hair before the node's next tick); returns
         the last instant run (None: none)."""
-        last = None
-        while True:
-            n = self.next_s
-            if n > t:               # never before the last instant run (the loops' max)
-                t = n
-            if t >= t_limit:
-                return last
-            self.step(t, False, deliver_vehicle, deliver_mocap)
-            last = t
+        n = self.next_s
+        if n > t:               # never before the last instant run (the loops' max)
+            t = n
+        if t >= t_limit:
+            return None
+        return self._run(t, t_limit, False, deliver_vehicle, deliver_mocap)
 
     def step_until(self, t_from: float, t_tick: float, deliver_vehicle, deliver_mocap) -> float:
         """Every instant from `t_from` (the last one run) up to and including the node's next

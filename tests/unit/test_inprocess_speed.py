@@ -16,10 +16,10 @@ _spec.loader.exec_module(bench)
 
 def test_the_split_adds_up_and_leaves_the_classes_as_they_were():
     before = {a: getattr(OnboardNode, a) for a in ("receive_vehicle", "receive_mocap", "tick", "idle")}
-    before.update({f"side.{a}": getattr(VehicleSide, a) for a in ("step", "uplink")})
+    before.update({f"side.{a}": getattr(VehicleSide, a) for a in ("step", "_run", "uplink")})
     sp = bench.split("hinf-quat-attitude", "nominal")
     after = {a: getattr(OnboardNode, a) for a in ("receive_vehicle", "receive_mocap", "tick", "idle")}
-    after.update({f"side.{a}": getattr(VehicleSide, a) for a in ("step", "uplink")})
+    after.update({f"side.{a}": getattr(VehicleSide, a) for a in ("step", "_run", "uplink")})
     assert after == before
     # every part measured and none over-corrected for the timers' cost (the runner's is what
     # is left of the whole flight)
@@ -28,7 +28,9 @@ def test_the_split_adds_up_and_leaves_the_classes_as_they_were():
     # 50 Hz control ticks (each with its idle), 100 Hz IMU and 50 Hz Vicon deliveries at least
     duration_s = bench.load_scenario("hinf-quat-attitude").duration_s
     assert sp["node_calls"] > 5 * 50 * duration_s
-    assert sp["vehicle_side_calls"] > 4 * 50 * duration_s
+    # the side's time taken per run: at each tick its instant (step), the instants up to the next
+    # tick (run_before) and the uplink
+    assert sp["vehicle_side_calls"] > 3 * 50 * duration_s
     assert sp["node_ceiling_realtime"] == duration_s / sp["node_s"]
     by_input = sp["node_calls_by_input"]
     assert set(by_input) == {"receive_vehicle", "receive_mocap", "tick", "idle"}
