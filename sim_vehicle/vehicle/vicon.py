@@ -50,7 +50,7 @@ class ViconEmulator:
         self.object_name = object_name
         self.pad_to = pad_to
         self._rng = np.random.default_rng(seed)
-        self._noise = np.empty((0, 6))     # frames of noise drawn ahead (_noise_row)
+        self._noise = np.empty((0, 6))     # frames of noise drawn ahead (_measure)
         self._noise_next = 0
         self._next_k = 0
         self._next_capture_s = 0.0          # capture_time_s(_next_k), asked at every runner event
@@ -77,26 +77,24 @@ class ViconEmulator:
         return np.array((p0, p1, p2)), q
 
     def _measure(self, truth_x) -> tuple[float, float, float, np.ndarray]:
-        return _measure_kernel(np.asarray(truth_x, dtype=float), self._noise_row(), self.position_noise_m,
-                               self.rotation_noise_rad)
-
-    def _noise_row(self) -> np.ndarray:
-        """One frame's noise (position, then rotation when there is rotation noise), a row of
-        the frames drawn in one generator call: standard_normal's stream is the same however
-        it is split into calls. With dropout a frame's draw and the dropout's alternate, so
-        then each frame draws its own."""
+        # A frame's noise (position, then rotation when there is rotation noise) is a row of
+        # frames drawn in one generator call: standard_normal's stream is the same however it
+        # is split into calls. With dropout a frame's draw and the dropout's alternate, so then
+        # each frame draws its own.
         j = self._noise_next
         if j == len(self._noise):
             self._noise = self._rng.standard_normal((1 if self.dropout > 0.0 else NOISE_FRAMES_PER_DRAW,
                                                      6 if self.rotation_noise_rad > 0.0 else 3))
             j = 0
         self._noise_next = j + 1
-        return self._noise[j]
+        return _measure_kernel(np.asarray(truth_x, dtype=float), self._noise, j, self.position_noise_m,
+                               self.rotation_noise_rad)
 
     def sample(self, t_s: float, truth_x) -> list[tuple[float, bytes]]:
         """Capture every frame due by t_s (with `truth_x` as the pose) and return the
         datagrams whose delivery time is ≤ t_s, as (deliver_t_s, bytes)."""
-        while self._next_capture_s <= t_s + 1e-9:
+        t_due = t_s + 1e-9
+        while self._next_capture_s <= t_due:
             k = self._next_k
             t_capture = self._next_capture_s          # capture_time_s(k)
             self._next_k += 1
@@ -115,18 +113,20 @@ class ViconEmulator:
             frame = vc.ViconFrame((self._first_frame + k) & 0xFFFFFFFF, (obj,))
             self._queue.append((t_capture + self.latency_s, vc.encode_frame(frame, self.pad_to)))
         out = []
-        while self._queue and self._queue[0][0] <= t_s + 1e-9:
-            out.append(self._queue.popleft())
+        queue = self._queue
+        while queue and queue[0][0] <= t_due:
+            out.append(queue.popleft())
         return out
 
 
 @numba.njit(cache=True)
-def _measure_kernel(x, n, position_noise_m, rotation_noise_rad):
-    """One frame's (p0, p1, p2, unit quaternion) from the truth state x and the frame's noise n:
+def _measure_kernel(x, noise, j, position_noise_m, rotation_noise_rad):
+    """One frame's (p0, p1, p2, unit quaternion) from the truth state x and its noise n = noise[j]:
     p = x + σ n, dq of the rotation vector ρ n[3:6] (body frame), q ⊗ dq / |q ⊗ dq|, with the
     operations of the array form in its order. Its two norms are numpy's sqrt(v·v)
     (np.linalg.norm): OpenBLAS's ddot sums a vector this short term by term from 0.0, no FMA,
     which the sums written out here reproduce (tests/unit/test_vicon.py holds them to v.dot(v))."""
+    n = noise[j]
     s = position_noise_m
     p0, p1, p2 = x[0] + s * n[0], x[1] + s * n[1], x[2] + s * n[2]
     q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
