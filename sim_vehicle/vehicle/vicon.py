@@ -21,7 +21,7 @@ from onboard.links import vicon as vc
 from onboard.model import quaternion as quat
 
 MAX_RATE_HZ = 100.0   # Vicon Tracker 3.10 streams objects at up to 100 Hz
-NOISE_FRAMES_PER_DRAW = 64
+NOISE_FRAMES_PER_DRAW = 64  # frames of noise per generator call (the stream is the same for any)
 
 
 class ViconEmulator:
