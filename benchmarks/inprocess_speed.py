@@ -88,14 +88,14 @@ def measure(name: str, condition: str, runs: int) -> dict:
 
 def split(name: str, condition: str) -> dict:
     """One more flight with every runner → node and runner → vehicle-side call timed
-    (exclusive: the node's inputs are delivered from inside the vehicle side's step)."""
+    (exclusive: the node's inputs are delivered from inside the vehicle side's runs of instants)."""
     from onboard.node import OnboardNode
     from sim_vehicle.flights.runner import VehicleSide
 
     clock = time.perf_counter
     per_input: dict[str, list] = {}      # node entry point -> [seconds, calls]
     vehicle = [0.0, 0]                   # the vehicle side's own [seconds, calls]
-    in_step = [0.0]                      # node time spent inside the vehicle side's current step
+    in_step = [0.0]                      # node time spent inside the vehicle side's current run
 
     def node_call(f):
         mine = per_input.setdefault(f.__name__, [0.0, 0])
@@ -150,7 +150,7 @@ def split(name: str, condition: str) -> dict:
             setattr(cls, attr, original)
     node_calls = sum(k for _, k in per_input.values())
     node = sum(t for t, _ in per_input.values()) - node_calls * per_call
-    # the node's timers ran inside the vehicle side's steps: their cost is in that time too
+    # the node's timers ran inside the vehicle side's runs: their cost is in that time too
     vehicle_s = vehicle[0] - (vehicle[1] + node_calls) * per_call
     total = wall - (node_calls + vehicle[1]) * per_call
     return {"total_s": total, "node_s": node, "vehicle_side_s": vehicle_s, "runner_s": total - node - vehicle_s,
