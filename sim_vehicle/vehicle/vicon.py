@@ -123,9 +123,10 @@ class ViconEmulator:
 def _measure_kernel(x, noise, j, position_noise_m, rotation_noise_rad):
     """One frame's (p0, p1, p2, unit quaternion) from the truth state x and its noise n = noise[j]:
     p = x + σ n, dq of the rotation vector ρ n[3:6] (body frame), q ⊗ dq / |q ⊗ dq|, with the
-    operations of the array form in its order. Its two norms are numpy's sqrt(v·v)
-    (np.linalg.norm): OpenBLAS's ddot sums a vector this short term by term from 0.0, no FMA,
-    which the sums written out here reproduce (tests/unit/test_vicon.py holds them to v.dot(v))."""
+    operations of the array form in its order. Its two norms are sqrt(v·v) summed term by term
+    from 0.0 without FMA: what np.linalg.norm's OpenBLAS ddot gave for vectors this short on the
+    machine the figures were flown on, so they stayed the same; unlike a BLAS call, the same on
+    every machine (tests/unit/test_vicon.py holds the kernel to that sum)."""
     n = noise[j]
     s = position_noise_m
     p0, p1, p2 = x[0] + s * n[0], x[1] + s * n[1], x[2] + s * n[2]

@@ -165,25 +165,37 @@ def test_udp_sender_reaches_a_socket():
     rx.close()
 
 
+def _norm(v) -> float:
+    """sqrt(v·v) summed term by term from 0.0, without FMA: what the kernel's written-out norms
+    do, and what numpy's BLAS dot did for these short vectors on the machine the figures were
+    flown on (AMD EPYC, OpenBLAS: 0 differences in 200k vectors). A BLAS built to fuse the
+    multiply-adds would differ in the last bit in about 20 % of them, so the reference is this
+    sum, not np.linalg.norm: the test holds the kernel to its arithmetic on every machine."""
+    acc = 0.0
+    for c in v:
+        acc = acc + float(c) * float(c)
+    return math.sqrt(acc)
+
+
 def _measure_array_form(rng, x, s, rot):
-    """The emulator's measurement as numpy array operations (np.linalg.norm's BLAS dot):
-    what the compiled kernel must reproduce to the bit."""
+    """The emulator's measurement as numpy array operations, its norms _norm: what the
+    compiled kernel must reproduce to the bit."""
     n = rng.standard_normal(6 if rot > 0.0 else 3)
     p = x[0:3] + s * n[0:3]
     q = x[6:10]
     if rot > 0.0:
         rv = rot * n[3:6]
-        a = float(np.linalg.norm(rv))
+        a = _norm(rv)
         if a > 0.0:
             q = quat.multiply(q, np.concatenate(([math.cos(a / 2)], math.sin(a / 2) * rv / a)))
-    return p, q / np.linalg.norm(q)
+    return p, q / _norm(q)
 
 
 @pytest.mark.parametrize("dropout", [0.0, 0.3])
 @pytest.mark.parametrize("rot", [0.0, 0.001, 0.5])
 def test_emulator_measurement_is_the_array_form_to_the_bit(rot, dropout):
     # the noise drawn ahead in blocks must be the per-frame stream, and the kernel's written-out
-    # norms numpy's dot (a sum in another order or with FMA differs in ~20 % of these frames)
+    # norms the plain sum (one in another order or with FMA differs in ~20 % of these frames)
     rng = np.random.default_rng(11)
     emu = ViconEmulator(position_noise_m=0.002, rotation_noise_rad=rot, dropout=dropout, seed=4)
     ref = np.random.default_rng(4)
