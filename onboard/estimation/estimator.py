@@ -39,14 +39,17 @@ class EstimatorSettings:
     max_prediction_s: float = 0.1          # never predict further than this on stale inputs
 
 
-# Layout of the state vector: position, velocity, the per-axis covariance [p00, p01, p11]
+# Layout of the state vector: position, velocity, attitude, angular velocity, the latest rotor
+# speeds (the estimate's part, copied as one block), then the per-axis covariance [p00, p01, p11]
 # (the three axes see the same time steps and the same measurement noise, so their
-# covariances are equal: one symmetric 2×2 [[p00, p01], [p01, p11]] serves all), attitude,
-# angular velocity, world acceleration, body specific force, the times the filter and the
-# attitude were last advanced to (NaN: not yet).
-_POS, _VEL, _COV, _Q, _W, _ACC, _F = 0, 3, 6, 9, 13, 16, 19
-_T_FILTER, _T_Q = 22, 23
-_NX = 24
+# covariances are equal: one symmetric 2×2 [[p00, p01], [p01, p11]] serves all), world
+# acceleration, body specific force, the times the filter and the attitude were last advanced
+# to (NaN: not yet).
+_POS, _VEL, _Q, _W, _ROTOR = 0, 3, 6, 10, 13
+_NY = 17                               # the estimate's part: position to rotor speeds
+_COV, _ACC, _F = 17, 20, 23
+_T_FILTER, _T_Q = 26, 27
+_NX = 28
 
 
 @njit(cache=True)
@@ -134,17 +137,21 @@ def _advance(x, t_s, max_dt_s, qa):
 
 
 @njit(cache=True)
-def _estimate(x, t_s, max_dt_s, qa):
-    """_advance, then a copy of the state (position to angular velocity) for the estimate."""
+def _estimate(x, y, t_s, max_dt_s, qa):
+    """_advance, then the estimate's part of the state copied into y (written in place: an
+    array a kernel returns costs its boxing, more than the copy)."""
     _advance(x, t_s, max_dt_s, qa)
-    return x[:_W + 3].copy()
+    for i in range(_NY):
+        y[i] = x[i]
 
 
 @njit(cache=True)
-def _imu_step(x, t_s, w0, w1, w2, f0, f1, f2, max_dt_s, qa, g):
+def _imu_step(x, t_s, w0, w1, w2, f0, f1, f2, have_rotor, r0, r1, r2, r3, max_dt_s, qa, g):
     _advance(x, t_s, max_dt_s, qa)
     x[_W], x[_W + 1], x[_W + 2] = w0, w1, w2
     x[_F], x[_F + 1], x[_F + 2] = f0, f1, f2
+    if have_rotor:
+        x[_ROTOR], x[_ROTOR + 1], x[_ROTOR + 2], x[_ROTOR + 3] = r0, r1, r2, r3
     _update_accel_world(x, g)
 
 
@@ -195,7 +202,7 @@ class StateEstimator:
         x[_T_FILTER] = x[_T_Q] = math.nan
         self._x = x
         self._have_force = False
-        self._rotor = None          # the latest rotor speeds: an array or a tuple, copied by estimate()
+        self._have_rotor = False    # rotor speeds came with an IMU sample: the estimate carries them
         self.t_last_mocap: float | None = None
         self.t_last_imu: float | None = None
         self.mocap_frames = 0
@@ -213,12 +220,15 @@ class StateEstimator:
         # float64, exactly as np.asarray(v, float) would have widened it.
         w0, w1, w2 = angular_velocity_rad_s
         f0, f1, f2 = specific_force_body_m_s2
-        _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, self._max_dt_s, self._qa, self._g)
+        if rotor_speed_rad_s is None:
+            _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, False, 0.0, 0.0, 0.0, 0.0,
+                      self._max_dt_s, self._qa, self._g)
+        else:
+            r0, r1, r2, r3 = rotor_speed_rad_s
+            _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, True, r0, r1, r2, r3,
+                      self._max_dt_s, self._qa, self._g)
+            self._have_rotor = True
         self._have_force = True
-        if rotor_speed_rad_s is not None:
-            # a tuple (the codec's) cannot change before estimate() converts it
-            self._rotor = (rotor_speed_rad_s if type(rotor_speed_rad_s) is tuple
-                           else np.asarray(rotor_speed_rad_s, dtype=float))
         self.t_last_imu = t_s
         self.imu_samples += 1
 
@@ -235,10 +245,11 @@ class StateEstimator:
         if not self.initialised:
             return None
         # one copy, whose slices the state's vectors are (each its own contiguous float64
-        # vector; one allocation instead of four)
-        y = _estimate(self._x, float(t_s), self._max_dt_s, self._qa)
+        # vector; one allocation instead of five)
+        y = np.empty(_NY)
+        _estimate(self._x, y, float(t_s), self._max_dt_s, self._qa)
         return VehicleState(t_s, y[_POS:_POS + 3], y[_VEL:_VEL + 3], y[_Q:_Q + 4], y[_W:_W + 3],
-                            None if self._rotor is None else np.array(self._rotor, dtype=float))
+                            y[_ROTOR:_ROTOR + 4] if self._have_rotor else None)
 
     def mocap_age_s(self, t_s: float) -> float:
         return float("inf") if self.t_last_mocap is None else t_s - self.t_last_mocap
