@@ -147,16 +147,17 @@ def _read_design(cfg: ConfigReader, path_law: bool) -> DesignWeights:
 # Layout of the parameter vector the kernels read (built once per controller).
 _KQ, _KW, _KP, _KV = 0, 3, 6, 9
 _MASS, _G, _TAN_TILT, _FMIN, _FMAX, _JR, _ZFF, _RATE_FF, _R33_MIN, _TZ_MIN, _KIZ, _IZONE, _ILIM = range(12, 25)
-_NPARAM = 25
+_SPIN = 25                    # the rotors' spins (+1 counter-clockwise seen from above), 4 entries
+_NPARAM = 29
 
 
 @njit(cache=True)
-def _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed, spin):
+def _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed):
     """(3.15)/(3.26): τ = K_q q̃ + K_ω ω̃ + G. Returns (τ, q̃, ω_d in the current body frame)."""
     e = error(q_d, q)                              # q̃ = q⁻¹ ⊗ q_d, e0 ≥ 0 (errata E9)
     w_d = rotation_matrix(e) @ omega_d             # desired-body rate seen in the current body frame
-    h_r = params[_JR] * (spin[0] * rotor_speed[0] + spin[1] * rotor_speed[1]
-                         + spin[2] * rotor_speed[2] + spin[3] * rotor_speed[3])
+    h_r = params[_JR] * (params[_SPIN] * rotor_speed[0] + params[_SPIN + 1] * rotor_speed[1]
+                         + params[_SPIN + 2] * rotor_speed[2] + params[_SPIN + 3] * rotor_speed[3])
     tau = np.empty(3)
     for i in range(3):
         tau[i] = params[_KQ + i] * e[1 + i] + params[_KW + i] * (w_d[i] - omega[i])
@@ -167,8 +168,8 @@ def _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed, spin):
 
 
 @njit(cache=True)
-def _attitude_kernel(q, omega, q_d, omega_d, params, rotor_speed, spin):
-    tau, e, w_d = _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed, spin)
+def _attitude_kernel(q, omega, q_d, omega_d, params, rotor_speed):
+    tau, e, w_d = _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed)
     return params[_MASS] * params[_G], tau, w_d
 
 
@@ -177,6 +178,8 @@ def _attitude_kernel(q, omega, q_d, omega_d, params, rotor_speed, spin):
 # and the reference's arrays as they are: numba's dispatcher refuses any other type with a
 # TypeError, the kernel a wrong length with a ValueError, and only then does compute() convert
 # (or refuse with the reason) through _as_vec — nine conversions a step cost more than the law.
+# It writes [τ, q_d, ω_d in the body frame] into the caller's `out` and returns only floats:
+# an array a kernel returns costs its boxing, more than the caller's np.empty.
 _VEC = types.float64[::1]
 _PATH_SIGNATURE = (_VEC,) * 8 + (types.float64,) * 3 + (types.boolean, types.float64) + (_VEC,) * 3
 _PATH_VECTOR_LENGTHS = (3, 3, 4, 3, 3, 3, 3, 3)
@@ -184,12 +187,14 @@ _PATH_VECTOR_LENGTHS = (3, 3, 4, 3, 3, 3, 3, 3)
 
 @njit([_PATH_SIGNATURE], cache=True)
 def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, integrate, dt, params,
-                 rotor_speed, spin):
+                 rotor_speed, out):
     """One step of the path law: (3.20) translational part → q_d, ω_d; (3.25) thrust; (3.26) torque.
     With `integrate`, first the Euler step of i_z = k_iz ∫ z̃ dt over `dt`, frozen outside the
-    zone (anti-wind-up); returns (f, [τ, q_d, ω_d in the body frame], i_z)."""
+    zone (anti-wind-up); writes [τ, q_d, ω_d in the body frame] into `out` (10) and returns
+    (f, i_z)."""
     if (p.shape[0] != 3 or v.shape[0] != 3 or q.shape[0] != 4 or omega.shape[0] != 3 or p_d.shape[0] != 3
-            or v_d.shape[0] != 3 or a_d.shape[0] != 3 or j_d.shape[0] != 3 or rotor_speed.shape[0] != 4):
+            or v_d.shape[0] != 3 or a_d.shape[0] != 3 or j_d.shape[0] != 3 or rotor_speed.shape[0] != 4
+            or out.shape[0] != 10):
         raise ValueError("a vector of the wrong length")
     if integrate:
         ez = p_d[2] - p[2]
@@ -260,14 +265,11 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, int
         w_d[1] = h0 * b1[0] + h1 * b1[1] + h2 * b1[2]
     # Yaw rate: ψ̇ = (sin φ ω_y + cos φ ω_z)/cos θ (Z-Y-X), written with R_d's last row.
     w_d[2] = (yaw_rate_d * (1.0 - r_d[2, 0] * r_d[2, 0]) - r_d[2, 1] * w_d[1]) / r_d[2, 2]
-    tau, e, w_body = _attitude_torque(q, omega, q_d, w_d, params, rotor_speed, spin)
-    # One array back, [τ, q_d, ω_d in the body frame], which the caller slices: each array a
-    # kernel returns costs a boxing, more than the slice.
-    out = np.empty(10)
+    tau, e, w_body = _attitude_torque(q, omega, q_d, w_d, params, rotor_speed)
     out[0:3] = tau
     out[3:7] = q_d
     out[7:10] = w_body
-    return f, out, i_z
+    return f, i_z
 
 
 def _as_vec(x, n: int) -> np.ndarray:
@@ -308,9 +310,9 @@ class _HinfQuatBase(Controller):
         p[_KIZ] = g.k_iz
         p[_IZONE] = g.integral_zone_m
         p[_ILIM] = g.integral_limit_m_s2
+        p[_SPIN:_SPIN + 4] = airframe.rotor_spin
         self._params = p
         self._f_min_n, self._f_max_n = float(p[_FMIN]), float(p[_FMAX])   # Python floats: compared every step
-        self._spin = airframe.rotor_spin.astype(np.float64)
         # Without rotor telemetry, assume hover: the spins cancel and G = 0.
         self._hover = np.full(4, airframe.hover_rotor_speed_rad_s)
 
@@ -338,7 +340,7 @@ class HinfQuatAttitude(_HinfQuatBase):
         q_d = _as_vec(ref.quaternion, 4)
         f, tau, w_d = _attitude_kernel(_as_vec(state.quaternion, 4), _as_vec(state.angular_velocity_rad_s, 3),
                                        q_d, _as_vec(ref.angular_velocity_rad_s, 3), self._params,
-                                       self._rotors(state), self._spin)
+                                       self._rotors(state))
         return Command(thrust_n=float(f), torque_body_nm=tau, desired_quaternion=q_d.copy(),
                        desired_angular_velocity_rad_s=w_d)
 
@@ -360,6 +362,7 @@ class HinfQuatPath(_HinfQuatBase):
         if not self.gains.has_position_loop:
             raise ValueError(f"gain family {self.gains.family!r} has no position gains; "
                              "hinf-quat needs a path family (path1, path2, experiments)")
+        self._integrating = self.gains.k_iz > 0.0     # asked every step
         self.reset()
 
     def reset(self) -> None:
@@ -376,26 +379,30 @@ class HinfQuatPath(_HinfQuatBase):
         # i_z's step runs in the kernel, over the time since the last call; frozen while the
         # last thrust command was saturated (anti-wind-up).
         integrate, dt = False, 0.0
-        if self.gains.k_iz > 0.0:
+        if self._integrating:
             t = float(state.t_s)
             dt = 0.0 if self._t_prev is None else min(max(t - self._t_prev, 0.0), 0.1)
             integrate = not self._saturated
-        vectors = (state.position_m, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s,
-                   ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2, ref.jerk_m_s3)
-        rotors = self._hover if state.rotor_speed_rad_s is None else state.rotor_speed_rad_s
+        rotors = state.rotor_speed_rad_s
+        if rotors is None:
+            rotors = self._hover
         yaw_d, yaw_rate_d = float(ref.yaw_rad), float(ref.yaw_rate_rad_s)
+        out = np.empty(10)
         try:
-            f, out, i_z = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, integrate, dt, self._params,
-                                       rotors, self._spin)
+            f, i_z = _path_kernel(state.position_m, state.velocity_m_s, state.quaternion,
+                                  state.angular_velocity_rad_s, ref.position_m, ref.velocity_m_s,
+                                  ref.acceleration_m_s2, ref.jerk_m_s3, yaw_d, yaw_rate_d, self._i_z,
+                                  integrate, dt, self._params, rotors, out)
         except (TypeError, ValueError):
             # not all float64 C arrays of the right lengths: converted (a copy, so also from a
             # read-only array), or refused with the reason
+            vectors = (state.position_m, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s,
+                       ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2, ref.jerk_m_s3)
             vectors = tuple(np.array(_as_vec(x, n)) for x, n in zip(vectors, _PATH_VECTOR_LENGTHS))
-            f, out, i_z = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, integrate, dt, self._params,
-                                       np.array(self._rotors(state)), self._spin)
-        if self.gains.k_iz > 0.0:
+            f, i_z = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, integrate, dt, self._params,
+                                  np.array(self._rotors(state)), out)
+        if self._integrating:
             self._t_prev = t
         self._i_z = i_z
         self._saturated = f <= self._f_min_n or f >= self._f_max_n
-        return Command(thrust_n=float(f), torque_body_nm=out[0:3], desired_quaternion=out[3:7],
-                       desired_angular_velocity_rad_s=out[7:10])
+        return Command(f, out[0:3], out[3:7], out[7:10])
