@@ -61,10 +61,19 @@ class Path(Protocol):
     def reference(self, t_s: float) -> Reference: ...
 
 
-def _yaw_reference(t: float, p, v, a, j, yaw: float, yaw_rate: float) -> Reference:
-    return Reference(t_s=t, position_m=p, velocity_m_s=v, acceleration_m_s2=a, jerk_m_s3=j,
-                     yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, quaternion=from_euler(0.0, 0.0, yaw),
-                     angular_velocity_rad_s=np.array((0.0, 0.0, yaw_rate)))
+class _Heading:
+    """A path's constant yaw ψ_d (no yaw rate) with its level quaternion from_euler(0, 0, ψ_d)
+    and zero body rate, computed once: each reference gets copies (a numba call and an array
+    per control step otherwise)."""
+
+    def __init__(self, yaw_rad: float):
+        self.yaw_rad = float(yaw_rad)
+        self._quaternion = from_euler(0.0, 0.0, self.yaw_rad)
+        self._angular_velocity_rad_s = np.zeros(3)
+
+    def reference(self, t: float, p, v, a, j) -> Reference:
+        return Reference(t, p, v, a, j, self.yaw_rad, 0.0, self._quaternion.copy(),
+                         self._angular_velocity_rad_s.copy())
 
 
 # --------------------------------------------------------------------------------------
@@ -84,6 +93,7 @@ class Path1:
         self.duration_s = float(duration_s)
         self.initial_position_m = np.array([0.0, 0.5, 0.0])
         self.initial_quaternion = _Q_MINUS_IDENTITY.copy()
+        self._heading = _Heading(0.0)
 
     def reference(self, t_s: float) -> Reference:
         t = max(float(t_s), 0.0)
@@ -93,7 +103,7 @@ class Path1:
         v = np.array([0.5 * w * c, -0.5 * w * s, 0.1])
         a = np.array([-0.5 * w * w * s, -0.5 * w * w * c, 0.0])
         j = np.array([-0.5 * w ** 3 * c, 0.5 * w ** 3 * s, 0.0])
-        return _yaw_reference(t, p, v, a, j, 0.0, 0.0)
+        return self._heading.reference(t, p, v, a, j)
 
 
 _W2 = math.pi / 20.0   # the angular rate of every term of path 2
@@ -125,6 +135,7 @@ class Path2Printed:
         self.initial_position_m = np.zeros(3)
         self.initial_quaternion = _Q_MINUS_IDENTITY.copy()
         self._warned = False
+        self._heading = _Heading(0.0)
 
     def reference(self, t_s: float) -> Reference:
         t = max(float(t_s), 0.0)
@@ -135,7 +146,7 @@ class Path2Printed:
             v = np.array([0.0, 0.0, 2.0 * _W2 * s])
             a = np.array([0.0, 0.0, 2.0 * _W2 ** 2 * c])
             j = np.array([0.0, 0.0, -2.0 * _W2 ** 3 * s])
-            return _yaw_reference(t, p, v, a, j, 0.0, 0.0)
+            return self._heading.reference(t, p, v, a, j)
         p = np.array([2.0 * s, 0.0, 5.0 - 2.0 * c])
         v = np.array([2.0 * _W2 * c, 0.0, 2.0 * _W2 * s])
         a = np.array([-2.0 * _W2 ** 2 * s, 0.0, 2.0 * _W2 ** 2 * c])
@@ -157,7 +168,7 @@ class Path2Printed:
             v[1] = 0.1 * _W2 * sec2
             a[1] = 0.2 * _W2 ** 2 * sec2 * tn
             j[1] = 0.2 * _W2 ** 3 * sec2 * (1.0 + 3.0 * tn * tn)
-        return _yaw_reference(t, p, v, a, j, 0.0, 0.0)
+        return self._heading.reference(t, p, v, a, j)
 
 
 _Y2_PEAK_U = math.atan(1.0 / math.sqrt(5.0))    # where sin u cos⁵u peaks (tan²u = 1/5)
@@ -185,6 +196,7 @@ class Path2:
         self.duration_s = float(duration_s)
         self.initial_position_m = np.zeros(3)
         self.initial_quaternion = _Q_MINUS_IDENTITY.copy()
+        self._heading = _Heading(0.0)
 
     def reference(self, t_s: float) -> Reference:
         t = max(float(t_s), 0.0)
@@ -205,7 +217,7 @@ class Path2:
             v[1] = A * w * (c2 ** 3 - 5.0 * s2 * c2 * c2)
             a[1] = A * w * w * (-16.0 * su * cu ** 5 + 20.0 * su * s2 * cu * c2)
             j[1] = A * w ** 3 * (-16.0 * c2 ** 3 + 140.0 * s2 * c2 * c2 - 60.0 * s2 * s2 * c2)
-        return _yaw_reference(t, p, v, a, j, 0.0, 0.0)
+        return self._heading.reference(t, p, v, a, j)
 
 
 class _CirclePath:
@@ -226,6 +238,7 @@ class _CirclePath:
         self.duration_s = float(duration_s)
         self.initial_position_m = np.asarray(initial_position_m, dtype=float)
         self.initial_quaternion = np.array(initial_quaternion, dtype=float)   # [φ, θ, ψ](0) = 0 (3.5.2)
+        self._heading = _Heading(self.yaw_rad)
 
     def reference(self, t_s: float) -> Reference:
         t = max(float(t_s), 0.0)
@@ -236,7 +249,7 @@ class _CirclePath:
         v = np.array([-r * w * s, r * w * c, 0.1])
         a = np.array([-r * w * w * c, -r * w * w * s, 0.0])
         j = np.array([r * w ** 3 * s, -r * w ** 3 * c, 0.0])
-        return _yaw_reference(t, p, v, a, j, self.yaw_rad, 0.0)
+        return self._heading.reference(t, p, v, a, j)
 
 
 class EulerPath1(_CirclePath):
@@ -415,6 +428,7 @@ class SegmentTrajectory:
         self.initial_position_m = np.asarray(start_m, float)
         self.initial_quaternion = _Q_IDENTITY.copy()
         self.v_max, self.a_max = max_speed_m_s, max_accel_m_s2
+        self._heading = _Heading(0.0)
         self.v_vert, self.v_land = vertical_speed_m_s, landing_speed_m_s
         self.segments: list[_Segment] = []
         self._starts: list[float] = []
@@ -464,7 +478,7 @@ class SegmentTrajectory:
         t = max(float(t_s), 0.0)
         i, tau = self.segment_at(t)
         p, v, a, j = self.segments[i].state(tau)
-        return _yaw_reference(t, p, v, a, j, 0.0, 0.0)
+        return self._heading.reference(t, p, v, a, j)
 
     @property
     def boundaries_s(self) -> list[float]:
