@@ -109,29 +109,29 @@ class OnboardNode:
         return b"".join(out)
 
     def _encode(self, action: Action) -> bytes:
-        s = self.core.settings
         kind = action.kind
-        if kind == "control" and self.core.command_mode == "attitude":
-            # CONTROL_LL (stock ETH firmware): the law's q_d and f for the LLP's own attitude
-            # controller; no Tandem extension packet goes up in this mode.
-            core = self.core
-            state, ref, cmd = core.last_state, core.last_reference, action.command
-            if state is None or cmd.thrust_n <= 0.0:
-                # idle on the floor (ARMED): level, no yaw rate, minimum thrust
-                sp = AttitudeSetpoint(0.0, 0.0, 0.0, 0.0)
-            else:
-                sp = self.attitude_commander.from_command(cmd, state, None if ref is None else ref.quaternion)
-            self.last_attitude_setpoint = sp
-            return hl.encode_uplink(sp.packet())
         if kind == "control":
+            core = self.core
+            if core.command_mode == "attitude":
+                # CONTROL_LL (stock ETH firmware): the law's q_d and f for the LLP's own attitude
+                # controller; no Tandem extension packet goes up in this mode.
+                state, ref, cmd = core.last_state, core.last_reference, action.command
+                if state is None or cmd.thrust_n <= 0.0:
+                    # idle on the floor (ARMED): level, no yaw rate, minimum thrust
+                    sp = AttitudeSetpoint(0.0, 0.0, 0.0, 0.0)
+                else:
+                    sp = self.attitude_commander.from_command(cmd, state, None if ref is None else ref.quaternion)
+                self.last_attitude_setpoint = sp
+                return hl.encode_uplink(sp.packet())
             cmd = action.command
             self._sequence = (self._sequence + 1) & 0xFFFF
             tau = cmd.torque_body_nm
-            tau = tuple(tau.tolist()) if type(tau) is np.ndarray else tuple(float(v) for v in tau)
-            return hl.encode_uplink(hl.ControlThrustTorque(self._sequence, float(cmd.thrust_n), tau))
+            tx, ty, tz = tau.tolist() if type(tau) is np.ndarray else [float(v) for v in tau]
+            return hl.encode_control_thrust_torque(self._sequence, float(cmd.thrust_n), tx, ty, tz)
         if kind == "motors":
             return hl.encode_uplink(hl.Motors(start=bool(action.start)), ack=True)
         if kind == "subscribe":
+            s = self.core.settings
             return hl.encode_uplink(hl.Subscription(imu_period_ms=s.imu_period_ms, rc_period_ms=0,
                                                     debug_period_ms=0, gps_period_ms=0,
                                                     status_period_ms=s.status_period_ms), ack=True)
@@ -166,7 +166,6 @@ class OnboardNode:
         scratch.estimate(0.01)
         pose_floats(ViconObject(self.mocap_object, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
         hl.FrameParser("downlink").feed(hl.encode_downlink(hl.Imu()))
-        hl.encode_uplink(hl.ControlThrustTorque(0, 1.0, (0.0, 0.0, 0.0)))
         hl.encode_uplink(self.attitude_commander.setpoint(state.quaternion, state.quaternion, 1.0).packet())
 
     # -- reporting ---------------------------------------------------------------------------

@@ -412,14 +412,7 @@ class ControlThrustTorque:
 
     def payload(self) -> bytes:
         tx, ty, tz = self.torque_body_nm
-        f = self.thrust_n
-        isfinite = math.isfinite
-        if not (isfinite(f) and isfinite(tx) and isfinite(ty) and isfinite(tz) and f >= 0.0):
-            raise ValueError(f"CONTROL_THRUST_TORQUE needs finite values and thrust >= 0: {self}")
-        try:
-            return self._S.pack(self.sequence & 0xFFFF, self.thrust_n, tx, ty, tz)
-        except OverflowError:
-            raise ValueError(f"CONTROL_THRUST_TORQUE value too large for float32: {self}") from None
+        return _control_thrust_torque_payload(self.sequence, self.thrust_n, tx, ty, tz, self)
 
     @classmethod
     def decode(cls, buf, off: int, n: int) -> "ControlThrustTorque":
@@ -607,19 +600,61 @@ _UPLINK_PREFIX: dict[tuple[int, int, int], tuple[bytes, int]] = {}
 _DOWNLINK_PREFIX: dict[tuple[int, int], tuple[bytes, int]] = {}
 
 
+def _signed(prefix: bytes, rev_crc: int, payload: bytes) -> bytes:
+    """prefix + payload + the frame's CRC, continued over the payload from `rev_crc`, the
+    bit-reflected running CRC of the body bytes in `prefix`."""
+    return b"".join((prefix, payload,
+                     _crc_hqx(payload.translate(_REV8), rev_crc).to_bytes(2, "big").translate(_REV8)))
+
+
+def _uplink_prefix(ptype: int, flag: int, length: int) -> tuple[bytes, int]:
+    key = (ptype, flag, length)
+    pre = _UPLINK_PREFIX.get(key)
+    if pre is None:
+        meta = bytes((ptype, flag))
+        pre = _UPLINK_PREFIX[key] = (UPLINK_HEADER + _U8.pack(length) + meta, _rev16(crc16(meta)))
+    return pre
+
+
 def encode_uplink(packet: UplinkPacket, ack: bool = False, flag: int = 0) -> bytes:
     """One ground→HLP frame. `ack` sets flag bit 0 (ETH sends a random id with bit 0 set)."""
     cls = type(packet)
     if UPLINK_PACKETS.get(cls.TYPE) is not cls:
         raise TypeError(f"{cls.__name__} is not an uplink packet")
     payload = packet.payload()
-    key = (cls.TYPE, (flag | (ACK_REQUEST if ack else 0)) & 0xFF, len(payload))
-    pre = _UPLINK_PREFIX.get(key)
-    if pre is None:
-        meta = bytes((key[0], key[1]))
-        pre = _UPLINK_PREFIX[key] = (UPLINK_HEADER + _U8.pack(key[2]) + meta, _rev16(crc16(meta)))
-    crc = _crc_hqx(payload.translate(_REV8), pre[1]).to_bytes(2, "big").translate(_REV8)
-    return b"".join((pre[0], payload, crc))
+    pre = _uplink_prefix(cls.TYPE, (flag | (ACK_REQUEST if ack else 0)) & 0xFF, len(payload))
+    return _signed(pre[0], pre[1], payload)
+
+
+_CTT_S = ControlThrustTorque._S
+_CTT_PREFIX, _CTT_REV_CRC_START = _uplink_prefix(TYPE_CONTROL_THRUST_TORQUE, 0, _CTT_S.size)
+
+
+def _control_thrust_torque_payload(sequence: int, thrust_n: float, tx_nm: float, ty_nm: float,
+                                   tz_nm: float, packet: "ControlThrustTorque | None" = None) -> bytes:
+    """CONTROL_THRUST_TORQUE's payload; ValueError (naming `packet`, or the packet of these
+    values) for a non-finite value, a negative thrust or a value too large for float32."""
+    isfinite = math.isfinite
+    if (isfinite(thrust_n) and isfinite(tx_nm) and isfinite(ty_nm) and isfinite(tz_nm)
+            and thrust_n >= 0.0):
+        try:
+            return _CTT_S.pack(sequence & 0xFFFF, thrust_n, tx_nm, ty_nm, tz_nm)
+        except OverflowError:
+            why = "value too large for float32"
+    else:
+        why = "needs finite values and thrust >= 0"
+    if packet is None:
+        packet = ControlThrustTorque(sequence, thrust_n, (tx_nm, ty_nm, tz_nm))
+    raise ValueError(f"CONTROL_THRUST_TORQUE {why}: {packet}")
+
+
+def encode_control_thrust_torque(sequence: int, thrust_n: float, tx_nm: float, ty_nm: float,
+                                 tz_nm: float) -> bytes:
+    """encode_uplink(ControlThrustTorque(sequence, thrust_n, (tx_nm, ty_nm, tz_nm))) without
+    the packet: the frame the onboard node sends every control step (same bytes, same
+    ValueError)."""
+    return _signed(_CTT_PREFIX, _CTT_REV_CRC_START,
+                   _control_thrust_torque_payload(sequence, thrust_n, tx_nm, ty_nm, tz_nm))
 
 
 def encode_downlink(packet: DownlinkPacket) -> bytes:
@@ -635,8 +670,7 @@ def encode_downlink(packet: DownlinkPacket) -> bytes:
     if pre is None:
         meta = _U8.pack(key[0])
         pre = _DOWNLINK_PREFIX[key] = (DOWNLINK_HEADER + _U8.pack(key[1]) + meta, _rev16(crc16(meta)))
-    crc = _crc_hqx(payload.translate(_REV8), pre[1]).to_bytes(2, "big").translate(_REV8)
-    return b"".join((pre[0], payload, crc))
+    return _signed(pre[0], pre[1], payload)
 
 
 _IMU_S = Imu._S
@@ -690,8 +724,7 @@ def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float
                   (m0_rad_s, m1_rad_s, m2_rad_s, m3_rad_s))
         raise ValueError(f"IMU values must be finite: {imu}") from None
     # signed as encode_downlink signs every frame, from the type byte's constant reflected CRC
-    crc = _crc_hqx(payload.translate(_REV8), _IMU_REV_CRC_START).to_bytes(2, "big").translate(_REV8)
-    return _IMU_PREFIX + payload + crc
+    return _signed(_IMU_PREFIX, _IMU_REV_CRC_START, payload)
 
 
 def frame_length(packet, direction: str = "downlink") -> int:
