@@ -19,7 +19,7 @@ from onboard.flightlog import CsvLog
 from onboard.estimation.estimator import EstimatorSettings, StateEstimator
 from onboard.links.asctec import protocol as hl
 from onboard.links.asctec.protocol import Imu
-from onboard.links.vicon import ViconError, ViconObject, decode_frame, pose_floats
+from onboard.links.vicon import ViconError, ViconFrame, ViconObject, decode_pose, encode_frame
 
 LOG_COLUMNS = ["t_s", "wall_s", "path_t_s", "mode",
                "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "q0", "q1", "q2", "q3",
@@ -86,16 +86,14 @@ class OnboardNode:
 
     def receive_mocap(self, datagram: bytes, t_s: float) -> None:
         try:
-            frame = decode_frame(datagram)
+            pose = decode_pose(datagram, self.mocap_object)
         except ViconError:
             self.mocap_frames_bad += 1
             return
-        obj = frame.find(self.mocap_object)
-        if obj is None:
+        if pose is None:
             self.mocap_frames_without_object += 1
             return
-        position_m, q = pose_floats(obj)
-        self.estimator.on_mocap(t_s, position_m, q)
+        self.estimator.on_mocap(t_s, pose[0], pose[1])
 
     # -- the control instant ---------------------------------------------------------------
     def tick(self, t_s: float, wall_time_s: float | None = None) -> bytes:
@@ -164,7 +162,8 @@ class OnboardNode:
         scratch.on_imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, self.airframe.gravity_m_s2))
         scratch.on_mocap(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
         scratch.estimate(0.01)
-        pose_floats(ViconObject(self.mocap_object, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+        decode_pose(encode_frame(ViconFrame(0, (ViconObject(self.mocap_object, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),))),
+                    self.mocap_object)
         hl.FrameParser("downlink").feed(hl.encode_downlink(hl.Imu()))
         hl.encode_uplink(self.attitude_commander.setpoint(state.quaternion, state.quaternion, 1.0).packet())
 

@@ -127,10 +127,6 @@ def pose_from_object(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
     return obj.position_m, obj.quaternion
 
 
-def pose_floats(obj: ViconObject) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
-    """pose_from_object's values as tuples of floats: what the estimator takes once per frame,
-    without the two arrays."""
-    return _position_m(obj.translation_mm), from_xyz_rotation_scalars(*obj.rotation_rad)
 
 
 @functools.lru_cache(maxsize=64)      # object names repeat every frame
@@ -169,6 +165,26 @@ def encode_frame(frame: ViconFrame, pad_to: int | None = DEFAULT_PAD_TO) -> byte
 def decode_frame(data: bytes) -> ViconFrame:
     """Parse one datagram; raises ViconError naming what is wrong. Items with another
     ItemID are skipped by their ItemDataSize (forward compatible)."""
+    frame_number, items = _decode_items(data)
+    return ViconFrame(frame_number, tuple(ViconObject(*item) for item in items))
+
+
+def decode_pose(data: bytes, name: str) -> tuple[tuple[float, float, float],
+                                                 tuple[float, float, float, float]] | None:
+    """The pose of object `name` in one datagram — position (m) and scalar-first quaternion,
+    the values of pose_from_object(decode_frame(data).find(name)) as tuples of floats — or
+    None when the frame has no such object; ViconError as decode_frame raises it. What the
+    onboard node takes from each frame: no frame, objects or arrays built."""
+    for obj_name, translation_mm, rotation_rad in _decode_items(data)[1]:
+        if obj_name == name:
+            return _position_m(translation_mm), from_xyz_rotation_scalars(*rotation_rad)
+    return None
+
+
+def _decode_items(data: bytes) -> tuple[int, list[tuple[str, tuple[float, float, float],
+                                                          tuple[float, float, float]]]]:
+    """(FrameNumber, [(name, translation_mm, rotation_rad) of each object item]): the parse
+    and checks of decode_frame."""
     if len(data) < _HEAD.size:
         raise ViconError(f"datagram too short for a header ({len(data)} bytes)")
     frame_number, count = _HEAD.unpack_from(data, 0)
@@ -192,9 +208,11 @@ def decode_frame(data: bytes) -> ViconFrame:
                 name = raw_name.decode("ascii")
             except UnicodeDecodeError:
                 raise ViconError(f"item {i}: object name is not ASCII: {raw_name!r}") from None
-            if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(rx) and isfinite(ry)
+            # the sum is finite when all six are (and may overflow when they are: then each)
+            if not isfinite(x + y + z + rx + ry + rz) and not (
+                    isfinite(x) and isfinite(y) and isfinite(z) and isfinite(rx) and isfinite(ry)
                     and isfinite(rz)):
                 raise ViconError(f"item {i} ({name!r}): non-finite pose {(x, y, z, rx, ry, rz)}")
-            objects.append(ViconObject(name, (x, y, z), (rx, ry, rz)))
+            objects.append((name, (x, y, z), (rx, ry, rz)))
         off += size
-    return ViconFrame(frame_number, tuple(objects))
+    return frame_number, objects

@@ -67,6 +67,28 @@ def test_pose_helpers_round_trip():
         assert abs(abs(float(np.dot(q2, q))) - 1.0) < 1e-12       # q ≡ −q
 
 
+def test_decode_pose_is_the_named_objects_pose_from_the_decoded_frame():
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        objs = []
+        for name in ("hb1", "hb2", "hb1"):            # a repeated name: the first one counts
+            q = rng.standard_normal(4)
+            objs.append(V.object_from_pose(name, rng.uniform(-5, 5, 3), q / np.linalg.norm(q)))
+        data = V.encode_frame(V.ViconFrame(1, tuple(objs)))
+        frame = V.decode_frame(data)
+        for name in ("hb1", "hb2"):
+            p, q = V.pose_from_object(frame.find(name))
+            got_p, got_q = V.decode_pose(data, name)
+            assert type(got_p) is tuple and type(got_q) is tuple
+            assert got_p == tuple(p.tolist()) and got_q == tuple(q.tolist())      # the same floats
+        assert V.decode_pose(data, "hb3") is None
+    # a frame that decode_frame refuses is refused, even after the named object
+    bad = bytearray(V.encode_frame(V.ViconFrame(1, (objs[0], objs[1])), pad_to=None))
+    bad[75 + 32:75 + 40] = struct.pack("<d", float("inf"))       # the second object's x
+    with pytest.raises(V.ViconError, match="non-finite"):
+        V.decode_pose(bytes(bad), "hb1")
+
+
 def test_malformed_datagrams_raise_vicon_error():
     good = V.encode_frame(V.ViconFrame(1, (V.ViconObject("a", (0, 0, 0), (0, 0, 0)),)), pad_to=None)
     with pytest.raises(V.ViconError, match="too short"):
