@@ -152,24 +152,25 @@ _NPARAM = 29
 
 
 @njit(cache=True)
-def _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed):
-    """(3.15)/(3.26): τ = K_q q̃ + K_ω ω̃ + G. Returns (τ, q̃, ω_d in the current body frame)."""
+def _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed, tau):
+    """(3.15)/(3.26): τ = K_q q̃ + K_ω ω̃ + G, written into `tau`. Returns (q̃, ω_d in the
+    current body frame)."""
     e = error(q_d, q)                              # q̃ = q⁻¹ ⊗ q_d, e0 ≥ 0 (errata E9)
     w_d = rotation_matrix(e) @ omega_d             # desired-body rate seen in the current body frame
     h_r = params[_JR] * (params[_SPIN] * rotor_speed[0] + params[_SPIN + 1] * rotor_speed[1]
                          + params[_SPIN + 2] * rotor_speed[2] + params[_SPIN + 3] * rotor_speed[3])
-    tau = np.empty(3)
     for i in range(3):
         tau[i] = params[_KQ + i] * e[1 + i] + params[_KW + i] * (w_d[i] - omega[i])
     # G = ω × (h_r e_z): cancels the plant's −ω × h_r (module docstring, docs/control.md §2).
     tau[0] += h_r * omega[1]
     tau[1] -= h_r * omega[0]
-    return tau, e, w_d
+    return e, w_d
 
 
 @njit(cache=True)
 def _attitude_kernel(q, omega, q_d, omega_d, params, rotor_speed):
-    tau, e, w_d = _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed)
+    tau = np.empty(3)
+    e, w_d = _attitude_torque(q, omega, q_d, omega_d, params, rotor_speed, tau)
     return params[_MASS] * params[_G], tau, w_d
 
 
@@ -206,18 +207,17 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, int
                 i_z = -lim
             if lim < i_z:
                 i_z = lim
+    # The vectors of the step are scalars (each small array is an allocation), the operations
+    # those of the vector forms in the comments, term for term.
     g = params[_G]
-    a = np.empty(3)     # desired acceleration: a_d + K_p p̃ + K_v ṽ (u of (3.20), sign as in docs)
-    ep = np.empty(3)
-    ev = np.empty(3)
-    for i in range(3):
-        ep[i] = p_d[i] - p[i]
-        ev[i] = v_d[i] - v[i]
-        a[i] = a_d[i] + params[_KP + i] * ep[i] + params[_KV + i] * ev[i]
+    # desired acceleration a = a_d + K_p p̃ + K_v ṽ (u of (3.20), sign as in docs)
+    ax = a_d[0] + params[_KP] * (p_d[0] - p[0]) + params[_KV] * (v_d[0] - v[0])
+    ay = a_d[1] + params[_KP + 1] * (p_d[1] - p[1]) + params[_KV + 1] * (v_d[1] - v[1])
+    az = a_d[2] + params[_KP + 2] * (p_d[2] - p[2]) + params[_KV + 2] * (v_d[2] - v[2])
     if params[_ZFF] == 0.0:
-        a[2] -= a_d[2]  # (3.25) exactly as printed, without the z̈_d feed-forward
+        az -= a_d[2]    # (3.25) exactly as printed, without the z̈_d feed-forward
     # Thrust vector per unit mass, t = a + g e; it must point up to define an attitude.
-    tx, ty, tz = a[0], a[1], a[2] + g
+    tx, ty, tz = ax, ay, az + g
     if tz < params[_TZ_MIN]:
         tz = params[_TZ_MIN]
     # Tilt limit: keep the vertical part (altitude first), shorten the horizontal part.
@@ -228,19 +228,19 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, int
         tx *= h_max / h
         ty *= h_max / h
     c = math.sqrt(tx * tx + ty * ty + tz * tz)
-    b3 = np.array([tx / c, ty / c, tz / c])
+    b30, b31, b32 = tx / c, ty / c, tz / c                  # b3 = t / |t|
     # Yaw: b1 ⊥ y_c = [−sin ψ, cos ψ, 0] makes ψ_d the Z-Y-X yaw of R_d (= q3d of the thesis
     # for small tilt); b1 = y_c × b3 is well defined below 90° of tilt.
     sy, cy = math.sin(yaw_d), math.cos(yaw_d)
-    b1 = np.array([cy * b3[2], sy * b3[2], -sy * b3[1] - cy * b3[0]])
-    n1 = math.sqrt(b1[0] * b1[0] + b1[1] * b1[1] + b1[2] * b1[2])
-    b1 /= n1
-    b2 = np.array([b3[1] * b1[2] - b3[2] * b1[1], b3[2] * b1[0] - b3[0] * b1[2], b3[0] * b1[1] - b3[1] * b1[0]])
-    r_d = np.empty((3, 3))
-    for i in range(3):
-        r_d[i, 0] = b1[i]
-        r_d[i, 1] = b2[i]
-        r_d[i, 2] = b3[i]
+    b10, b11, b12 = cy * b32, sy * b32, -sy * b31 - cy * b30
+    n1 = math.sqrt(b10 * b10 + b11 * b11 + b12 * b12)
+    b10, b11, b12 = b10 / n1, b11 / n1, b12 / n1            # b1 /= |b1|
+    # b2 = b3 × b1
+    b20, b21, b22 = b31 * b12 - b32 * b11, b32 * b10 - b30 * b12, b30 * b11 - b31 * b10
+    r_d = np.empty((3, 3))                                  # R_d = [b1 b2 b3]
+    r_d[0, 0], r_d[1, 0], r_d[2, 0] = b10, b11, b12
+    r_d[0, 1], r_d[1, 1], r_d[2, 1] = b20, b21, b22
+    r_d[0, 2], r_d[1, 2], r_d[2, 2] = b30, b31, b32
     q_d = from_rotation_matrix(r_d)
     # (3.25): f = (k_pz z̃ + k_vz ṽ_z + g [+ z̈_d]) m / (q0² − q1² − q2² + q3²); the
     # denominator is R33 of the current attitude, floored so a large tilt cannot blow it up.
@@ -257,16 +257,15 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, int
     if params[_RATE_FF] > 0.0 and not limited:
         jx, jy = j_d[0], j_d[1]
         jz = j_d[2] if params[_ZFF] != 0.0 else 0.0
-        d3 = jx * b3[0] + jy * b3[1] + jz * b3[2]
-        h0 = (jx - d3 * b3[0]) / c
-        h1 = (jy - d3 * b3[1]) / c
-        h2 = (jz - d3 * b3[2]) / c
-        w_d[0] = -(h0 * b2[0] + h1 * b2[1] + h2 * b2[2])
-        w_d[1] = h0 * b1[0] + h1 * b1[1] + h2 * b1[2]
+        d3 = jx * b30 + jy * b31 + jz * b32
+        h0 = (jx - d3 * b30) / c
+        h1 = (jy - d3 * b31) / c
+        h2 = (jz - d3 * b32) / c
+        w_d[0] = -(h0 * b20 + h1 * b21 + h2 * b22)
+        w_d[1] = h0 * b10 + h1 * b11 + h2 * b12
     # Yaw rate: ψ̇ = (sin φ ω_y + cos φ ω_z)/cos θ (Z-Y-X), written with R_d's last row.
     w_d[2] = (yaw_rate_d * (1.0 - r_d[2, 0] * r_d[2, 0]) - r_d[2, 1] * w_d[1]) / r_d[2, 2]
-    tau, e, w_body = _attitude_torque(q, omega, q_d, w_d, params, rotor_speed)
-    out[0:3] = tau
+    e, w_body = _attitude_torque(q, omega, q_d, w_d, params, rotor_speed, out[0:3])
     out[3:7] = q_d
     out[7:10] = w_body
     return f, i_z
