@@ -464,13 +464,15 @@ class Imu:
          m1, m2, m3, m4, _m5, _m6) = cls._S.unpack_from(buf, off)
         if yaw >= 36000:
             raise BadValue(f"IMU yaw out of range: {yaw}")
+        # scale * count, not count * scale: the same float (the product is exact either way
+        # round), but Python tries int * float as the int's operation first
         ka, kw, kang = G_PER_MG_M_S2, RATE_RAD_S_PER_COUNT, ANGLE_RAD_PER_COUNT
-        y = yaw * kang
+        y = kang * yaw
         if y > math.pi:
             y -= 2.0 * math.pi
         f = _TELEMETRY_RAD_S
-        return cls(ts, (ax * ka, ay * ka, az * ka), (p * kw, q * kw, r * kw), roll * kang,
-                   pitch * kang, y, h * 1e-3, dh * 1e-3, (f[m1], f[m2], f[m3], f[m4]))
+        return cls(ts, (ka * ax, ka * ay, ka * az), (kw * p, kw * q, kw * r), kang * roll,
+                   kang * pitch, y, 1e-3 * h, 1e-3 * dh, (f[m1], f[m2], f[m3], f[m4]))
 
 
 class MotorState:
@@ -808,7 +810,7 @@ class FrameParser:
         meta = self._meta
         reg = self._registry
         pos = 0
-        while True:
+        while pos < n:                          # (at n: nothing to find, nothing to keep)
             start = buf.find(hdr, pos)
             if start < 0:
                 # keep a possible partial header at the end
