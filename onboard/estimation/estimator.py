@@ -44,12 +44,14 @@ class EstimatorSettings:
 # (the three axes see the same time steps and the same measurement noise, so their
 # covariances are equal: one symmetric 2×2 [[p00, p01], [p01, p11]] serves all), world
 # acceleration, body specific force, the times the filter and the attitude were last advanced
-# to (NaN: not yet).
+# to (NaN: not yet), 1.0 once a specific force came (else 0.0); then the settings' constants
+# the kernels use (in the vector, so that no call passes them).
 _POS, _VEL, _Q, _W, _ROTOR = 0, 3, 6, 10, 13
 _NY = 17                               # the estimate's part: position to rotor speeds
 _COV, _ACC, _F = 17, 20, 23
-_T_FILTER, _T_Q = 26, 27
-_NX = 28
+_T_FILTER, _T_Q, _HAVE_FORCE = 26, 27, 28
+_MAX_DT, _QA, _GRAVITY, _R2 = 29, 30, 31, 32      # max prediction s, accel noise², g, Vicon σ²
+_NX = 33
 
 
 @njit(cache=True)
@@ -137,45 +139,46 @@ def _advance(x, t_s, max_dt_s, qa):
 
 
 @njit(cache=True)
-def _estimate(x, y, t_s, max_dt_s, qa):
+def _estimate(x, y, t_s):
     """_advance, then the estimate's part of the state copied into y (written in place: an
     array a kernel returns costs its boxing, more than the copy)."""
-    _advance(x, t_s, max_dt_s, qa)
+    _advance(x, t_s, x[_MAX_DT], x[_QA])
     for i in range(_NY):
         y[i] = x[i]
 
 
 @njit(cache=True)
-def _imu_step(x, t_s, w0, w1, w2, f0, f1, f2, have_rotor, r0, r1, r2, r3, max_dt_s, qa, g):
-    _advance(x, t_s, max_dt_s, qa)
+def _imu_step(x, t_s, w0, w1, w2, f0, f1, f2, have_rotor, r0, r1, r2, r3):
+    _advance(x, t_s, x[_MAX_DT], x[_QA])
     x[_W], x[_W + 1], x[_W + 2] = w0, w1, w2
     x[_F], x[_F + 1], x[_F + 2] = f0, f1, f2
     if have_rotor:
         x[_ROTOR], x[_ROTOR + 1], x[_ROTOR + 2], x[_ROTOR + 3] = r0, r1, r2, r3
-    _update_accel_world(x, g)
+    x[_HAVE_FORCE] = 1.0
+    _update_accel_world(x, x[_GRAVITY])
 
 
 @njit(cache=True)
-def _mocap_step(x, t_s, z0, z1, z2, q0, q1, q2, q3, have_force, max_dt_s, qa, g, r2):
+def _mocap_step(x, t_s, z0, z1, z2, q0, q1, q2, q3):
     # Keep the hemisphere continuous: q and −q are one attitude (DESIGN.md §3).
     if q0 * x[_Q] + q1 * x[_Q + 1] + q2 * x[_Q + 2] + q3 * x[_Q + 3] < 0.0:
         q0, q1, q2, q3 = -q0, -q1, -q2, -q3
     first_attitude = x[_T_Q] != x[_T_Q]
     x[_Q], x[_Q + 1], x[_Q + 2], x[_Q + 3] = q0, q1, q2, q3
     x[_T_Q] = t_s
-    if first_attitude and have_force:
+    if first_attitude and x[_HAVE_FORCE] != 0.0:
         # An IMU sample that came before the first frame was rotated by the identity
         # (the attitude was unknown): take it again with the measured attitude.
-        _update_accel_world(x, g)
+        _update_accel_world(x, x[_GRAVITY])
     if x[_T_FILTER] != x[_T_FILTER]:
         x[_POS], x[_POS + 1], x[_POS + 2] = z0, z1, z2
         x[_VEL], x[_VEL + 1], x[_VEL + 2] = 0.0, 0.0, 0.0
         x[_T_FILTER] = t_s
         return
-    _predict(x, t_s, max_dt_s, qa)
+    _predict(x, t_s, x[_MAX_DT], x[_QA])
     # Kalman update with H = [1, 0]: gain k = P Hᵀ / (H P Hᵀ + r).
     p00, p01, p11 = x[_COV], x[_COV + 1], x[_COV + 2]
-    s = p00 + r2
+    s = p00 + x[_R2]
     k0, k1 = p00 / s, p01 / s
     # innovation = z − p; p += k0 innovation; v += k1 innovation
     i0, i1, i2 = z0 - x[_POS], z1 - x[_POS + 1], z2 - x[_POS + 2]
@@ -191,17 +194,16 @@ class StateEstimator:
 
     def reset(self) -> None:
         s = self.settings
-        # the kernels' constants, as the Python expressions computed them
-        self._max_dt_s = float(s.max_prediction_s)
-        self._qa = float(s.accel_noise_m_s2 ** 2)
-        self._r2 = float(s.mocap_position_noise_m ** 2)
-        self._g = float(s.gravity_m_s2)
         x = np.zeros(_NX)
         x[_COV], x[_COV + 2] = 1.0, 1.0
         x[_Q] = 1.0
         x[_T_FILTER] = x[_T_Q] = math.nan
+        # the kernels' constants, as the Python expressions computed them
+        x[_MAX_DT] = float(s.max_prediction_s)
+        x[_QA] = float(s.accel_noise_m_s2 ** 2)
+        x[_GRAVITY] = float(s.gravity_m_s2)
+        x[_R2] = float(s.mocap_position_noise_m ** 2)
         self._x = x
-        self._have_force = False
         self._have_rotor = False    # rotor speeds came with an IMU sample: the estimate carries them
         self.t_last_mocap: float | None = None
         self.t_last_imu: float | None = None
@@ -221,22 +223,18 @@ class StateEstimator:
         w0, w1, w2 = angular_velocity_rad_s
         f0, f1, f2 = specific_force_body_m_s2
         if rotor_speed_rad_s is None:
-            _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, False, 0.0, 0.0, 0.0, 0.0,
-                      self._max_dt_s, self._qa, self._g)
+            _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, False, 0.0, 0.0, 0.0, 0.0)
         else:
             r0, r1, r2, r3 = rotor_speed_rad_s
-            _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, True, r0, r1, r2, r3,
-                      self._max_dt_s, self._qa, self._g)
+            _imu_step(self._x, float(t_s), w0, w1, w2, f0, f1, f2, True, r0, r1, r2, r3)
             self._have_rotor = True
-        self._have_force = True
         self.t_last_imu = t_s
         self.imu_samples += 1
 
     def on_mocap(self, t_s: float, position_m, quaternion) -> None:
         q0, q1, q2, q3 = quaternion
         z0, z1, z2 = position_m
-        _mocap_step(self._x, float(t_s), z0, z1, z2, q0, q1, q2, q3, self._have_force, self._max_dt_s,
-                    self._qa, self._g, self._r2)
+        _mocap_step(self._x, float(t_s), z0, z1, z2, q0, q1, q2, q3)
         self.t_last_mocap = t_s
         self.mocap_frames += 1
 
@@ -247,7 +245,7 @@ class StateEstimator:
         # one copy, whose slices the state's vectors are (each its own contiguous float64
         # vector; one allocation instead of five)
         y = np.empty(_NY)
-        _estimate(self._x, y, float(t_s), self._max_dt_s, self._qa)
+        _estimate(self._x, y, float(t_s))
         return VehicleState(t_s, y[_POS:_POS + 3], y[_VEL:_VEL + 3], y[_Q:_Q + 4], y[_W:_W + 3],
                             y[_ROTOR:_ROTOR + 4] if self._have_rotor else None)
 
