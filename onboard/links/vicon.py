@@ -128,8 +128,6 @@ def pose_from_object(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
     return obj.position_m, obj.quaternion
 
 
-
-
 @functools.lru_cache(maxsize=64)      # object names repeat every frame
 def _encode_name(name: str) -> bytes:
     raw = name.encode("ascii", errors="strict") if name.isascii() else None
@@ -157,8 +155,13 @@ def encode_frame(frame: ViconFrame, pad_to: int | None = DEFAULT_PAD_TO) -> byte
     fields = [frame.frame_number, len(frame.objects)]
     for obj in frame.objects:
         values = (*obj.translation_mm, *obj.rotation_rad)
-        # the sum is finite when all six are (and may overflow when they are: then each)
-        if len(values) != 6 or not (math.isfinite(sum(values)) or all(map(math.isfinite, values))):
+        # the sum is finite when all six are (and may overflow when they are: then each, which
+        # also raises what it always raised for a value that is no float)
+        try:
+            finite = math.isfinite(sum(values))
+        except (TypeError, OverflowError):
+            finite = False
+        if len(values) != 6 or not (finite or all(map(math.isfinite, values))):
             raise ViconError(f"object {obj.name!r} needs 3 finite translations and 3 rotations")
         fields += (OBJECT_ITEM_ID, OBJECT_DATA_SIZE, _encode_name(obj.name), *values)
     return _frame_struct(len(frame.objects), pad_to).pack(*fields)
