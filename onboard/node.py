@@ -162,8 +162,8 @@ class OnboardNode:
         scratch.on_imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, self.airframe.gravity_m_s2))
         scratch.on_mocap(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
         scratch.estimate(0.01)
-        decode_pose(encode_frame(ViconFrame(0, (ViconObject(self.mocap_object, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),))),
-                    self.mocap_object)
+        here = ViconObject(self.mocap_object, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        decode_pose(encode_frame(ViconFrame(0, (here,))), self.mocap_object)
         hl.FrameParser("downlink").feed(hl.encode_downlink(hl.Imu()))
         hl.encode_uplink(self.attitude_commander.setpoint(state.quaternion, state.quaternion, 1.0).packet())
 
