@@ -19,7 +19,7 @@ from onboard.flightlog import CsvLog
 from onboard.estimation.estimator import EstimatorSettings, StateEstimator
 from onboard.links.asctec import protocol as hl
 from onboard.links.asctec.protocol import Imu
-from onboard.links.vicon import ViconError, ViconObject, decode_frame, pose_floats
+from onboard.links.vicon import ViconError, ViconFrame, ViconObject, decode_pose, encode_frame
 
 LOG_COLUMNS = ["t_s", "wall_s", "path_t_s", "mode",
                "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "q0", "q1", "q2", "q3",
@@ -86,16 +86,14 @@ class OnboardNode:
 
     def receive_mocap(self, datagram: bytes, t_s: float) -> None:
         try:
-            frame = decode_frame(datagram)
+            pose = decode_pose(datagram, self.mocap_object)
         except ViconError:
             self.mocap_frames_bad += 1
             return
-        obj = frame.find(self.mocap_object)
-        if obj is None:
+        if pose is None:
             self.mocap_frames_without_object += 1
             return
-        position_m, q = pose_floats(obj)
-        self.estimator.on_mocap(t_s, position_m, q)
+        self.estimator.on_mocap(t_s, pose[0], pose[1])
 
     # -- the control instant ---------------------------------------------------------------
     def tick(self, t_s: float, wall_time_s: float | None = None) -> bytes:
@@ -109,29 +107,29 @@ class OnboardNode:
         return b"".join(out)
 
     def _encode(self, action: Action) -> bytes:
-        s = self.core.settings
         kind = action.kind
-        if kind == "control" and self.core.command_mode == "attitude":
-            # CONTROL_LL (stock ETH firmware): the law's q_d and f for the LLP's own attitude
-            # controller; no Tandem extension packet goes up in this mode.
-            core = self.core
-            state, ref, cmd = core.last_state, core.last_reference, action.command
-            if state is None or cmd.thrust_n <= 0.0:
-                # idle on the floor (ARMED): level, no yaw rate, minimum thrust
-                sp = AttitudeSetpoint(0.0, 0.0, 0.0, 0.0)
-            else:
-                sp = self.attitude_commander.from_command(cmd, state, None if ref is None else ref.quaternion)
-            self.last_attitude_setpoint = sp
-            return hl.encode_uplink(sp.packet())
         if kind == "control":
+            core = self.core
+            if core.command_mode == "attitude":
+                # CONTROL_LL (stock ETH firmware): the law's q_d and f for the LLP's own attitude
+                # controller; no Tandem extension packet goes up in this mode.
+                state, ref, cmd = core.last_state, core.last_reference, action.command
+                if state is None or cmd.thrust_n <= 0.0:
+                    # idle on the floor (ARMED): level, no yaw rate, minimum thrust
+                    sp = AttitudeSetpoint(0.0, 0.0, 0.0, 0.0)
+                else:
+                    sp = self.attitude_commander.from_command(cmd, state, None if ref is None else ref.quaternion)
+                self.last_attitude_setpoint = sp
+                return hl.encode_uplink(sp.packet())
             cmd = action.command
             self._sequence = (self._sequence + 1) & 0xFFFF
             tau = cmd.torque_body_nm
-            tau = tuple(tau.tolist()) if type(tau) is np.ndarray else tuple(float(v) for v in tau)
-            return hl.encode_uplink(hl.ControlThrustTorque(self._sequence, float(cmd.thrust_n), tau))
+            tx, ty, tz = tau.tolist() if type(tau) is np.ndarray else [float(v) for v in tau]
+            return hl.encode_control_thrust_torque(self._sequence, float(cmd.thrust_n), tx, ty, tz)
         if kind == "motors":
             return hl.encode_uplink(hl.Motors(start=bool(action.start)), ack=True)
         if kind == "subscribe":
+            s = self.core.settings
             return hl.encode_uplink(hl.Subscription(imu_period_ms=s.imu_period_ms, rc_period_ms=0,
                                                     debug_period_ms=0, gps_period_ms=0,
                                                     status_period_ms=s.status_period_ms), ack=True)
@@ -164,9 +162,9 @@ class OnboardNode:
         scratch.on_imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, self.airframe.gravity_m_s2))
         scratch.on_mocap(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
         scratch.estimate(0.01)
-        pose_floats(ViconObject(self.mocap_object, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+        here = ViconObject(self.mocap_object, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        decode_pose(encode_frame(ViconFrame(0, (here,))), self.mocap_object)
         hl.FrameParser("downlink").feed(hl.encode_downlink(hl.Imu()))
-        hl.encode_uplink(hl.ControlThrustTorque(0, 1.0, (0.0, 0.0, 0.0)))
         hl.encode_uplink(self.attitude_commander.setpoint(state.quaternion, state.quaternion, 1.0).packet())
 
     # -- reporting ---------------------------------------------------------------------------
