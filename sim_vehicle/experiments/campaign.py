@@ -13,8 +13,8 @@
    replicate share their noise (common random numbers) and differ only by the factors.
 3. **Fan-out** → `fan_out`: Dask distributed (a LocalCluster of N single-threaded worker
    processes, or the cluster at `--scheduler`); one task per flight (up to 8 per task when
-   there are many: `task_batch`), at most a window of
-   them submitted at a time, so a 100,000-flight campaign is never all in the client's
+   there are many: `task_batch`, fewer towards the end so that the workers finish together:
+   `task_sizes`), at most a window of them submitted at a time, so a 100,000-flight campaign is never all in the client's
    memory. A worker that dies takes its running flight with it and the scheduler reruns
    it elsewhere; rows are keyed by `row`, so the writer keeps each exactly once.
    `workers=1` without a scheduler flies in the client's own process (no cluster).
@@ -444,6 +444,19 @@ def task_batch(n_items: int, threads: int) -> int:
     return max(1, min(MAX_FLIGHTS_PER_TASK, n_items // (8 * max(threads, 1))))
 
 
+def task_sizes(n_items: int, batch: int, threads: int) -> list[int]:
+    """Items of each task, in order: `batch` while many are left, then fewer, down to one
+    item a task (guided self-scheduling: at most ceil(left / (2 threads)) each). Full batches
+    to the end would leave the last ones' workers flying alone: with 25 tasks of 8 path-1
+    flights on 2 workers one flew 104 flights, the other 96, 3.3 s idle of a 47 s run."""
+    sizes, left, share = [], n_items, 2 * max(threads, 1)
+    while left > 0:
+        size = max(1, min(batch, -(-left // share)))
+        sizes.append(size)
+        left -= size
+    return sizes
+
+
 def _run_batch(func, batch: list, *args) -> list:
     return [func(item, *args) for item in batch]
 
@@ -499,7 +512,8 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
         if batch is None:
             batch = task_batch(len(items), threads)
         token = hashlib.sha1(f"{os.getpid()} {time.time()}".encode()).hexdigest()[:8]
-        chunks = (items[k:k + batch] for k in range(0, len(items), batch))
+        starts = itertools.accumulate(task_sizes(len(items), batch, threads), initial=0)
+        chunks = (items[a:b] for a, b in itertools.pairwise(starts))
         it = iter(enumerate(chunks))
         pending = {}
         ac = as_completed()
