@@ -20,8 +20,11 @@ flight — for Dask, the cluster's first task — to its last row) and its CPU s
 processes included (the bare loop's process, or the client, its scheduler and the workers):
 the figure the machine's other load disturbs least. Speed-up = (1 worker) / (2 workers);
 overhead = (1 worker − bare loop) / bare loop. Requirements (issue 14): speed-up ≥ 1.8,
-overhead ≤ 5 %. Every way flies the same rows: the script checks that their figures are
-identical.
+overhead ≤ 5 %. A drift of the host's speed between the ways moves the flights' own cost
+(`time.thread_time` of the thread that flies each, printed as its ratio to the bare loop's);
+"beside the flights' threads" is Dask's overhead without it: the wall time no flight's thread
+spent, against the bare loop's, over the bare loop's wall. Every way flies the same rows: the
+script checks that their figures are identical.
 
 A shared machine's speed drifts by more than 5 % within minutes, so `--rounds N` flies the
 three ways N times, alternately (bare, 1, 2, bare, 1, 2, ...), and judges each round's
@@ -146,6 +149,10 @@ def one_round(toml: Path, tmp: Path, batch: int | None) -> tuple[dict, bool]:
             "speedup_2_vs_1_flights": d1["flights_s"] / d2["flights_s"],
             "dask_overhead": (d1["wall_s"] - b["wall_s"]) / b["wall_s"],
             "dask_overhead_flights": (d1["flights_s"] - b["flights_s"]) / b["flights_s"],
+            # what Dask adds beyond the flights' own threads (its start, stop, tasks, results):
+            # the wall time no flight's thread spent, against the bare loop's; a drift of the
+            # host's speed between the ways moves the flights' CPU with their wall, not this
+            "dask_overhead_own": ((d1["wall_s"] - d1["cpu_flights_s"]) - (b["wall_s"] - b["cpu_flights_s"])) / b["wall_s"],
             "dask_overhead_cpu_1_worker": (d1["cpu_s"] - b["cpu_s"]) / b["cpu_s"],
             "dask_overhead_cpu_2_workers": (d2["cpu_s"] - b["cpu_s"]) / b["cpu_s"],
             # the flights' own threads: what one flight costs inside a worker against a plain process
@@ -154,7 +161,7 @@ def one_round(toml: Path, tmp: Path, batch: int | None) -> tuple[dict, bool]:
             "loadavg_after": os.getloadavg()}, same
 
 
-RATIOS = ("speedup_2_vs_1", "speedup_2_vs_1_flights", "dask_overhead", "dask_overhead_flights",
+RATIOS = ("speedup_2_vs_1", "speedup_2_vs_1_flights", "dask_overhead", "dask_overhead_flights", "dask_overhead_own",
           "dask_overhead_cpu_1_worker", "dask_overhead_cpu_2_workers",
           "dask_flight_cpu_ratio_1_worker", "dask_flight_cpu_ratio_2_workers")
 
@@ -166,7 +173,8 @@ def _print_round(k: int, r: dict) -> None:
     for label, w in (("bare loop (1 process)", b), ("Dask, 1 worker", d1), ("Dask, 2 workers", d2)):
         print(f"  {label:24} {w['wall_s']:7.1f} {w['start_s']:6.1f} {w['flights_s']:8.1f} {w['stop_s']:5.1f} {w['cpu_s']:7.1f}")
     print(f"  Dask overhead {100 * r['dask_overhead']:+.1f} % whole, {100 * r['dask_overhead_flights']:+.1f} % flights "
-          f"only, {100 * r['dask_overhead_cpu_1_worker']:+.1f} % CPU; speed-up 2 vs 1 worker "
+          f"only, {100 * r['dask_overhead_cpu_1_worker']:+.1f} % CPU, {100 * r['dask_overhead_own']:+.1f} % beside the "
+          f"flights' threads; speed-up 2 vs 1 worker "
           f"{r['speedup_2_vs_1']:.2f}x whole, {r['speedup_2_vs_1_flights']:.2f}x flights only; a flight's own "
           f"thread in a worker x{r['dask_flight_cpu_ratio_1_worker']:.3f} / x{r['dask_flight_cpu_ratio_2_workers']:.3f}")
 
@@ -216,7 +224,7 @@ def main(argv=None) -> int:
            "rows_identical": same}
     print(f"median of {len(rounds)} round(s): Dask overhead vs the bare loop {100 * med['dask_overhead']:+.1f} % whole, "
           f"{100 * med['dask_overhead_flights']:+.1f} % flights only, {100 * med['dask_overhead_cpu_1_worker']:+.1f} % "
-          f"CPU (requirement ≤ 5 %); speed-up 2 vs 1 worker {med['speedup_2_vs_1']:.2f}x whole, "
+          f"CPU, {100 * med['dask_overhead_own']:+.1f} % beside the flights' threads (requirement ≤ 5 %); speed-up 2 vs 1 worker {med['speedup_2_vs_1']:.2f}x whole, "
           f"{med['speedup_2_vs_1_flights']:.2f}x flights only (requirement ≥ 1.8)")
     print(f"rows identical in all three, every round: {same}")
     if args.json:

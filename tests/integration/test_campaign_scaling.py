@@ -28,6 +28,9 @@ def test_three_fresh_processes_fly_the_same_rows(tmp_path, capsys):
     # the cluster's start and stop are Dask's own: the bare loop has none
     assert r["bare_loop"]["stop_s"] == 0.0 and r["dask_1_worker"]["stop_s"] > 0
     assert res["dask_overhead"] == (r["dask_1_worker"]["wall_s"] - r["bare_loop"]["wall_s"]) / r["bare_loop"]["wall_s"]
+    own = ((r["dask_1_worker"]["wall_s"] - r["dask_1_worker"]["cpu_flights_s"])
+           - (r["bare_loop"]["wall_s"] - r["bare_loop"]["cpu_flights_s"])) / r["bare_loop"]["wall_s"]
+    assert res["dask_overhead_own"] == own
     assert res["speedup_2_vs_1"] == r["dask_1_worker"]["wall_s"] / r["dask_2_workers"]["wall_s"]
     assert "rows identical in all three, every round: True" in capsys.readouterr().out
 
