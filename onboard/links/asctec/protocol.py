@@ -618,6 +618,15 @@ def _uplink_prefix(ptype: int, flag: int, length: int) -> tuple[bytes, int]:
     return pre
 
 
+def _downlink_prefix(ptype: int, length: int) -> tuple[bytes, int]:
+    key = (ptype, length)
+    pre = _DOWNLINK_PREFIX.get(key)
+    if pre is None:
+        meta = _U8.pack(ptype)
+        pre = _DOWNLINK_PREFIX[key] = (DOWNLINK_HEADER + _U8.pack(length) + meta, _rev16(crc16(meta)))
+    return pre
+
+
 def encode_uplink(packet: UplinkPacket, ack: bool = False, flag: int = 0) -> bytes:
     """One ground→HLP frame. `ack` sets flag bit 0 (ETH sends a random id with bit 0 set)."""
     cls = type(packet)
@@ -667,17 +676,12 @@ def encode_downlink(packet: DownlinkPacket) -> bytes:
     if DOWNLINK_PACKETS.get(cls.TYPE) is not cls:
         raise TypeError(f"{cls.__name__} is not a downlink packet")
     payload = packet.payload()
-    key = (cls.TYPE, len(payload))
-    pre = _DOWNLINK_PREFIX.get(key)
-    if pre is None:
-        meta = _U8.pack(key[0])
-        pre = _DOWNLINK_PREFIX[key] = (DOWNLINK_HEADER + _U8.pack(key[1]) + meta, _rev16(crc16(meta)))
+    pre = _downlink_prefix(cls.TYPE, len(payload))
     return _signed(pre[0], pre[1], payload)
 
 
 _IMU_S = Imu._S
-_IMU_PREFIX = DOWNLINK_HEADER + bytes((_IMU_S.size, TYPE_IMU))
-_IMU_REV_CRC_START = _rev16(crc16(bytes((TYPE_IMU,))))
+_IMU_PREFIX, _IMU_REV_CRC_START = _downlink_prefix(TYPE_IMU, _IMU_S.size)
 
 
 def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float,
