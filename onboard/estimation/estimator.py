@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from onboard.control.types import VehicleState
+from onboard.model.quaternion import multiply_scalars
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,12 +121,8 @@ def _propagate_attitude(x, t_s, max_dt_s):
         k = math.sin(half) / rate
         # q ⊗ dq, dq = [cos, ω̂ sin] (B.5), then q/|q|: quat.multiply and quat.normalize
         # term for term in their order.
-        b0, b1, b2, b3 = math.cos(half), wx * k, wy * k, wz * k
-        a0, a1, a2, a3 = x[_Q], x[_Q + 1], x[_Q + 2], x[_Q + 3]
-        m0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
-        m1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
-        m2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
-        m3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+        m0, m1, m2, m3 = multiply_scalars(x[_Q], x[_Q + 1], x[_Q + 2], x[_Q + 3],
+                                          math.cos(half), wx * k, wy * k, wz * k)
         n = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2 + m3 * m3)
         x[_Q], x[_Q + 1], x[_Q + 2], x[_Q + 3] = m0 / n, m1 / n, m2 / n, m3 / n
     x[_T_Q] = t_s

@@ -88,7 +88,7 @@ def from_euler(roll_rad, pitch_rad, yaw_rad):
 
 
 @njit(cache=True)
-def _multiply_scalars(a0, a1, a2, a3, b0, b1, b2, b3):
+def multiply_scalars(a0, a1, a2, a3, b0, b1, b2, b3):
     """multiply on scalars (the same operations in the same order), as a tuple."""
     return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
             a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
@@ -102,9 +102,9 @@ def from_xyz_rotation_scalars(rot_x, rot_y, rot_z):
     Tracker's rotation (onboard/links/vicon.py). The axis quaternions [cos, sin e_axis] are
     multiplied as full quaternions (zeros included, so that even the signs of zero
     components are those of the general product)."""
-    q0, q1, q2, q3 = _multiply_scalars(math.cos(rot_x / 2.0), math.sin(rot_x / 2.0), 0.0, 0.0,
+    q0, q1, q2, q3 = multiply_scalars(math.cos(rot_x / 2.0), math.sin(rot_x / 2.0), 0.0, 0.0,
                                        math.cos(rot_y / 2.0), 0.0, math.sin(rot_y / 2.0), 0.0)
-    q0, q1, q2, q3 = _multiply_scalars(q0, q1, q2, q3, math.cos(rot_z / 2.0), 0.0, 0.0, math.sin(rot_z / 2.0))
+    q0, q1, q2, q3 = multiply_scalars(q0, q1, q2, q3, math.cos(rot_z / 2.0), 0.0, 0.0, math.sin(rot_z / 2.0))
     if q0 < 0.0:
         return (-q0, -q1, -q2, -q3)
     return (q0, q1, q2, q3)

@@ -136,7 +136,7 @@ def _measure_kernel(x, noise, j, position_noise_m, rotation_noise_rad):
         a = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
         if a > 0.0:
             sa = math.sin(a / 2)
-            q0, q1, q2, q3 = quat._multiply_scalars(q0, q1, q2, q3, math.cos(a / 2), sa * r0 / a, sa * r1 / a,
+            q0, q1, q2, q3 = quat.multiply_scalars(q0, q1, q2, q3, math.cos(a / 2), sa * r0 / a, sa * r1 / a,
                                                     sa * r2 / a)
     norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
     q = np.empty(4)
