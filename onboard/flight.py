@@ -84,8 +84,6 @@ DISARMED_MODES = (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED)
 # modes in which a silent vehicle link is not a failsafe (a module constant: step() asks every
 # tick, and each Mode.X lookup goes through EnumType's __getattr__ hook)
 LINK_UNWATCHED_MODES = (Mode.WAITING, Mode.LINK_LOST, Mode.LANDED, Mode.ON_GROUND)
-# the modes before a flight that step() handles first (each may lead to the next within one step)
-PREFLIGHT_MODES = (Mode.WAITING, Mode.STARTING, Mode.ARMED)
 
 # A controller switch in the air is bumpless when the new law, asked about the present state
 # and reference, commands within these of the active law (≈ 10 % of hover thrust; the torque
@@ -536,15 +534,7 @@ class FlightCore:
         s = self.settings
         actions: list[Action] = []
         link_age = np.inf if self.t_last_telemetry is None else t_s - self.t_last_telemetry
-        if self._t_last_step is None:
-            self._dt_s = 0.0
-        else:
-            dt = t_s - self._t_last_step        # min(max(dt, 0.0), 0.1), as min and max pick
-            if 0.0 > dt:
-                dt = 0.0
-            if 0.1 < dt:
-                dt = 0.1
-            self._dt_s = dt
+        self._dt_s = 0.0 if self._t_last_step is None else min(max(t_s - self._t_last_step, 0.0), 0.1)
         self._t_last_step = t_s
 
         if self.mode not in LINK_UNWATCHED_MODES and link_age > s.link_timeout_s:
@@ -553,46 +543,45 @@ class FlightCore:
                            "not commanding; the vehicle's own failsafe descends it")
             return actions
 
-        if self.mode in PREFLIGHT_MODES:      # else none of the three checks below can hold
-            if self.mode is Mode.WAITING:
-                if t_s - self._t_last_resend >= s.resend_s:
-                    self._t_last_resend = t_s
-                    actions.append(Action("subscribe"))
-                if link_age <= s.link_timeout_s and self.estimator.initialised:
-                    self._set_mode(t_s, Mode.ON_GROUND, "info", "telemetry and mocap present")
-                    if s.auto_start:
-                        self._arm(t_s, quiet=True)
-                        self._after_start = "path"
-                    elif self.telemetry.motors_running:
-                        state = self.estimator.estimate(t_s)
-                        self.home_m = state.position_m * np.array([1.0, 1.0, 0.0])
-                        self._start_hold(t_s, "found flying: holding position", "warning")
-            if self.mode is Mode.STARTING:
-                if self.telemetry.motors_running:
-                    self._started(t_s)
-                elif not s.auto_start and t_s - self._t_mode > s.motor_start_timeout_s:
-                    self._set_mode(t_s, Mode.ON_GROUND, "warning",
-                                   f"motors did not start within {s.motor_start_timeout_s:g} s: disarmed")
-                    self._t_last_motor_cmd = t_s
-                    return [Action("motors", start=False)]
-                elif t_s - self._t_last_motor_cmd >= s.resend_s:
-                    self._t_last_motor_cmd = t_s
-                    actions.append(Action("motors", start=True))
-                    return actions
-                else:
-                    return actions
-            if self.mode is Mode.ARMED:
-                if self.estimator.mocap_age_s(t_s) > s.mocap_timeout_s:
-                    self._stop_motors(t_s, "mocap lost on the floor: motors stopped", "critical")
-                    return [Action("motors", start=False)]
-                if t_s - self._t_mode > s.disarm_preflight_s:
-                    self._stop_motors(t_s, f"no take-off within {s.disarm_preflight_s:g} s: disarmed")
-                    return [Action("motors", start=False)]
-                # idle on the floor: zero thrust keeps the rotors at their minimum speed and the
-                # HLP in control (no 300 ms timeout)
-                cmd = Command(thrust_n=0.0, torque_body_nm=np.zeros(3))
-                self.last_command = cmd
-                return [Action("control", command=cmd)]
+        if self.mode is Mode.WAITING:
+            if t_s - self._t_last_resend >= s.resend_s:
+                self._t_last_resend = t_s
+                actions.append(Action("subscribe"))
+            if link_age <= s.link_timeout_s and self.estimator.initialised:
+                self._set_mode(t_s, Mode.ON_GROUND, "info", "telemetry and mocap present")
+                if s.auto_start:
+                    self._arm(t_s, quiet=True)
+                    self._after_start = "path"
+                elif self.telemetry.motors_running:
+                    state = self.estimator.estimate(t_s)
+                    self.home_m = state.position_m * np.array([1.0, 1.0, 0.0])
+                    self._start_hold(t_s, "found flying: holding position", "warning")
+        if self.mode is Mode.STARTING:
+            if self.telemetry.motors_running:
+                self._started(t_s)
+            elif not s.auto_start and t_s - self._t_mode > s.motor_start_timeout_s:
+                self._set_mode(t_s, Mode.ON_GROUND, "warning",
+                               f"motors did not start within {s.motor_start_timeout_s:g} s: disarmed")
+                self._t_last_motor_cmd = t_s
+                return [Action("motors", start=False)]
+            elif t_s - self._t_last_motor_cmd >= s.resend_s:
+                self._t_last_motor_cmd = t_s
+                actions.append(Action("motors", start=True))
+                return actions
+            else:
+                return actions
+        if self.mode is Mode.ARMED:
+            if self.estimator.mocap_age_s(t_s) > s.mocap_timeout_s:
+                self._stop_motors(t_s, "mocap lost on the floor: motors stopped", "critical")
+                return [Action("motors", start=False)]
+            if t_s - self._t_mode > s.disarm_preflight_s:
+                self._stop_motors(t_s, f"no take-off within {s.disarm_preflight_s:g} s: disarmed")
+                return [Action("motors", start=False)]
+            # idle on the floor: zero thrust keeps the rotors at their minimum speed and the
+            # HLP in control (no 300 ms timeout)
+            cmd = Command(thrust_n=0.0, torque_body_nm=np.zeros(3))
+            self.last_command = cmd
+            return [Action("control", command=cmd)]
 
         if self.mode in GUIDED_MODES:
             if self.estimator.mocap_age_s(t_s) > s.mocap_timeout_s:
@@ -604,21 +593,20 @@ class FlightCore:
                 if self._pushing_the_floor(t_s):
                     guided = [Action("motors", start=False)]
                 actions.extend(guided)
-        if self.mode not in GUIDED_MODES:     # a guided mode is none of the three below
-            if self.mode is Mode.MOCAP_LOST_DESCENT:
-                actions.extend(self._descend(t_s))
-            if self.mode is Mode.LANDED:
-                if self.telemetry.motors_running and t_s - self._t_last_motor_cmd >= s.resend_s:
-                    # A stop frame can be lost on the radio: repeat it until STATUS says stopped.
-                    self._t_last_motor_cmd = t_s
-                    actions.append(Action("motors", start=False))
-                elif not self.telemetry.motors_running and not s.auto_start:
-                    self._set_mode(t_s, Mode.ON_GROUND, "info", None)
-            elif self.mode is Mode.ON_GROUND and self.telemetry.motors_running and \
-                    t_s - self._t_last_motor_cmd >= s.resend_s:
-                # disarmed but spinning (a start that completed after a disarm): stop them
+        if self.mode is Mode.MOCAP_LOST_DESCENT:
+            actions.extend(self._descend(t_s))
+        if self.mode is Mode.LANDED:
+            if self.telemetry.motors_running and t_s - self._t_last_motor_cmd >= s.resend_s:
+                # A stop frame can be lost on the radio: repeat it until STATUS says stopped.
                 self._t_last_motor_cmd = t_s
                 actions.append(Action("motors", start=False))
+            elif not self.telemetry.motors_running and not s.auto_start:
+                self._set_mode(t_s, Mode.ON_GROUND, "info", None)
+        elif self.mode is Mode.ON_GROUND and self.telemetry.motors_running and \
+                t_s - self._t_last_motor_cmd >= s.resend_s:
+            # disarmed but spinning (a start that completed after a disarm): stop them
+            self._t_last_motor_cmd = t_s
+            actions.append(Action("motors", start=False))
         return actions
 
     def path_time_s(self, t_s: float) -> float | None:

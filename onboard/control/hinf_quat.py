@@ -380,13 +380,7 @@ class HinfQuatPath(_HinfQuatBase):
         integrate, dt = False, 0.0
         if self._integrating:
             t = float(state.t_s)
-            dt = 0.0
-            if self._t_prev is not None:
-                dt = t - self._t_prev               # min(max(dt, 0.0), 0.1), as min and max pick
-                if 0.0 > dt:
-                    dt = 0.0
-                if 0.1 < dt:
-                    dt = 0.1
+            dt = 0.0 if self._t_prev is None else min(max(t - self._t_prev, 0.0), 0.1)
             integrate = not self._saturated
         rotors = state.rotor_speed_rad_s
         if rotors is None:

@@ -96,9 +96,7 @@ class Path1:
         self._heading = _Heading(0.0)
 
     def reference(self, t_s: float) -> Reference:
-        t = float(t_s)
-        if t < 0.0:                     # max(t, 0.0), without the builtin's call
-            t = 0.0
+        t = max(float(t_s), 0.0)
         w = math.pi / 2.0
         s, c = math.sin(w * t), math.cos(w * t)
         p = np.array([0.5 * s, 0.5 * c, 1.0 + 0.1 * t])
@@ -140,9 +138,7 @@ class Path2Printed:
         self._heading = _Heading(0.0)
 
     def reference(self, t_s: float) -> Reference:
-        t = float(t_s)
-        if t < 0.0:                     # max(t, 0.0), without the builtin's call
-            t = 0.0
+        t = max(float(t_s), 0.0)
         th = _W2 * t
         s, c = math.sin(th), math.cos(th)
         if t < 10.0:
@@ -203,9 +199,7 @@ class Path2:
         self._heading = _Heading(0.0)
 
     def reference(self, t_s: float) -> Reference:
-        t = float(t_s)
-        if t < 0.0:                     # max(t, 0.0), without the builtin's call
-            t = 0.0
+        t = max(float(t_s), 0.0)
         w = _W2
         s, c = math.sin(w * t), math.cos(w * t)
         p = np.array([0.0, 0.0, 3.0 - 2.0 * c])
@@ -247,9 +241,7 @@ class _CirclePath:
         self._heading = _Heading(self.yaw_rad)
 
     def reference(self, t_s: float) -> Reference:
-        t = float(t_s)
-        if t < 0.0:                     # max(t, 0.0), without the builtin's call
-            t = 0.0
+        t = max(float(t_s), 0.0)
         r, w = self.radius_m, self.omega_rad_s
         th = w * t + self.theta0_rad
         c, s = math.cos(th), math.sin(th)
@@ -328,9 +320,7 @@ class AttitudeHold:
         self.initial_position_m = np.asarray(position_m, dtype=float)
 
     def reference(self, t_s: float) -> Reference:
-        t = float(t_s)
-        if t < 0.0:                     # max(t, 0.0), without the builtin's call
-            t = 0.0
+        t = max(float(t_s), 0.0)
         q = self.hold_quaternion
         yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), q[0] ** 2 + q[1] ** 2 - q[2] ** 2 - q[3] ** 2)
         return Reference(t_s=t, position_m=self.initial_position_m.copy(), yaw_rad=yaw,
@@ -485,9 +475,7 @@ class SegmentTrajectory:
         return i, t - self._starts[i]
 
     def reference(self, t_s: float) -> Reference:
-        t = float(t_s)
-        if t < 0.0:                     # max(t, 0.0), without the builtin's call
-            t = 0.0
+        t = max(float(t_s), 0.0)
         i, tau = self.segment_at(t)
         p, v, a, j = self.segments[i].state(tau)
         return self._heading.reference(t, p, v, a, j)

@@ -110,8 +110,7 @@ def vicon_rotation_from_quaternion(q) -> tuple[float, float, float]:
     r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
     r01 = 2.0 * (q1 * q2 - q0 * q3)
     r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
-    s = r02 if r02 < 1.0 else 1.0          # max(-1.0, min(1.0, r02)), as min and max pick
-    ry = math.asin(s if s > -1.0 else -1.0)
+    ry = math.asin(max(-1.0, min(1.0, r02)))
     rx = math.atan2(-r12, r22)
     rz = math.atan2(-r01, r00)
     return rx, ry, rz
@@ -155,13 +154,7 @@ def encode_frame(frame: ViconFrame, pad_to: int | None = DEFAULT_PAD_TO) -> byte
     fields = [frame.frame_number, len(frame.objects)]
     for obj in frame.objects:
         values = (*obj.translation_mm, *obj.rotation_rad)
-        # the sum is finite when all six are (and may overflow when they are: then each, which
-        # also raises what it always raised for a value that is no float)
-        try:
-            finite = math.isfinite(sum(values))
-        except (TypeError, OverflowError):
-            finite = False
-        if len(values) != 6 or not (finite or all(map(math.isfinite, values))):
+        if len(values) != 6 or not all(map(math.isfinite, values)):
             raise ViconError(f"object {obj.name!r} needs 3 finite translations and 3 rotations")
         fields += (OBJECT_ITEM_ID, OBJECT_DATA_SIZE, _encode_name(obj.name), *values)
     return _frame_struct(len(frame.objects), pad_to).pack(*fields)
@@ -213,9 +206,7 @@ def _decode_items(data: bytes) -> tuple[int, list[tuple[str, tuple[float, float,
                 name = raw_name.decode("ascii")
             except UnicodeDecodeError:
                 raise ViconError(f"item {i}: object name is not ASCII: {raw_name!r}") from None
-            # the sum is finite when all six are (and may overflow when they are: then each)
-            if not isfinite(x + y + z + rx + ry + rz) and not (
-                    isfinite(x) and isfinite(y) and isfinite(z) and isfinite(rx) and isfinite(ry)
+            if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(rx) and isfinite(ry)
                     and isfinite(rz)):
                 raise ViconError(f"item {i} ({name!r}): non-finite pose {(x, y, z, rx, ry, rz)}")
             objects.append((name, (x, y, z), (rx, ry, rz)))
