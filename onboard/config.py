@@ -7,6 +7,8 @@ must be > 0 (got -1)`` and nothing is applied.
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 import tomllib
 from pathlib import Path
@@ -29,10 +31,15 @@ class ConfigError(ValueError):
 
 
 def load_toml(path: str | Path) -> dict:
+    """The file's tables, a fresh copy for the caller. A flight's set-up reads the same airframe
+    and gain files several times (scenario check, vehicle, controller, descent law) and a campaign
+    worker thousands of times: the parse is cached by the file's bytes, so an edited file is
+    parsed again and an unchanged one costs a read and a copy."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read()
+        return copy.deepcopy(_parse(data))
     except FileNotFoundError:
         raise ConfigError(path, "", "file not found") from None
     except tomllib.TOMLDecodeError as exc:
@@ -42,6 +49,13 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(path, "", f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     except OSError as exc:
         raise ConfigError(path, "", f"cannot read: {exc.strerror or exc}") from None
+
+
+@functools.lru_cache(maxsize=64)
+def _parse(data: bytes) -> dict:
+    """tomllib.load's parse of the bytes (it decodes them as UTF-8 the same way); callers get a
+    copy (load_toml), never this dict."""
+    return tomllib.loads(data.decode())
 
 
 class ConfigReader:
