@@ -57,6 +57,15 @@ class FlightRecord:
         return cls(**{f.name: data[f.name] if f.name in data else None for f in dataclasses.fields(cls)})
 
 
+_NAN3, _NAN4 = (np.nan,) * 3, (np.nan,) * 4      # a sample's missing estimate / commanded attitude
+
+
+def _copy(values):
+    """A sample's copy of an array (or sequence): build() makes it float, as np.array(values,
+    dtype=float) would (ndarray.copy costs about half of that, and a control tick copies six)."""
+    return values.copy() if type(values) is np.ndarray else np.array(values, dtype=float)
+
+
 class FlightRecordBuilder:
     """Appends samples cheaply (a tuple of copies each), then freezes into arrays."""
 
@@ -69,10 +78,10 @@ class FlightRecordBuilder:
     def append(self, t_s, truth, ref_position_m, ref_quaternion, thrust_n, torque_body_nm,
                estimate_position_m=None, commanded_quaternion=None) -> None:
         self._samples.append((
-            t_s, np.array(truth, dtype=float), np.array(ref_position_m, dtype=float),
-            np.array(ref_quaternion, dtype=float), float(thrust_n), np.array(torque_body_nm, dtype=float),
-            np.full(3, np.nan) if estimate_position_m is None else np.array(estimate_position_m, dtype=float),
-            np.full(4, np.nan) if commanded_quaternion is None else np.array(commanded_quaternion, dtype=float)))
+            t_s, _copy(truth), _copy(ref_position_m), _copy(ref_quaternion), float(thrust_n),
+            _copy(torque_body_nm),
+            _NAN3 if estimate_position_m is None else _copy(estimate_position_m),
+            _NAN4 if commanded_quaternion is None else _copy(commanded_quaternion)))
 
     def __len__(self) -> int:
         return len(self._samples)

@@ -299,6 +299,9 @@ class VehicleSim:
         self.t_end = math.inf                   # path start + duration (or a second after landing)
         self.x_view = self.side.x_view
         self.ticked = False                     # the last step ran a control tick
+        # The record's last reference quaternion and the yaw it is of: a path's heading is one
+        # float object while it is constant, converted once (from_euler costs ~3 us a tick).
+        self._ref_yaw = self._ref_quaternion = None
 
     def next_event_s(self) -> float:
         t = self.t_ctrl
@@ -339,8 +342,10 @@ class VehicleSim:
             ref = core.last_reference
             if ref is not None and core.mode in RECORDED_MODES:
                 cmd = core.last_command
+                if ref.yaw_rad is not self._ref_yaw or sc.kind == "attitude":
+                    self._ref_yaw, self._ref_quaternion = ref.yaw_rad, reference_quaternion(sc, ref)
                 self.builder.append(t - core.path_t0_s, self.x_view, reference_position(sc, ref),
-                                    reference_quaternion(sc, ref),
+                                    self._ref_quaternion,
                                     cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m,
                                     cmd.desired_quaternion)
             elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
