@@ -203,7 +203,7 @@ class VehicleSide:
                 if emitted:
                     for t_emit, data in emitted:
                         downlink.write(data, t_emit)
-                        down_q.append(downlink.last_delivery_s())
+                        down_q.append(downlink.last_arrival_s)
                     down_due = down_q[0]
             if t >= down_due:
                 down_due = pop_due(down_q, t)
@@ -218,7 +218,7 @@ class VehicleSide:
             if vicon_due:
                 for t_deliver, datagram in vicon.sample(t, x_view):
                     deliver_mocap(datagram, t_deliver)
-                vicon_s = vicon.next_event_s()
+                vicon_s = vicon.next_s
             n = fw_s
             if vicon_s < n:        # comparisons, not min() (its call and tuple cost more)
                 n = vicon_s
@@ -246,7 +246,7 @@ class VehicleSide:
         if data:
             uplink = self.link.uplink
             uplink.write(data, t)
-            self.up_q.append(uplink.last_delivery_s())
+            self.up_q.append(uplink.last_arrival_s)
             self.up_due = self.up_q[0]
             if self.up_due < self.next_s:
                 self.next_s = self.up_due

@@ -82,6 +82,8 @@ class BytePipe:
         self._segments: collections.deque[tuple[bytes, float, bool | np.ndarray]] = collections.deque()
         self._head_next = 0
         self._line_free_s = -math.inf        # when the last accepted byte is off the air
+        # when it is on the far side (_line_free_s + latency): what a runner asks after each write
+        self.last_arrival_s = -math.inf
         self._last_t = -math.inf
         self.bytes_written = 0
         self.bytes_dropped_overflow = 0
@@ -131,7 +133,8 @@ class BytePipe:
                 lost = False
         start = line_free_s if line_free_s > t_s else t_s
         self._segments.append((bytes(data), start + self._period, lost))
-        self._line_free_s = start + n * self._period
+        self._line_free_s = line_free_s = start + n * self._period
+        self.last_arrival_s = line_free_s + self._latency_s
         return n
 
     def _take(self, t_s: float, timed: bool, whole: bool = False):
@@ -204,9 +207,7 @@ class BytePipe:
 
     def last_delivery_s(self) -> float | None:
         """Arrival time of the last byte in the pipe (None when empty)."""
-        if not self._segments:
-            return None
-        return self._line_free_s + self._latency_s
+        return self.last_arrival_s if self._segments else None
 
     def stats(self) -> dict[str, int]:
         return {"bytes_written": self.bytes_written, "bytes_delivered": self.bytes_delivered,

@@ -53,9 +53,12 @@ class ViconEmulator:
         self._noise = np.empty((0, 6))     # frames of noise drawn ahead (_measure)
         self._noise_next = 0
         self._next_k = 0
-        self._next_capture_s = 0.0          # capture_time_s(_next_k), asked at every runner event
+        self._next_capture_s = 0.0          # capture_time_s(_next_k)
         self._first_frame = first_frame_number
         self._queue: collections.deque[tuple[float, bytes]] = collections.deque()
+        # next_event_s's answer, kept by sample (the only one that changes it): a runner asks
+        # after every sample
+        self.next_s = 0.0
         self.frames_captured = 0
         self.frames_dropped = 0
 
@@ -64,12 +67,7 @@ class ViconEmulator:
 
     def next_event_s(self) -> float:
         """The next capture or delivery time."""
-        t = self._next_capture_s
-        if self._queue:
-            d = self._queue[0][0]
-            if d < t:
-                t = d
-        return t
+        return self.next_s
 
     def measure(self, truth_x) -> tuple[np.ndarray, np.ndarray]:
         """(position_m, quaternion) as the cameras see them: truth plus noise."""
@@ -94,6 +92,19 @@ class ViconEmulator:
         """Capture every frame due by t_s (with `truth_x` as the pose) and return the
         datagrams whose delivery time is ≤ t_s, as (deliver_t_s, bytes)."""
         t_due = t_s + 1e-9
+        queue = self._queue
+        t_capture = self._next_capture_s
+        if t_capture <= t_due:
+            self._capture(t_due, truth_x)
+            t_capture = self._next_capture_s
+        out = []
+        while queue and queue[0][0] <= t_due:
+            out.append(queue.popleft())
+        self.next_s = queue[0][0] if queue and queue[0][0] < t_capture else t_capture
+        return out
+
+    def _capture(self, t_due: float, truth_x) -> None:
+        """Capture every frame due by t_due into the delivery queue."""
         while self._next_capture_s <= t_due:
             k = self._next_k
             t_capture = self._next_capture_s          # capture_time_s(k)
@@ -112,11 +123,6 @@ class ViconEmulator:
                                  vc.vicon_rotation_from_quaternion(q))
             frame = vc.ViconFrame((self._first_frame + k) & 0xFFFFFFFF, (obj,))
             self._queue.append((t_capture + self.latency_s, vc.encode_frame(frame, self.pad_to)))
-        out = []
-        queue = self._queue
-        while queue and queue[0][0] <= t_due:
-            out.append(queue.popleft())
-        return out
 
 
 @numba.njit(cache=True)

@@ -84,6 +84,18 @@ def test_buffer_overflow_drops_and_counts():
     assert len(pipe.read(1.0)) == 150
 
 
+def test_last_arrival_is_the_last_delivery_after_every_write():
+    # what the runner reads after each write: the last byte's arrival, kept by write
+    pipe = BytePipe(LinkParams(latency_s=0.002, buffer_bytes=64, loss=0.2), seed=3)
+    assert pipe.last_delivery_s() is None
+    t = 0.0
+    for i in range(500):
+        t += (i % 7) * 0.003
+        pipe.write(bytes(1 + i % 50), t)
+        assert pipe.last_arrival_s == pipe.last_delivery_s() == pipe._line_free_s + 0.002
+        pipe.read_chunks(t + (i % 3) * 0.004)
+
+
 def test_time_must_not_go_backwards():
     pipe = BytePipe()
     pipe.write(b"a", 1.0)

@@ -158,6 +158,23 @@ def test_emulator_rate_latency_and_frame_numbers():
         ViconEmulator(rate_hz=200)
 
 
+def test_emulator_next_event_is_the_next_capture_or_delivery():
+    # sample keeps the answer: the first of the next capture time and the queue's first delivery
+    emu = ViconEmulator(rate_hz=50, latency_s=0.033, dropout=0.3, outage_s=(0.4, 0.5), seed=4)
+    x = _state([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+    assert emu.next_event_s() == 0.0
+    rng = np.random.default_rng(5)
+    t = 0.0
+    for _ in range(300):
+        t += float(rng.choice([0.0, 1e-10, 0.001, 0.007, 0.02, 0.05]))
+        emu.sample(t, x)
+        queue = [d for d, _ in emu._queue]
+        expected = emu.capture_time_s(emu._next_k)
+        if queue and queue[0] < expected:
+            expected = queue[0]
+        assert emu.next_event_s() == expected
+
+
 def test_emulator_noise_and_dropout_statistics():
     emu = ViconEmulator(rate_hz=100, position_noise_m=0.001, rotation_noise_rad=0.002, dropout=0.2, seed=2)
     x = _state([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
