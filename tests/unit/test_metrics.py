@@ -240,6 +240,37 @@ def test_builder_freezes_samples_and_records_round_trip(tmp_path):
         np.testing.assert_array_equal(getattr(back, f.name), getattr(rec, f.name))
 
 
+def test_builder_record_is_the_per_sample_float_copies_to_the_bit():
+    # append copies arrays as they are and build() makes them float: the record holds what
+    # np.array(value, dtype=float) of each value at append gave, whatever the inputs' types
+    rng = np.random.default_rng(11)
+    kinds = (lambda v: v, lambda v: v.astype(np.float32), lambda v: np.round(v * 10).astype(int),
+             lambda v: v.tolist(), lambda v: tuple(v.tolist()))
+    b, expected = FlightRecordBuilder(), []
+    for i in range(200):
+        values = [rng.standard_normal(k) * 10.0 ** rng.integers(-5, 5) for k in (17, 3, 4, 3, 3, 4)]
+        given = [kinds[rng.integers(len(kinds))](v) for v in values]
+        if i % 5 == 0:
+            given[4] = None
+        if i % 7 == 0:
+            given[5] = None
+        thrust = float(rng.standard_normal())
+        b.append(i * 0.02, given[0], given[1], given[2], thrust, given[3], given[4], given[5])
+        expected.append([np.full(len(v), np.nan) if g is None else np.array(g, dtype=float)
+                         for v, g in zip(values, given)] + [thrust])
+        for g in given:                              # the builder holds copies
+            if isinstance(g, np.ndarray):
+                g[...] = 0
+    rec = b.build()
+    names = ("truth", "ref_position_m", "ref_quaternion", "torque_body_nm", "estimate_position_m",
+             "commanded_quaternion")
+    for j, name in enumerate(names):
+        want = np.array([e[j] for e in expected])
+        assert getattr(rec, name).dtype == np.float64
+        assert getattr(rec, name).tobytes() == want.tobytes(), name
+    assert rec.thrust_n.tobytes() == np.array([e[6] for e in expected]).tobytes()
+
+
 def test_caught_threshold_is_strict():
     """docs: caught is the first time |p̃| < 0.05 m; exactly 5 cm is not yet caught."""
     t = np.array([0.0, 1.0, 2.0])
