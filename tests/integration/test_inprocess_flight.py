@@ -12,6 +12,7 @@ import re
 import numpy as np
 import pytest
 
+from onboard.model import quaternion as quat
 from sim_vehicle.experiments import metrics
 from sim_vehicle.flights.runner import fly_in_process
 from sim_vehicle.experiments.scenario import SCENARIO_DIR, load_scenario
@@ -55,6 +56,10 @@ def test_path1_nominal_is_caught_and_tracked(path1_nominal):
     # the estimate the controller flew on stayed close to the truth
     est_err = np.linalg.norm(rec.estimate_position_m - rec.truth[:, 0:3], axis=1)
     assert np.max(est_err[rec.t_s >= 3.0]) < 0.01
+    # every sample's reference attitude is path 1's heading-only attitude (ψ_d = 0), to the bit
+    # (the runner converts a constant heading once)
+    heading_q = quat.from_euler(0.0, 0.0, 0.0)
+    assert rec.ref_quaternion.tobytes() == np.tile(heading_q, (len(rec.t_s), 1)).tobytes()
 
 
 @pytest.mark.parametrize("condition", ["plus30", "minus30"])
