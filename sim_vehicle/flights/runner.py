@@ -147,6 +147,13 @@ def reference_quaternion(scenario: Scenario, ref) -> np.ndarray:
     return quat.from_euler(0.0, 0.0, ref.yaw_rad)
 
 
+def _pop_due(q: collections.deque, t: float) -> float:
+    """Drop the chunks complete by t from a pipe's queue; the next one's completion time."""
+    while q and q[0] <= t + 1e-12:
+        q.popleft()
+    return q[0] if q else math.inf
+
+
 class VehicleSide:
     """The vehicle side of one vehicle's flight: plant and firmware, both directions of the
     serial link (BytePipes) and the Vicon emulator — what `sim_vehicle serve` runs. Its
@@ -181,6 +188,9 @@ class VehicleSide:
         self.fw_s = self.vehicle.next_event_s()
         self.vicon_s = self.vicon.next_event_s()
         self.next_s = self.fw_s if self.fw_s < self.vicon_s else self.vicon_s
+        # what _run takes as locals, in one tuple (it starts ~4,000 times a flight)
+        self._parts = (self.vehicle, self.vicon, self.x_view, self.link.uplink, self.link.downlink,
+                       self.up_q, self.down_q)
 
     def step(self, t: float, tick_due: bool, deliver_vehicle, deliver_mocap) -> None:
         """Everything due at t (a control tick's instant when tick_due)."""
@@ -191,9 +201,8 @@ class VehicleSide:
         last instant run. The side's next instants are locals meanwhile, written back at the end:
         only a run and uplink change them, and uplink comes between runs (after a tick; the
         deliveries do not write to the uplink)."""
-        vehicle, vicon, x_view = self.vehicle, self.vicon, self.x_view
-        uplink, downlink = self.link.uplink, self.link.downlink
-        up_q, down_q, pop_due = self.up_q, self.down_q, self._pop_due
+        vehicle, vicon, x_view, uplink, downlink, up_q, down_q = self._parts
+        pop_due = _pop_due
         fw_s, vicon_s, up_due, down_due = self.fw_s, self.vicon_s, self.up_due, self.down_due
         while True:
             vicon_due = t >= vicon_s
@@ -203,7 +212,7 @@ class VehicleSide:
                 if emitted:
                     for t_emit, data in emitted:
                         downlink.write(data, t_emit)
-                        down_q.append(downlink.last_delivery_s())
+                        down_q.append(downlink.last_arrival_s)
                     down_due = down_q[0]
             if t >= down_due:
                 down_due = pop_due(down_q, t)
@@ -218,7 +227,7 @@ class VehicleSide:
             if vicon_due:
                 for t_deliver, datagram in vicon.sample(t, x_view):
                     deliver_mocap(datagram, t_deliver)
-                vicon_s = vicon.next_event_s()
+                vicon_s = vicon.next_s
             n = fw_s
             if vicon_s < n:        # comparisons, not min() (its call and tuple cost more)
                 n = vicon_s
@@ -234,19 +243,12 @@ class VehicleSide:
         self.fw_s, self.vicon_s, self.up_due, self.down_due, self.next_s = fw_s, vicon_s, up_due, down_due, n
         return t
 
-    @staticmethod
-    def _pop_due(q: collections.deque, t: float) -> float:
-        """Drop the chunks complete by t from a pipe's queue; the next one's completion time."""
-        while q and q[0] <= t + 1e-12:
-            q.popleft()
-        return q[0] if q else math.inf
-
     def uplink(self, data: bytes, t: float) -> None:
         """What the node wrote at its control tick t."""
         if data:
             uplink = self.link.uplink
             uplink.write(data, t)
-            self.up_q.append(uplink.last_delivery_s())
+            self.up_q.append(uplink.last_arrival_s)
             self.up_due = self.up_q[0]
             if self.up_due < self.next_s:
                 self.next_s = self.up_due
@@ -299,6 +301,9 @@ class VehicleSim:
         self.t_end = math.inf                   # path start + duration (or a second after landing)
         self.x_view = self.side.x_view
         self.ticked = False                     # the last step ran a control tick
+        # The record's last reference quaternion and the yaw it is of: a path's heading is one
+        # float object while it is constant, converted once (from_euler costs ~3 us a tick).
+        self._ref_yaw = self._ref_quaternion = None
 
     def next_event_s(self) -> float:
         t = self.t_ctrl
@@ -339,8 +344,10 @@ class VehicleSim:
             ref = core.last_reference
             if ref is not None and core.mode in RECORDED_MODES:
                 cmd = core.last_command
+                if ref.yaw_rad is not self._ref_yaw or sc.kind == "attitude":
+                    self._ref_yaw, self._ref_quaternion = ref.yaw_rad, reference_quaternion(sc, ref)
                 self.builder.append(t - core.path_t0_s, self.x_view, reference_position(sc, ref),
-                                    reference_quaternion(sc, ref),
+                                    self._ref_quaternion,
                                     cmd.thrust_n, cmd.torque_body_nm, core.last_state.position_m,
                                     cmd.desired_quaternion)
             elif core.mode in (Mode.LANDED, Mode.LINK_LOST):
