@@ -159,7 +159,7 @@ class FlightSettings:
     command_mode: str = "thrust-torque"
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Telemetry:
     """What the HLP reports, in SI (decoded by the link layer)."""
     motors_running: bool = False
@@ -169,7 +169,7 @@ class Telemetry:
     battery_v: float | None = None
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Action:
     """One thing to send to the vehicle. kind: 'control', 'motors', 'subscribe'."""
     kind: str
@@ -177,7 +177,7 @@ class Action:
     start: bool | None = None
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Event:
     t_s: float
     severity: str        # "info", "warning", "critical"

@@ -2,7 +2,8 @@
 
 Controllers see a `VehicleState` (the estimate, never the truth) and a `Reference` (from
 guidance) and return a `Command`: total thrust and body torques, the thesis' control
-input that the HLP mixes into rotor speeds.
+input that the HLP mixes into rotor speeds. A control step builds one of each: their
+`__slots__` make them cheaper to build and to read than instances with a `__dict__`.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ _IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
 _IDENTITY_Q.setflags(write=False)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class VehicleState:
     t_s: float
     position_m: np.ndarray                 # (3,) world
@@ -27,7 +28,7 @@ class VehicleState:
     rotor_speed_rad_s: np.ndarray | None = None   # (4,) when telemetry carries it
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Reference:
     """A desired state along a path, with the derivatives that feed-forward needs.
 
@@ -45,7 +46,7 @@ class Reference:
     angular_velocity_rad_s: np.ndarray = dataclasses.field(default_factory=lambda: _ZERO3.copy())
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Command:
     thrust_n: float
     torque_body_nm: np.ndarray             # (3,)

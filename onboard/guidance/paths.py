@@ -95,14 +95,22 @@ class Path1:
         self.initial_quaternion = _Q_MINUS_IDENTITY.copy()
         self._heading = _Heading(0.0)
 
+    # The amplitudes of the derivatives, computed once: 0.5 w, 0.5 w², 0.5 w³ are the left
+    # factors of the products 0.5 * w * c, 0.5 * w * w * s, 0.5 * w ** 3 * c as Python
+    # evaluates them (left to right), so each component is the same float.
+    _W = math.pi / 2.0
+    _V = 0.5 * _W
+    _A = 0.5 * _W * _W
+    _J = 0.5 * _W ** 3
+
     def reference(self, t_s: float) -> Reference:
         t = max(float(t_s), 0.0)
-        w = math.pi / 2.0
-        s, c = math.sin(w * t), math.cos(w * t)
+        s, c = math.sin(self._W * t), math.cos(self._W * t)
+        k_v, k_a, k_j = self._V, self._A, self._J
         p = np.array([0.5 * s, 0.5 * c, 1.0 + 0.1 * t])
-        v = np.array([0.5 * w * c, -0.5 * w * s, 0.1])
-        a = np.array([-0.5 * w * w * s, -0.5 * w * w * c, 0.0])
-        j = np.array([-0.5 * w ** 3 * c, 0.5 * w ** 3 * s, 0.0])
+        v = np.array([k_v * c, -k_v * s, 0.1])
+        a = np.array([-k_a * s, -k_a * c, 0.0])
+        j = np.array([-k_j * c, k_j * s, 0.0])
         return self._heading.reference(t, p, v, a, j)
 
 
