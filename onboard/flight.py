@@ -279,7 +279,7 @@ class FlightCore:
         self.offboard_silence = None            # callable(t_s) -> s
         self._offboard_ref: Reference | None = None
         self._t_last_step: float | None = None
-        self._dt_s = 0.0                        # since the previous step (offboard integration)
+        self._t_previous_step: float | None = None   # the step before it (_step_dt_s)
         self._implicit_takeoff = False          # MISSION: climbing before the first item
         self._settling = False                  # HOLDING at the end of a ground path: land there
         self.pending_gains = False              # new gains wait for the next arming
@@ -534,8 +534,7 @@ class FlightCore:
         s = self.settings
         actions: list[Action] = []
         link_age = np.inf if self.t_last_telemetry is None else t_s - self.t_last_telemetry
-        self._dt_s = 0.0 if self._t_last_step is None else min(max(t_s - self._t_last_step, 0.0), 0.1)
-        self._t_last_step = t_s
+        self._t_previous_step, self._t_last_step = self._t_last_step, t_s
 
         if self.mode not in LINK_UNWATCHED_MODES and link_age > s.link_timeout_s:
             self._set_mode(t_s, Mode.LINK_LOST, "critical",
@@ -608,6 +607,12 @@ class FlightCore:
             self._t_last_motor_cmd = t_s
             actions.append(Action("motors", start=False))
         return actions
+
+    def _step_dt_s(self) -> float:
+        """Since the previous control step, clamped to 0..0.1 s (the offboard set-point's
+        integration): asked only where it is used, not in every step."""
+        t0 = self._t_previous_step
+        return 0.0 if t0 is None else min(max(self._t_last_step - t0, 0.0), 0.1)
 
     def path_time_s(self, t_s: float) -> float | None:
         return None if self.path_t0_s is None else t_s - self.path_t0_s
@@ -914,7 +919,7 @@ class FlightCore:
             self._start_hold(t_s, f"offboard set-points lost ({silent:.2f} s): holding", "warning")
             return self._guided(t_s)
         sp = self._offboard
-        dt = self._dt_s
+        dt = self._step_dt_s()
         if sp.quaternion is not None:                 # attitude set-point: the attitude law
             ref = Reference(t_s=t_s, quaternion=np.asarray(sp.quaternion, float))
             torque = (self.descent_controller.compute(state, ref).torque_body_nm
