@@ -225,6 +225,31 @@ def test_z_integral_term_by_hand():
     assert ctrl.integral_m_s2 == 0.0
 
 
+def test_z_integral_step_time_is_the_clamped_time_since_the_last_call():
+    # The kernel takes the step time between two calls as min(max(t − t_prev, 0), 0.1), no
+    # step on the first call, and integrates only after an unsaturated command: each step's
+    # i_z is exactly the Python formula's, over random times (repeated, backwards, gaps).
+    ctrl = HinfQuatPath(AF, "path1")
+    g = ctrl.gains
+    f_lo = 4.0 * AF.thrust_coeff_n_per_rad_s2 * AF.rotor_speed_min_rad_s ** 2     # the thrust clamps
+    f_hi = 4.0 * AF.thrust_coeff_n_per_rad_s2 * AF.rotor_speed_max_rad_s ** 2
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        ctrl.reset()
+        i_z, t_prev, saturated, t = 0.0, None, False, rng.uniform(-1.0, 1.0)
+        for _ in range(100):
+            t += float(rng.choice([0.0, 0.02, -0.01, 0.3, rng.uniform(-0.2, 0.3)]))
+            z = 1.0 + float(rng.normal()) * 0.2
+            cmd = ctrl.compute(state(p=(0, 0, z), t=t), ref(t=t))
+            if not saturated and abs(1.0 - z) < g.integral_zone_m:
+                dt = 0.0 if t_prev is None else min(max(t - t_prev, 0.0), 0.1)
+                i_z = min(max(i_z + g.k_iz * (1.0 - z) * dt, -g.integral_limit_m_s2), g.integral_limit_m_s2)
+            t_prev = t
+            saturated = cmd.thrust_n <= f_lo or cmd.thrust_n >= f_hi
+            assert ctrl.integral_m_s2 == i_z
+        assert i_z != 0.0
+
+
 def test_path_controller_needs_position_gains():
     with pytest.raises(ValueError, match="no position gains"):
         HinfQuatPath(AF, "attitude")
