@@ -64,7 +64,8 @@ class Path(Protocol):
 class _Heading:
     """A path's constant yaw ψ_d (no yaw rate) with its level quaternion from_euler(0, 0, ψ_d)
     and zero body rate, computed once: each reference gets copies (a numba call and an array
-    per control step otherwise)."""
+    per control step otherwise). The formula paths hand it p, v, a, j as views of one array of
+    their 12 components (one array allocated instead of four)."""
 
     def __init__(self, yaw_rad: float):
         self.yaw_rad = float(yaw_rad)
@@ -107,11 +108,9 @@ class Path1:
         t = max(float(t_s), 0.0)
         s, c = math.sin(self._W * t), math.cos(self._W * t)
         k_v, k_a, k_j = self._V, self._A, self._J
-        p = np.array([0.5 * s, 0.5 * c, 1.0 + 0.1 * t])
-        v = np.array([k_v * c, -k_v * s, 0.1])
-        a = np.array([-k_a * s, -k_a * c, 0.0])
-        j = np.array([-k_j * c, k_j * s, 0.0])
-        return self._heading.reference(t, p, v, a, j)
+        pvaj = np.array([0.5 * s, 0.5 * c, 1.0 + 0.1 * t, k_v * c, -k_v * s, 0.1,
+                         -k_a * s, -k_a * c, 0.0, -k_j * c, k_j * s, 0.0])
+        return self._heading.reference(t, pvaj[0:3], pvaj[3:6], pvaj[6:9], pvaj[9:12])
 
 
 _W2 = math.pi / 20.0   # the angular rate of every term of path 2
@@ -253,11 +252,9 @@ class _CirclePath:
         r, w = self.radius_m, self.omega_rad_s
         th = w * t + self.theta0_rad
         c, s = math.cos(th), math.sin(th)
-        p = np.array([r * c, r * s, 1.0 + 0.1 * t])
-        v = np.array([-r * w * s, r * w * c, 0.1])
-        a = np.array([-r * w * w * c, -r * w * w * s, 0.0])
-        j = np.array([r * w ** 3 * s, -r * w ** 3 * c, 0.0])
-        return self._heading.reference(t, p, v, a, j)
+        pvaj = np.array([r * c, r * s, 1.0 + 0.1 * t, -r * w * s, r * w * c, 0.1,
+                         -r * w * w * c, -r * w * w * s, 0.0, r * w ** 3 * s, -r * w ** 3 * c, 0.0])
+        return self._heading.reference(t, pvaj[0:3], pvaj[3:6], pvaj[6:9], pvaj[9:12])
 
 
 class EulerPath1(_CirclePath):
