@@ -192,8 +192,8 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, int
     """One step of the path law: (3.20) translational part → q_d, ω_d; (3.25) thrust; (3.26) torque.
     With `integrate`, first the Euler step of i_z = k_iz ∫ z̃ dt over the time since the last
     step, dt = min(max(t_s − t_prev_s, 0), 0.1) (0 without a previous step: not `have_prev`),
-    frozen outside the zone (anti-wind-up); writes [τ, q_d, ω_d in the body frame] into `out` (10) and returns
-    (f, i_z)."""
+    frozen outside the zone (anti-wind-up); writes [τ, q_d, ω_d in the body frame] into `out`
+    (10) and returns (f, i_z)."""
     if (p.shape[0] != 3 or v.shape[0] != 3 or q.shape[0] != 4 or omega.shape[0] != 3 or p_d.shape[0] != 3
             or v_d.shape[0] != 3 or a_d.shape[0] != 3 or j_d.shape[0] != 3 or rotor_speed.shape[0] != 4
             or out.shape[0] != 10):
@@ -204,7 +204,7 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, int
             # min(max(i_z + k_iz z̃ dt, −lim), lim), as Python's min and max pick
             dt = 0.0
             if have_prev:
-                dt = t_s - t_prev_s              # min(max(dt, 0.0), 0.1), as Python's min and max pick
+                dt = t_s - t_prev_s              # min(max(dt, 0.0), 0.1), as the builtins pick
                 if 0.0 > dt:
                     dt = 0.0
                 if 0.1 < dt:
