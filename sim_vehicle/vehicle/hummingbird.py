@@ -14,7 +14,6 @@ rotor command is constant.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -42,11 +41,11 @@ class SimulatedHummingbird:
         self.board = AutopilotBoard(airframe_firmware or airframe_truth, firmware_settings,
                                     seed=seed, airborne=airborne, boot_height_m=float(x0[2]))
         self._tick = 0
-        # What advance_to hands the firmware and the plant at every event: the live state
-        # view, the specific force (computed on demand, into one reused buffer) and the
-        # LLP's rotor command (updated in place); with the two calls, in one tuple.
-        self._event_args = (self.board.step, self.plant.advance, self.plant.x_view,
-                            functools.partial(self.plant.specific_force_body_m_s2, np.empty(3)),
+        # What advance_to hands the firmware and the plant at every event: the live views of
+        # the state and of its specific force (the plant keeps both) and the LLP's rotor
+        # command (updated in place); with the calls they go to, in one tuple.
+        self._event_args = (self.board.step, self.plant.advance_steps, self.plant.finish_touchdown,
+                            self.plant.x_view, self.plant.specific_force_view,
                             self.board.rotor_command_rad_s)
         # next_event_s() is asked several times per runner event while nothing changed; the
         # firmware's next event moves only when it runs (advance_to) or gets input (receive).
@@ -68,21 +67,23 @@ class SimulatedHummingbird:
         out = []
         if k >= target:
             return out
-        step, advance, x, sf, rotor_cmd = self._event_args
+        step, advance, touchdown, x, sf, rotor_cmd = self._event_args
         # Called at every event of a run (the hot path): one board.step (mainloop + next
-        # event) and one plant call per firmware event.
+        # event) and one compiled plant call per firmware event.
         while True:
             data, nxt = step(k, x, sf)
             if data:
                 out.append((k * TICK_S, data))
-            if nxt >= target:
-                advance(target - k, rotor_cmd)
+            end = nxt if nxt < target else target
+            r = advance(end - k, rotor_cmd)
+            if r:
+                touchdown(r, end - k, rotor_cmd)
+            if end == target:
                 self._tick = target
                 # next_event_s: the step's next event when it is after target and less than
                 # 1000 ticks after k (then the board's answer at target, see next_event_tick)
                 self._next_event_s = nxt * TICK_S if nxt > target and nxt - k < 1000 else None
                 return out
-            advance(nxt - k, rotor_cmd)
             k = self._tick = nxt
 
     def next_event_s(self) -> float:

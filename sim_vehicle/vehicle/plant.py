@@ -27,6 +27,7 @@ Parameter uncertainty is a different airframe: Plant(airframe.scaled(1.3, 1.3), 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import math
 from pathlib import Path
@@ -138,6 +139,7 @@ _B_STEP = 17                     # steps taken since t0 (exact integer in a floa
 _B_GROUND = 18                   # 1.0 while resting on the floor
 _B_TD_T = 19                     # last touchdown time, s
 _B_TD_V = 20                     # last touchdown vertical speed, m/s (negative: down)
+_B_SF = 21                       # specific force at the state, body, m/s², 3 (_advance keeps it)
 _B_SCRATCH = 24                  # k1, k2, k3, k4, xt: 5 × 17
 _BUF_SIZE = _B_SCRATCH + 5 * dyn.STATE_SIZE
 
@@ -176,8 +178,18 @@ def _pulse_force(prm, t, axis):
 
 @njit(cache=True)
 def _advance(buf, prm, n_steps, cmd):
-    """n_steps RK4 steps with cmd held. Returns 0 when all were taken; after a touchdown it
-    stops and returns the number of steps taken (≥ 1) so that Python can log the event."""
+    """n_steps RK4 steps with cmd held, then the specific force at the new state into
+    buf[_B_SF:] (the firmware reads it at most of its events: computed here it costs no call
+    of its own). Returns 0 when all were taken; after a touchdown it stops and returns the
+    number of steps taken (≥ 1) so that Python can log the event."""
+    r = _integrate(buf, prm, n_steps, cmd)
+    _specific_force(buf, prm, buf[_B_SF:_B_SF + 3])
+    return r
+
+
+@njit(cache=True)
+def _integrate(buf, prm, n_steps, cmd):
+    """_advance's steps; its return value."""
     if cmd.shape[0] != 4:
         raise ValueError("rotor command must have 4 elements")
     for i in range(4):
@@ -288,7 +300,7 @@ def _tie_cache_to_sources(dispatchers, *modules) -> None:
         pass
 
 
-_tie_cache_to_sources((_advance, _specific_force, _level_keep_yaw, _pulse_force), dyn)
+_tie_cache_to_sources((_advance, _integrate, _specific_force, _level_keep_yaw, _pulse_force), dyn)
 
 
 class Plant:
@@ -328,6 +340,13 @@ class Plant:
         view = self._buf[_B_X:_B_X + dyn.STATE_SIZE].view()
         view.setflags(write=False)
         self._x_view = view
+        view = self._buf[_B_SF:_B_SF + 3].view()
+        view.setflags(write=False)
+        self._sf_view = view
+        # advance_steps(n_steps, rotor_cmd): the compiled call of advance() itself, no Python
+        # frame (the firmware's event loop calls it ~12,000 times a flight): the cmd must be a
+        # float64 (4,) array; returns 0, or r > 0 after a touchdown (then finish_touchdown).
+        self.advance_steps = functools.partial(_advance, self._buf, self._prm)
         self.reset(x0, t0_s)
 
     # ---------------------------------------------------------------- state access
@@ -357,6 +376,7 @@ class Plant:
             x[dyn.IDX_W:dyn.IDX_W + 3] = 0.0
             _level_keep_yaw(x)
             self._buf[_B_GROUND] = 1.0
+        _specific_force(self._buf, self._prm, self._buf[_B_SF:_B_SF + 3])
 
     @property
     def t_s(self) -> float:
@@ -377,6 +397,12 @@ class Plant:
         return self._x_view
 
     @property
+    def specific_force_view(self) -> np.ndarray:
+        """A read-only *live* view of specific_force_body_m_s2() (3,): the same floats, kept
+        up to date by every advance() (and reset, hold_by_hand) instead of computed per read."""
+        return self._sf_view
+
+    @property
     def on_ground(self) -> bool:
         return self._buf[_B_GROUND] != 0.0
 
@@ -391,6 +417,7 @@ class Plant:
         x = self._buf[_B_X:_B_X + dyn.STATE_SIZE]
         x[dyn.IDX_Q:dyn.IDX_Q + 4] = q / float(np.linalg.norm(q))
         x[dyn.IDX_W:dyn.IDX_W + 3] = np.asarray(angular_velocity_rad_s, dtype=float)
+        _specific_force(self._buf, self._prm, self._buf[_B_SF:_B_SF + 3])
         return True
 
     # ---------------------------------------------------------------- simulation
@@ -398,12 +425,19 @@ class Plant:
     def advance(self, n_steps: int, rotor_cmd_rad_s) -> None:
         """Integrate n_steps RK4 steps of dt_s with the rotor command (4,) rad/s held.
 
-        Pass a float64 ndarray (reuse it) for the cheapest call.
+        Pass a float64 ndarray (reuse it) for the cheapest call; a caller at every event
+        calls advance_steps instead (the same steps without this method's frame).
         """
         if type(rotor_cmd_rad_s) is not np.ndarray:
             rotor_cmd_rad_s = np.asarray(rotor_cmd_rad_s, dtype=np.float64)
         r = _advance(self._buf, self._prm, n_steps, rotor_cmd_rad_s)
-        while r:                      # a touchdown happened: log it, finish the chunk
+        if r:
+            self.finish_touchdown(r, n_steps, rotor_cmd_rad_s)
+
+    def finish_touchdown(self, r: int, n_steps: int, rotor_cmd_rad_s: np.ndarray) -> None:
+        """After advance_steps(n_steps, cmd) returned r > 0 (a touchdown at its r-th step):
+        log the touchdown and integrate the rest of the n_steps (logging any further one)."""
+        while r:
             self.touchdowns.append((float(self._buf[_B_TD_T]), float(self._buf[_B_TD_V])))
             n_steps -= r
             if n_steps <= 0:
@@ -413,9 +447,8 @@ class Plant:
     def specific_force_body_m_s2(self, out: np.ndarray | None = None) -> np.ndarray:
         """What an ideal accelerometer reads now, body frame (hover and resting ≈ [0, 0, g]).
 
-        Pass `out` (float64 (3,), reused) to avoid an allocation: the firmware reads one
-        for every IMU packet, and boxing a fresh array out of the kernel costs more than
-        the kernel's arithmetic.
+        Pass `out` (float64 (3,), reused) to avoid an allocation. A reader at every step
+        takes specific_force_view instead (no call at all).
         """
         if out is None:
             out = np.empty(3)

@@ -113,6 +113,48 @@ def test_chunk_size_does_not_change_the_result(af):
     assert len(a.touchdowns) == 1 and a.touchdowns == b.touchdowns
 
 
+def test_specific_force_view_is_the_reading_after_every_call(af):
+    """specific_force_view holds specific_force_body_m_s2()'s floats after every advance and
+    advance_steps (pulses, lift-off, touchdown and resting included), reset and hold_by_hand."""
+    dist = Disturbances(force_pulses=[ForcePulse("x", 2.0, 0.05, 0.1), ForcePulse("z", -2.0, 0.3, 0.05)],
+                        torque="d1")
+    rng = np.random.default_rng(7)
+    plant = Plant(af, initial_state(af, position_m=(0, 0, 0.2), rotors="hover"), disturbances=dist)
+    view = plant.specific_force_view
+    assert not view.flags.writeable
+    np.testing.assert_array_equal(view, plant.specific_force_body_m_s2())
+    cmd = hover_cmd(af, 0.97)
+    for i in range(600):
+        n = int(rng.integers(1, 9))
+        if i % 2:
+            plant.advance(n, cmd)
+        else:
+            r = plant.advance_steps(n, cmd)
+            if r:
+                plant.finish_touchdown(r, n, cmd)
+        assert view.tobytes() == plant.specific_force_body_m_s2().tobytes(), i
+        if i == 300:
+            cmd = hover_cmd(af, 1.2)                    # lift off again
+    assert len(plant.touchdowns) >= 1
+    plant.reset(initial_state(af, position_m=(0, 0, 0.0)))
+    assert plant.on_ground and plant.hold_by_hand(quat.from_euler(0.2, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert view.tobytes() == plant.specific_force_body_m_s2().tobytes()
+
+
+def test_advance_steps_is_advance(af):
+    """advance_steps + finish_touchdown take the steps advance takes (touchdowns included)."""
+    x0 = initial_state(af, position_m=(0, 0, 0.2), rotors="hover")
+    cmd = hover_cmd(af, 0.97)
+    a, b = Plant(af, x0), Plant(af, x0)
+    for n in (3, 200, 1, 900, 417):
+        a.advance(n, cmd)
+        r = b.advance_steps(n, cmd)
+        if r:
+            b.finish_touchdown(r, n, cmd)
+    assert a.x.tobytes() == b.x.tobytes() and a.t_s == b.t_s
+    assert len(a.touchdowns) == 1 and a.touchdowns == b.touchdowns
+
+
 def test_bad_input_is_refused(af):
     plant = Plant(af, initial_state(af), ground_z_m=None)
     with pytest.raises(ValueError):
