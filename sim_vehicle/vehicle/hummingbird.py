@@ -57,12 +57,12 @@ class SimulatedHummingbird:
         """Uplink bytes that arrive at the HLP at t_s (parsed at the first tick ≥ t_s not yet run)."""
         if data:
             self._next_event_s = None
-            tick = int(math.ceil(t_s * 1000.0 - 1e-6))     # the first tick at or after t_s (to 1 ns)
+            tick = math.ceil(t_s * 1000.0 - 1e-6)     # the first tick at or after t_s (to 1 ns; an int)
             self.board.receive(data, tick if tick > self._tick else self._tick)
 
     def advance_to(self, t_s: float) -> list[tuple[float, bytes]]:
         """Run plant and firmware up to t_s; returns (emission time, bytes) of the downlink."""
-        target = int(math.floor(t_s * 1000.0 + 1e-6))   # the last tick at or before t_s (to 1 ns)
+        target = math.floor(t_s * 1000.0 + 1e-6)   # the last tick at or before t_s (to 1 ns; an int)
         k = self._tick
         out = []
         if k >= target:

@@ -276,8 +276,7 @@ class Hlp:
 
     def _imu_frame(self, tick: int, x: np.ndarray, specific_force) -> bytes:
         """The IMU frame of this tick, encoded straight from the LLP's fusion values."""
-        sf = specific_force() if callable(specific_force) else specific_force
-        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb, m0, m1, m2, m3 = self.llp.imu_values(x, sf)
+        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb, m0, m1, m2, m3 = self.llp.imu_values(x, specific_force)
         if self.settings.fault_swap_roll_pitch:
             roll, pitch, p, q = pitch, roll, q, p
         return proto.encode_imu(self.clock_us(tick), ax, ay, az, p, q, r, roll, pitch, yaw, h,

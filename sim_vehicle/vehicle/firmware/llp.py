@@ -173,13 +173,6 @@ def _fusion_torque(x, sf, noise, row, c, f, roll_d, pitch_d, yaw_rate_d, yaw_rat
 _FLOAT64 = np.dtype(np.float64)
 
 
-def _f64(v) -> np.ndarray:
-    # `is`: a native float64 array's dtype is this one object (== with a type costs more)
-    if type(v) is np.ndarray and v.dtype is _FLOAT64:
-        return v
-    return np.asarray(v, dtype=np.float64)
-
-
 # The rotor speed of each motor byte as update() computes it (the same operations, so the
 # same floats), looked up instead of computed at every control packet.
 _BYTE_RAD_S = {b: proto.rpm_from_motor_byte(b) * RPM_TO_RAD_S for b in range(256)}
@@ -253,13 +246,13 @@ class Llp:
         """One fusion sample as a flat tuple — roll, pitch, yaw, p, q, r, ax, ay, az,
         height, climb — and the four rotor speeds of x (rad/s): what an IMU packet carries
         (the LLP hands the HLP its attitude data and motor speeds)."""
-        row = self._next_noise_row()
-        return _imu_kernel(_f64(x), _f64(specific_force_body_m_s2), self._noise, row, self._fusion_c,
-                           self._fusion_out)
+        x, sf, row = self._sample_inputs(x, specific_force_body_m_s2)
+        return _imu_kernel(x, sf, self._noise, row, self._fusion_c, self._fusion_out)
 
-    def _next_noise_row(self) -> int:
-        """The noise row of the next fusion sample (a new block drawn when all are used),
-        with the constants up to date."""
+    def _sample_inputs(self, x, sf) -> tuple[np.ndarray, np.ndarray, int]:
+        """The fusion kernels' inputs of the next sample, in one call (a sample's hot path):
+        x and sf as float64 arrays and the sample's noise row (a new block drawn when all are
+        used), with the constants up to date."""
         if self._fusion_c_for is not self.sensors:
             self._fusion_constants()
         row = self._noise_row
@@ -267,7 +260,12 @@ class Llp:
             self._rng.standard_normal(out=self._noise)
             row = 0
         self._noise_row = row + 1
-        return row
+        # `is`: a native float64 array's dtype is this one object (== with a type costs more)
+        if type(x) is not np.ndarray or x.dtype is not _FLOAT64:
+            x = np.asarray(x, dtype=np.float64)
+        if type(sf) is not np.ndarray or sf.dtype is not _FLOAT64:
+            sf = np.asarray(sf, dtype=np.float64)
+        return x, sf, row
 
     def _fusion_constants(self) -> None:
         sn = self.sensors
@@ -309,8 +307,8 @@ class Llp:
     def update(self, tick: int, cmd: LlCommand, x: np.ndarray, specific_force) -> None:
         """The 1 ms mainloop at `tick` with the HLP's current command and the truth state.
 
-        `specific_force` is the body specific force or a callable returning it (only
-        evaluated when a controller needs a fusion sample).
+        `specific_force`: the body specific force of x (3,), read when a controller needs a
+        fusion sample.
         """
         self.count_tick(tick)
         if self.mode == _DIRECT and cmd.motor_bytes is self._direct_bytes and cmd.enabled \
@@ -371,7 +369,7 @@ class Llp:
             else:
                 fs = None
                 if self.mode == LlpMode.IDLE:
-                    fs = self.fusion(x, specific_force() if callable(specific_force) else specific_force)
+                    fs = self.fusion(x, specific_force)
                 if fs is not None and fs.climb_rate_m_s < -s.idle_fall_speed_m_s:
                     self._enter(LlpMode.EMERGENCY)
                 else:
@@ -440,15 +438,14 @@ class Llp:
         if x is None:
             _attitude_torque(self._fusion_out, roll_d, pitch_d, yaw_rate_d, yaw_gain, self._attitude_k, tau)
         else:
-            sf = specific_force() if callable(specific_force) else specific_force
-            row = self._next_noise_row()
-            _fusion_torque(_f64(x), _f64(sf), self._noise, row, self._fusion_c, self._fusion_out,
+            x, sf, row = self._sample_inputs(x, specific_force)
+            _fusion_torque(x, sf, self._noise, row, self._fusion_c, self._fusion_out,
                            roll_d, pitch_d, yaw_rate_d, yaw_gain, self._attitude_k, tau)
         self._mixer.mix(thrust_n, tau, self.rotor_command_rad_s)
 
     def _emergency(self, tick: int, x: np.ndarray, specific_force) -> None:
         s = self.settings
-        fs = self.fusion(x, specific_force() if callable(specific_force) else specific_force)
+        fs = self.fusion(x, specific_force)
         af = self.airframe
         ki = s.climb_rate_integral_gain_1_s2
         if self._start_emergency:
