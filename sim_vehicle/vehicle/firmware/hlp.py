@@ -125,7 +125,13 @@ class Hlp:
         tick before next_change_tick (AutopilotBoard.step)."""
         p = self.imu_period_ms
         if p and tick % p == 0:
-            out.append(self._imu_frame(tick, x, specific_force))
+            # the IMU frame, encoded straight from the LLP's fusion values
+            roll, pitch, yaw, wx, wy, wz, ax, ay, az, h, climb, m0, m1, m2, m3 = \
+                self.llp.imu_values(x, specific_force)
+            if self.settings.fault_swap_roll_pitch:
+                roll, pitch, wx, wy = pitch, roll, wy, wx
+            out.append(proto.encode_imu(self.clock_us(tick), ax, ay, az, wx, wy, wz, roll, pitch, yaw,
+                                        h, climb, m0, m1, m2, m3))
         p = self.status_period_ms
         if p and (tick + 20) % p == 0:
             out.append(proto.encode_downlink(self.status(tick)))
@@ -273,14 +279,6 @@ class Hlp:
             cmd.disable()
 
     # ------------------------------------------------------------------ telemetry
-
-    def _imu_frame(self, tick: int, x: np.ndarray, specific_force) -> bytes:
-        """The IMU frame of this tick, encoded straight from the LLP's fusion values."""
-        roll, pitch, yaw, p, q, r, ax, ay, az, h, climb, m0, m1, m2, m3 = self.llp.imu_values(x, specific_force)
-        if self.settings.fault_swap_roll_pitch:
-            roll, pitch, p, q = pitch, roll, q, p
-        return proto.encode_imu(self.clock_us(tick), ax, ay, az, p, q, r, roll, pitch, yaw, h,
-                                climb, m0, m1, m2, m3)
 
     def status(self, tick: int) -> proto.Status:
         p = self.parser
