@@ -142,6 +142,9 @@ _B_TD_V = 20                     # last touchdown vertical speed, m/s (negative:
 _B_SF = 21                       # specific force at the state, body, m/s², 3 (_advance keeps it)
 _B_SCRATCH = 24                  # k1, k2, k3, k4, xt: 5 × 17
 _BUF_SIZE = _B_SCRATCH + 5 * dyn.STATE_SIZE
+# The parameters below follow at _BUF_SIZE in the same array: _advance, called at every
+# firmware event, takes one array fewer (each array argument costs a numba call ~600
+# instructions of unboxing).
 
 # Plant parameters appended after the dynamics parameters.
 _Q = dyn.PARAMS_SIZE
@@ -177,11 +180,12 @@ def _pulse_force(prm, t, axis):
 
 
 @njit(cache=True)
-def _advance(buf, prm, n_steps, cmd):
+def _advance(buf, n_steps, cmd):
     """n_steps RK4 steps with cmd held, then the specific force at the new state into
     buf[_B_SF:] (the firmware reads it at most of its events: computed here it costs no call
     of its own). Returns 0 when all were taken; after a touchdown it stops and returns the
     number of steps taken (≥ 1) so that Python can log the event."""
+    prm = buf[_BUF_SIZE:]
     r = _integrate(buf, prm, n_steps, cmd)
     _specific_force(buf, prm, buf[_B_SF:_B_SF + 3])
     return r
@@ -335,8 +339,8 @@ class Plant:
         for j, fp in enumerate(pulses):
             b = _Q_PULSES + 4 * j
             prm[b:b + 4] = (AXES.index(fp.axis), fp.magnitude_n, fp.start_s, fp.start_s + fp.duration_s)
-        self._prm = prm
-        self._buf = np.zeros(_BUF_SIZE)
+        self._buf = np.concatenate((np.zeros(_BUF_SIZE), prm))
+        self._prm = self._buf[_BUF_SIZE:]
         view = self._buf[_B_X:_B_X + dyn.STATE_SIZE].view()
         view.setflags(write=False)
         self._x_view = view
@@ -346,7 +350,7 @@ class Plant:
         # advance_steps(n_steps, rotor_cmd): the compiled call of advance() itself, no Python
         # frame (the firmware's event loop calls it ~12,000 times a flight): the cmd must be a
         # float64 (4,) array; returns 0, or r > 0 after a touchdown (then finish_touchdown).
-        self.advance_steps = functools.partial(_advance, self._buf, self._prm)
+        self.advance_steps = functools.partial(_advance, self._buf)
         self.reset(x0, t0_s)
 
     # ---------------------------------------------------------------- state access
@@ -363,7 +367,7 @@ class Plant:
             raise ValueError(f"x0 quaternion must be (close to) unit length (got {tuple(q)})")
         if np.any(x0[dyn.IDX_ROTOR:] < 0.0):
             raise ValueError("x0 rotor speeds must be >= 0 rad/s")
-        self._buf[:] = 0.0
+        self._buf[:_BUF_SIZE] = 0.0
         x = self._buf[_B_X:_B_X + dyn.STATE_SIZE]
         x[:] = x0
         x[dyn.IDX_Q:dyn.IDX_Q + 4] /= n
@@ -430,7 +434,7 @@ class Plant:
         """
         if type(rotor_cmd_rad_s) is not np.ndarray:
             rotor_cmd_rad_s = np.asarray(rotor_cmd_rad_s, dtype=np.float64)
-        r = _advance(self._buf, self._prm, n_steps, rotor_cmd_rad_s)
+        r = _advance(self._buf, n_steps, rotor_cmd_rad_s)
         if r:
             self.finish_touchdown(r, n_steps, rotor_cmd_rad_s)
 
@@ -442,7 +446,7 @@ class Plant:
             n_steps -= r
             if n_steps <= 0:
                 break
-            r = _advance(self._buf, self._prm, n_steps, rotor_cmd_rad_s)
+            r = _advance(self._buf, n_steps, rotor_cmd_rad_s)
 
     def specific_force_body_m_s2(self, out: np.ndarray | None = None) -> np.ndarray:
         """What an ideal accelerometer reads now, body frame (hover and resting ≈ [0, 0, g]).
