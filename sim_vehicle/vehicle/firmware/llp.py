@@ -108,15 +108,31 @@ _C_SIZE = 16
 # Fusion samples per block of standard normal variates drawn from the LLP's Generator.
 _NOISE_ROWS = 64
 
+# Attitude-controller constants of _attitude_torque, in this order (Llp.__init__ builds them).
+_K_P, _K_D, _K_JX, _K_JY, _K_JZ = 0, 1, 2, 3, 4
+
+# The LLP's work array, what its kernels read and write: the sensor constants, the last
+# fusion sample, the attitude constants, the torque and the noise block (a row of 11
+# variates per sample). One array: each array argument of a numba call costs ~600
+# instructions of unboxing, and the attitude mode calls a kernel every tick.
+_W_C = 0
+_W_OUT = _W_C + _C_SIZE                  # 11: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb
+_W_K = _W_OUT + 11                       # 5
+_W_TAU = _W_K + 5                        # 3
+_W_NOISE = _W_TAU + 3                    # _NOISE_ROWS × 11
+_W_SIZE = _W_NOISE + 11 * _NOISE_ROWS
+
 
 @njit(cache=True)
-def _fusion_kernel(x, sf, noise, row, c, out):
-    """One fusion sample into out: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb.
+def _fusion_kernel(x, sf, w, row):
+    """One fusion sample into w[_W_OUT:]: roll, pitch, yaw, p, q, r, ax, ay, az, height, climb.
 
     Runs for every IMU packet and every tick of the LLP's own controllers, so the scalar
-    arithmetic is compiled; the Euler angles are quaternion.to_euler's. `noise[row]`: the
+    arithmetic is compiled; the Euler angles are quaternion.to_euler's. Noise row `row`: the
     sample's 11 standard normal variates (drawn by the caller from the LLP's Generator)."""
-    n = noise[row]
+    n = w[_W_NOISE + 11 * row:_W_NOISE + 11 * row + 11]
+    c = w[_W_C:_W_C + _C_SIZE]
+    out = w[_W_OUT:_W_OUT + 11]
     # quaternion.to_euler (B.14), written out: calling it allocates per sample and costs
     # ~25 % of an in-process flight's speed (measured with benchmarks/inprocess_speed.py).
     q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
@@ -138,24 +154,24 @@ def _fusion_kernel(x, sf, noise, row, c, out):
 
 
 @njit(cache=True)
-def _imu_kernel(x, sf, noise, row, c, out):
-    """A fusion sample into out (_fusion_kernel), returned with the rotor speeds of x: the
+def _imu_kernel(x, sf, w, row):
+    """A fusion sample into w (_fusion_kernel), returned with the rotor speeds of x: the
     15 values of an IMU packet in one call (no list per sample)."""
     if x.shape[0] < 17:
         raise ValueError("the state must have 17 elements")
-    _fusion_kernel(x, sf, noise, row, c, out)
+    _fusion_kernel(x, sf, w, row)
+    out = w[_W_OUT:_W_OUT + 11]
     return (out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], out[9], out[10],
             x[13], x[14], x[15], x[16])
 
 
-# Attitude-controller constants of _attitude_torque, in this order (Llp.__init__ builds them).
-_K_P, _K_D, _K_JX, _K_JY, _K_JZ = 0, 1, 2, 3, 4
-
-
 @njit(cache=True)
-def _attitude_torque(f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau):
-    """The attitude controller's torque into tau (3,) from the fusion values f (as
-    _fusion_kernel writes them): PD on roll and pitch, P on yaw rate."""
+def _attitude_torque(w, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain):
+    """The attitude controller's torque into w[_W_TAU:] (3,) from the fusion sample in w (as
+    _fusion_kernel writes it): PD on roll and pitch, P on yaw rate."""
+    f = w[_W_OUT:_W_OUT + 11]
+    k = w[_W_K:_W_K + 5]
+    tau = w[_W_TAU:_W_TAU + 3]
     kp, kd = k[_K_P], k[_K_D]
     tau[0] = k[_K_JX] * (kp * (roll_d - f[0]) - kd * f[3])
     tau[1] = k[_K_JY] * (kp * (pitch_d - f[1]) - kd * f[4])
@@ -163,11 +179,11 @@ def _attitude_torque(f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau):
 
 
 @njit(cache=True)
-def _fusion_torque(x, sf, noise, row, c, f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau):
-    """A fusion sample into f and the attitude controller's torque on it into tau: the
-    LLP's every tick in attitude mode, one call."""
-    _fusion_kernel(x, sf, noise, row, c, f)
-    _attitude_torque(f, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain, k, tau)
+def _fusion_torque(x, sf, w, row, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain):
+    """A fusion sample into w and the attitude controller's torque on it: the LLP's every
+    tick in attitude mode, one call."""
+    _fusion_kernel(x, sf, w, row)
+    _attitude_torque(w, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain)
 
 
 _FLOAT64 = np.dtype(np.float64)
@@ -215,24 +231,25 @@ class Llp:
         self.touchdowns = 0
         wn, zeta = s.attitude_natural_frequency_rad_s, s.attitude_damping
         j = airframe.inertia_kg_m2
-        k = self._attitude_k = np.empty(5)
+        # the kernels' work array (_W_*) and the Python side's views of it
+        self._work = np.zeros(_W_SIZE)
+        k = self._work[_W_K:_W_K + 5]
         k[_K_P], k[_K_D] = wn * wn, 2.0 * zeta * wn
         k[_K_JX], k[_K_JY], k[_K_JZ] = float(j[0]), float(j[1]), float(j[2])
-        self._torque = np.zeros(3)
+        self._torque = self._work[_W_TAU:_W_TAU + 3]
         # Direct motor bytes -> rotor speeds, converted once per command tuple (the HLP hands
         # the same tuple every tick until the next control packet). In DIRECT mode the rotor
         # command holds these speeds unless it is None (exact speeds, or bytes not in a tuple).
         self._direct_bytes: tuple | None = None
         self._direct_speeds = np.zeros(4)
-        # Fusion work buffers; the constants follow self.sensors (rebuilt if it is replaced;
-        # the boot height is fixed).
+        # Fusion: the constants follow self.sensors (rebuilt if it is replaced; the boot
+        # height is fixed).
         # The noise is drawn _NOISE_ROWS samples at a time, a row per sample: the Generator
         # fills an array in order, so the samples see the same variates as with 11 draws
         # each, for one Generator call per block (the fusion is the Generator's only user).
-        self._noise = np.empty((_NOISE_ROWS, 11))
+        self._noise = self._work[_W_NOISE:].reshape(_NOISE_ROWS, 11)
         self._noise_row = _NOISE_ROWS        # next unused row (none drawn yet)
-        self._fusion_out = np.empty(11)
-        self._fusion_c = np.empty(_C_SIZE)
+        self._fusion_c = self._work[_W_C:_W_C + _C_SIZE]
         self._fusion_c_for = None
 
     # ------------------------------------------------------------------ sensing
@@ -247,7 +264,7 @@ class Llp:
         height, climb — and the four rotor speeds of x (rad/s): what an IMU packet carries
         (the LLP hands the HLP its attitude data and motor speeds)."""
         x, sf, row = self._sample_inputs(x, specific_force_body_m_s2)
-        return _imu_kernel(x, sf, self._noise, row, self._fusion_c, self._fusion_out)
+        return _imu_kernel(x, sf, self._work, row)
 
     def _sample_inputs(self, x, sf) -> tuple[np.ndarray, np.ndarray, int]:
         """The fusion kernels' inputs of the next sample, in one call (a sample's hot path):
@@ -433,15 +450,13 @@ class Llp:
                           x: np.ndarray | None = None, specific_force=None) -> None:
         """The attitude controller on a new fusion sample of x (when given) or on the last
         one, mixed into the rotor command."""
-        tau = self._torque
         yaw_gain = self.settings.yaw_rate_gain_1_s
         if x is None:
-            _attitude_torque(self._fusion_out, roll_d, pitch_d, yaw_rate_d, yaw_gain, self._attitude_k, tau)
+            _attitude_torque(self._work, roll_d, pitch_d, yaw_rate_d, yaw_gain)
         else:
             x, sf, row = self._sample_inputs(x, specific_force)
-            _fusion_torque(x, sf, self._noise, row, self._fusion_c, self._fusion_out,
-                           roll_d, pitch_d, yaw_rate_d, yaw_gain, self._attitude_k, tau)
-        self._mixer.mix(thrust_n, tau, self.rotor_command_rad_s)
+            _fusion_torque(x, sf, self._work, row, roll_d, pitch_d, yaw_rate_d, yaw_gain)
+        self._mixer.mix(thrust_n, self._torque, self.rotor_command_rad_s)
 
     def _emergency(self, tick: int, x: np.ndarray, specific_force) -> None:
         s = self.settings
