@@ -432,6 +432,48 @@ def test_fusion_noise_is_the_generators_stream_in_order(af):
     np.testing.assert_array_equal(rates, 0.01 * z[:, 3:6])
 
 
+def test_fusion_and_attitude_kernels_are_their_formulas(af):
+    """The LLP's kernels (one work array) compute the fusion sample and the attitude torque
+    with the float operations written out here, to the bit, on random states and noise."""
+    sens = SensorSettings(angle_noise_rad=0.01, gyro_noise_rad_s=0.02, accel_noise_m_s2=0.1,
+                          angle_bias_rad=(0.01, -0.02, 0.03), gyro_bias_rad_s=(0.001, 0.002, -0.003),
+                          accel_bias_m_s2=(0.1, -0.2, 0.05), height_bias_m=0.3, height_noise_m=0.02,
+                          climb_rate_noise_m_s=0.05)
+    llp = Llp(af, LlpSettings(), sens, rng=np.random.default_rng(11), boot_height_m=0.4)
+    z = np.random.default_rng(11).standard_normal((3000, 11))
+    rng = np.random.default_rng(5)
+    s = LlpSettings()
+    wn, zeta, j = s.attitude_natural_frequency_rad_s, s.attitude_damping, af.inertia_kg_m2
+    kp, kd = wn * wn, 2.0 * zeta * wn
+    for i in range(3000):
+        x = rng.normal(size=17)
+        x[6:10] /= np.linalg.norm(x[6:10])
+        sf = rng.normal(size=3)
+        n = z[i]
+        q0, q1, q2, q3 = (float(v) for v in x[6:10])
+        e0 = math.atan2(2.0 * (q0 * q1 + q2 * q3), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3)
+        e1 = math.asin(min(1.0, max(-1.0, 2.0 * (q0 * q2 - q1 * q3))))
+        e2 = math.atan2(2.0 * (q0 * q3 + q1 * q2), q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3)
+        yaw = e2 + sens.angle_bias_rad[2] + sens.angle_noise_rad * n[2]
+        want = [e0 + sens.angle_bias_rad[0] + sens.angle_noise_rad * n[0],
+                e1 + sens.angle_bias_rad[1] + sens.angle_noise_rad * n[1],
+                math.atan2(math.sin(yaw), math.cos(yaw))]
+        want += [x[10 + k] + sens.gyro_bias_rad_s[k] + sens.gyro_noise_rad_s * n[3 + k] for k in range(3)]
+        want += [sf[k] + sens.accel_bias_m_s2[k] + sens.accel_noise_m_s2 * n[6 + k] for k in range(3)]
+        want += [x[2] - 0.4 + sens.height_bias_m + sens.height_noise_m * n[9],
+                 x[5] + sens.climb_rate_noise_m_s * n[10]]
+        if i % 2:
+            got = llp.imu_values(x, sf)
+            assert got[:11] == tuple(want) and got[11:] == tuple(x[13:17]), i
+        else:
+            roll_d, pitch_d, yaw_rate_d = rng.normal(size=3)
+            llp._attitude_control(roll_d, pitch_d, yaw_rate_d, 0.0, x, sf)
+            tau = (float(j[0]) * (kp * (roll_d - want[0]) - kd * want[3]),
+                   float(j[1]) * (kp * (pitch_d - want[1]) - kd * want[4]),
+                   float(j[2]) * s.yaw_rate_gain_1_s * (yaw_rate_d - want[5]))
+            assert tuple(llp._torque) == tau, i
+
+
 def test_commands_ending_after_the_motors_stopped_are_no_timeout(af):
     # the end of a flight: the onboard asks for the motors to stop and commands no more; the HLP
     # lets go of serial control as after any gap, but counts a timeout only while the motors
