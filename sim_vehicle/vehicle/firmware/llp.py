@@ -194,7 +194,7 @@ _FLOAT64 = np.dtype(np.float64)
 _BYTE_RAD_S = {b: proto.rpm_from_motor_byte(b) * RPM_TO_RAD_S for b in range(256)}
 
 _ATTITUDE, _EMERGENCY, _DIRECT = LlpMode.ATTITUDE, LlpMode.EMERGENCY, LlpMode.DIRECT
-_KIND_DIRECT = CommandKind.DIRECT
+_KIND_ATTITUDE, _KIND_DIRECT = CommandKind.ATTITUDE, CommandKind.DIRECT
 
 
 class Llp:
@@ -337,7 +337,7 @@ class Llp:
         s = self.settings
 
         # stick rule (attitude commands only: ETH/CCNY send the gesture as CTRL_INPUT)
-        if cmd.enabled and cmd.kind == CommandKind.ATTITUDE:
+        if cmd.enabled and cmd.kind == _KIND_ATTITUDE:
             self._stick_rule(tick, cmd.yaw_counts, cmd.thrust_counts)
         else:
             self._stick_since = None
@@ -367,7 +367,8 @@ class Llp:
             return
         flying_cmd = cmd.enabled and cmd.thrust_counts > s.stick_thrust_min_counts   # (not DIRECT here)
         if cmd.enabled and flying_cmd:
-            self._enter(LlpMode.ATTITUDE)
+            if self.mode != _ATTITUDE:
+                self._enter(_ATTITUDE)
             self._attitude_control(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rad_s, cmd.thrust_n,
                                    x, specific_force)
             self._last_flying_command = True
@@ -432,9 +433,9 @@ class Llp:
                 self._stick_latched = False
             self._stick_since = None
             return
-        wanted = s.stop_sign if self.motors_on else s.start_sign
+        # the gesture's direction (two properties) only asked at minimum thrust and full yaw
         if thrust <= s.stick_thrust_min_counts and abs(yaw) >= s.stick_full_yaw_counts \
-                and (1 if yaw > 0 else -1) == wanted:
+                and (1 if yaw > 0 else -1) == (s.stop_sign if self.motors_on else s.start_sign):
             if self._stick_since is None:
                 self._stick_since = tick
             if tick - self._stick_since >= self._hold_ticks:
