@@ -2,8 +2,9 @@
 
 `Plant.advance(n, rotor_cmd_rad_s)` runs n RK4 steps of dt with the command held, in one
 compiled loop: the thesis' disturbances and the ground contact are evaluated inside it, so a
-call costs one dispatch whatever n is. The state lives in one preallocated float64 buffer;
-nothing is allocated per call on the fast path.
+call costs one dispatch whatever n is. The state, its specific force (refreshed by every
+call, what the firmware's accelerometer reads) and the parameters live in one preallocated
+float64 buffer; no Python object is allocated per call on the fast path.
 
 Disturbances (thesis Sections 3.3, 3.5):
 
