@@ -2,8 +2,9 @@
 
 `Plant.advance(n, rotor_cmd_rad_s)` runs n RK4 steps of dt with the command held, in one
 compiled loop: the thesis' disturbances and the ground contact are evaluated inside it, so a
-call costs one dispatch whatever n is. The state lives in one preallocated float64 buffer;
-nothing is allocated per call on the fast path.
+call costs one dispatch whatever n is. The state, its specific force (refreshed by every
+call, what the firmware's accelerometer reads) and the parameters live in one preallocated
+float64 buffer; no Python object is allocated per call on the fast path.
 
 Disturbances (thesis Sections 3.3, 3.5):
 
@@ -27,6 +28,7 @@ Parameter uncertainty is a different airframe: Plant(airframe.scaled(1.3, 1.3), 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import math
 from pathlib import Path
@@ -138,8 +140,12 @@ _B_STEP = 17                     # steps taken since t0 (exact integer in a floa
 _B_GROUND = 18                   # 1.0 while resting on the floor
 _B_TD_T = 19                     # last touchdown time, s
 _B_TD_V = 20                     # last touchdown vertical speed, m/s (negative: down)
+_B_SF = 21                       # specific force at the state, body, m/s², 3 (_advance keeps it)
 _B_SCRATCH = 24                  # k1, k2, k3, k4, xt: 5 × 17
 _BUF_SIZE = _B_SCRATCH + 5 * dyn.STATE_SIZE
+# The parameters below follow at _BUF_SIZE in the same array: _advance, called at every
+# firmware event, takes one array fewer (each array argument costs a numba call ~600
+# instructions of unboxing).
 
 # Plant parameters appended after the dynamics parameters.
 _Q = dyn.PARAMS_SIZE
@@ -175,9 +181,20 @@ def _pulse_force(prm, t, axis):
 
 
 @njit(cache=True)
-def _advance(buf, prm, n_steps, cmd):
-    """n_steps RK4 steps with cmd held. Returns 0 when all were taken; after a touchdown it
-    stops and returns the number of steps taken (≥ 1) so that Python can log the event."""
+def _advance(buf, n_steps, cmd):
+    """n_steps RK4 steps with cmd held, then the specific force at the new state into
+    buf[_B_SF:] (the firmware reads it at most of its events: computed here it costs no call
+    of its own). Returns 0 when all were taken; after a touchdown it stops and returns the
+    number of steps taken (≥ 1) so that Python can log the event."""
+    prm = buf[_BUF_SIZE:]
+    r = _integrate(buf, prm, n_steps, cmd)
+    _specific_force(buf, prm, buf[_B_SF:_B_SF + 3])
+    return r
+
+
+@njit(cache=True)
+def _integrate(buf, prm, n_steps, cmd):
+    """_advance's steps; its return value."""
     if cmd.shape[0] != 4:
         raise ValueError("rotor command must have 4 elements")
     for i in range(4):
@@ -288,7 +305,7 @@ def _tie_cache_to_sources(dispatchers, *modules) -> None:
         pass
 
 
-_tie_cache_to_sources((_advance, _specific_force, _level_keep_yaw, _pulse_force), dyn)
+_tie_cache_to_sources((_advance, _integrate, _specific_force, _level_keep_yaw, _pulse_force), dyn)
 
 
 class Plant:
@@ -323,11 +340,18 @@ class Plant:
         for j, fp in enumerate(pulses):
             b = _Q_PULSES + 4 * j
             prm[b:b + 4] = (AXES.index(fp.axis), fp.magnitude_n, fp.start_s, fp.start_s + fp.duration_s)
-        self._prm = prm
-        self._buf = np.zeros(_BUF_SIZE)
+        self._buf = np.concatenate((np.zeros(_BUF_SIZE), prm))
+        self._prm = self._buf[_BUF_SIZE:]
         view = self._buf[_B_X:_B_X + dyn.STATE_SIZE].view()
         view.setflags(write=False)
         self._x_view = view
+        view = self._buf[_B_SF:_B_SF + 3].view()
+        view.setflags(write=False)
+        self._sf_view = view
+        # advance_steps(n_steps, rotor_cmd): the compiled call of advance() itself, no Python
+        # frame (the firmware's event loop calls it ~12,000 times a flight): the cmd must be a
+        # float64 (4,) array; returns 0, or r > 0 after a touchdown (then finish_touchdown).
+        self.advance_steps = functools.partial(_advance, self._buf)
         self.reset(x0, t0_s)
 
     # ---------------------------------------------------------------- state access
@@ -344,7 +368,7 @@ class Plant:
             raise ValueError(f"x0 quaternion must be (close to) unit length (got {tuple(q)})")
         if np.any(x0[dyn.IDX_ROTOR:] < 0.0):
             raise ValueError("x0 rotor speeds must be >= 0 rad/s")
-        self._buf[:] = 0.0
+        self._buf[:_BUF_SIZE] = 0.0
         x = self._buf[_B_X:_B_X + dyn.STATE_SIZE]
         x[:] = x0
         x[dyn.IDX_Q:dyn.IDX_Q + 4] /= n
@@ -357,6 +381,7 @@ class Plant:
             x[dyn.IDX_W:dyn.IDX_W + 3] = 0.0
             _level_keep_yaw(x)
             self._buf[_B_GROUND] = 1.0
+        _specific_force(self._buf, self._prm, self._buf[_B_SF:_B_SF + 3])
 
     @property
     def t_s(self) -> float:
@@ -377,6 +402,12 @@ class Plant:
         return self._x_view
 
     @property
+    def specific_force_view(self) -> np.ndarray:
+        """A read-only *live* view of specific_force_body_m_s2() (3,): the same floats, kept
+        up to date by every advance() (and reset, hold_by_hand) instead of computed per read."""
+        return self._sf_view
+
+    @property
     def on_ground(self) -> bool:
         return self._buf[_B_GROUND] != 0.0
 
@@ -391,6 +422,7 @@ class Plant:
         x = self._buf[_B_X:_B_X + dyn.STATE_SIZE]
         x[dyn.IDX_Q:dyn.IDX_Q + 4] = q / float(np.linalg.norm(q))
         x[dyn.IDX_W:dyn.IDX_W + 3] = np.asarray(angular_velocity_rad_s, dtype=float)
+        _specific_force(self._buf, self._prm, self._buf[_B_SF:_B_SF + 3])
         return True
 
     # ---------------------------------------------------------------- simulation
@@ -398,24 +430,30 @@ class Plant:
     def advance(self, n_steps: int, rotor_cmd_rad_s) -> None:
         """Integrate n_steps RK4 steps of dt_s with the rotor command (4,) rad/s held.
 
-        Pass a float64 ndarray (reuse it) for the cheapest call.
+        Pass a float64 ndarray (reuse it) for the cheapest call; a caller at every event
+        calls advance_steps instead (the same steps without this method's frame).
         """
         if type(rotor_cmd_rad_s) is not np.ndarray:
             rotor_cmd_rad_s = np.asarray(rotor_cmd_rad_s, dtype=np.float64)
-        r = _advance(self._buf, self._prm, n_steps, rotor_cmd_rad_s)
-        while r:                      # a touchdown happened: log it, finish the chunk
+        r = _advance(self._buf, n_steps, rotor_cmd_rad_s)
+        if r:
+            self.finish_touchdown(r, n_steps, rotor_cmd_rad_s)
+
+    def finish_touchdown(self, r: int, n_steps: int, rotor_cmd_rad_s: np.ndarray) -> None:
+        """After advance_steps(n_steps, cmd) returned r > 0 (a touchdown at its r-th step):
+        log the touchdown and integrate the rest of the n_steps (logging any further one)."""
+        while r:
             self.touchdowns.append((float(self._buf[_B_TD_T]), float(self._buf[_B_TD_V])))
             n_steps -= r
             if n_steps <= 0:
                 break
-            r = _advance(self._buf, self._prm, n_steps, rotor_cmd_rad_s)
+            r = _advance(self._buf, n_steps, rotor_cmd_rad_s)
 
     def specific_force_body_m_s2(self, out: np.ndarray | None = None) -> np.ndarray:
         """What an ideal accelerometer reads now, body frame (hover and resting ≈ [0, 0, g]).
 
-        Pass `out` (float64 (3,), reused) to avoid an allocation: the firmware reads one
-        for every IMU packet, and boxing a fresh array out of the kernel costs more than
-        the kernel's arithmetic.
+        Pass `out` (float64 (3,), reused) to avoid an allocation. A reader at every step
+        takes specific_force_view instead (no call at all).
         """
         if out is None:
             out = np.empty(3)
