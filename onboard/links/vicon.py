@@ -35,7 +35,7 @@ import math
 import struct
 
 import numpy as np
-from onboard.model.quaternion import from_xyz_rotation_scalars
+from onboard.model.quaternion import from_xyz_rotation_scalars, xyz_rotation_from_quaternion
 
 
 DEFAULT_PORT = 51001
@@ -82,12 +82,12 @@ class ViconFrame:
 
 # Both conversions run once per mocap frame on each side of the stream, with exactly the
 # operations of quaternion.multiply / quaternion.rotation_matrix, so the results are the
-# same floats: the inverse on Python floats (numpy calls on 4-vectors cost more than the
-# arithmetic), the onboard one compiled (quaternion.from_xyz_rotation_scalars: its
-# trigonometry and products on Python floats cost several µs per frame in a flight). The
-# kernel lives in the quaternion module so that this one, the decoder of what comes off the
-# network, imports no numba and stays instrumented for the coverage-guided fuzzer
-# (fuzz/_harness.py leaves numba modules alone).
+# same floats, compiled (quaternion.from_xyz_rotation_scalars and
+# xyz_rotation_from_quaternion: their trigonometry and products on Python floats, and numpy
+# calls on 4-vectors, cost several µs per frame in a flight). The kernels live in the
+# quaternion module so that this one, the decoder of what comes off the network, imports no
+# numba and stays instrumented for the coverage-guided fuzzer (fuzz/_harness.py leaves numba
+# modules alone).
 
 def _position_m(translation_mm) -> tuple[float, float, float]:
     x, y, z = translation_mm               # (the same products as array * 1e-3)
@@ -101,19 +101,12 @@ def quaternion_from_vicon_rotation(rot_x: float, rot_y: float, rot_z: float) -> 
 
 def vicon_rotation_from_quaternion(q) -> tuple[float, float, float]:
     """(RotX, RotY, RotZ) with R_q = Rx Ry Rz: RotY = asin(R02), RotX = atan2(−R12, R22),
-    RotZ = atan2(−R01, R00). At RotY = ±90° the split between X and Z is arbitrary."""
+    RotZ = atan2(−R01, R00), of q normalised. At RotY = ±90° the split between X and Z is
+    arbitrary. ValueError unless q has 4 components."""
     q = np.asarray(q, dtype=float)
-    # np.linalg.norm of a vector is sqrt(q·q) with numpy's (BLAS) dot: the same float here.
-    q0, q1, q2, q3 = (q / math.sqrt(q.dot(q))).tolist()
-    r02 = 2.0 * (q1 * q3 + q0 * q2)
-    r12 = 2.0 * (q2 * q3 - q0 * q1)
-    r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
-    r01 = 2.0 * (q1 * q2 - q0 * q3)
-    r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
-    ry = math.asin(max(-1.0, min(1.0, r02)))
-    rx = math.atan2(-r12, r22)
-    rz = math.atan2(-r01, r00)
-    return rx, ry, rz
+    if q.shape != (4,):
+        raise ValueError(f"a quaternion has 4 components (got shape {q.shape})")
+    return xyz_rotation_from_quaternion(q)
 
 
 def object_from_pose(name: str, position_m, quaternion) -> ViconObject:

@@ -228,3 +228,37 @@ def test_emulator_measurement_is_the_array_form_to_the_bit(rot, dropout):
         p, q = emu.measure(x)
         p_ref, q_ref = _measure_array_form(ref, x, 0.002, rot)
         assert p.tobytes() == p_ref.tobytes() and q.tobytes() == q_ref.tobytes()
+
+
+def _vicon_rotation_array_form(q):
+    # vicon_rotation_from_quaternion before its kernel: numpy's normalisation, then Python floats
+    q = np.asarray(q, dtype=float)
+    q0, q1, q2, q3 = (q / math.sqrt(q.dot(q))).tolist()
+    r02 = 2.0 * (q1 * q3 + q0 * q2)
+    r12 = 2.0 * (q2 * q3 - q0 * q1)
+    r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    r01 = 2.0 * (q1 * q2 - q0 * q3)
+    r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+    return math.atan2(-r12, r22), math.asin(max(-1.0, min(1.0, r02))), math.atan2(-r01, r00)
+
+
+def test_vicon_rotation_kernel_is_the_array_form_to_the_bit():
+    rng = np.random.default_rng(7)
+    n = 60_000
+    qs = rng.normal(size=(n, 4))
+    qs[: n // 3] /= np.linalg.norm(qs[: n // 3], axis=1)[:, None]      # unit, as the emulator passes
+    qs[n // 3: 2 * n // 3] *= np.exp(rng.uniform(-20, 20, size=(2 * n // 3 - n // 3, 1)))
+    qs[2 * n // 3:][rng.random(size=(n - 2 * (n // 3), 4)) < 0.3] = 0.0  # zero components, gimbal lock
+    qs = qs[(qs != 0.0).any(axis=1)]                                     # (q = 0 below)
+    special = [(1.0, 0.0, 0.0, 0.0), (-0.0, 0.0, 0.0, 1.0), (math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0),
+               (math.sqrt(0.5), 0.0, -math.sqrt(0.5), 0.0), (0.5, 0.5, 0.5, 0.5), (1e200, 1e200, 1e200, 1e200)]
+    with np.errstate(over="ignore"):                          # q·q of 1e200s is inf: q / inf = 0
+        for q in [*qs, *map(np.array, special)]:
+            assert struct.pack("<3d", *V.vicon_rotation_from_quaternion(q)) == \
+                struct.pack("<3d", *_vicon_rotation_array_form(q)), q
+    with np.errstate(invalid="ignore", divide="ignore"):      # q = 0, q with an infinity: all NaN
+        for q in [(0.0, 0.0, 0.0, 0.0), (math.inf, 0.0, 0.0, 0.0), (math.nan, 0.0, 0.0, 1.0)]:
+            got, want = V.vicon_rotation_from_quaternion(q), _vicon_rotation_array_form(q)
+            assert [math.isnan(v) or v for v in got] == [math.isnan(v) or v for v in want], q
+    with pytest.raises(ValueError):
+        V.vicon_rotation_from_quaternion((1.0, 0.0, 0.0))
