@@ -355,6 +355,55 @@ def test_frame_hidden_behind_false_header_is_found():
     assert p.bad_crc == 1
 
 
+def _some_frames(direction, rng):
+    """Valid frames of every type of a direction, and the same frames damaged one way each."""
+    if direction == "downlink":
+        good = [P.encode_downlink(P.Imu(int(rng.integers(0, 2 ** 40)), tuple(rng.normal(0, 9, 3)),
+                                        tuple(rng.normal(0, 2, 3)), *rng.normal(0, 1, 3), *rng.normal(0, 5, 2),
+                                        tuple(rng.uniform(0, 1000, 4)))),
+                P.encode_downlink(P.Status(int(rng.integers(0, 2 ** 40)), motors=int(rng.integers(-1, 3)))),
+                P.encode_downlink(P.TimeSync(int(rng.integers(0, 2 ** 40)), 0)), P.encode_downlink(P.Ack(3))]
+        bad_value = P._signed(*P._downlink_prefix(P.TYPE_IMU, 38), bytes(24) + struct.pack("<H", 36000) + bytes(12))
+        unknown = P._signed(*P._downlink_prefix(0x05, 4), bytes(4))
+    else:
+        good = [P.encode_control_thrust_torque(int(rng.integers(0, 2 ** 16)), abs(rng.normal(5, 2)),
+                                               *rng.normal(0, 0.1, 3)),
+                P.encode_uplink(P.ControlLL(*rng.normal(0, 0.3, 3), 5.0), ack=bool(rng.integers(2))),
+                P.encode_uplink(P.Motors(True), ack=True), P.encode_uplink(P.Subscription()),
+                P.encode_uplink(P.TimeSync(1, 2))]
+        bad_value = P._signed(*P._uplink_prefix(P.TYPE_MOTORS, 0, 1), b"\x02")
+        unknown = P._signed(*P._uplink_prefix(0x05, 0, 4), bytes(4))
+    frames = good + [bad_value, unknown]
+    for f in good:
+        i = int(rng.integers(len(f)))
+        frames += [f[:-1] + bytes([f[-1] ^ 1]), f[:i] + bytes([f[i] ^ (1 << int(rng.integers(8)))]) + f[i + 1:],
+                   f[:-3], f + f[:5], f[1:], b"\x00" + f]
+    return frames
+
+
+@pytest.mark.parametrize("direction", ["uplink", "downlink"])
+def test_whole_frame_chunks_parse_as_the_general_loop_parses_them(direction):
+    # A chunk of bytes that is one whole frame is parsed on a short path; a bytearray takes the
+    # general loop: the two must give the same packets, counters, last error and kept bytes.
+    rng = np.random.default_rng(11)
+    fast, loop = P.FrameParser(direction), P.FrameParser(direction)
+    for _ in range(400):
+        for f in _some_frames(direction, rng):
+            assert fast.feed_frames(f) == loop.feed_frames(bytearray(f))
+            assert (fast.stats(), fast.last_error, fast._buf) == (loop.stats(), loop.last_error, loop._buf)
+        fast.reset()
+        loop.reset()
+    assert fast.frames_good > 1000 and fast.bad_value > 100 and fast.bad_crc > 1000
+
+
+def test_whole_frame_chunk_is_good_for_its_crc_only():
+    # the short path's CRC test (0 over body and CRC) holds for the right CRC and no other
+    frame = P.encode_downlink(P.Imu(123, (0.1, 0.2, 9.8)))
+    right = struct.unpack_from("<H", frame, len(frame) - 2)[0]
+    good = [crc for crc in range(65536) if P.FrameParser("downlink").feed(_frame_with_crc(frame, crc))]
+    assert good == [right]
+
+
 @pytest.mark.parametrize("direction", ["uplink", "downlink"])
 def test_random_bytes_never_raise(direction):
     rng = np.random.default_rng(2024)

@@ -762,6 +762,7 @@ class FrameParser:
         else:
             raise ValueError(f"direction must be 'uplink' or 'downlink' (got {direction!r})")
         self.direction = direction
+        self._body = len(self._header) + 1      # a frame's type byte, after the length byte
         self._registry = {t: (c.LENGTHS, c.decode) for t, c in reg.items()}
         self._buf = bytearray()
         self.frames_good = 0
@@ -793,9 +794,30 @@ class FrameParser:
 
     def feed_frames(self, data: bytes) -> list[tuple[object, int | None]]:
         """(packet, flag) for each completed frame; flag is None on the downlink."""
-        # Usually nothing is pending and `data` holds whole frames: parse it in place and
-        # keep only an incomplete tail (the remainder is copied into the buffer below).
         held = self._buf
+        meta = self._meta
+        # Nearly every chunk is one whole frame of a known type and length with a right CRC:
+        # decoded here with what the loop below would do and count for it. The CRC test is
+        # the loop's on the reflected copy in one crc_hqx call: continued over the two CRC
+        # bytes, the CRC of the body is 0 exactly when they are its CRC (no final xor).
+        if not held and type(data) is bytes and data.startswith(self._header):
+            body = self._body
+            n = len(data)
+            if n > body and n == body + meta + data[body - 1] + 2:
+                entry = self._registry.get(data[body])
+                length = data[body - 1]
+                if (entry is not None and length in entry[0]
+                        and not _crc_hqx(data[body:].translate(_REV8), _REV_CRC_INIT)):
+                    try:
+                        pkt = entry[1](data, body + meta, length)
+                    except BadValue as exc:
+                        self.bad_value += 1
+                        self.last_error = str(exc)
+                        return []
+                    self.frames_good += 1
+                    return [(pkt, data[body + 1] if meta == 2 else None)]
+        # Otherwise, when nothing is pending, `data` is parsed in place and only an
+        # incomplete tail kept (the remainder is copied into the buffer below).
         if held:
             held += data
             buf = held
@@ -811,7 +833,6 @@ class FrameParser:
         n = len(buf)
         hdr = self._header
         hl = len(hdr)
-        meta = self._meta
         reg = self._registry
         pos = 0
         while pos < n:                          # (at n: nothing to find, nothing to keep)
