@@ -213,6 +213,27 @@ def test_imu_encoder_matches_the_wire_spec_on_random_and_edge_values():
             assert pkt.payload() == want[4:-2]
 
 
+def test_imu_encoder_kernel_path_is_the_reference_on_in_range_counts():
+    # counts within their fields come from quaternion.imu_telemetry_counts: on counts near
+    # and at halves (round half to even), every sign, and values that are no Python float
+    rng = np.random.default_rng(8)
+    scale = np.array([P.G_PER_MG_M_S2] * 3 + [P.RATE_RAD_S_PER_COUNT] * 3 + [P.ANGLE_RAD_PER_COUNT] * 3
+                     + [1e-3, 1e-3])
+    limit = np.array([32767] * 8 + [2 ** 40, 2 ** 31 - 1, 32767])
+    for i in range(50_000):
+        counts = rng.integers(-limit, limit + 1) + rng.choice([0.0, 0.5, -0.5, 0.25, 0.4999999])
+        v = [float(x) for x in counts * scale]
+        if i % 3 == 0:
+            v = [math.nextafter(x, math.inf if rng.random() < 0.5 else -math.inf) for x in v]
+        m = [float(x) for x in rng.uniform(0.0, 1000.0, 4)]
+        ts = int(rng.integers(-2 ** 63, 2 ** 63 - 1))
+        assert P.encode_imu(ts, *v, *m) == _imu_frame_reference(ts, v[0:3], v[3:6], *v[6:11], m), (ts, v, m)
+    for v in ([1, -2, 9, 0, 0, 1, 0, 0, 3, 1, 0], [np.float32(0.1)] * 11, [np.float64(-0.5)] * 11,
+              [True] * 11, [10 ** 30] + [0.0] * 10):
+        assert P.encode_imu(7, *v, 400, 500.0, 0, 700.0) == \
+            _imu_frame_reference(7, v[0:3], v[3:6], *v[6:11], [400, 500.0, 0, 700.0]), v
+
+
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
 def test_imu_encoder_refuses_non_finite_values(bad):
     for k in range(11):
