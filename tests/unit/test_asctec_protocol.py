@@ -213,6 +213,27 @@ def test_imu_encoder_matches_the_wire_spec_on_random_and_edge_values():
             assert pkt.payload() == want[4:-2]
 
 
+def test_imu_encoder_kernel_path_is_the_reference_on_in_range_counts():
+    # counts within their fields come from quaternion.imu_telemetry_counts: on counts near
+    # and at halves (round half to even), every sign, and values that are no Python float
+    rng = np.random.default_rng(8)
+    scale = np.array([P.G_PER_MG_M_S2] * 3 + [P.RATE_RAD_S_PER_COUNT] * 3 + [P.ANGLE_RAD_PER_COUNT] * 3
+                     + [1e-3, 1e-3])
+    limit = np.array([32767] * 8 + [2 ** 40, 2 ** 31 - 1, 32767])
+    for i in range(50_000):
+        counts = rng.integers(-limit, limit + 1) + rng.choice([0.0, 0.5, -0.5, 0.25, 0.4999999])
+        v = [float(x) for x in counts * scale]
+        if i % 3 == 0:
+            v = [math.nextafter(x, math.inf if rng.random() < 0.5 else -math.inf) for x in v]
+        m = [float(x) for x in rng.uniform(0.0, 1000.0, 4)]
+        ts = int(rng.integers(-2 ** 63, 2 ** 63 - 1))
+        assert P.encode_imu(ts, *v, *m) == _imu_frame_reference(ts, v[0:3], v[3:6], *v[6:11], m), (ts, v, m)
+    for v in ([1, -2, 9, 0, 0, 1, 0, 0, 3, 1, 0], [np.float32(0.1)] * 11, [np.float64(-0.5)] * 11,
+              [True] * 11, [10 ** 30] + [0.0] * 10):
+        assert P.encode_imu(7, *v, 400, 500.0, 0, 700.0) == \
+            _imu_frame_reference(7, v[0:3], v[3:6], *v[6:11], [400, 500.0, 0, 700.0]), v
+
+
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
 def test_imu_encoder_refuses_non_finite_values(bad):
     for k in range(11):
@@ -353,6 +374,55 @@ def test_frame_hidden_behind_false_header_is_found():
     p = P.FrameParser("uplink")
     assert p.feed(fake + real + bytes(40)) == [P.Motors(True)]
     assert p.bad_crc == 1
+
+
+def _some_frames(direction, rng):
+    """Valid frames of every type of a direction, and the same frames damaged one way each."""
+    if direction == "downlink":
+        good = [P.encode_downlink(P.Imu(int(rng.integers(0, 2 ** 40)), tuple(rng.normal(0, 9, 3)),
+                                        tuple(rng.normal(0, 2, 3)), *rng.normal(0, 1, 3), *rng.normal(0, 5, 2),
+                                        tuple(rng.uniform(0, 1000, 4)))),
+                P.encode_downlink(P.Status(int(rng.integers(0, 2 ** 40)), motors=int(rng.integers(-1, 3)))),
+                P.encode_downlink(P.TimeSync(int(rng.integers(0, 2 ** 40)), 0)), P.encode_downlink(P.Ack(3))]
+        bad_value = P._signed(*P._downlink_prefix(P.TYPE_IMU, 38), bytes(24) + struct.pack("<H", 36000) + bytes(12))
+        unknown = P._signed(*P._downlink_prefix(0x05, 4), bytes(4))
+    else:
+        good = [P.encode_control_thrust_torque(int(rng.integers(0, 2 ** 16)), abs(rng.normal(5, 2)),
+                                               *rng.normal(0, 0.1, 3)),
+                P.encode_uplink(P.ControlLL(*rng.normal(0, 0.3, 3), 5.0), ack=bool(rng.integers(2))),
+                P.encode_uplink(P.Motors(True), ack=True), P.encode_uplink(P.Subscription()),
+                P.encode_uplink(P.TimeSync(1, 2))]
+        bad_value = P._signed(*P._uplink_prefix(P.TYPE_MOTORS, 0, 1), b"\x02")
+        unknown = P._signed(*P._uplink_prefix(0x05, 0, 4), bytes(4))
+    frames = good + [bad_value, unknown]
+    for f in good:
+        i = int(rng.integers(len(f)))
+        frames += [f[:-1] + bytes([f[-1] ^ 1]), f[:i] + bytes([f[i] ^ (1 << int(rng.integers(8)))]) + f[i + 1:],
+                   f[:-3], f + f[:5], f[1:], b"\x00" + f]
+    return frames
+
+
+@pytest.mark.parametrize("direction", ["uplink", "downlink"])
+def test_whole_frame_chunks_parse_as_the_general_loop_parses_them(direction):
+    # A chunk of bytes that is one whole frame is parsed on a short path; a bytearray takes the
+    # general loop: the two must give the same packets, counters, last error and kept bytes.
+    rng = np.random.default_rng(11)
+    fast, loop = P.FrameParser(direction), P.FrameParser(direction)
+    for _ in range(400):
+        for f in _some_frames(direction, rng):
+            assert fast.feed_frames(f) == loop.feed_frames(bytearray(f))
+            assert (fast.stats(), fast.last_error, fast._buf) == (loop.stats(), loop.last_error, loop._buf)
+        fast.reset()
+        loop.reset()
+    assert fast.frames_good > 1000 and fast.bad_value > 100 and fast.bad_crc > 1000
+
+
+def test_whole_frame_chunk_is_good_for_its_crc_only():
+    # the short path's CRC test (0 over body and CRC) holds for the right CRC and no other
+    frame = P.encode_downlink(P.Imu(123, (0.1, 0.2, 9.8)))
+    right = struct.unpack_from("<H", frame, len(frame) - 2)[0]
+    good = [crc for crc in range(65536) if P.FrameParser("downlink").feed(_frame_with_crc(frame, crc))]
+    assert good == [right]
 
 
 @pytest.mark.parametrize("direction", ["uplink", "downlink"])
