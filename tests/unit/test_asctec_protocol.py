@@ -214,7 +214,7 @@ def test_imu_encoder_matches_the_wire_spec_on_random_and_edge_values():
 
 
 def test_imu_encoder_kernel_path_is_the_reference_on_in_range_counts():
-    # counts within their fields come from quaternion.imu_telemetry_counts: on counts near
+    # counts within their fields come from imu_kernel.imu_telemetry_counts: on counts near
     # and at halves (round half to even), every sign, and values that are no Python float
     rng = np.random.default_rng(8)
     scale = np.array([P.G_PER_MG_M_S2] * 3 + [P.RATE_RAD_S_PER_COUNT] * 3 + [P.ANGLE_RAD_PER_COUNT] * 3

@@ -35,7 +35,7 @@ import math
 import struct
 from typing import ClassVar
 
-from onboard.model.quaternion import imu_telemetry_counts
+from onboard.links.asctec.imu_kernel import imu_telemetry_counts
 
 # --------------------------------------------------------------------------- CRC (§2)
 
@@ -703,7 +703,7 @@ def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float
     The one IMU encoder: encode_downlink(Imu(...)) and Imu.payload call it, and the HLP calls
     it straight from its fusion values every 10 ms of simulated time, building no Imu. Same
     ValueError as ever for a non-finite value. Counts in their fields' ranges and the CRC come
-    from one compiled call (quaternion.imu_telemetry_counts, the same products and rounding)
+    from one compiled call (imu_kernel.imu_telemetry_counts, the same products and rounding)
     and the frame from one pack; out-of-range counts are clamped here, and what round() refuses
     (NaN, infinity) raises here, as it always did."""
     k_acc, k_w, k_ang = _IMU_K_ACC, _IMU_K_RATE, _IMU_K_ANGLE
