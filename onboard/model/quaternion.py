@@ -112,23 +112,16 @@ def from_xyz_rotation_scalars(rot_x, rot_y, rot_z):
     return (q0, q1, q2, q3)
 
 
-@njit(cache=True, error_model="numpy")     # q = 0 divides to NaN as numpy's q / |q| did
+@njit(cache=True)
 def xyz_rotation_from_quaternion(q):
     """(rot_x, rot_y, rot_z) with R_q/|q| = Rx(rot_x) Ry(rot_y) Rz(rot_z), the inverse of
-    from_xyz_rotation_scalars (onboard/links/vicon.py's vicon_rotation_from_quaternion): q is
-    normalised by sqrt(q·q) summed term by term (what numpy's dot gives for a 4-vector, held
-    to it by tests/unit/test_vicon.py), then rot_y = asin(R02) with R02 clamped to [-1, 1] as
-    max(-1, min(1, R02)) clamps it (NaN to 1), rot_x = atan2(−R12, R22), rot_z = atan2(−R01, R00)."""
-    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    q0, q1, q2, q3 = q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm
-    r02 = 2.0 * (q1 * q3 + q0 * q2)
-    r12 = 2.0 * (q2 * q3 - q0 * q1)
-    r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
-    r01 = 2.0 * (q1 * q2 - q0 * q3)
-    r00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
-    s = r02 if r02 < 1.0 else 1.0
+    from_xyz_rotation_scalars (onboard/links/vicon.py's vicon_rotation_from_quaternion):
+    rot_y = asin(R02) with R02 clamped to [-1, 1] as max(-1, min(1, R02)) clamps it (NaN to 1),
+    rot_x = atan2(−R12, R22), rot_z = atan2(−R01, R00) of rotation_matrix(normalize(q))."""
+    r = rotation_matrix(normalize(q))
+    s = r[0, 2] if r[0, 2] < 1.0 else 1.0
     s = s if s > -1.0 else -1.0
-    return math.atan2(-r12, r22), math.asin(s), math.atan2(-r01, r00)
+    return math.atan2(-r[1, 2], r[2, 2]), math.asin(s), math.atan2(-r[0, 1], r[0, 0])
 
 
 @njit(cache=True)
