@@ -50,9 +50,7 @@ CRC_INIT = 0x00FF
 # exactly: crc16(d, c) = rev16(crc_hqx(rev8(d), rev16(c))). Every frame of both directions
 # is checked or signed that way (the encoders and FrameParser apply the identity to reflected
 # bytes themselves); this costs ~0.3 µs per frame against ~3 µs for a numba call (whose
-# dispatch dominates on 20..70-byte frames). The IMU telemetry's CRC is the exception: it
-# comes with the frame's counts from the one compiled call encode_imu makes anyway. Tests
-# check both against crc16_bitwise.
+# dispatch dominates on 20..70-byte frames). Tests check it against crc16_bitwise.
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 _crc_hqx = binascii.crc_hqx
 
@@ -686,11 +684,9 @@ def encode_downlink(packet: DownlinkPacket) -> bytes:
 
 _IMU_S = Imu._S
 _IMU_PREFIX, _IMU_REV_CRC_START = _downlink_prefix(TYPE_IMU, _IMU_S.size)
-_IMU_CRC_START = _rev16(_IMU_REV_CRC_START)             # crc16 of the type byte
-# The whole frame: prefix, payload with the two unused motor bytes 0, CRC
-_IMU_FRAME = struct.Struct("<4s" + _IMU_S.format[1:-2] + "4B2xH")
-_I64_LIMIT = 2 ** 63
-_IMU_DECLINED = (-1,) * 16
+# the payload from the timestamp and the 15 counts (Imu._S ends in its 6 motor bytes, the last two unused: 0)
+_IMU_COUNTS_S = struct.Struct(_IMU_S.format[:-2] + "4B2x")
+_IMU_DECLINED = (False, None)
 
 
 def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float,
@@ -702,33 +698,33 @@ def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float
 
     The one IMU encoder: encode_downlink(Imu(...)) and Imu.payload call it, and the HLP calls
     it straight from its fusion values every 10 ms of simulated time, building no Imu. Same
-    ValueError as ever for a non-finite value. Counts in their fields' ranges and the CRC come
-    from one compiled call (imu_kernel.imu_telemetry_counts, the same products and rounding)
-    and the frame from one pack; out-of-range counts are clamped here, and what round() refuses
+    ValueError as ever for a non-finite value. Counts in their fields' ranges come from one
+    compiled call (imu_kernel.imu_telemetry_counts, the same products and rounding) and the
+    payload from one pack; out-of-range counts are clamped here, and what round() refuses
     (NaN, infinity) raises here, as it always did."""
     k_acc, k_w, k_ang = _IMU_K_ACC, _IMU_K_RATE, _IMU_K_ANGLE
     try:
         ts = int(timestamp_us)
-        if -_I64_LIMIT <= ts < _I64_LIMIT:
-            try:
-                c = imu_telemetry_counts(ts, ax_m_s2, ay_m_s2, az_m_s2, p_rad_s, q_rad_s, r_rad_s,
+        try:
+            ok, c = imu_telemetry_counts(ax_m_s2, ay_m_s2, az_m_s2, p_rad_s, q_rad_s, r_rad_s,
                                          roll_rad, pitch_rad, yaw_rad, height_m, climb_rate_m_s,
                                          m0_rad_s, m1_rad_s, m2_rad_s, m3_rad_s, k_acc, k_w, k_ang,
-                                         RPM_PER_RAD_S, _IMU_CRC_START)
-            except Exception:       # a value numba cannot take (an int past int64, no number):
-                c = _IMU_DECLINED   # what it does here is the answer
-            if c[15] >= 0:
-                return _IMU_FRAME.pack(_IMU_PREFIX, ts, *c)
-        mb = _telemetry_motor_byte
-        i16, i32 = (-32768, 32767), (-2 ** 31, 2 ** 31 - 1)
-        payload = _IMU_S.pack(
-            ts, _clamp_int(ax_m_s2 * k_acc, *i16),
-            _clamp_int(ay_m_s2 * k_acc, *i16), _clamp_int(az_m_s2 * k_acc, *i16),
-            _clamp_int(p_rad_s * k_w, *i16), _clamp_int(q_rad_s * k_w, *i16),
-            _clamp_int(r_rad_s * k_w, *i16), _clamp_int(roll_rad * k_ang, *i16),
-            _clamp_int(pitch_rad * k_ang, *i16), round(yaw_rad * k_ang) % 36000,
-            _clamp_int(height_m * 1000.0, *i32), _clamp_int(climb_rate_m_s * 1000.0, *i16),
-            mb(m0_rad_s), mb(m1_rad_s), mb(m2_rad_s), mb(m3_rad_s), 0, 0)
+                                         RPM_PER_RAD_S)
+        except Exception:           # a value numba cannot take (an int past int64, no number):
+            ok, c = _IMU_DECLINED   # what it does here is the answer
+        if ok:
+            payload = _IMU_COUNTS_S.pack(ts, *c)
+        else:
+            mb = _telemetry_motor_byte
+            i16, i32 = (-32768, 32767), (-2 ** 31, 2 ** 31 - 1)
+            payload = _IMU_S.pack(
+                ts, _clamp_int(ax_m_s2 * k_acc, *i16),
+                _clamp_int(ay_m_s2 * k_acc, *i16), _clamp_int(az_m_s2 * k_acc, *i16),
+                _clamp_int(p_rad_s * k_w, *i16), _clamp_int(q_rad_s * k_w, *i16),
+                _clamp_int(r_rad_s * k_w, *i16), _clamp_int(roll_rad * k_ang, *i16),
+                _clamp_int(pitch_rad * k_ang, *i16), round(yaw_rad * k_ang) % 36000,
+                _clamp_int(height_m * 1000.0, *i32), _clamp_int(climb_rate_m_s * 1000.0, *i16),
+                mb(m0_rad_s), mb(m1_rad_s), mb(m2_rad_s), mb(m3_rad_s), 0, 0)
     except (ValueError, OverflowError):
         # round() refuses NaN and infinity: the values are checked only then (a finite value
         # whose count overflows, or a rotor speed, raises what round raised, as it always did)
