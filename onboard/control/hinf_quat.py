@@ -182,18 +182,17 @@ def _attitude_kernel(q, omega, q_d, omega_d, params, rotor_speed):
 # It writes [τ, q_d, ω_d in the body frame] into the caller's `out` and returns only floats:
 # an array a kernel returns costs its boxing, more than the caller's np.empty.
 _VEC = types.float64[::1]
-_PATH_SIGNATURE = (_VEC,) * 8 + (types.float64,) * 3 + (types.boolean,) * 2 + (types.float64,) * 2 + (_VEC,) * 3
+_PATH_SIGNATURE = (_VEC,) * 8 + (types.float64,) * 3 + (types.boolean, types.float64) + (_VEC,) * 3
 _PATH_VECTOR_LENGTHS = (3, 3, 4, 3, 3, 3, 3, 3)
 
 
 @njit([_PATH_SIGNATURE], cache=True)
-def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, integrate, have_prev, t_s,
-                 t_prev_s, params, rotor_speed, out):
+def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, integrate, dt, params,
+                 rotor_speed, out):
     """One step of the path law: (3.20) translational part → q_d, ω_d; (3.25) thrust; (3.26) torque.
-    With `integrate`, first the Euler step of i_z = k_iz ∫ z̃ dt over the time since the last
-    step, dt = min(max(t_s − t_prev_s, 0), 0.1) (0 without a previous step: not `have_prev`),
-    frozen outside the zone (anti-wind-up); writes [τ, q_d, ω_d in the body frame] into `out`
-    (10) and returns (f, i_z)."""
+    With `integrate`, first the Euler step of i_z = k_iz ∫ z̃ dt over `dt`, frozen outside the
+    zone (anti-wind-up); writes [τ, q_d, ω_d in the body frame] into `out` (10) and returns
+    (f, i_z)."""
     if (p.shape[0] != 3 or v.shape[0] != 3 or q.shape[0] != 4 or omega.shape[0] != 3 or p_d.shape[0] != 3
             or v_d.shape[0] != 3 or a_d.shape[0] != 3 or j_d.shape[0] != 3 or rotor_speed.shape[0] != 4
             or out.shape[0] != 10):
@@ -202,13 +201,6 @@ def _path_kernel(p, v, q, omega, p_d, v_d, a_d, j_d, yaw_d, yaw_rate_d, i_z, int
         ez = p_d[2] - p[2]
         if abs(ez) < params[_IZONE]:
             # min(max(i_z + k_iz z̃ dt, −lim), lim), as Python's min and max pick
-            dt = 0.0
-            if have_prev:
-                dt = t_s - t_prev_s              # min(max(dt, 0.0), 0.1), as the builtins pick
-                if 0.0 > dt:
-                    dt = 0.0
-                if 0.1 < dt:
-                    dt = 0.1
             lim = params[_ILIM]
             i_z = i_z + params[_KIZ] * ez * dt
             if -lim > i_z:
@@ -383,16 +375,13 @@ class HinfQuatPath(_HinfQuatBase):
         return self._i_z
 
     def compute(self, state: VehicleState, ref: Reference) -> Command:
-        # i_z's step runs in the kernel, over the time since the last call (the kernel clamps
-        # it); frozen while the last thrust command was saturated (anti-wind-up).
-        integrate, t = False, 0.0
+        # i_z's step runs in the kernel, over the time since the last call; frozen while the
+        # last thrust command was saturated (anti-wind-up).
+        integrate, dt = False, 0.0
         if self._integrating:
             t = float(state.t_s)
+            dt = 0.0 if self._t_prev is None else min(max(t - self._t_prev, 0.0), 0.1)
             integrate = not self._saturated
-        t_prev = self._t_prev
-        have_prev = t_prev is not None
-        if not have_prev:
-            t_prev = 0.0
         rotors = state.rotor_speed_rad_s
         if rotors is None:
             rotors = self._hover
@@ -402,15 +391,15 @@ class HinfQuatPath(_HinfQuatBase):
             f, i_z = _path_kernel(state.position_m, state.velocity_m_s, state.quaternion,
                                   state.angular_velocity_rad_s, ref.position_m, ref.velocity_m_s,
                                   ref.acceleration_m_s2, ref.jerk_m_s3, yaw_d, yaw_rate_d, self._i_z,
-                                  integrate, have_prev, t, t_prev, self._params, rotors, out)
+                                  integrate, dt, self._params, rotors, out)
         except (TypeError, ValueError):
             # not all float64 C arrays of the right lengths: converted (a copy, so also from a
             # read-only array), or refused with the reason
             vectors = (state.position_m, state.velocity_m_s, state.quaternion, state.angular_velocity_rad_s,
                        ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2, ref.jerk_m_s3)
             vectors = tuple(np.array(_as_vec(x, n)) for x, n in zip(vectors, _PATH_VECTOR_LENGTHS))
-            f, i_z = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, integrate, have_prev, t, t_prev,
-                                  self._params, np.array(self._rotors(state)), out)
+            f, i_z = _path_kernel(*vectors, yaw_d, yaw_rate_d, self._i_z, integrate, dt, self._params,
+                                  np.array(self._rotors(state)), out)
         if self._integrating:
             self._t_prev = t
         self._i_z = i_z
