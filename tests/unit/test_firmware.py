@@ -570,3 +570,10 @@ def test_emergency_while_descending_keeps_flying(af):
     for k in range(1, 3000):
         llp.update(k, cmd, falling, G)
     assert llp.motors_on and llp.mode == LlpMode.EMERGENCY and llp.touchdowns == 0
+
+
+def test_the_llp_reads_direct_motor_bytes_as_rotor_speeds_it_computed_before():
+    # the LLP looks direct-command bytes up in the codec's table instead of converting each
+    from onboard.links.asctec import protocol as proto
+    from onboard.model.airframe import RPM_TO_RAD_S
+    assert all(proto.MOTOR_BYTE_RAD_S[b] == proto.rpm_from_motor_byte(b) * RPM_TO_RAD_S for b in range(256))

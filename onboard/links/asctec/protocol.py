@@ -153,9 +153,10 @@ def _telemetry_motor_byte(rad_s: float) -> int:
     return MOTOR_BYTE_MIN if b < MOTOR_BYTE_MIN else MOTOR_BYTE_MAX if b > MOTOR_BYTE_MAX else b
 
 
-# Rotor speed (rad/s) of each telemetry motor byte, as rpm_from_motor_byte(b) / RPM_PER_RAD_S
-# computes it (same operations, so the same floats): a lookup instead of a call per motor.
-_TELEMETRY_RAD_S = tuple(rpm_from_motor_byte(b) * (1.0 / RPM_PER_RAD_S) for b in range(256))
+# Rotor speed (rad/s) of each motor byte 0..255, as rpm_from_motor_byte(b) / RPM_PER_RAD_S
+# computes it (same operations, so the same floats): a lookup instead of a call per motor, for
+# the telemetry decoder and for the emulated LLP's direct motor commands.
+MOTOR_BYTE_RAD_S = {b: rpm_from_motor_byte(b) * (1.0 / RPM_PER_RAD_S) for b in range(256)}
 # IMU scalings, SI -> counts
 _IMU_K_ACC = 1.0 / G_PER_MG_M_S2
 _IMU_K_RATE = 1.0 / RATE_RAD_S_PER_COUNT
@@ -472,7 +473,7 @@ class Imu:
         y = kang * yaw
         if y > math.pi:
             y -= 2.0 * math.pi
-        f = _TELEMETRY_RAD_S
+        f = MOTOR_BYTE_RAD_S
         return cls(ts, (ka * ax, ka * ay, ka * az), (kw * p, kw * q, kw * r), kang * roll,
                    kang * pitch, y, 1e-3 * h, 1e-3 * dh, (f[m1], f[m2], f[m3], f[m4]))
 

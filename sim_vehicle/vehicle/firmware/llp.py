@@ -189,10 +189,6 @@ def _fusion_torque(x, sf, w, row, roll_d, pitch_d, yaw_rate_d, yaw_rate_gain):
 _FLOAT64 = np.dtype(np.float64)
 
 
-# The rotor speed of each motor byte as update() computes it (the same operations, so the
-# same floats), looked up instead of computed at every control packet.
-_BYTE_RAD_S = {b: proto.rpm_from_motor_byte(b) * RPM_TO_RAD_S for b in range(256)}
-
 _ATTITUDE, _EMERGENCY, _DIRECT = LlpMode.ATTITUDE, LlpMode.EMERGENCY, LlpMode.DIRECT
 _KIND_ATTITUDE, _KIND_DIRECT = CommandKind.ATTITUDE, CommandKind.DIRECT
 
@@ -359,7 +355,8 @@ class Llp:
                 if b is not self._direct_bytes:      # same tuple: same bytes
                     speeds = self._direct_speeds
                     for i in range(4):
-                        w = _BYTE_RAD_S.get(b[i])
+                        # the codec's table: RPM_TO_RAD_S is 1 / RPM_PER_RAD_S to the bit
+                        w = proto.MOTOR_BYTE_RAD_S.get(b[i])
                         speeds[i] = proto.rpm_from_motor_byte(b[i]) * RPM_TO_RAD_S if w is None else w
                     self._direct_bytes = b if type(b) is tuple else None
                 self.rotor_command_rad_s[:] = self._direct_speeds
