@@ -110,8 +110,9 @@ def vicon_rotation_from_quaternion(q) -> tuple[float, float, float]:
 
 
 def object_from_pose(name: str, position_m, quaternion) -> ViconObject:
-    p = np.asarray(position_m, dtype=float)
-    return ViconObject(name, (float(p[0] * 1e3), float(p[1] * 1e3), float(p[2] * 1e3)),
+    """The object a Vicon Tracker streams for this pose (position in m, unit quaternion)."""
+    x, y, z = position_m                   # float(v) * 1e3: the products of array * 1e3
+    return ViconObject(name, (float(x) * 1e3, float(y) * 1e3, float(z) * 1e3),
                        vicon_rotation_from_quaternion(quaternion))
 
 

@@ -118,9 +118,7 @@ class ViconEmulator:
                 self.frames_dropped += 1
                 continue
             p0, p1, p2, q = self._measure(truth_x)
-            # vc.object_from_pose without its array round trip
-            obj = vc.ViconObject(self.object_name, (p0 * 1e3, p1 * 1e3, p2 * 1e3),
-                                 vc.vicon_rotation_from_quaternion(q))
+            obj = vc.object_from_pose(self.object_name, (p0, p1, p2), q)
             frame = vc.ViconFrame((self._first_frame + k) & 0xFFFFFFFF, (obj,))
             self._queue.append((t_capture + self.latency_s, vc.encode_frame(frame, self.pad_to)))
 
