@@ -188,9 +188,6 @@ class VehicleSide:
         self.fw_s = self.vehicle.next_event_s()
         self.vicon_s = self.vicon.next_event_s()
         self.next_s = self.fw_s if self.fw_s < self.vicon_s else self.vicon_s
-        # what _run takes as locals, in one tuple (it starts ~4,000 times a flight)
-        self._parts = (self.vehicle, self.vicon, self.x_view, self.link.uplink, self.link.downlink,
-                       self.up_q, self.down_q)
 
     def step(self, t: float, tick_due: bool, deliver_vehicle, deliver_mocap) -> None:
         """Everything due at t (a control tick's instant when tick_due)."""
@@ -201,8 +198,9 @@ class VehicleSide:
         last instant run. The side's next instants are locals meanwhile, written back at the end:
         only a run and uplink change them, and uplink comes between runs (after a tick; the
         deliveries do not write to the uplink)."""
-        vehicle, vicon, x_view, uplink, downlink, up_q, down_q = self._parts
-        pop_due = _pop_due
+        vehicle, vicon, x_view = self.vehicle, self.vicon, self.x_view
+        uplink, downlink = self.link.uplink, self.link.downlink
+        up_q, down_q, pop_due = self.up_q, self.down_q, _pop_due
         fw_s, vicon_s, up_due, down_due = self.fw_s, self.vicon_s, self.up_due, self.down_due
         while True:
             vicon_due = t >= vicon_s
