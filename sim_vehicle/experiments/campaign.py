@@ -14,8 +14,8 @@
 3. **Fan-out** → `fan_out`: Dask distributed (a LocalCluster of N single-threaded worker
    processes, or the cluster at `--scheduler`); one task per flight (up to 8 per task when
    there are many: `task_batch`, fewer towards the end so that the workers finish together:
-   `task_sizes`), at most a window of them submitted at a time, so a 100,000-flight campaign is never all in the client's
-   memory. A worker that dies takes its running flight with it and the scheduler reruns
+   `task_sizes`), at most a window of them submitted at a time, so a 100,000-flight
+   campaign is never all in the client's memory. A worker that dies takes its running flight with it and the scheduler reruns
    it elsewhere; rows are keyed by `row`, so the writer keeps each exactly once.
    `workers=1` without a scheduler flies in the client's own process (no cluster).
 4. **Flight** → `fly_row` (on the worker): the same in-process flight `sim_vehicle fly`
