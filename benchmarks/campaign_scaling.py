@@ -17,14 +17,14 @@ numba kernels loaded from their cache by the first flight, and for Dask the clus
 and stop. So all three pay the same fixed costs but Dask's own; nothing is warmed up for one
 way and not for another. Beside it, each way reports its flights alone (from its first
 flight — for Dask, the cluster's first task — to its last row) and its CPU seconds, all
-processes included (the bare loop's process, or the client, its scheduler and the workers):
-the figure the machine's other load disturbs least. Speed-up = (1 worker) / (2 workers);
-overhead = (1 worker − bare loop) / bare loop. Requirements (issue 14): speed-up ≥ 1.8,
-overhead ≤ 5 %. A drift of the host's speed between the ways moves the flights' own cost
-(`time.thread_time` of the thread that flies each, printed as its ratio to the bare loop's);
-"beside the flights' threads" is Dask's overhead without it: the wall time no flight's thread
-spent, against the bare loop's, over the bare loop's wall. Every way flies the same rows: the
-script checks that their figures are identical.
+processes included (the bare loop's process, or the client, its scheduler, the fork server
+and the workers): the figure the machine's other load disturbs least. Speed-up = (1 worker)
+/ (2 workers); overhead = (1 worker − bare loop) / bare loop. Requirements (issue 14):
+speed-up ≥ 1.8, overhead ≤ 5 %. A drift of the host's speed between the ways moves the
+flights' own cost (`time.thread_time` of the thread that flies each, printed as its ratio to
+the bare loop's); "beside the flights' threads" is Dask's overhead without it: the wall time
+no flight's thread spent, against the bare loop's, over the bare loop's wall. Every way
+flies the same rows: the script checks that their figures are identical.
 
 A shared machine's speed drifts by more than 5 % within minutes, so `--rounds N` flies the
 three ways N times, alternately (bare, 1, 2, bare, 1, 2, ...), and judges each round's
@@ -104,14 +104,35 @@ def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
         started["t"] = time.perf_counter()
     t_last, flight_cpu = t0, 0.0
     for _spec, (row, cpu_s) in cp.fan_out(timed_fly_row, design, workers=workers, args=(settings,),
-                                          in_process=False, batch=batch, announce=announce):
+                                          in_process=False, batch=batch, announce=announce,
+                                          preload=cp.FLIGHT_MODULES):
         writer.add(row)
         flight_cpu += cpu_s
         t_last = time.perf_counter()
     writer.flush()
     t_end = time.perf_counter()
     return {"start_s": started["t"] - t0, "flights_s": t_last - started["t"], "stop_s": t_end - t_last,
-            "cpu_flights_s": flight_cpu, "rows": cp.read_results(out).to_pylist()}
+            "cpu_flights_s": flight_cpu, "rows": cp.read_results(out).to_pylist(),
+            "cpu_unreaped_s": _unreaped_children_cpu_s()}
+
+
+def _unreaped_children_cpu_s() -> float:
+    """The CPU of this process' children that are still running, with that of the children
+    they reaped: the fork server that forked the workers (campaign._forkserver) ends with this
+    process, unreaped, so fly_way's RUSAGE_CHILDREN would miss it and the workers."""
+    import psutil
+    total = 0.0
+    for child in psutil.Process().children():
+        try:
+            # the workers have exited (the cluster is closed): wait till the server reaped them
+            deadline = time.monotonic() + 2.0
+            while child.children() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            c = child.cpu_times()
+        except psutil.NoSuchProcess:
+            continue
+        total += c.user + c.system + c.children_user + c.children_system
+    return total
 
 
 def _children_cpu_s() -> float:
@@ -135,7 +156,7 @@ def fly_way(way: str, toml: Path, tmp: Path, batch: int | None) -> dict:
     if proc.returncode != 0:
         raise SystemExit(f"campaign_scaling: the {way} run failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
     res = json.loads(result.read_text())
-    res.update(wall_s=wall, cpu_s=cpu)
+    res.update(wall_s=wall, cpu_s=cpu + res.pop("cpu_unreaped_s", 0.0))
     return res
 
 

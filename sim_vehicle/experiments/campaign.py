@@ -16,7 +16,9 @@
    there are many: `task_batch`, fewer towards the end so that the workers finish together:
    `task_sizes`), at most a window of them submitted at a time, so a 100,000-flight
    campaign is never all in the client's memory. A worker that dies takes its running flight with it and the scheduler reruns
-   it elsewhere; rows are keyed by `row`, so the writer keeps each exactly once.
+   it elsewhere; rows are keyed by `row`, so the writer keeps each exactly once. A
+   LocalCluster's workers are forked from multiprocessing's fork server, which imports the
+   flight's modules while the scheduler starts (`_forkserver`).
    `workers=1` without a scheduler flies in the client's own process (no cluster).
 4. **Flight** → `fly_row` (on the worker): the same in-process flight `sim_vehicle fly`
    makes (flights/runner.py, flights/team.py) of `variants.apply_factors(scenario, ...)`,
@@ -32,6 +34,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -375,6 +378,11 @@ def classify(data: dict, success: dict, diverged_m: float) -> tuple[str, str, di
     return ("failed", "; ".join(why), derived) if why else ("ok", "", derived)
 
 
+# What a flight imports when it runs (fly_row's and reproduce.fly_one's imports are lazy,
+# for the client): a LocalCluster's workers import it before their first task (fan_out).
+FLIGHT_MODULES = ("sim_vehicle.flights.team",)
+
+
 def fly_row(spec: dict, settings: dict) -> dict:
     """Fly one design row; never raises: the row carries status and error."""
     t0 = time.perf_counter()
@@ -461,9 +469,61 @@ def _run_batch(func, batch: list, *args) -> list:
     return [func(item, *args) for item in batch]
 
 
+def _forkserver(preload: list[str]) -> dict:
+    """Start multiprocessing's fork server, with `preload` imported in it, for the
+    LocalCluster's workers to be forked from it ready to fly; returns the Dask setting that
+    makes the nanny fork them there ({} where there is no fork server).
+
+    The server imports on another core while this process starts the scheduler and its
+    dashboard, where a spawned worker would start to import only once the scheduler is up;
+    and a worker exits at once, as a fork (docs/results.md, "Scale"). It starts with the
+    environment the nanny gives a worker (one BLAS thread, the malloc trim, the hash seed),
+    which libraries read as they load: in the server, before any fork. One server per
+    process, started by the first call; it ends with this process.
+    """
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    import dask
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return {}
+    multiprocessing.get_context("forkserver").set_forkserver_preload(preload)
+    # as the nanny does in this process before it starts a worker (nanny.py, WorkerProcess.start)
+    os.environ.update({k: str(v) for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()})
+    forkserver.ensure_running()
+    return {"distributed.worker.multiprocessing-method": "forkserver"}
+
+
+@contextlib.contextmanager
+def _dask_client(func, workers: int, scheduler: str | None, preload: tuple[str, ...]):
+    """A Client of the cluster at `scheduler`, else of a LocalCluster of `workers`
+    single-threaded processes (fan_out), closed at the end with what it started."""
+    import logging
+
+    import dask
+    from dask.distributed import Client, LocalCluster
+    if scheduler is not None:
+        with Client(scheduler) as client:
+            yield client
+        return
+    try:
+        import bokeh  # noqa: F401 - the dashboard needs it
+        dashboard = "127.0.0.1:0"
+    except ImportError:
+        dashboard = None
+    fork = _forkserver(["distributed", *({func.__module__} - {"__main__"}), *preload])
+    # CRITICAL: a worker that loses its scheduler while the cluster shuts down logs a
+    # traceback at ERROR; a lost flight reaches the client through its future instead.
+    with dask.config.set({**QUIET_WORKER_CONFIG, **fork}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=dashboard, silence_logs=logging.CRITICAL)
+    with cluster, Client(cluster) as client:
+        yield client
+
+
 def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None, args: tuple = (),
             window: int | None = None, on_error=None, announce=None, in_process: bool | None = None,
-            batch: int | None = 1):
+            batch: int | None = 1, preload: tuple[str, ...] = ()):
     """Yield (item, func(item, *args)) as the flights finish, on Dask: the cluster at
     `scheduler`, else a LocalCluster of `workers` single-threaded processes; workers == 1
     with no scheduler: in this process, in order. At most `window` tasks are submitted at a
@@ -473,7 +533,8 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
     (benchmarks/campaign_scaling.py); `announce(text)` says which cluster, once it is up and
     before the first task. `batch`: items per task (None: task_batch's choice for the
     cluster); the items of a task come out together when it finishes, and a task that fails
-    yields on_error for each."""
+    yields on_error for each. `preload`: modules a LocalCluster's workers import before their
+    first task, besides func's own (what func imports when it runs)."""
     if not items:
         return
     if in_process is None:
@@ -482,26 +543,8 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
         for item in items:
             yield item, func(item, *args)
         return
-    import logging
-
-    from dask.distributed import Client, LocalCluster, as_completed
-    cluster = None
-    if scheduler is None:
-        # CRITICAL: a worker that loses its scheduler while the cluster shuts down logs a
-        # traceback at ERROR; a lost flight reaches the client through its future instead.
-        try:
-            import bokeh  # noqa: F401 - the dashboard needs it
-            dashboard = "127.0.0.1:0"
-        except ImportError:
-            dashboard = None
-        import dask
-        with dask.config.set(QUIET_WORKER_CONFIG):
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=dashboard, silence_logs=logging.CRITICAL)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler)
-    try:
+    from dask.distributed import as_completed
+    with _dask_client(func, workers, scheduler, preload) as client:
         info = client.scheduler_info()
         threads = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()) or max(workers, 1)
         if announce is not None:
@@ -546,10 +589,6 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             for item, res in zip(chunk, results):
                 yield item, res
             submit_next()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 # ---------------------------------------------------------------- rows on disk
@@ -700,7 +739,7 @@ def sweep(campaign_path: str | Path, out_dir: str | Path, *, workers: int = 1, s
     interrupted = False
     try:
         for _spec, row in fan_out(fly_row, todo, workers=workers, scheduler=scheduler, args=(settings,),
-                                  on_error=lost, announce=announce, batch=None):
+                                  on_error=lost, announce=announce, batch=None, preload=FLIGHT_MODULES):
             writer.add(row)
             bar.update()
     except KeyboardInterrupt:

@@ -274,7 +274,7 @@ def fly_all(runs: list[RunKey], jobs: int = 1, progress: bool = False, scheduler
     """run id → outcome of fly_one (or status "not available"); on the campaign engine's
     fan-out (sim_vehicle/experiments/campaign.py): `jobs` local Dask workers, or the cluster
     at `scheduler`; one job and no scheduler: in this process."""
-    from sim_vehicle.experiments.campaign import fan_out
+    from sim_vehicle.experiments.campaign import FLIGHT_MODULES, fan_out
     outcomes: dict[str, dict] = {}
     todo = []
     for key in runs:
@@ -290,7 +290,8 @@ def fly_all(runs: list[RunKey], jobs: int = 1, progress: bool = False, scheduler
                disable=not progress)
     try:
         workers = 1 if len(todo) <= 1 else min(jobs, len(todo))
-        for key, outcome in fan_out(fly_one, todo, workers=workers, scheduler=scheduler, on_error=_lost):
+        for key, outcome in fan_out(fly_one, todo, workers=workers, scheduler=scheduler, on_error=_lost,
+                                    preload=FLIGHT_MODULES):
             outcomes[key.id] = outcome
             bar.update()
     finally:

@@ -244,6 +244,39 @@ def test_three_failing_rows_re_fly_with_their_command(reference):
         assert not bad, (r["row"], bad)
 
 
+FORKED_PROBE = """
+import os, sys
+from sim_vehicle.experiments.campaign import fan_out
+
+def probe(_item):
+    # the worker's parent is the fork server; what it was started with
+    server_env = dict(kv.split("=", 1) for kv in
+                      open(f"/proc/{os.getppid()}/environ").read().split("\\0") if "=" in kv)
+    return {"ppid": os.getppid(), "preloaded": "colorsys" in sys.modules,
+            "server_blas": server_env.get("OPENBLAS_NUM_THREADS"),
+            "server_trim": server_env.get("MALLOC_TRIM_THRESHOLD_")}
+
+if __name__ == "__main__":
+    [(_, got)] = fan_out(probe, [0], workers=1, in_process=False, preload=("colorsys",))
+    print(repr({**got, "client": os.getpid()}))
+"""
+
+
+def test_a_local_clusters_workers_are_forked_from_the_fork_server_ready(tmp_path):
+    # campaign._forkserver: not spawned by this process' nanny, but forked from the server
+    # that imported the preload while the scheduler started, in the nanny's environment. A
+    # fresh process: the server is one per process, started by its first fan_out.
+    script = tmp_path / "probe.py"
+    script.write_text(FORKED_PROBE)
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")}
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
+    assert p.returncode == 0, p.stderr
+    got = eval(p.stdout.strip().splitlines()[-1])  # noqa: S307 - our own repr of a dict
+    assert got["ppid"] != got["client"]
+    assert got["preloaded"]
+    assert (got["server_blas"], got["server_trim"]) == ("1", "65536")
+
+
 def test_fan_out_in_batches_yields_every_item_once_with_its_result():
     # a LocalCluster, several items per task (the last task short); defined here so that
     # the workers get it by value
