@@ -245,7 +245,7 @@ def test_three_failing_rows_re_fly_with_their_command(reference):
 
 
 FORKED_PROBE = """
-import os, sys
+import json, os, sys
 from sim_vehicle.experiments.campaign import fan_out
 
 def probe(_item):
@@ -258,7 +258,7 @@ def probe(_item):
 
 if __name__ == "__main__":
     [(_, got)] = fan_out(probe, [0], workers=1, in_process=False, preload=("colorsys",))
-    print(repr({**got, "client": os.getpid()}))
+    print(json.dumps({**got, "client": os.getpid()}))
 """
 
 
@@ -271,7 +271,7 @@ def test_a_local_clusters_workers_are_forked_from_the_fork_server_ready(tmp_path
     env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")}
     p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
     assert p.returncode == 0, p.stderr
-    got = eval(p.stdout.strip().splitlines()[-1])  # noqa: S307 - our own repr of a dict
+    got = json.loads(p.stdout.strip().splitlines()[-1])
     assert got["ppid"] != got["client"]
     assert got["preloaded"]
     assert (got["server_blas"], got["server_trim"]) == ("1", "65536")
