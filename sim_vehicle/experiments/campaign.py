@@ -495,9 +495,10 @@ def _forkserver(preload: list[str]) -> dict:
 
 
 @contextlib.contextmanager
-def _dask_client(func, workers: int, scheduler: str | None, preload: tuple[str, ...]):
+def _dask_client(workers: int, scheduler: str | None, preload: list[str]):
     """A Client of the cluster at `scheduler`, else of a LocalCluster of `workers`
-    single-threaded processes (fan_out), closed at the end with what it started."""
+    single-threaded processes whose workers import `preload` before their first task
+    (fan_out), closed at the end with what it started."""
     import logging
 
     import dask
@@ -511,7 +512,7 @@ def _dask_client(func, workers: int, scheduler: str | None, preload: tuple[str, 
         dashboard = "127.0.0.1:0"
     except ImportError:
         dashboard = None
-    fork = _forkserver(["distributed", *({func.__module__} - {"__main__"}), *preload])
+    fork = _forkserver(["distributed", *preload])
     # CRITICAL: a worker that loses its scheduler while the cluster shuts down logs a
     # traceback at ERROR; a lost flight reaches the client through its future instead.
     with dask.config.set({**QUIET_WORKER_CONFIG, **fork}):
@@ -544,7 +545,7 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             yield item, func(item, *args)
         return
     from dask.distributed import as_completed
-    with _dask_client(func, workers, scheduler, preload) as client:
+    with _dask_client(workers, scheduler, [*({func.__module__} - {"__main__"}), *preload]) as client:
         info = client.scheduler_info()
         threads = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()) or max(workers, 1)
         if announce is not None:
