@@ -477,9 +477,9 @@ def _forkserver(preload: list[str]) -> dict:
     The server imports on another core while this process starts the scheduler and its
     dashboard, where a spawned worker would start to import only once the scheduler is up;
     and a worker exits at once, as a fork (docs/results.md, "Scale"). It starts with the
-    environment the nanny gives a worker (one BLAS thread, the malloc trim, the hash seed),
-    which libraries read as they load: in the server, before any fork. One server per
-    process, started by the first call; it ends with this process.
+    environment the nanny gives a worker (distributed.nanny.pre-spawn-environ: one BLAS
+    thread, the malloc trim), which libraries read as they load: in the server, before any
+    fork. One server per process, started by the first call; it ends with this process.
     """
     import multiprocessing
     from multiprocessing import forkserver
