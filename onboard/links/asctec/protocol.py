@@ -145,12 +145,12 @@ def rpm_from_motor_byte(b: int) -> float:
 
 
 def _telemetry_motor_byte(rad_s: float) -> int:
+    """A telemetry motor byte: 0 (off) below MOTOR_RUNNING_RPM, else the command byte. The
+    IMU encoder's compiled path applies the same rule (imu_kernel._motor_byte)."""
     rpm = rad_s * RPM_PER_RAD_S
     if not rpm >= MOTOR_RUNNING_RPM:         # also NaN
         return 0
-    # motor_byte_from_rpm(rpm), inlined: four of these go into every IMU packet
-    b = round((8.0 * rpm - 8600.0) / 301.0)
-    return MOTOR_BYTE_MIN if b < MOTOR_BYTE_MIN else MOTOR_BYTE_MAX if b > MOTOR_BYTE_MAX else b
+    return motor_byte_from_rpm(rpm)
 
 
 # Rotor speed (rad/s) of each motor byte 0..255, as rpm_from_motor_byte(b) / RPM_PER_RAD_S
