@@ -687,7 +687,6 @@ _IMU_S = Imu._S
 _IMU_PREFIX, _IMU_REV_CRC_START = _downlink_prefix(TYPE_IMU, _IMU_S.size)
 # the payload from the timestamp and the 15 counts (Imu._S ends in its 6 motor bytes, the last two unused: 0)
 _IMU_COUNTS_S = struct.Struct(_IMU_S.format[:-2] + "4B2x")
-_IMU_DECLINED = (False, None)
 
 
 def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float,
@@ -712,7 +711,7 @@ def encode_imu(timestamp_us: int, ax_m_s2: float, ay_m_s2: float, az_m_s2: float
                                          m0_rad_s, m1_rad_s, m2_rad_s, m3_rad_s, k_acc, k_w, k_ang,
                                          RPM_PER_RAD_S)
         except Exception:           # a value numba cannot take (an int past int64, no number):
-            ok, c = _IMU_DECLINED   # what it does here is the answer
+            ok = False              # what the path below does with it is the answer
         if ok:
             payload = _IMU_COUNTS_S.pack(ts, *c)
         else:
