@@ -364,8 +364,7 @@ class Llp:
             return
         flying_cmd = cmd.enabled and cmd.thrust_counts > s.stick_thrust_min_counts   # (not DIRECT here)
         if cmd.enabled and flying_cmd:
-            if self.mode != _ATTITUDE:
-                self._enter(_ATTITUDE)
+            self._enter(_ATTITUDE)
             self._attitude_control(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rate_rad_s, cmd.thrust_n,
                                    x, specific_force)
             self._last_flying_command = True
