@@ -381,7 +381,7 @@ class Plant:
             x[dyn.IDX_W:dyn.IDX_W + 3] = 0.0
             _level_keep_yaw(x)
             self._buf[_B_GROUND] = 1.0
-        _specific_force(self._buf, self._prm, self._buf[_B_SF:_B_SF + 3])
+        self._refresh_specific_force()
 
     @property
     def t_s(self) -> float:
@@ -422,7 +422,7 @@ class Plant:
         x = self._buf[_B_X:_B_X + dyn.STATE_SIZE]
         x[dyn.IDX_Q:dyn.IDX_Q + 4] = q / float(np.linalg.norm(q))
         x[dyn.IDX_W:dyn.IDX_W + 3] = np.asarray(angular_velocity_rad_s, dtype=float)
-        _specific_force(self._buf, self._prm, self._buf[_B_SF:_B_SF + 3])
+        self._refresh_specific_force()
         return True
 
     # ---------------------------------------------------------------- simulation
@@ -448,6 +448,11 @@ class Plant:
             if n_steps <= 0:
                 break
             r = _advance(self._buf, n_steps, rotor_cmd_rad_s)
+
+    def _refresh_specific_force(self) -> None:
+        """specific_force_view after a change of the state outside advance (reset, hold_by_hand):
+        _advance refreshes it itself."""
+        _specific_force(self._buf, self._prm, self._buf[_B_SF:_B_SF + 3])
 
     def specific_force_body_m_s2(self, out: np.ndarray | None = None) -> np.ndarray:
         """What an ideal accelerometer reads now, body frame (hover and resting ≈ [0, 0, g]).
