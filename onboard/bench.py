@@ -49,6 +49,8 @@ class BenchSettings:
     timesync_max_us: int = 10000          # the IMU timestamps' error budget at 100 Hz
     tilt_min_rad: float = math.radians(15.0)   # a hand tilt counts beyond this
     level_rad: float = math.radians(5.0)       # ... and is back within this
+    still_s: float = 0.5                  # a step's zero is taken once the vehicle was still this long
+    still_rad: float = math.radians(1.0)  # ... within this on every axis (IMU and reference)
     step_timeout_s: float = 20.0
     vicon_agree_rad: float = math.radians(5.0)
     vicon_rate_min_hz: float = 40.0       # Vicon Tracker streams at 50–100 Hz
@@ -102,6 +104,8 @@ class BenchCheck:
         self._step_t0: float | None = None
         self._step_base = None
         self._step_phase = "wait"                 # wait (for the tilt) → back (to level)
+        self._still_t0: float | None = None       # since when the next step waits for stillness
+        self._still_hint = False
         self._motors_seen_running = False
 
     # -- inputs ------------------------------------------------------------------------
@@ -254,6 +258,26 @@ class BenchCheck:
             return "IMU", self._imu[-1][1:4]
         return None, None
 
+    def _still_and_level(self, t_s: float) -> bool:
+        """Whether the vehicle is level (roll and pitch within level_rad) and the IMU and the
+        reference have stayed within still_rad on every axis for the last still_s: the zero a
+        step's motion is measured from. A zero taken mid-motion (the previous tilt still coming
+        back, a late start) or tilted offsets every angle of the step."""
+        s = self.s
+        _, ref = self._reference()
+        if max(abs(ref[0]), abs(ref[1])) > s.level_rad:
+            return False
+        for series in (self._imu, self._vicon) if self._vicon else (self._imu,):
+            if not series or series[0][0] > t_s - s.still_s:
+                return False                      # not watched for still_s yet
+            last = series[-1]
+            for sample in reversed(series):
+                if sample[0] < t_s - s.still_s:
+                    break
+                if max(abs(_wrap(sample[1 + i] - last[1 + i])) for i in range(3)) > s.still_rad:
+                    return False
+        return True
+
     def _sign_phase(self, t_s: float) -> None:
         s = self.s
         if self._step >= len(SIGN_STEPS):
@@ -263,33 +287,64 @@ class BenchCheck:
         if ref is None or not self._imu or (self.mocap_object is not None and not self._vicon and t_s - self._t0 < 2.0):
             return                                # wait for data (and a moment for the Vicon stream)
         if self._step_t0 is None:
-            self._step_t0, self._step_base = t_s, (tuple(ref), self._imu[-1][1:4], len(self._imu))
+            if self._still_t0 is None:
+                self._still_t0 = t_s
+            if not self._still_and_level(t_s):
+                waited = t_s - self._still_t0
+                if waited > 1.0 and not self._still_hint:
+                    self.prompts.append("hold the vehicle still and level")
+                    self._still_hint = True
+                if waited > s.step_timeout_s:
+                    self.rows[name] = Row(name, False, f"the vehicle was never still and level (within "
+                                          f"{math.degrees(s.still_rad):g} deg for {s.still_s:g} s, roll and pitch "
+                                          f"within {math.degrees(s.level_rad):g} deg) within {s.step_timeout_s:g} s")
+                    self._next_step()
+                return
+            self._step_t0 = t_s
+            self._step_base = (tuple(ref), self._imu[-1][1:4], len(self._imu), len(self._vicon))
             self._step_phase = "wait"
             self.prompts.append(f"{name}: {prompt}")
             return
-        base_ref, base_imu, k0 = self._step_base
+        base_ref = self._step_base[0]
         d_ref = [_wrap(ref[i] - base_ref[i]) for i in range(3)]
         if self._step_phase == "wait":
             if max(abs(v) for v in d_ref) >= s.tilt_min_rad:
-                self._judge(name, axis, src, d_ref, base_imu, k0)
                 self._step_phase = "back"
             elif t_s - self._step_t0 > s.step_timeout_s:
                 self.rows[name] = Row(name, False, f"no tilt beyond {math.degrees(s.tilt_min_rad):.0f} deg "
                                       f"within {s.step_timeout_s:g} s")
                 self._next_step()
         elif max(abs(v) for v in d_ref) <= s.level_rad or t_s - self._step_t0 > 2 * s.step_timeout_s:
+            self._judge(name, axis, src)
             self._next_step()
 
     def _next_step(self) -> None:
         self._step += 1
         self._step_t0 = None
+        self._still_t0 = None
+        self._still_hint = False
 
-    def _judge(self, name: str, axis: int, src: str, d_ref, base_imu, k0: int) -> None:
+    @staticmethod
+    def _peaks(samples, base) -> tuple[list[float], list[int]]:
+        """Per axis, the signed angle from `base` farthest from it over `samples` (rows of t,
+        roll, pitch, yaw, ...) and the row it is in."""
+        d = np.array([[_wrap(row[1 + i] - base[i]) for i in range(3)] for row in samples])
+        at = np.argmax(np.abs(d), axis=0)
+        return [float(d[at[i], i]) for i in range(3)], [int(k) for k in at]
+
+    def _judge(self, name: str, axis: int, src: str) -> None:
+        """The verdict on a motion that is over (back to level). The IMU and the reference
+        are compared at their peaks, not at one instant: the two streams reach the ground
+        computer with different delays (the serial link and the Vicon network, a busy host),
+        and at a hand's 40 deg/s a 0.1 s difference is 4 deg; the held peak is the same in both."""
         s = self.s
-        imu = self._imu[-1]
-        d_imu = [_wrap(imu[1 + i] - base_imu[i]) for i in range(3)]
-        # the gyro's integral over the motion (trapezoid over the IMU samples since the step began)
-        samples = self._imu[max(k0 - 1, 0):]
+        base_ref, base_imu, k0, v0 = self._step_base
+        imu_samples = self._imu[k0:]
+        d_imu, at_imu = self._peaks(imu_samples, base_imu)
+        d_ref = self._peaks(self._vicon[v0:], base_ref)[0] if src == "Vicon" else d_imu
+        # the gyro's integral from the step's start to the IMU's peak (trapezoid over the HLP's
+        # own timestamps: frames read in one batch arrive with one arrival time)
+        samples = self._imu[max(k0 - 1, 0):k0 + at_imu[axis] + 1]
         gyro = [0.0, 0.0, 0.0]
         for a, b in zip(samples, samples[1:]):
             dt = b[7] - a[7]

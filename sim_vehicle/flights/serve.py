@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from onboard.flightlog import CsvLog
+from onboard.links.asctec import protocol as proto
 from sim_vehicle.flights.lockstep import PAUSE_S, past_the_end   # PAUSE_S: a round this late (wall) is a stall ridden out
 from sim_vehicle.links.serial_link import PtyEndpoint, UdpEndpoint
 from sim_vehicle.experiments.scenario import Scenario, VehicleSpec
@@ -45,20 +46,22 @@ TRUTH_COLUMNS = ["wall_s", "t_s"] + [f"x{i}" for i in range(17)]
 TRUTH_PERIOD_S = 0.01
 
 
-# The scripted hand of `serve --hand-tilt` (sim time from the first uplink byte): three tilts
-# of 25° — right side down (+roll), nose down (+pitch), nose left (+yaw) — each 1 s out, 1 s
-# held, 1 s back, with 1 s level between them; then level. The bench check's sign test asks
-# for exactly these (onboard/bench.py).
-HAND_TILT_SCRIPT = ((3.0, 0), (7.0, 1), (11.0, 2))     # (start s, axis 0 roll / 1 pitch / 2 yaw)
+# The scripted hand of `serve --hand-tilt` (sim time from the first SUBSCRIPTION packet the
+# HLP takes: the bench check's link set-up, which a loaded host may retry for seconds): three
+# tilts of 25° — right side down (+roll), nose down (+pitch), nose left (+yaw) — each 1 s out,
+# 1 s held, 1 s back, with 2 s level between them (the check prompts only once the vehicle has
+# been still for 0.5 s); then level. The bench check's sign test asks for exactly these
+# (onboard/bench.py).
+HAND_TILT_SCRIPT = ((3.0, 0), (8.0, 1), (13.0, 2))     # (start s, axis 0 roll / 1 pitch / 2 yaw)
 HAND_TILT_RAD = math.radians(25.0)
 
 
-def hand_pose(t_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(quaternion, body rates) of the scripted hand at `t_s`."""
+def hand_pose(t_s: float, script=HAND_TILT_SCRIPT) -> tuple[np.ndarray, np.ndarray]:
+    """(quaternion, body rates) of the scripted hand at `t_s`; `script`: its (start s, axis) tilts."""
     from onboard.model.quaternion import from_euler
     angles = [0.0, 0.0, 0.0]
     rates = np.zeros(3)
-    for start, axis in HAND_TILT_SCRIPT:
+    for start, axis in script:
         u = t_s - start
         if 0.0 <= u < 3.0:
             # smooth ramps: a = A (1 − cos πu)/2 out, hold, back
@@ -231,6 +234,7 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
     sel.register(endpoint.fileno(), selectors.EVENT_READ)
     next_truth = 0.0
     late_ms = 0
+    hand_t0 = None
     try:
         while not stopping["flag"]:
             if clock["t0"] is None:
@@ -242,7 +246,9 @@ def serve(scenario: Scenario, condition: str, *, vehicle_index: int = 0, link: s
                 continue
             now = sim_clock()
             if hand_tilt and not vehicle.motors_on:
-                vehicle.plant.hold_by_hand(*hand_pose(now))
+                if hand_t0 is None and vehicle.hlp.packets_by_type.get(proto.TYPE_SUBSCRIPTION):
+                    hand_t0 = now
+                vehicle.plant.hold_by_hand(*hand_pose(now - hand_t0 if hand_t0 is not None else -1.0))
             up = endpoint.poll(now)
             if up:
                 if writer:

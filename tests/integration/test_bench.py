@@ -80,8 +80,9 @@ def bench(tmp_path, faults=(), signs=True):
 
 @pytest.fixture(scope="module")
 def benches(tmp_path_factory):
-    """The healthy vehicle's and the swapped axis' bench checks, run side by side: each is 15 s
-    of the scripted hand in real time, mostly waiting; each test below reads its own."""
+    """The healthy vehicle's and the swapped axis' bench checks, run side by side: each is 16 s
+    of the scripted hand in real time from the link's set-up, mostly waiting; each test below
+    reads its own."""
     started = {}
     try:
         for name, faults in (("healthy", ()), ("swapped", ("swap-roll-pitch",))):
