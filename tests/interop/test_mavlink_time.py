@@ -74,6 +74,21 @@ def _rate(samples) -> float:
     return float(np.polyfit(wall - wall[0], boot - boot[0], 1)[0])
 
 
+def _paced_rate(samples, span_s: float = 1.0) -> float:
+    """The rate the lock-step pacer holds: the median over every stretch of at least `span_s`
+    of wall time. A paced run that fell behind (a busy host) runs unslept until it has caught
+    up (ArduPilot's SIM_SPEEDUP sleep debt, sim_vehicle/flights/lockstep.py), so a fit over a
+    few seconds that hold a catch-up reads above K; the stretches on schedule read K."""
+    import statistics
+    rates = []
+    for i, (w0, b0, _) in enumerate(samples):
+        for w1, b1, _ in samples[i + 1:]:
+            if w1 - w0 >= span_s:
+                rates.append((b1 - b0) * 1e-3 / (w1 - w0))
+                break
+    return statistics.median(rates)
+
+
 def _in_mode(c, name: str, timeout_s: float) -> bool:
     """Whether the vehicle's heartbeat shows PX4 mode `name` within `timeout_s` (pymavlink's
     names: TAKEOFF, LOITER = Hold, ...)."""
@@ -186,11 +201,12 @@ def test_mavproxy_takeoff_2_flies_to_the_minimum_takeoff_altitude(run_4x):
 def test_time_boot_ms_runs_at_the_speedup(run_4x):
     c = _connect(run_4x)
     try:
-        samples = _system_times(c, 5.0)
-        assert len(samples) >= 15, samples          # 1 Hz of vehicle time = 4 a wall second
-        rate = _rate(samples)
-        print(f"\nSYSTEM_TIME at --speedup 4: time_boot_ms runs {rate:.4f} x wall over {len(samples)} messages")
-        assert rate == pytest.approx(4.0, rel=0.05), rate
+        samples = _system_times(c, 6.0)
+        assert len(samples) >= 18, samples          # 1 Hz of vehicle time = 4 a wall second
+        rate, fitted = _paced_rate(samples), _rate(samples)
+        print(f"\nSYSTEM_TIME at --speedup 4: time_boot_ms runs {rate:.4f} x wall on schedule "
+              f"({fitted:.4f} x fitted over all {len(samples)} messages)")
+        assert rate == pytest.approx(4.0, rel=0.05), (rate, fitted)
     finally:
         c.close()
 
