@@ -90,6 +90,10 @@ class AutopilotBoard:
                 # the HLP first (a STATUS reads the LLP's clock before this tick counts)
                 out = self.hlp.telemetry(tick, x, specific_force, [])
                 llp.count_tick(tick)
+                if tick == self._next_from and tick < m:
+                    # next_event_tick(tick) was asked at this tick already (a runner asks at
+                    # every event): its kept answer, without the call
+                    return out, (m if m - tick <= 1000 else tick + 1000)
             else:
                 out = self.hlp.telemetry(tick, x, specific_force, [])
                 llp.update(tick, self.hlp.command, x, specific_force)
@@ -106,13 +110,15 @@ class AutopilotBoard:
         with k <= t < next_event_tick(k) < k + 1000 has the same answer as k."""
         m = self._next_tick
         if not self._next_from <= tick < m:
-            if self.llp.needs_tick:
-                m = tick + 1
-            elif tick < self._steady_until:
-                # direct mode: the HLP's next change is known (step), so only telemetry
+            if tick < self._steady_until and self.llp.mode == _DIRECT:
+                # direct mode: the HLP's next change is known (step), so only telemetry (the
+                # LLP's needs_tick is false in DIRECT: no controller, and the direct command
+                # that entered it cleared the stick timer; tested first, a property call less)
                 m = self.hlp.next_telemetry_tick(tick)
                 if m > self._steady_until:
                     m = self._steady_until
+            elif self.llp.needs_tick:
+                m = tick + 1
             else:
                 hlp = self.hlp
                 m = hlp.next_change_tick(tick)
