@@ -185,7 +185,7 @@ class VehicleSide:
         # The next instant of the firmware and of the Vicon emulator, and `next_s`, the first of
         # all four (the side's next instant): only step and uplink change them, and they are
         # asked at every instant.
-        self.fw_s = self.vehicle.next_event_s()
+        self.fw_s = self.vehicle.next_s
         self.vicon_s = self.vicon.next_event_s()
         self.next_s = self.fw_s if self.fw_s < self.vicon_s else self.vicon_s
 
@@ -221,7 +221,7 @@ class VehicleSide:
                 up_due = pop_due(up_q, t)
                 vehicle.receive(uplink.read_chunks(t), t)
             if moved:
-                fw_s = vehicle.next_event_s()
+                fw_s = vehicle.next_s
             if vicon_due:
                 for t_deliver, datagram in vicon.sample(t, x_view):
                     deliver_mocap(datagram, t_deliver)

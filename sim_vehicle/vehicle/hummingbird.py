@@ -47,18 +47,19 @@ class SimulatedHummingbird:
         self._event_args = (self.board.step, self.plant.advance_steps, self.plant.finish_touchdown,
                             self.plant.x_view, self.plant.specific_force_view,
                             self.board.rotor_command_rad_s)
-        # next_event_s() is asked several times per runner event while nothing changed; the
-        # firmware's next event moves only when it runs (advance_to) or gets input (receive).
-        self._next_event_s: float | None = None
+        # next_event_s()'s answer, kept by the only two that move it: advance_to (the firmware
+        # runs) and receive (input). A runner reads it after every event (VehicleSide._run).
+        self.next_s = self.board.next_event_tick(0) * TICK_S
 
     # ------------------------------------------------------------------ I/O
 
     def receive(self, data: bytes, t_s: float) -> None:
         """Uplink bytes that arrive at the HLP at t_s (parsed at the first tick ≥ t_s not yet run)."""
         if data:
-            self._next_event_s = None
             tick = math.ceil(t_s * 1000.0 - 1e-6)     # the first tick at or after t_s (to 1 ns; an int)
-            self.board.receive(data, tick if tick > self._tick else self._tick)
+            board = self.board
+            board.receive(data, tick if tick > self._tick else self._tick)
+            self.next_s = board.next_event_tick(self._tick) * TICK_S
 
     def advance_to(self, t_s: float) -> list[tuple[float, bytes]]:
         """Run plant and firmware up to t_s; returns (emission time, bytes) of the downlink."""
@@ -80,20 +81,20 @@ class SimulatedHummingbird:
                 touchdown(r, end - k, rotor_cmd)
             if end == target:
                 self._tick = target
-                # next_event_s: the step's next event when it is after target and less than
-                # 1000 ticks after k (then the board's answer at target, see next_event_tick)
-                self._next_event_s = nxt * TICK_S if nxt > target and nxt - k < 1000 else None
+                # next_s: the step's next event when it is after target and less than 1000
+                # ticks after k (then it is the board's answer at target, see next_event_tick)
+                if nxt <= target or nxt - k >= 1000:
+                    nxt = self.board.next_event_tick(target)
+                self.next_s = nxt * TICK_S
                 return out
             k = self._tick = nxt
 
     def next_event_s(self) -> float:
         """The first tick after the pending one (at t_s, which always runs) at which the
         firmware may emit telemetry or change its rotor command, given the input so far.
-        A runner that delivers no uplink before then can advance_to it in one call."""
-        t = self._next_event_s
-        if t is None:
-            t = self._next_event_s = self.board.next_event_tick(self._tick) * TICK_S
-        return t
+        A runner that delivers no uplink before then can advance_to it in one call. (The
+        attribute next_s, without the call.)"""
+        return self.next_s
 
     # ------------------------------------------------------------------ views
 
