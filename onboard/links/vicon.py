@@ -141,17 +141,36 @@ def _frame_struct(n_objects: int, pad_to: int | None) -> struct.Struct:
 
 def encode_frame(frame: ViconFrame, pad_to: int | None = DEFAULT_PAD_TO) -> bytes:
     """One datagram; zero-padded to `pad_to` bytes when shorter (None: no padding)."""
-    if not 0 <= frame.frame_number <= 0xFFFFFFFF:
-        raise ViconError(f"frame number must fit u32 (got {frame.frame_number})")
-    if len(frame.objects) > 255:
-        raise ViconError(f"at most 255 items per block (got {len(frame.objects)})")
-    fields = [frame.frame_number, len(frame.objects)]
-    for obj in frame.objects:
-        values = (*obj.translation_mm, *obj.rotation_rad)
+    return _encode_items(frame.frame_number,
+                         [(obj.name, (*obj.translation_mm, *obj.rotation_rad)) for obj in frame.objects],
+                         pad_to)
+
+
+def encode_pose(frame_number: int, name: str, position_m, quaternion,
+                pad_to: int | None = DEFAULT_PAD_TO) -> bytes:
+    """The datagram of one object at this pose, byte for byte
+    encode_frame(ViconFrame(frame_number, (object_from_pose(name, position_m, quaternion),)), pad_to),
+    with no object or frame built: the emulator's encoder (sim_vehicle/vehicle/vicon.py), once
+    per mocap frame."""
+    x, y, z = position_m                   # object_from_pose's products
+    rx, ry, rz = vicon_rotation_from_quaternion(quaternion)
+    return _encode_items(frame_number, ((name, (float(x) * 1e3, float(y) * 1e3, float(z) * 1e3, rx, ry, rz)),),
+                         pad_to)
+
+
+def _encode_items(frame_number: int, items, pad_to: int | None) -> bytes:
+    """The datagram of (name, (TransX, TransY, TransZ, RotX, RotY, RotZ)) items, after the checks
+    of encode_frame."""
+    if not 0 <= frame_number <= 0xFFFFFFFF:
+        raise ViconError(f"frame number must fit u32 (got {frame_number})")
+    if len(items) > 255:
+        raise ViconError(f"at most 255 items per block (got {len(items)})")
+    fields = [frame_number, len(items)]
+    for name, values in items:
         if len(values) != 6 or not all(map(math.isfinite, values)):
-            raise ViconError(f"object {obj.name!r} needs 3 finite translations and 3 rotations")
-        fields += (OBJECT_ITEM_ID, OBJECT_DATA_SIZE, _encode_name(obj.name), *values)
-    return _frame_struct(len(frame.objects), pad_to).pack(*fields)
+            raise ViconError(f"object {name!r} needs 3 finite translations and 3 rotations")
+        fields += (OBJECT_ITEM_ID, OBJECT_DATA_SIZE, _encode_name(name), *values)
+    return _frame_struct(len(items), pad_to).pack(*fields)
 
 
 def decode_frame(data: bytes) -> ViconFrame:

@@ -118,9 +118,9 @@ class ViconEmulator:
                 self.frames_dropped += 1
                 continue
             p0, p1, p2, q = self._measure(truth_x)
-            obj = vc.object_from_pose(self.object_name, (p0, p1, p2), q)
-            frame = vc.ViconFrame((self._first_frame + k) & 0xFFFFFFFF, (obj,))
-            self._queue.append((t_capture + self.latency_s, vc.encode_frame(frame, self.pad_to)))
+            datagram = vc.encode_pose((self._first_frame + k) & 0xFFFFFFFF, self.object_name, (p0, p1, p2), q,
+                                      self.pad_to)
+            self._queue.append((t_capture + self.latency_s, datagram))
 
 
 @numba.njit(cache=True)

@@ -67,6 +67,22 @@ def test_pose_helpers_round_trip():
         assert abs(abs(float(np.dot(q2, q))) - 1.0) < 1e-12       # q ≡ −q
 
 
+def test_encode_pose_is_encode_frame_of_object_from_pose_byte_for_byte():
+    rng = np.random.default_rng(5)
+    for i in range(50):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        p = rng.uniform(-5, 5, 3)
+        pad_to = (None, 256, 512)[i % 3]
+        want = V.encode_frame(V.ViconFrame(i, (V.object_from_pose("hb", p, q),)), pad_to)
+        assert V.encode_pose(i, "hb", (float(p[0]), float(p[1]), float(p[2])), q, pad_to) == want
+        assert V.encode_pose(i, "hb", p, q, pad_to) == want
+    with pytest.raises(V.ViconError):
+        V.encode_pose(1, "hb", (math.nan, 0.0, 0.0), np.array([1.0, 0.0, 0.0, 0.0]))
+    with pytest.raises(V.ViconError):
+        V.encode_pose(1 << 32, "hb", (0.0, 0.0, 0.0), np.array([1.0, 0.0, 0.0, 0.0]))
+
+
 def test_decode_pose_is_the_named_objects_pose_from_the_decoded_frame():
     rng = np.random.default_rng(4)
     for _ in range(50):
