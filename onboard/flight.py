@@ -84,6 +84,11 @@ DISARMED_MODES = (Mode.WAITING, Mode.ON_GROUND, Mode.LANDED)
 # modes in which a silent vehicle link is not a failsafe (a module constant: step() asks every
 # tick, and each Mode.X lookup goes through EnumType's __getattr__ hook)
 LINK_UNWATCHED_MODES = (Mode.WAITING, Mode.LINK_LOST, Mode.LANDED, Mode.ON_GROUND)
+# The modes step() tests every tick, as module names for the same reason: a Mode.X is an
+# attribute of a class whose metaclass defines __getattr__, which Python 3.11 looks up through
+# its slow generic hook (~5x a global's load).
+_WAITING, _STARTING, _ARMED = Mode.WAITING, Mode.STARTING, Mode.ARMED
+_MOCAP_LOST_DESCENT, _LANDED, _ON_GROUND = Mode.MOCAP_LOST_DESCENT, Mode.LANDED, Mode.ON_GROUND
 
 # A controller switch in the air is bumpless when the new law, asked about the present state
 # and reference, commands within these of the active law (≈ 10 % of hover thrust; the torque
@@ -542,7 +547,7 @@ class FlightCore:
                            "not commanding; the vehicle's own failsafe descends it")
             return actions
 
-        if self.mode is Mode.WAITING:
+        if self.mode is _WAITING:
             if t_s - self._t_last_resend >= s.resend_s:
                 self._t_last_resend = t_s
                 actions.append(Action("subscribe"))
@@ -555,7 +560,7 @@ class FlightCore:
                     state = self.estimator.estimate(t_s)
                     self.home_m = state.position_m * np.array([1.0, 1.0, 0.0])
                     self._start_hold(t_s, "found flying: holding position", "warning")
-        if self.mode is Mode.STARTING:
+        if self.mode is _STARTING:
             if self.telemetry.motors_running:
                 self._started(t_s)
             elif not s.auto_start and t_s - self._t_mode > s.motor_start_timeout_s:
@@ -569,7 +574,7 @@ class FlightCore:
                 return actions
             else:
                 return actions
-        if self.mode is Mode.ARMED:
+        if self.mode is _ARMED:
             if self.estimator.mocap_age_s(t_s) > s.mocap_timeout_s:
                 self._stop_motors(t_s, "mocap lost on the floor: motors stopped", "critical")
                 return [Action("motors", start=False)]
@@ -592,16 +597,16 @@ class FlightCore:
                 if self._pushing_the_floor(t_s):
                     guided = [Action("motors", start=False)]
                 actions.extend(guided)
-        if self.mode is Mode.MOCAP_LOST_DESCENT:
+        if self.mode is _MOCAP_LOST_DESCENT:
             actions.extend(self._descend(t_s))
-        if self.mode is Mode.LANDED:
+        if self.mode is _LANDED:
             if self.telemetry.motors_running and t_s - self._t_last_motor_cmd >= s.resend_s:
                 # A stop frame can be lost on the radio: repeat it until STATUS says stopped.
                 self._t_last_motor_cmd = t_s
                 actions.append(Action("motors", start=False))
             elif not self.telemetry.motors_running and not s.auto_start:
                 self._set_mode(t_s, Mode.ON_GROUND, "info", None)
-        elif self.mode is Mode.ON_GROUND and self.telemetry.motors_running and \
+        elif self.mode is _ON_GROUND and self.telemetry.motors_running and \
                 t_s - self._t_last_motor_cmd >= s.resend_s:
             # disarmed but spinning (a start that completed after a disarm): stop them
             self._t_last_motor_cmd = t_s
