@@ -55,12 +55,16 @@ def test_rotation_convention_is_rx_ry_rz():
     assert not np.allclose(quat.rotation_matrix(quat.from_euler(rx, ry, rz)), _rx(rx) @ _ry(ry) @ _rz(rz))
 
 
-def test_pose_helpers_round_trip():
-    rng = np.random.default_rng(3)
-    for _ in range(50):
+def _random_poses(seed: int, n: int = 50):
+    """n (position_m, unit quaternion) pairs, positions within ±5 m."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
         q = rng.standard_normal(4)
-        q /= np.linalg.norm(q)
-        p = rng.uniform(-5, 5, 3)
+        yield rng.uniform(-5, 5, 3), q / np.linalg.norm(q)
+
+
+def test_pose_helpers_round_trip():
+    for p, q in _random_poses(3):
         obj = V.object_from_pose("hb", p, q)
         p2, q2 = V.pose_from_object(V.decode_frame(V.encode_frame(V.ViconFrame(1, (obj,)))).objects[0])
         np.testing.assert_allclose(p2, p, atol=1e-12)
@@ -68,11 +72,7 @@ def test_pose_helpers_round_trip():
 
 
 def test_encode_pose_is_encode_frame_of_object_from_pose_byte_for_byte():
-    rng = np.random.default_rng(5)
-    for i in range(50):
-        q = rng.standard_normal(4)
-        q /= np.linalg.norm(q)
-        p = rng.uniform(-5, 5, 3)
+    for i, (p, q) in enumerate(_random_poses(5)):
         pad_to = (None, 256, 512)[i % 3]
         want = V.encode_frame(V.ViconFrame(i, (V.object_from_pose("hb", p, q),)), pad_to)
         assert V.encode_pose(i, "hb", (float(p[0]), float(p[1]), float(p[2])), q, pad_to) == want
