@@ -223,9 +223,10 @@ def test_udp_sender_reaches_a_socket():
 def _norm(v) -> float:
     """sqrt(v·v) summed term by term from 0.0, without FMA: what the kernel's written-out norms
     do, and what numpy's BLAS dot did for these short vectors on the machine the figures were
-    flown on (AMD EPYC, OpenBLAS: 0 differences in 200k vectors). A BLAS built to fuse the
-    multiply-adds would differ in the last bit in about 20 % of them, so the reference is this
-    sum, not np.linalg.norm: the test holds the kernel to its arithmetic on every machine."""
+    flown on (AMD EPYC, OpenBLAS: 0 differences in 200k vectors). A BLAS that fuses the
+    multiply-adds differs in the last bit in about a quarter of them (numpy 2.4.6's OpenBLAS
+    0.3.31 does, on an AMD EPYC host, 2026-12-24), so the reference is this sum, not
+    np.linalg.norm: the test holds the kernel to its arithmetic on every machine."""
     acc = 0.0
     for c in v:
         acc = acc + float(c) * float(c)
@@ -264,9 +265,11 @@ def test_emulator_measurement_is_the_array_form_to_the_bit(rot, dropout):
 
 
 def _vicon_rotation_array_form(q):
-    # vicon_rotation_from_quaternion before its kernel: numpy's normalisation, then Python floats
+    # vicon_rotation_from_quaternion before its kernel: the normalisation (its norm _norm's
+    # plain sum, not q.dot(q): numpy 2.4.6's OpenBLAS fuses those multiply-adds on this host,
+    # and an earlier build did not), then Python floats
     q = np.asarray(q, dtype=float)
-    q0, q1, q2, q3 = (q / math.sqrt(q.dot(q))).tolist()
+    q0, q1, q2, q3 = (q / _norm(q)).tolist()
     r02 = 2.0 * (q1 * q3 + q0 * q2)
     r12 = 2.0 * (q2 * q3 - q0 * q1)
     r22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
