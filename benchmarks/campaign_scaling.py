@@ -97,6 +97,7 @@ def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
         t_end = time.perf_counter()
         return {"start_s": t1 - t0, "flights_s": t_end - t1, "stop_s": 0.0,
                 "cpu_flights_s": sum(c for _, c in out_rows), "rows": [r for r, _ in out_rows]}
+    cp.prestart_workers(timed_fly_row, cp.FLIGHT_MODULES)        # as sweep() does once the input is good
     started = {}
     writer = cp.RowWriter(out / "results.parquet", 32)
 
@@ -218,6 +219,7 @@ def main(argv=None) -> int:
     if args.way:
         res = run_way(args.way, Path(args.campaign), Path(args.way_out), args.batch)
         Path(args.way_json).write_text(json.dumps(res))
+        cp.skip_exit_collection()         # every way's process ends as `sim_vehicle sweep` does
         return 0
     rounds, same = [], True
     load0 = os.getloadavg()

@@ -239,7 +239,7 @@ def _finite(text: str) -> float:
 
 
 def cmd_sweep(args) -> int:
-    from sim_vehicle.experiments.campaign import SweepError, sweep
+    from sim_vehicle.experiments.campaign import SweepError, skip_exit_collection, sweep
     if args.scheduler and args.workers:
         raise SystemExit("sim_vehicle sweep: --scheduler or --workers, not both")
     import os
@@ -250,6 +250,7 @@ def cmd_sweep(args) -> int:
     except SweepError as exc:
         print(f"sim_vehicle sweep: {exc}", file=sys.stderr)
         return 2
+    skip_exit_collection()
     counts = ", ".join(f"{k} {v}" for k, v in s.counts.items() if v)
     print(f"{s.out}/results.parquet: {sum(s.counts.values())} of {s.total} flights ({counts}); flew {s.flown} "
           f"in {s.wall_s:.1f} s, {s.skipped} already there; client peak memory {s.peak_rss_mb:.0f} MB")
@@ -498,6 +499,8 @@ def cmd_reproduce(args) -> int:
     command = shlex.join(words)
     data = reproduce(tables, args.out, args.json, jobs=args.jobs, scheduler=args.scheduler,
                      progress=not args.quiet and sys.stderr.isatty(), command=command, formation=formation)
+    from sim_vehicle.experiments.campaign import skip_exit_collection
+    skip_exit_collection()
     runs = data["runs"].values()
     bad = sum(r["status"] != "ok" for r in runs)
     print(f"{args.out}/report.md: tables {', '.join(tables) or 'none'}; formation scenarios {len(formation)}; {len(runs)} flights, {bad} failed or not available; "

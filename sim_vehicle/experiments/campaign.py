@@ -484,14 +484,42 @@ def _forkserver(preload: list[str]) -> dict:
     import multiprocessing
     from multiprocessing import forkserver
 
-    import dask
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return {}
     multiprocessing.get_context("forkserver").set_forkserver_preload(preload)
     # as the nanny does in this process before it starts a worker (nanny.py, WorkerProcess.start)
-    os.environ.update({k: str(v) for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()})
+    os.environ.update({k: str(v) for k, v in _pre_spawn_environ().items()})
     forkserver.ensure_running()
     return {"distributed.worker.multiprocessing-method": "forkserver"}
+
+
+def _pre_spawn_environ() -> dict:
+    """distributed.nanny.pre-spawn-environ, the environment the nanny gives a worker, without
+    importing distributed: its defaults file under this process' Dask configuration, merged as
+    distributed's own import merges them (dask.config.update_defaults). Importing distributed
+    first took 0.2 s that the fork server could already spend on its own imports."""
+    import importlib.util
+
+    import dask.config
+    import yaml
+    spec = importlib.util.find_spec("distributed")
+    with open(Path(spec.origin).with_name("distributed.yaml")) as f:
+        defaults = yaml.safe_load(f)
+    return dask.config.get("distributed.nanny.pre-spawn-environ",
+                           config=dask.config.merge(defaults, dask.config.config))
+
+
+def _worker_preload(func, preload) -> list[str]:
+    """What a LocalCluster's workers import before their first task: distributed, func's own
+    module (what it imports when it runs is `preload`'s to name)."""
+    return ["distributed", *({func.__module__} - {"__main__"}), *preload]
+
+
+def prestart_workers(func, preload: tuple[str, ...] = ()) -> None:
+    """Start now the fork server that fan_out's LocalCluster will fork its workers from (for
+    fan_out(func, ..., preload=preload) with no scheduler and a LocalCluster), so that its
+    imports run beside the caller's own set-up; fan_out starts it itself otherwise."""
+    _forkserver(_worker_preload(func, preload))
 
 
 @contextlib.contextmanager
@@ -501,18 +529,21 @@ def _dask_client(workers: int, scheduler: str | None, preload: list[str]):
     (fan_out), closed at the end with what it started."""
     import logging
 
-    import dask
-    from dask.distributed import Client, LocalCluster
     if scheduler is not None:
+        from dask.distributed import Client
         with Client(scheduler) as client:
             yield client
         return
+    # The fork server first: its imports (~0.9 s, the longest part of the start) then run
+    # beside this process' own import of distributed and the scheduler's start.
+    fork = _forkserver(preload)
+    import dask
+    from dask.distributed import Client, LocalCluster
     try:
         import bokeh  # noqa: F401 - the dashboard needs it
         dashboard = "127.0.0.1:0"
     except ImportError:
         dashboard = None
-    fork = _forkserver(["distributed", *preload])
     # CRITICAL: a worker that loses its scheduler while the cluster shuts down logs a
     # traceback at ERROR; a lost flight reaches the client through its future instead.
     with dask.config.set({**QUIET_WORKER_CONFIG, **fork}):
@@ -545,7 +576,7 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             yield item, func(item, *args)
         return
     from dask.distributed import as_completed
-    with _dask_client(workers, scheduler, [*({func.__module__} - {"__main__"}), *preload]) as client:
+    with _dask_client(workers, scheduler, _worker_preload(func, preload)) as client:
         info = client.scheduler_info()
         threads = sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()) or max(workers, 1)
         if announce is not None:
@@ -590,6 +621,15 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
             for item, res in zip(chunk, results):
                 yield item, res
             submit_next()
+
+
+def skip_exit_collection() -> None:
+    """Spare this process the garbage collection Python makes as it exits (gc.freeze): in a
+    Dask client it scans some 220k objects, 0.5 s of a sweep's end against 0.05 s without it
+    (benchmarks/campaign_scaling.py, docs/results.md "Scale"). For a command whose work is
+    done and whose files are closed: what is then left in reference cycles is not finalised."""
+    import gc
+    gc.freeze()
 
 
 # ---------------------------------------------------------------- rows on disk
@@ -725,6 +765,8 @@ def sweep(campaign_path: str | Path, out_dir: str | Path, *, workers: int = 1, s
         tmp = meta_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(meta, indent=1))
         os.replace(tmp, meta_path)
+    if scheduler is None and workers > 1:
+        prestart_workers(fly_row, FLIGHT_MODULES)      # the input is good: the workers' imports go now
     writer = RowWriter(dataset, camp.batch_rows)
     todo = [r for r in design if r["row"] not in writer.seen]
     skipped = len(design) - len(todo)

@@ -297,3 +297,28 @@ def test_fan_out_in_batches_yields_every_item_once_with_its_result():
     failed = {i: r for i, r in out if isinstance(r, tuple)}
     assert failed == {i: ("error", i, "thirteen") for i in (12, 13, 14, 15)}
     assert all(r == i * i for i, r in out if i not in failed)
+
+
+PRE_SPAWN_PROBE = """
+import json, sys
+import dask
+from sim_vehicle.experiments import campaign
+plain = campaign._pre_spawn_environ()
+with dask.config.set({"distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS": 3}):
+    overridden = campaign._pre_spawn_environ()
+imported_before = "distributed" in sys.modules
+import distributed
+print(json.dumps({"plain": plain, "overridden": overridden, "imported_before": imported_before,
+                  "distributed": dask.config.get("distributed.nanny.pre-spawn-environ")}))
+"""
+
+
+def test_the_nannys_environment_is_read_without_importing_distributed():
+    # campaign._pre_spawn_environ: what distributed's import would make of the setting, the
+    # user's Dask configuration over distributed's defaults, with distributed not imported
+    p = subprocess.run([sys.executable, "-c", PRE_SPAWN_PROBE], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    assert not got["imported_before"]
+    assert got["plain"] == got["distributed"] and got["plain"]["MALLOC_TRIM_THRESHOLD_"] == 65536
+    assert got["overridden"] == {**got["plain"], "OMP_NUM_THREADS": 3}
