@@ -511,8 +511,9 @@ def _pre_spawn_environ() -> dict:
 
 def _worker_preload(func, preload) -> list[str]:
     """What a LocalCluster's workers import before their first task: distributed, func's own
-    module (what it imports when it runs is `preload`'s to name)."""
-    return ["distributed", *({func.__module__} - {"__main__"}), *preload]
+    module (what it imports when it runs is `preload`'s to name), and last fork_ready, which
+    freezes it all."""
+    return ["distributed", *({func.__module__} - {"__main__"}), *preload, "sim_vehicle.experiments.fork_ready"]
 
 
 def prestart_workers(func, preload: tuple[str, ...] = ()) -> None:

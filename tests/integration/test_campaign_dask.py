@@ -245,7 +245,7 @@ def test_three_failing_rows_re_fly_with_their_command(reference):
 
 
 FORKED_PROBE = """
-import json, os, sys
+import gc, json, os, sys
 from sim_vehicle.experiments.campaign import fan_out
 
 def probe(_item):
@@ -254,7 +254,8 @@ def probe(_item):
                       open(f"/proc/{os.getppid()}/environ").read().split("\\0") if "=" in kv)
     return {"ppid": os.getppid(), "preloaded": "colorsys" in sys.modules,
             "server_blas": server_env.get("OPENBLAS_NUM_THREADS"),
-            "server_trim": server_env.get("MALLOC_TRIM_THRESHOLD_")}
+            "server_trim": server_env.get("MALLOC_TRIM_THRESHOLD_"),
+            "frozen": gc.get_freeze_count()}
 
 if __name__ == "__main__":
     [(_, got)] = fan_out(probe, [0], workers=1, in_process=False, preload=("colorsys",))
@@ -264,7 +265,8 @@ if __name__ == "__main__":
 
 def test_a_local_clusters_workers_are_forked_from_the_fork_server_ready(tmp_path):
     # campaign._forkserver: not spawned by this process' nanny, but forked from the server
-    # that imported the preload while the scheduler started, in the nanny's environment. A
+    # that imported the preload while the scheduler started, in the nanny's environment, and
+    # froze it (sim_vehicle/experiments/fork_ready.py). A
     # fresh process: the server is one per process, started by its first fan_out.
     script = tmp_path / "probe.py"
     script.write_text(FORKED_PROBE)
@@ -275,6 +277,8 @@ def test_a_local_clusters_workers_are_forked_from_the_fork_server_ready(tmp_path
     assert got["ppid"] != got["client"]
     assert got["preloaded"]
     assert (got["server_blas"], got["server_trim"]) == ("1", "65536")
+    # fork_ready, imported last, froze what the server imported: the worker inherits it frozen
+    assert got["frozen"] > 10_000
 
 
 def test_fan_out_in_batches_yields_every_item_once_with_its_result():
