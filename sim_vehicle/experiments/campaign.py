@@ -517,9 +517,9 @@ def _worker_preload(func, preload) -> list[str]:
 
 
 def prestart_workers(func, preload: tuple[str, ...] = ()) -> None:
-    """Start now the fork server that fan_out's LocalCluster will fork its workers from (for
-    fan_out(func, ..., preload=preload) with no scheduler and a LocalCluster), so that its
-    imports run beside the caller's own set-up; fan_out starts it itself otherwise."""
+    """Start, now, the fork server that the LocalCluster of fan_out(func, ..., preload=preload)
+    forks its workers from, so that its imports run beside the caller's own set-up (fan_out
+    starts it otherwise)."""
     _forkserver(_worker_preload(func, preload))
 
 
@@ -626,9 +626,9 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
 
 def skip_exit_collection() -> None:
     """Spare this process the garbage collection Python makes as it exits (gc.freeze): in a
-    Dask client it scans some 220k objects, 0.5 s of a sweep's end against 0.05 s without it
-    (benchmarks/campaign_scaling.py, docs/results.md "Scale"). For a command whose work is
-    done and whose files are closed: what is then left in reference cycles is not finalised."""
+    Dask client it scans some 220k objects, 0.55 s of a sweep's end, 0.05 s frozen
+    (docs/results.md "Scale"). For a command whose work is done and whose files are closed:
+    what is then left in reference cycles is not finalised."""
     import gc
     gc.freeze()
 
