@@ -109,11 +109,15 @@ def vicon_rotation_from_quaternion(q) -> tuple[float, float, float]:
     return xyz_rotation_from_quaternion(q)
 
 
+def _pose_values(position_m, quaternion) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(TransX, TransY, TransZ in mm), (RotX, RotY, RotZ) of this pose: an object's two triples."""
+    x, y, z = position_m                   # float(v) * 1e3: the products of array * 1e3
+    return (float(x) * 1e3, float(y) * 1e3, float(z) * 1e3), vicon_rotation_from_quaternion(quaternion)
+
+
 def object_from_pose(name: str, position_m, quaternion) -> ViconObject:
     """The object a Vicon Tracker streams for this pose (position in m, unit quaternion)."""
-    x, y, z = position_m                   # float(v) * 1e3: the products of array * 1e3
-    return ViconObject(name, (float(x) * 1e3, float(y) * 1e3, float(z) * 1e3),
-                       vicon_rotation_from_quaternion(quaternion))
+    return ViconObject(name, *_pose_values(position_m, quaternion))
 
 
 def pose_from_object(obj: ViconObject) -> tuple[np.ndarray, np.ndarray]:
@@ -152,10 +156,8 @@ def encode_pose(frame_number: int, name: str, position_m, quaternion,
     encode_frame(ViconFrame(frame_number, (object_from_pose(name, position_m, quaternion),)), pad_to),
     with no object or frame built: the emulator's encoder (sim_vehicle/vehicle/vicon.py), once
     per mocap frame."""
-    x, y, z = position_m                   # object_from_pose's products
-    rx, ry, rz = vicon_rotation_from_quaternion(quaternion)
-    return _encode_items(frame_number, ((name, (float(x) * 1e3, float(y) * 1e3, float(z) * 1e3, rx, ry, rz)),),
-                         pad_to)
+    translation_mm, rotation_rad = _pose_values(position_m, quaternion)
+    return _encode_items(frame_number, ((name, (*translation_mm, *rotation_rad)),), pad_to)
 
 
 def _encode_items(frame_number: int, items, pad_to: int | None) -> bytes:
