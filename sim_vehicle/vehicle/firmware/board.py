@@ -83,16 +83,17 @@ class AutopilotBoard:
         if tick < self._steady_until:
             llp = self.llp
             if llp.mode == _DIRECT:
-                m = self._next_tick
-                if self._next_from < tick < m:   # no event at this tick: nothing to send
+                m, k = self._next_tick, self._next_from
+                # next_event_tick's kept answer holds at this tick (it was asked at k <= tick:
+                # a runner asks at every event); from it, without the call
+                kept = k <= tick < m
+                if kept and tick != k:           # no event at this tick: nothing to send
                     llp.count_tick(tick)         # all the LLP's mainloop would do at this tick
                     return b"", (m if m - tick <= 1000 else tick + 1000)
                 # the HLP first (a STATUS reads the LLP's clock before this tick counts)
                 out = self.hlp.telemetry(tick, x, specific_force, [])
                 llp.count_tick(tick)
-                if tick == self._next_from and tick < m:
-                    # next_event_tick(tick) was asked at this tick already (a runner asks at
-                    # every event): its kept answer, without the call
+                if kept:
                     return out, (m if m - tick <= 1000 else tick + 1000)
             else:
                 out = self.hlp.telemetry(tick, x, specific_force, [])
