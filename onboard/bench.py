@@ -339,8 +339,7 @@ class BenchCheck:
         and at a hand's 40 deg/s a 0.1 s difference is 4 deg; the held peak is the same in both."""
         s = self.s
         base_ref, base_imu, k0, v0 = self._step_base
-        imu_samples = self._imu[k0:]
-        d_imu, at_imu = self._peaks(imu_samples, base_imu)
+        d_imu, at_imu = self._peaks(self._imu[k0:], base_imu)
         d_ref = self._peaks(self._vicon[v0:], base_ref)[0] if src == "Vicon" else d_imu
         # the gyro's integral from the step's start to the IMU's peak (trapezoid over the HLP's
         # own timestamps: frames read in one batch arrive with one arrival time)

@@ -516,6 +516,11 @@ def _worker_preload(func, preload) -> list[str]:
     return ["distributed", *({func.__module__} - {"__main__"}), *preload, "sim_vehicle.experiments.fork_ready"]
 
 
+def _flies_in_process(workers: int, scheduler: str | None) -> bool:
+    """fan_out's default: one worker and no scheduler fly in this process, without Dask."""
+    return scheduler is None and workers <= 1
+
+
 def prestart_workers(func, preload: tuple[str, ...] = ()) -> None:
     """Start, now, the fork server that the LocalCluster of fan_out(func, ..., preload=preload)
     forks its workers from, so that its imports run beside the caller's own set-up (fan_out
@@ -571,7 +576,7 @@ def fan_out(func, items: list, *, workers: int = 1, scheduler: str | None = None
     if not items:
         return
     if in_process is None:
-        in_process = scheduler is None and workers <= 1
+        in_process = _flies_in_process(workers, scheduler)
     if in_process:
         for item in items:
             yield item, func(item, *args)
@@ -766,7 +771,7 @@ def sweep(campaign_path: str | Path, out_dir: str | Path, *, workers: int = 1, s
         tmp = meta_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(meta, indent=1))
         os.replace(tmp, meta_path)
-    if scheduler is None and workers > 1:
+    if scheduler is None and not _flies_in_process(workers, scheduler):
         prestart_workers(fly_row, FLIGHT_MODULES)      # the input is good: the workers' imports go now
     writer = RowWriter(dataset, camp.batch_rows)
     todo = [r for r in design if r["row"] not in writer.seen]
