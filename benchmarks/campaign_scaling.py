@@ -7,7 +7,7 @@ Builds a campaign of `--flights` flights of one scenario (a grid over the `seed`
 so each flight has its own noise and all cost the same) and flies it three ways:
 
 1. **bare loop**: `campaign.fly_row` over the design in one process, nothing else;
-2. **Dask, 1 worker**: the sweep's own path — `campaign.fan_out` on a LocalCluster of one
+2. **Dask, 1 worker**: the sweep's own path — `fanout.fan_out` on a LocalCluster of one
    single-threaded worker process, rows through the RowWriter into a parquet dataset;
 3. **Dask, 2 workers**: the same with two.
 
@@ -49,9 +49,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim_vehicle.experiments import campaign as cp  # noqa: E402
-
 WAYS = {"bare": 0, "dask1": 1, "dask2": 2}      # way -> Dask workers (0: the bare loop)
+
+from sim_vehicle.experiments import fanout  # noqa: E402
+
+if __name__ == "__main__" and "--way" in sys.argv[:-1] and WAYS.get(sys.argv[sys.argv.index("--way") + 1]):
+    # a Dask way's process starts its workers' imports first thing, as `sim_vehicle sweep` does
+    fanout.prestart_workers("sim_vehicle.experiments.campaign")
+
+from sim_vehicle.experiments import campaign as cp  # noqa: E402
 
 
 def write_campaign(scenario: str, flights: int, duration_s: float | None, path: Path) -> Path:
@@ -86,7 +92,8 @@ def timed_fly_row(spec: dict, settings: dict) -> tuple[dict, float]:
 # ---------------------------------------------------------------- one way, in its own process
 
 def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
-    """Fly the campaign one way in this (fresh) process; its rows and its inner times."""
+    """Fly the campaign one way in this (fresh) process; its inner times, and the bare loop's rows
+    (a Dask way's are in its parquet dataset, which fly_way reads once the process has ended)."""
     t0 = time.perf_counter()
     camp = cp.load_campaign(toml)
     design, settings = cp.expand(camp), cp.settings_of(camp)
@@ -97,29 +104,27 @@ def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
         t_end = time.perf_counter()
         return {"start_s": t1 - t0, "flights_s": t_end - t1, "stop_s": 0.0,
                 "cpu_flights_s": sum(c for _, c in out_rows), "rows": [r for r, _ in out_rows]}
-    cp.prestart_workers(timed_fly_row, cp.FLIGHT_MODULES)        # as sweep() does once the input is good
     started = {}
     writer = cp.RowWriter(out / "results.parquet", 32)
 
     def announce(_text: str) -> None:       # the cluster is up, the first tasks go now
         started["t"] = time.perf_counter()
     t_last, flight_cpu = t0, 0.0
-    for _spec, (row, cpu_s) in cp.fan_out(timed_fly_row, design, workers=workers, args=(settings,),
+    for _spec, (row, cpu_s) in fanout.fan_out(timed_fly_row, design, workers=workers, args=(settings,),
                                           in_process=False, batch=batch, announce=announce,
-                                          preload=cp.FLIGHT_MODULES):
+                                          preload=fanout.FLIGHT_MODULES):
         writer.add(row)
         flight_cpu += cpu_s
         t_last = time.perf_counter()
     writer.flush()
     t_end = time.perf_counter()
     return {"start_s": started["t"] - t0, "flights_s": t_last - started["t"], "stop_s": t_end - t_last,
-            "cpu_flights_s": flight_cpu, "rows": cp.read_results(out).to_pylist(),
-            "cpu_unreaped_s": _unreaped_children_cpu_s()}
+            "cpu_flights_s": flight_cpu, "cpu_unreaped_s": _unreaped_children_cpu_s()}
 
 
 def _unreaped_children_cpu_s() -> float:
     """The CPU of this process' children that are still running, with that of the children
-    they reaped: the fork server that forked the workers (campaign._forkserver) ends with this
+    they reaped: the fork server that forked the workers (fanout._forkserver) ends with this
     process, unreaped, so fly_way's RUSAGE_CHILDREN would miss it and the workers."""
     import psutil
     total = 0.0
@@ -158,6 +163,8 @@ def fly_way(way: str, toml: Path, tmp: Path, batch: int | None) -> dict:
         raise SystemExit(f"campaign_scaling: the {way} run failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
     res = json.loads(result.read_text())
     res.update(wall_s=wall, cpu_s=cpu + res.pop("cpu_unreaped_s", 0.0))
+    if "rows" not in res:       # a Dask way's rows are in its dataset: read here, outside its timed life
+        res["rows"] = cp.read_results(out).to_pylist()
     return res
 
 
@@ -209,7 +216,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=1, help="fly the three ways this many times, alternately")
     ap.add_argument("--json", default=None, metavar="FILE")
     ap.add_argument("--batch", type=int, default=None, metavar="N",
-                    help="flights per Dask task (default: the sweep's choice, campaign.task_batch)")
+                    help="flights per Dask task (default: the sweep's choice, fanout.task_batch)")
     # one way in this process (what the rounds start)
     ap.add_argument("--way", choices=sorted(WAYS), help=argparse.SUPPRESS)
     ap.add_argument("--campaign", help=argparse.SUPPRESS)
@@ -219,15 +226,15 @@ def main(argv=None) -> int:
     if args.way:
         res = run_way(args.way, Path(args.campaign), Path(args.way_out), args.batch)
         Path(args.way_json).write_text(json.dumps(res))
-        cp.skip_exit_collection()         # every way's process ends as `sim_vehicle sweep` does
+        fanout.skip_exit_collection()         # every way's process ends as `sim_vehicle sweep` does
         return 0
     rounds, same = [], True
     load0 = os.getloadavg()
     when = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
     print(f"campaign scaling — {args.flights} flights of {args.scenario}"
           f"{'' if args.duration_s is None else f' ({args.duration_s:g} s)'}, {os.cpu_count()} CPUs, "
-          f"flights per task {args.batch or cp.task_batch(args.flights, 1)} (1 worker) / "
-          f"{args.batch or cp.task_batch(args.flights, 2)} (2), {args.rounds} round(s), "
+          f"flights per task {args.batch or fanout.task_batch(args.flights, 1)} (1 worker) / "
+          f"{args.batch or fanout.task_batch(args.flights, 2)} (2), {args.rounds} round(s), "
           f"load average {load0[0]:.1f} before ({when} UTC); seconds, each way a fresh process", flush=True)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -240,7 +247,7 @@ def main(argv=None) -> int:
     med = {key: statistics.median(r[key] for r in rounds) for key in RATIOS}
     res = {"python": platform.python_version(), "cpus": os.cpu_count(), "flights": args.flights,
            "scenario": args.scenario, "duration_s": args.duration_s,
-           "flights_per_task": {str(w): args.batch or cp.task_batch(args.flights, w) for w in (1, 2)},
+           "flights_per_task": {str(w): args.batch or fanout.task_batch(args.flights, w) for w in (1, 2)},
            "when_utc": when, "loadavg_before": load0, "loadavg_after": os.getloadavg(),
            "rounds": rounds, **med,
            "bare_loop_s": statistics.median(r["bare_loop"]["wall_s"] for r in rounds),

@@ -239,18 +239,29 @@ def _finite(text: str) -> float:
 
 
 def cmd_sweep(args) -> int:
-    from sim_vehicle.experiments.campaign import SweepError, skip_exit_collection, sweep
     if args.scheduler and args.workers:
         raise SystemExit("sim_vehicle sweep: --scheduler or --workers, not both")
     import os
+
+    from sim_vehicle.experiments import fanout
+    workers = args.workers or os.cpu_count() or 1
+    # A LocalCluster's workers start importing now, beside this process' own imports and its
+    # checks of the campaign file (docs/results.md "Scale"); a refused file stops them.
+    prestarted = fanout.starts_local_cluster(workers, args.scheduler) \
+        and fanout.prestart_workers("sim_vehicle.experiments.campaign")
+    from sim_vehicle.experiments.campaign import SweepError, sweep
     try:
-        s = sweep(args.campaign, args.out, workers=args.workers or os.cpu_count() or 1, scheduler=args.scheduler,
+        s = sweep(args.campaign, args.out, workers=workers, scheduler=args.scheduler,
                   resume=args.resume, progress=not args.quiet and sys.stderr.isatty(),
                   announce=lambda m: print(m, flush=True))
-    except SweepError as exc:
+    except BaseException as exc:
+        if prestarted:
+            fanout.stop_prestarted_workers()
+        if not isinstance(exc, SweepError):
+            raise
         print(f"sim_vehicle sweep: {exc}", file=sys.stderr)
         return 2
-    skip_exit_collection()
+    fanout.skip_exit_collection()
     counts = ", ".join(f"{k} {v}" for k, v in s.counts.items() if v)
     print(f"{s.out}/results.parquet: {sum(s.counts.values())} of {s.total} flights ({counts}); flew {s.flown} "
           f"in {s.wall_s:.1f} s, {s.skipped} already there; client peak memory {s.peak_rss_mb:.0f} MB")
@@ -499,7 +510,7 @@ def cmd_reproduce(args) -> int:
     command = shlex.join(words)
     data = reproduce(tables, args.out, args.json, jobs=args.jobs, scheduler=args.scheduler,
                      progress=not args.quiet and sys.stderr.isatty(), command=command, formation=formation)
-    from sim_vehicle.experiments.campaign import skip_exit_collection
+    from sim_vehicle.experiments.fanout import skip_exit_collection
     skip_exit_collection()
     runs = data["runs"].values()
     bad = sum(r["status"] != "ok" for r in runs)

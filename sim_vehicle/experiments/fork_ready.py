@@ -1,5 +1,5 @@
 """Imported last by the fork server that a LocalCluster's workers are forked from
-(campaign._forkserver's preload): freezes what the server imported (gc.freeze).
+(fanout._forkserver's preload): freezes what the server imported (gc.freeze).
 
 Python's own advice for a process that forks without exec: freeze right before forking, so
 that no collection in the children (here: the full ones during the flights) scans the

@@ -274,7 +274,7 @@ def fly_all(runs: list[RunKey], jobs: int = 1, progress: bool = False, scheduler
     """run id → outcome of fly_one (or status "not available"); on the campaign engine's
     fan-out (sim_vehicle/experiments/campaign.py): `jobs` local Dask workers, or the cluster
     at `scheduler`; one job and no scheduler: in this process."""
-    from sim_vehicle.experiments.campaign import FLIGHT_MODULES, fan_out
+    from sim_vehicle.experiments.fanout import FLIGHT_MODULES, fan_out
     outcomes: dict[str, dict] = {}
     todo = []
     for key in runs:

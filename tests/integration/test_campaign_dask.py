@@ -246,7 +246,7 @@ def test_three_failing_rows_re_fly_with_their_command(reference):
 
 FORKED_PROBE = """
 import gc, json, os, sys
-from sim_vehicle.experiments.campaign import fan_out
+from sim_vehicle.experiments.fanout import fan_out
 
 def probe(_item):
     # the worker's parent is the fork server; what it was started with
@@ -264,7 +264,7 @@ if __name__ == "__main__":
 
 
 def test_a_local_clusters_workers_are_forked_from_the_fork_server_ready(tmp_path):
-    # campaign._forkserver: not spawned by this process' nanny, but forked from the server
+    # fanout._forkserver: not spawned by this process' nanny, but forked from the server
     # that imported the preload while the scheduler started, in the nanny's environment, and
     # froze it (sim_vehicle/experiments/fork_ready.py). A
     # fresh process: the server is one per process, started by its first fan_out.
@@ -284,7 +284,7 @@ def test_a_local_clusters_workers_are_forked_from_the_fork_server_ready(tmp_path
 def test_fan_out_in_batches_yields_every_item_once_with_its_result():
     # a LocalCluster, several items per task (the last task short); defined here so that
     # the workers get it by value
-    from sim_vehicle.experiments.campaign import fan_out
+    from sim_vehicle.experiments.fanout import fan_out
 
     def square_or_fail(x, offset):
         if x == 13:
@@ -306,10 +306,10 @@ def test_fan_out_in_batches_yields_every_item_once_with_its_result():
 PRE_SPAWN_PROBE = """
 import json, sys
 import dask
-from sim_vehicle.experiments import campaign
-plain = campaign._pre_spawn_environ()
+from sim_vehicle.experiments import fanout
+plain = fanout._pre_spawn_environ()
 with dask.config.set({"distributed.nanny.pre-spawn-environ.OMP_NUM_THREADS": 3}):
-    overridden = campaign._pre_spawn_environ()
+    overridden = fanout._pre_spawn_environ()
 imported_before = "distributed" in sys.modules
 import distributed
 print(json.dumps({"plain": plain, "overridden": overridden, "imported_before": imported_before,
@@ -318,7 +318,7 @@ print(json.dumps({"plain": plain, "overridden": overridden, "imported_before": i
 
 
 def test_the_nannys_environment_is_read_without_importing_distributed():
-    # campaign._pre_spawn_environ: what distributed's import would make of the setting, the
+    # fanout._pre_spawn_environ: what distributed's import would make of the setting, the
     # user's Dask configuration over distributed's defaults, with distributed not imported
     p = subprocess.run([sys.executable, "-c", PRE_SPAWN_PROBE], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
@@ -326,3 +326,32 @@ def test_the_nannys_environment_is_read_without_importing_distributed():
     assert not got["imported_before"]
     assert got["plain"] == got["distributed"] and got["plain"]["MALLOC_TRIM_THRESHOLD_"] == 65536
     assert got["overridden"] == {**got["plain"], "OMP_NUM_THREADS": 3}
+
+
+REFUSED_PROBE = """
+import json, sys
+from multiprocessing import forkserver
+import psutil
+from sim_vehicle import cli
+from sim_vehicle.experiments import fanout
+started, prestart = [], fanout.prestart_workers
+fanout.prestart_workers = lambda *a, **k: started.append(prestart(*a, **k)) or started[-1]
+rc = cli.main(["sweep", sys.argv[1], "--out", sys.argv[2], "--workers", "2"])
+print(json.dumps({"rc": rc, "started": started, "server": forkserver._forkserver._forkserver_pid,
+                  "servers": [c.pid for c in psutil.Process().children() if "forkserver" in " ".join(c.cmdline())]}))
+"""
+
+
+def test_a_refused_campaign_stops_the_workers_it_had_started(tmp_path):
+    # sweep with a LocalCluster starts its workers' fork server before it reads the file
+    # (fanout.prestart_workers); a refused file ends it at once, and leaves nothing behind
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[campaign]\nname = "t"\n[factors]\nscenario = ["hinf-quat-path1"]\nmass_factor = [0.0]\n')
+    p = subprocess.run([sys.executable, "-c", REFUSED_PROBE, str(bad), str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    assert got["rc"] == 2 and "factors.mass_factor[0]: must be > 0" in p.stderr
+    assert got["started"] == [True]
+    assert got["server"] is None and got["servers"] == []
+    assert not (tmp_path / "out").exists()

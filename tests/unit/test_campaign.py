@@ -1,6 +1,6 @@
 """The campaign engine without a cluster: the file's checks (file, key, reason; nothing flown),
-the design expansion, the factors applied to the scenario, the success test, the flights per
-task, and the row writer's exactly-once batches (sim_vehicle/experiments/campaign.py, variants.py)."""
+the design expansion, the factors applied to the scenario, the success test, and the row
+writer's exactly-once batches (sim_vehicle/experiments/campaign.py, variants.py)."""
 
 from __future__ import annotations
 
@@ -206,27 +206,3 @@ def test_fly_refuses_a_bad_factor_option_with_the_reason(args, message):
     assert p.returncode != 0
     assert message in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
-
-
-def test_task_sizes_cover_every_item_once_and_end_in_single_flights():
-    for n, batch, threads in ((200, 8, 2), (12, 1, 2), (1000, 8, 4), (7, 8, 2), (1, 8, 1)):
-        sizes = cp.task_sizes(n, batch, threads)
-        assert sum(sizes) == n and all(1 <= s <= batch for s in sizes)
-        assert sizes == sorted(sizes, reverse=True)        # full batches first, then fewer
-        # no task is more than a 2·threads share of what was left when it was cut
-        left = n
-        for s in sizes:
-            assert s <= max(1, math.ceil(left / (2 * threads)))
-            left -= s
-    sizes = cp.task_sizes(200, 8, 2)
-    assert sizes[:22] == [8] * 22 and sizes[-4:] == [1, 1, 1, 1]
-    assert cp.task_sizes(0, 8, 2) == []
-
-
-def test_task_batch_keeps_eight_tasks_per_thread_and_caps_the_batch():
-    assert cp.task_batch(12, 2) == 1               # the integration test's campaign: one flight a task
-    assert cp.task_batch(200, 2) == 8
-    assert cp.task_batch(200, 4) == 6               # 200 // 32
-    assert cp.task_batch(10_000, 2) == cp.MAX_FLIGHTS_PER_TASK
-    assert cp.task_batch(0, 2) == 1
-
