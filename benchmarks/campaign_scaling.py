@@ -111,8 +111,8 @@ def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
         started["t"] = time.perf_counter()
     t_last, flight_cpu = t0, 0.0
     for _spec, (row, cpu_s) in fanout.fan_out(timed_fly_row, design, workers=workers, args=(settings,),
-                                          in_process=False, batch=batch, announce=announce,
-                                          preload=fanout.FLIGHT_MODULES):
+                                              in_process=False, batch=batch, announce=announce,
+                                              preload=fanout.FLIGHT_MODULES):
         writer.add(row)
         flight_cpu += cpu_s
         t_last = time.perf_counter()
