@@ -174,7 +174,8 @@ def quaternion_from_ned_frd(q_ned_frd) -> np.ndarray:
     a = np.asarray(q_ned_frd, dtype=float)
     if a.shape != (4,) or not all_finite(a):
         raise FrameError(f"q_ned_frd: expected 4 finite components, got {a.tolist()}")
-    n = norm(a)
+    with np.errstate(over="ignore"):        # an overflowing norm is refused below, not warned about
+        n = norm(a)
     if n < 1e-6:
         raise FrameError(f"q_ned_frd: zero-norm quaternion {a.tolist()}")
     if n == math.inf:
