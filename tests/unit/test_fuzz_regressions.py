@@ -63,6 +63,7 @@ def test_capture_unknown_time_base_is_refused(tmp_path):
         read_capture_header(_capture_with_metadata(tmp_path, b"{}", time_base=7))
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")      # refused with its reason, no numpy warning
 def test_a_quaternion_whose_norm_overflows_is_refused():
     # tests/unit/test_properties_mavlink.py: [0, 0, 0, 1.34e154] normalised to a zero quaternion
     from onboard.links.mavlink import frames
