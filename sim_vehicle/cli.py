@@ -254,13 +254,12 @@ def cmd_sweep(args) -> int:
         s = sweep(args.campaign, args.out, workers=workers, scheduler=args.scheduler,
                   resume=args.resume, progress=not args.quiet and sys.stderr.isatty(),
                   announce=lambda m: print(m, flush=True))
-    except BaseException as exc:
-        if prestarted:
-            fanout.stop_prestarted_workers()
-        if not isinstance(exc, SweepError):
-            raise
+    except SweepError as exc:
         print(f"sim_vehicle sweep: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if prestarted:
+            fanout.stop_prestarted_workers()
     fanout.skip_exit_collection()
     counts = ", ".join(f"{k} {v}" for k, v in s.counts.items() if v)
     print(f"{s.out}/results.parquet: {sum(s.counts.values())} of {s.total} flights ({counts}); flew {s.flown} "

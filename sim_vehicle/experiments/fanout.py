@@ -151,9 +151,10 @@ def prestart_workers(module: str, preload: tuple[str, ...] = FLIGHT_MODULES) -> 
 
 
 def stop_prestarted_workers() -> None:
-    """End the fork server prestart_workers started, now, for a command that refused its
-    input: the server would otherwise finish its imports first (it only looks for its
-    parent's end between forks), holding the command's stdout and stderr open till then."""
+    """End the fork server prestart_workers started, now: once its cluster is closed, or
+    when the command refused its input — the server would otherwise finish its imports
+    first (it only looks for its parent's end between forks), holding the command's stdout
+    and stderr open till then."""
     import signal
     from multiprocessing import forkserver
     server = forkserver._forkserver
