@@ -226,6 +226,8 @@ def main(argv=None) -> int:
     if args.way:
         res = run_way(args.way, Path(args.campaign), Path(args.way_out), args.batch)
         Path(args.way_json).write_text(json.dumps(res))
+        if WAYS[args.way]:
+            fanout.stop_prestarted_workers()
         fanout.skip_exit_collection()         # every way's process ends as `sim_vehicle sweep` does
         return 0
     rounds, same = [], True
