@@ -119,26 +119,7 @@ def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
     writer.flush()
     t_end = time.perf_counter()
     return {"start_s": started["t"] - t0, "flights_s": t_last - started["t"], "stop_s": t_end - t_last,
-            "cpu_flights_s": flight_cpu, "cpu_unreaped_s": _unreaped_children_cpu_s()}
-
-
-def _unreaped_children_cpu_s() -> float:
-    """The CPU of this process' children that are still running, with that of the children
-    they reaped: the fork server that forked the workers (fanout._forkserver) ends with this
-    process, unreaped, so fly_way's RUSAGE_CHILDREN would miss it and the workers."""
-    import psutil
-    total = 0.0
-    for child in psutil.Process().children():
-        try:
-            # the workers have exited (the cluster is closed): wait till the server reaped them
-            deadline = time.monotonic() + 2.0
-            while child.children() and time.monotonic() < deadline:
-                time.sleep(0.01)
-            c = child.cpu_times()
-        except psutil.NoSuchProcess:
-            continue
-        total += c.user + c.system + c.children_user + c.children_system
-    return total
+            "cpu_flights_s": flight_cpu}
 
 
 def _children_cpu_s() -> float:
@@ -148,7 +129,8 @@ def _children_cpu_s() -> float:
 
 def fly_way(way: str, toml: Path, tmp: Path, batch: int | None) -> dict:
     """run_way in a fresh process: its whole life (wall) and its CPU, every process of the
-    way included (a child's own children — the Dask workers — count once it has reaped them)."""
+    way included: a child's own children count once it has reaped them, and a Dask way's
+    process reaps its fork server, which reaped the workers (stop_prestarted_workers)."""
     out = tmp / f"{way}-{time.monotonic_ns()}"
     out.mkdir()
     result = out / "way.json"
@@ -162,7 +144,7 @@ def fly_way(way: str, toml: Path, tmp: Path, batch: int | None) -> dict:
     if proc.returncode != 0:
         raise SystemExit(f"campaign_scaling: the {way} run failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
     res = json.loads(result.read_text())
-    res.update(wall_s=wall, cpu_s=cpu + res.pop("cpu_unreaped_s", 0.0))
+    res.update(wall_s=wall, cpu_s=cpu)
     if "rows" not in res:       # a Dask way's rows are in its dataset: read here, outside its timed life
         res["rows"] = cp.read_results(out).to_pylist()
     return res
