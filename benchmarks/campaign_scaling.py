@@ -49,15 +49,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-WAYS = {"bare": 0, "dask1": 1, "dask2": 2}      # way -> Dask workers (0: the bare loop)
-
+# The campaign module (numpy, numba) is imported where it is used, so that a Dask way's
+# process can start its workers' imports before it, as `sim_vehicle sweep` does (main).
 from sim_vehicle.experiments import fanout  # noqa: E402
 
-if __name__ == "__main__" and "--way" in sys.argv[:-1] and WAYS.get(sys.argv[sys.argv.index("--way") + 1]):
-    # a Dask way's process starts its workers' imports first thing, as `sim_vehicle sweep` does
-    fanout.prestart_workers("sim_vehicle.experiments.campaign")
-
-from sim_vehicle.experiments import campaign as cp  # noqa: E402
+WAYS = {"bare": 0, "dask1": 1, "dask2": 2}      # way -> Dask workers (0: the bare loop)
 
 
 def write_campaign(scenario: str, flights: int, duration_s: float | None, path: Path) -> Path:
@@ -84,8 +80,9 @@ def _same(a: list[dict], b: list[dict]) -> bool:
 def timed_fly_row(spec: dict, settings: dict) -> tuple[dict, float]:
     """fly_row and the CPU seconds of the thread that flew it: the flight's own cost, apart
     from whatever else its process (a worker's event loop) spends."""
+    from sim_vehicle.experiments.campaign import fly_row
     c0 = time.thread_time()
-    row = cp.fly_row(spec, settings)
+    row = fly_row(spec, settings)
     return row, time.thread_time() - c0
 
 
@@ -95,6 +92,7 @@ def run_way(way: str, toml: Path, out: Path, batch: int | None) -> dict:
     """Fly the campaign one way in this (fresh) process; its inner times, and the bare loop's rows
     (a Dask way's are in its parquet dataset, which fly_way reads once the process has ended)."""
     t0 = time.perf_counter()
+    from sim_vehicle.experiments import campaign as cp
     camp = cp.load_campaign(toml)
     design, settings = cp.expand(camp), cp.settings_of(camp)
     workers = WAYS[way]
@@ -130,7 +128,7 @@ def _children_cpu_s() -> float:
 def fly_way(way: str, toml: Path, tmp: Path, batch: int | None) -> dict:
     """run_way in a fresh process: its whole life (wall) and its CPU, every process of the
     way included: a child's own children count once it has reaped them, and a Dask way's
-    process reaps its fork server, which reaped the workers (stop_prestarted_workers)."""
+    process reaps its fork server, which reaped the workers (fanout.workers_prestarted)."""
     out = tmp / f"{way}-{time.monotonic_ns()}"
     out.mkdir()
     result = out / "way.json"
@@ -146,7 +144,8 @@ def fly_way(way: str, toml: Path, tmp: Path, batch: int | None) -> dict:
     res = json.loads(result.read_text())
     res.update(wall_s=wall, cpu_s=cpu)
     if "rows" not in res:       # a Dask way's rows are in its dataset: read here, outside its timed life
-        res["rows"] = cp.read_results(out).to_pylist()
+        from sim_vehicle.experiments.campaign import read_results
+        res["rows"] = read_results(out).to_pylist()
     return res
 
 
@@ -205,11 +204,10 @@ def main(argv=None) -> int:
     ap.add_argument("--way-out", help=argparse.SUPPRESS)
     ap.add_argument("--way-json", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.way:
-        res = run_way(args.way, Path(args.campaign), Path(args.way_out), args.batch)
-        Path(args.way_json).write_text(json.dumps(res))
-        if WAYS[args.way]:
-            fanout.stop_prestarted_workers()
+    if args.way:          # a Dask way starts and stops its workers' fork server as `sim_vehicle sweep` does
+        with fanout.workers_prestarted("sim_vehicle.experiments.campaign", WAYS[args.way] > 0):
+            res = run_way(args.way, Path(args.campaign), Path(args.way_out), args.batch)
+            Path(args.way_json).write_text(json.dumps(res))
         fanout.skip_exit_collection()         # every way's process ends as `sim_vehicle sweep` does
         return 0
     rounds, same = [], True

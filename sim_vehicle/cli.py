@@ -247,19 +247,16 @@ def cmd_sweep(args) -> int:
     workers = args.workers or os.cpu_count() or 1
     # A LocalCluster's workers start importing now, beside this process' own imports and its
     # checks of the campaign file (docs/results.md "Scale"); a refused file stops them.
-    prestarted = fanout.starts_local_cluster(workers, args.scheduler) \
-        and fanout.prestart_workers("sim_vehicle.experiments.campaign")
-    from sim_vehicle.experiments.campaign import SweepError, sweep
-    try:
-        s = sweep(args.campaign, args.out, workers=workers, scheduler=args.scheduler,
-                  resume=args.resume, progress=not args.quiet and sys.stderr.isatty(),
-                  announce=lambda m: print(m, flush=True))
-    except SweepError as exc:
-        print(f"sim_vehicle sweep: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if prestarted:
-            fanout.stop_prestarted_workers()
+    with fanout.workers_prestarted("sim_vehicle.experiments.campaign",
+                                   fanout.starts_local_cluster(workers, args.scheduler)):
+        from sim_vehicle.experiments.campaign import SweepError, sweep
+        try:
+            s = sweep(args.campaign, args.out, workers=workers, scheduler=args.scheduler,
+                      resume=args.resume, progress=not args.quiet and sys.stderr.isatty(),
+                      announce=lambda m: print(m, flush=True))
+        except SweepError as exc:
+            print(f"sim_vehicle sweep: {exc}", file=sys.stderr)
+            return 2
     fanout.skip_exit_collection()
     counts = ", ".join(f"{k} {v}" for k, v in s.counts.items() if v)
     print(f"{s.out}/results.parquet: {sum(s.counts.values())} of {s.total} flights ({counts}); flew {s.flown} "

@@ -7,8 +7,8 @@
 (one worker, no scheduler) in this process, in order. A LocalCluster's workers are forked,
 ready to fly, from multiprocessing's fork server, which imports distributed and the flight's
 modules beside the client's own start (`prestart_workers` starts it before anything else, so
-its imports also run beside the caller's checks of its input; `stop_prestarted_workers` ends
-it when the input is refused). Its event loops are quieted (QUIET_WORKER_CONFIG), tasks carry
+its imports also run beside the caller's checks of its input; `workers_prestarted` does
+that for a command's whole run, and stops the server at its end). Its event loops are quieted (QUIET_WORKER_CONFIG), tasks carry
 several flights when there are many (`task_batch`), fewer towards the end (`task_sizes`).
 
 This module imports nothing heavy at its top (no numpy, numba or distributed), so that a
@@ -89,7 +89,8 @@ def _forkserver(preload: list[str]) -> dict:
     and a worker exits at once, as a fork (docs/results.md, "Scale"). It starts with the
     environment the nanny gives a worker (distributed.nanny.pre-spawn-environ: one BLAS
     thread, the malloc trim), which libraries read as they load: in the server, before any
-    fork. One server per process, started by the first call; it ends with this process.
+    fork. One server per process, started by the first call; it ends with this process, or
+    with the block of workers_prestarted that started it.
     """
     import multiprocessing
     from multiprocessing import forkserver
@@ -136,34 +137,52 @@ def starts_local_cluster(workers: int, scheduler: str | None) -> bool:
     return scheduler is None and not flies_in_process(workers, scheduler)
 
 
+def _forkserver_pid() -> int | None:
+    """The pid of this process' fork server, None when none runs (multiprocessing keeps it
+    on its one ForkServer; there is no public accessor)."""
+    from multiprocessing import forkserver
+    return getattr(forkserver._forkserver, "_forkserver_pid", None)
+
+
 def prestart_workers(module: str, preload: tuple[str, ...] = FLIGHT_MODULES) -> bool:
     """Start, now, the fork server that the LocalCluster of fan_out(func, ..., preload=preload)
     forks its workers from (`module`: func's), so that its imports (~0.85 s) run beside the
-    caller's own start: its imports, the check of its input, the scheduler. A command calls it
-    first thing, before it has read its input, and stop_prestarted_workers if it then refuses
-    the input. True if this call started the server (fan_out starts it otherwise). The
-    caller's process takes the workers' environment (_forkserver), as the nanny would give it
-    later, but before the caller has loaded numpy: it too runs one BLAS thread."""
-    from multiprocessing import forkserver
-    running = getattr(forkserver._forkserver, "_forkserver_pid", None) is not None
+    caller's own start: its imports, the check of its input, the scheduler. True if this call
+    started the server (fan_out starts it otherwise). The caller's process takes the workers'
+    environment (_forkserver), as the nanny would give it later, but before the caller has
+    loaded numpy: it too runs one BLAS thread."""
+    running = _forkserver_pid() is not None
     _forkserver(_worker_preload(module, preload))
     return not running
 
 
-def stop_prestarted_workers() -> None:
-    """End the fork server prestart_workers started, now: once its cluster is closed, or
-    when the command refused its input — the server would otherwise finish its imports
+def _stop_forkserver() -> None:
+    """End the fork server now (SIGTERM, then multiprocessing's own stop: closes its pipe,
+    reaps it, removes its socket). Asked during its imports, it would otherwise finish them
     first (it only looks for its parent's end between forks), holding the command's stdout
     and stderr open till then."""
     import signal
     from multiprocessing import forkserver
-    server = forkserver._forkserver
-    pid = getattr(server, "_forkserver_pid", None)
+    pid = _forkserver_pid()
     if pid is None:
         return
     with contextlib.suppress(ProcessLookupError):
         os.kill(pid, signal.SIGTERM)
-    server._stop()          # closes its pipe, reaps it, removes its socket
+    forkserver._forkserver._stop()
+
+
+@contextlib.contextmanager
+def workers_prestarted(module: str, local_cluster: bool, preload: tuple[str, ...] = FLIGHT_MODULES):
+    """A command's whole run, with its LocalCluster's workers importing from its first line
+    (prestart_workers, when `local_cluster`: starts_local_cluster's answer for its options),
+    and their fork server stopped at its end, however it ends: a refused input, Ctrl-C, or
+    a finished run whose cluster is closed. A server that was already running is left."""
+    started = local_cluster and prestart_workers(module, preload)
+    try:
+        yield
+    finally:
+        if started:
+            _stop_forkserver()
 
 
 @contextlib.contextmanager

@@ -272,7 +272,7 @@ def _lost(key: RunKey, exc: Exception) -> dict:
 
 def fly_all(runs: list[RunKey], jobs: int = 1, progress: bool = False, scheduler: str | None = None) -> dict[str, dict]:
     """run id → outcome of fly_one (or status "not available"); on the campaign engine's
-    fan-out (sim_vehicle/experiments/campaign.py): `jobs` local Dask workers, or the cluster
+    fan-out (sim_vehicle/experiments/fanout.py): `jobs` local Dask workers, or the cluster
     at `scheduler`; one job and no scheduler: in this process."""
     from sim_vehicle.experiments.fanout import FLIGHT_MODULES, fan_out
     outcomes: dict[str, dict] = {}
